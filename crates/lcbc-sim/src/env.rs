@@ -1,0 +1,432 @@
+//! One handle over both environments, for callers that pick the env at run
+//! time (the CLI, the Python layer, data generation): batched step, set
+//! membership, sampling, reference actions, proprioception and rendering
+//! over flat row-major `(N, state_dim)` arrays.
+//!
+//! Every batched function checks shapes and finiteness first and returns a
+//! [`SimError`] naming the argument; none panics.
+
+use crate::control::{dubins::HeadingGain, pendulum::PdGains};
+use crate::dynamics::{dubins::DubinsParams, pendulum::PendulumParams};
+use crate::error::{ensure_finite, Result, SimError};
+use crate::render::{dubins::DubinsScene, frame_len, pendulum::PendulumScene};
+use crate::rng::Rng;
+use crate::sets::SetKind;
+use crate::{control, dynamics, render, sets};
+use rayon::prelude::*;
+use std::fmt;
+use std::str::FromStr;
+
+/// Batches at least this large are stepped in parallel.
+const PAR_THRESHOLD: usize = 8192;
+
+/// Which environment.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum EnvId {
+    /// The inverted pendulum.
+    Pendulum,
+    /// The Dubins car with an obstacle and a goal.
+    Dubins,
+}
+
+impl EnvId {
+    /// Both, in a fixed order.
+    pub const ALL: [EnvId; 2] = [EnvId::Pendulum, EnvId::Dubins];
+
+    /// The env's name as users type it.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            EnvId::Pendulum => "pendulum",
+            EnvId::Dubins => "dubins",
+        }
+    }
+}
+
+impl fmt::Display for EnvId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for EnvId {
+    type Err = SimError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "pendulum" => Ok(EnvId::Pendulum),
+            "dubins" => Ok(EnvId::Dubins),
+            _ => Err(SimError::UnknownEnv(s.to_string())),
+        }
+    }
+}
+
+/// An environment with its parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Env {
+    /// The pendulum.
+    Pendulum(PendulumParams),
+    /// The Dubins car.
+    Dubins(DubinsParams),
+}
+
+/// Action dimension of both environments.
+pub const ACTION_DIM: usize = 1;
+/// Proprioception dimension of both environments.
+pub const PROPRIO_DIM: usize = 1;
+
+impl Env {
+    /// The env with its default parameters.
+    pub fn new(id: EnvId) -> Self {
+        match id {
+            EnvId::Pendulum => Env::Pendulum(PendulumParams::default()),
+            EnvId::Dubins => Env::Dubins(DubinsParams::default()),
+        }
+    }
+
+    /// Which env this is.
+    pub fn id(&self) -> EnvId {
+        match self {
+            Env::Pendulum(_) => EnvId::Pendulum,
+            Env::Dubins(_) => EnvId::Dubins,
+        }
+    }
+
+    /// Checks the parameters.
+    pub fn validate(&self) -> Result<()> {
+        match self {
+            Env::Pendulum(p) => p.validate(),
+            Env::Dubins(p) => p.validate(),
+        }
+    }
+
+    /// State dimension: 2 for the pendulum `[θ, θ̇]`, 3 for Dubins `[x, y, θ]`.
+    pub fn state_dim(&self) -> usize {
+        match self {
+            Env::Pendulum(_) => 2,
+            Env::Dubins(_) => 3,
+        }
+    }
+
+    /// Names of the state components, with units.
+    pub fn state_names(&self) -> &'static [&'static str] {
+        match self {
+            Env::Pendulum(_) => &["theta_rad", "theta_dot_rad_s"],
+            Env::Dubins(_) => &["x_m", "y_m", "theta_rad"],
+        }
+    }
+
+    /// The action box is `[-limit, limit]`: torque (N·m) or turn rate (rad/s).
+    pub fn action_limit(&self) -> f64 {
+        match self {
+            Env::Pendulum(p) => p.max_torque,
+            Env::Dubins(p) => p.max_turn_rate,
+        }
+    }
+
+    /// Number of states in a flat `(N, state_dim)` array, checking its length.
+    pub fn batch_len(&self, what: &'static str, states: &[f64]) -> Result<usize> {
+        let dim = self.state_dim();
+        if states.len() % dim != 0 {
+            return Err(SimError::Shape {
+                what,
+                expected: format!("(N, {dim}) {} states", self.id()),
+                got: format!("{} values, not a multiple of {dim}", states.len()),
+            });
+        }
+        Ok(states.len() / dim)
+    }
+
+    fn check_states(&self, states: &[f64]) -> Result<usize> {
+        let n = self.batch_len("states", states)?;
+        ensure_finite("states", states)?;
+        Ok(n)
+    }
+
+    fn check_out<T>(what: &'static str, out: &[T], expected: usize) -> Result<()> {
+        if out.len() != expected {
+            return Err(SimError::Shape {
+                what,
+                expected: format!("{expected} elements"),
+                got: format!("{} elements", out.len()),
+            });
+        }
+        Ok(())
+    }
+
+    /// Steps one state (`state.len() == state_dim`, checked by the caller).
+    fn step_one(&self, state: &[f64], action: f64, out: &mut [f64]) {
+        match self {
+            Env::Pendulum(p) => {
+                let s = dynamics::pendulum::step(p, &[state[0], state[1]], action);
+                out.copy_from_slice(&s);
+            }
+            Env::Dubins(p) => {
+                let s = dynamics::dubins::step(p, &[state[0], state[1], state[2]], action);
+                out.copy_from_slice(&s);
+            }
+        }
+    }
+
+    /// Steps every state of `(N, state_dim)` under its action `(N,)` into `out`.
+    pub fn step_batch(&self, states: &[f64], actions: &[f64], out: &mut [f64]) -> Result<()> {
+        let n = self.check_states(states)?;
+        Self::check_out("actions", actions, n * ACTION_DIM)?;
+        ensure_finite("actions", actions)?;
+        Self::check_out("output states", out, states.len())?;
+        let dim = self.state_dim();
+        if n >= PAR_THRESHOLD {
+            out.par_chunks_mut(dim)
+                .zip(states.par_chunks(dim))
+                .zip(actions.par_iter())
+                .for_each(|((o, s), &a)| self.step_one(s, a, o));
+        } else {
+            for ((o, s), &a) in out.chunks_mut(dim).zip(states.chunks(dim)).zip(actions) {
+                self.step_one(s, a, o);
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether one state (of the right length) is in `kind`.
+    pub fn contains(&self, kind: SetKind, state: &[f64]) -> bool {
+        match self {
+            Env::Pendulum(_) => sets::pendulum::contains(kind, &[state[0], state[1]]),
+            Env::Dubins(p) => sets::dubins::contains(p, kind, &[state[0], state[1], state[2]]),
+        }
+    }
+
+    /// Set membership of every state, into `out` (`N` flags).
+    pub fn contains_batch(&self, kind: SetKind, states: &[f64], out: &mut [bool]) -> Result<()> {
+        let n = self.check_states(states)?;
+        Self::check_out("output flags", out, n)?;
+        for (o, s) in out.iter_mut().zip(states.chunks(self.state_dim())) {
+            *o = self.contains(kind, s);
+        }
+        Ok(())
+    }
+
+    /// One state drawn uniformly from `kind` with `rng`, appended to `out`.
+    pub fn sample_one(&self, kind: SetKind, rng: &mut Rng, out: &mut Vec<f64>) -> Result<()> {
+        match self {
+            Env::Pendulum(_) => out.extend_from_slice(&sets::pendulum::sample(kind, rng)?),
+            Env::Dubins(p) => out.extend_from_slice(&sets::dubins::sample(p, kind, rng)?),
+        }
+        Ok(())
+    }
+
+    /// `n` states drawn uniformly from `kind`, seeded: `(n, state_dim)`.
+    pub fn sample(&self, kind: SetKind, n: usize, seed: u64) -> Result<Vec<f64>> {
+        self.validate()?;
+        let mut rng = Rng::new(seed);
+        let mut out = Vec::with_capacity(n * self.state_dim());
+        for _ in 0..n {
+            self.sample_one(kind, &mut rng, &mut out)?;
+        }
+        Ok(out)
+    }
+
+    /// The reference action at one state (of the right length).
+    pub fn reference_one(&self, state: &[f64]) -> f64 {
+        match self {
+            Env::Pendulum(p) => {
+                control::pendulum::reference(p, &PdGains::default(), &[state[0], state[1]])
+            }
+            Env::Dubins(p) => control::dubins::reference(
+                p,
+                &HeadingGain::default(),
+                &[state[0], state[1], state[2]],
+            ),
+        }
+    }
+
+    /// Reference actions of every state, into `out` (`N`).
+    pub fn reference_batch(&self, states: &[f64], out: &mut [f64]) -> Result<()> {
+        let n = self.check_states(states)?;
+        Self::check_out("output actions", out, n * ACTION_DIM)?;
+        for (o, s) in out.iter_mut().zip(states.chunks(self.state_dim())) {
+            *o = self.reference_one(s);
+        }
+        Ok(())
+    }
+
+    /// Proprioception of one state: θ̇ (pendulum) or θ (Dubins).
+    pub fn proprio_one(&self, state: &[f64]) -> f64 {
+        match self {
+            Env::Pendulum(_) => state[1],
+            Env::Dubins(_) => state[2],
+        }
+    }
+
+    /// A scene that renders this env's frames at `size`.
+    pub fn scene(&self, size: usize) -> Result<Scene> {
+        Ok(match self {
+            Env::Pendulum(p) => Scene::Pendulum(PendulumScene::new(p, size)?),
+            Env::Dubins(p) => Scene::Dubins(DubinsScene::new(p, size)?),
+        })
+    }
+
+    /// Renders every state of `(N, state_dim)` into `out` (`N·size·size·3`
+    /// bytes), in parallel over frames.
+    pub fn render_batch(&self, states: &[f64], size: usize, out: &mut [u8]) -> Result<()> {
+        let n = self.check_states(states)?;
+        render::check_size(size)?;
+        Self::check_out("output frames", out, n * frame_len(size))?;
+        let scene = self.scene(size)?;
+        scene.render_batch(states, out)
+    }
+}
+
+/// A renderer for one env at one frame size.
+#[derive(Clone, Debug)]
+pub enum Scene {
+    /// Pendulum frames.
+    Pendulum(PendulumScene),
+    /// Dubins frames.
+    Dubins(DubinsScene),
+}
+
+impl Scene {
+    /// Frame side in pixels.
+    pub fn size(&self) -> usize {
+        match self {
+            Scene::Pendulum(s) => s.size(),
+            Scene::Dubins(s) => s.size(),
+        }
+    }
+
+    fn state_dim(&self) -> usize {
+        match self {
+            Scene::Pendulum(_) => 2,
+            Scene::Dubins(_) => 3,
+        }
+    }
+
+    /// Renders one state into one frame buffer.
+    pub fn render_into(&self, state: &[f64], out: &mut [u8]) -> Result<()> {
+        if state.len() != self.state_dim() {
+            return Err(SimError::Shape {
+                what: "state",
+                expected: format!("{} values", self.state_dim()),
+                got: format!("{} values", state.len()),
+            });
+        }
+        match self {
+            Scene::Pendulum(s) => s.render_into(&[state[0], state[1]], out),
+            Scene::Dubins(s) => s.render_into(&[state[0], state[1], state[2]], out),
+        }
+    }
+
+    /// Renders `(N, state_dim)` states into `N` frames, in parallel.
+    pub fn render_batch(&self, states: &[f64], out: &mut [u8]) -> Result<()> {
+        let dim = self.state_dim();
+        let len = frame_len(self.size());
+        if states.len() % dim != 0 || out.len() != states.len() / dim * len {
+            return Err(SimError::Shape {
+                what: "frames",
+                expected: format!(
+                    "{} bytes for {} states",
+                    states.len() / dim * len,
+                    states.len() / dim
+                ),
+                got: format!("{} bytes", out.len()),
+            });
+        }
+        out.par_chunks_mut(len)
+            .zip(states.par_chunks(dim))
+            .try_for_each(|(frame, s)| self.render_into(s, frame))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_env_names() {
+        assert_eq!("pendulum".parse::<EnvId>(), Ok(EnvId::Pendulum));
+        assert_eq!("Dubins".parse::<EnvId>(), Ok(EnvId::Dubins));
+        assert!(matches!(
+            "cartpole".parse::<EnvId>(),
+            Err(SimError::UnknownEnv(_))
+        ));
+    }
+
+    #[test]
+    fn batch_equals_single_and_parallel_equals_serial() {
+        for id in EnvId::ALL {
+            let env = Env::new(id);
+            let n = PAR_THRESHOLD + 5;
+            let states = env.sample(SetKind::D, n, 1).unwrap();
+            let actions: Vec<f64> = (0..n).map(|k| (k as f64 * 0.37).sin() * 10.0).collect();
+            let mut big = vec![0.0; states.len()];
+            env.step_batch(&states, &actions, &mut big).unwrap();
+            let dim = env.state_dim();
+            for k in [0, 17, n - 1] {
+                let mut one = vec![0.0; dim];
+                env.step_batch(
+                    &states[k * dim..(k + 1) * dim],
+                    &actions[k..k + 1],
+                    &mut one,
+                )
+                .unwrap();
+                assert_eq!(one, &big[k * dim..(k + 1) * dim]);
+            }
+        }
+    }
+
+    #[test]
+    fn bad_shapes_and_values_are_errors() {
+        let env = Env::new(EnvId::Dubins);
+        let mut out = vec![0.0; 3];
+        assert!(matches!(
+            env.step_batch(&[0.0; 4], &[0.0], &mut out),
+            Err(SimError::Shape { what: "states", .. })
+        ));
+        assert!(matches!(
+            env.step_batch(&[0.0; 3], &[0.0, 1.0], &mut out),
+            Err(SimError::Shape {
+                what: "actions",
+                ..
+            })
+        ));
+        assert!(matches!(
+            env.step_batch(&[0.0, f64::NAN, 0.0], &[0.0], &mut out),
+            Err(SimError::NonFinite {
+                what: "states",
+                index: 1,
+                ..
+            })
+        ));
+        assert!(matches!(
+            env.step_batch(&[0.0; 3], &[f64::INFINITY], &mut out),
+            Err(SimError::NonFinite {
+                what: "actions",
+                ..
+            })
+        ));
+        let mut frames = vec![0u8; 10];
+        assert!(env.render_batch(&[0.0; 3], 16, &mut frames).is_err());
+        assert!(matches!(
+            env.render_batch(&[0.0; 3], 8, &mut frames),
+            Err(SimError::FrameSize { size: 8, .. })
+        ));
+    }
+
+    #[test]
+    fn batch_render_equals_single_render() {
+        for id in EnvId::ALL {
+            let env = Env::new(id);
+            let states = env.sample(SetKind::D, 9, 5).unwrap();
+            let mut frames = vec![0u8; 9 * frame_len(24)];
+            env.render_batch(&states, 24, &mut frames).unwrap();
+            let scene = env.scene(24).unwrap();
+            let dim = env.state_dim();
+            for k in 0..9 {
+                let mut one = vec![0u8; frame_len(24)];
+                scene
+                    .render_into(&states[k * dim..(k + 1) * dim], &mut one)
+                    .unwrap();
+                assert_eq!(one, &frames[k * frame_len(24)..(k + 1) * frame_len(24)]);
+            }
+        }
+    }
+}

@@ -1,0 +1,92 @@
+//! The one error type of `lcbc-sim`.
+//!
+//! Every fallible public function returns [`SimError`]; nothing a caller can
+//! pass in makes the crate panic.
+
+use thiserror::Error;
+
+/// What went wrong in a simulation, rendering or data-generation call.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SimError {
+    /// The environment name is not one lcbc knows.
+    #[error("unknown environment {0:?}: expected \"pendulum\" or \"dubins\"")]
+    UnknownEnv(String),
+    /// The set name is not one of C, U, D.
+    #[error("unknown set {0:?}: expected \"C\" (safe), \"U\" (unsafe) or \"D\" (domain)")]
+    UnknownSet(String),
+    /// A frame size outside the supported range.
+    #[error("frame size {size} is not supported: expected {min} <= size <= {max}")]
+    FrameSize {
+        /// The size asked for.
+        size: usize,
+        /// Smallest supported size.
+        min: usize,
+        /// Largest supported size.
+        max: usize,
+    },
+    /// A buffer or array whose length does not fit the shape it must have.
+    #[error("{what}: expected {expected}, got {got}")]
+    Shape {
+        /// Which argument.
+        what: &'static str,
+        /// The expected shape, in words.
+        expected: String,
+        /// What was passed.
+        got: String,
+    },
+    /// A NaN or infinite value where a finite one is required.
+    #[error("{what}: element {index} is not finite ({value})")]
+    NonFinite {
+        /// Which argument.
+        what: &'static str,
+        /// Flat index of the first offending element.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// A parameter outside its valid range.
+    #[error("invalid parameter {name} = {value}: {reason}")]
+    InvalidParam {
+        /// Parameter name.
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// Why it is rejected.
+        reason: &'static str,
+    },
+    /// A count (episodes, steps, samples) outside its valid range.
+    #[error("invalid {name} = {value}: {reason}")]
+    InvalidCount {
+        /// Which count.
+        name: &'static str,
+        /// The value given.
+        value: usize,
+        /// Why it is rejected.
+        reason: &'static str,
+    },
+    /// Rejection sampling could not find members of a set.
+    #[error("could not sample set {set} of {env} after {tries} tries")]
+    SamplingFailed {
+        /// The environment.
+        env: &'static str,
+        /// The set.
+        set: &'static str,
+        /// Attempts made.
+        tries: usize,
+    },
+}
+
+/// Short alias used throughout the crate.
+pub type Result<T> = std::result::Result<T, SimError>;
+
+/// Checks that every element of `values` is finite.
+pub(crate) fn ensure_finite(what: &'static str, values: &[f64]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(SimError::NonFinite {
+            what,
+            index,
+            value: values[index],
+        }),
+    }
+}
