@@ -1,0 +1,67 @@
+//! # lcbc-cli
+//!
+//! The `lcbc` command line. [`run`] parses arguments with clap, runs one
+//! command and returns the process exit code; the `lcbc` binary and the
+//! Python wheel's `lcbc` console script both call it, so they behave the same.
+//!
+//! Exit codes: 0 success, 1 a safety property failed (used by `verify`),
+//! 2 usage error or failure. Errors are printed as one `error: …` line on
+//! stderr, never as a panic; `--json` prints exactly one JSON object on stdout.
+
+mod output;
+mod plot;
+mod simulate;
+
+use clap::{Parser, Subcommand};
+use std::ffi::OsString;
+
+/// lcbc: learned control barrier certificates in the latent space of a world
+/// model — simulate, verify and enforce them.
+#[derive(Debug, Parser)]
+#[command(name = "lcbc", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run closed-loop episodes of an environment under a controller and
+    /// summarise safety (entering U) and liveness (reaching C or the goal).
+    Simulate(simulate::SimulateArgs),
+}
+
+/// Exit code of a successful run.
+pub const EXIT_OK: u8 = 0;
+/// Exit code when a checked safety property fails.
+pub const EXIT_VIOLATED: u8 = 1;
+/// Exit code of a usage error or any failure.
+pub const EXIT_ERROR: u8 = 2;
+
+/// Parses `args` (the first is the program name), runs the command and
+/// returns its exit code. Never panics on user input.
+pub fn run<I, T>(args: I) -> u8
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_ERROR } else { EXIT_OK };
+            // clap formats help, version and usage errors itself.
+            let _ = e.print();
+            return code;
+        }
+    };
+    let result = match cli.command {
+        Command::Simulate(args) => simulate::run(&args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            EXIT_ERROR
+        }
+    }
+}
