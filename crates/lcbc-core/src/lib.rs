@@ -1,0 +1,40 @@
+//! lcbc-core: the run-time side of lcbc.
+//!
+//! A learned control barrier certificate lives in the latent space of a world
+//! model (a frozen vision encoder plus a latent transition model). This crate
+//! loads a trained *bundle* (four ONNX models and a manifest, see [`bundle`]),
+//! runs it through ONNX Runtime (`ort`, loaded dynamically from the PyPI
+//! `onnxruntime` wheel, see [`runtime`]), and enforces the certificate at run
+//! time with the [`Monitor`]: history of latents, B, π, d, the ΔB check and the
+//! minimally invasive safety [`filter`] with a fail-safe fallback.
+//!
+//! ```no_run
+//! use lcbc_core::Monitor;
+//! # fn main() -> Result<(), lcbc_core::Error> {
+//! let mut mon = Monitor::load("models/pendulum")?;
+//! let frame = vec![0u8; 64 * 64 * 3];
+//! let d = mon.step(&frame, &[0.0], Some(&[1.5]));
+//! println!("apply {:?} ({})", d.action, d.reason.as_str());
+//! # Ok(()) }
+//! ```
+//!
+//! Modules: [`bundle`] (format and checks), [`runtime`] (finding and loading
+//! ONNX Runtime), [`models`] (sessions and batched evaluation), [`filter`]
+//! (barrier condition, candidate grid, choice), [`monitor`] (the Monitor),
+//! [`error`] (typed errors).
+
+pub mod bundle;
+pub mod error;
+pub mod filter;
+pub mod models;
+pub mod monitor;
+pub mod runtime;
+
+pub use bundle::{Bundle, EnvId, Manifest, ParitySet, Role};
+pub use error::{BundleError, Error, Result, RuntimeError};
+pub use filter::Verdict;
+pub use models::{BatchEval, Models};
+pub use monitor::{
+    Decision, DecisionKind, Monitor, MonitorConfig, Prediction, Reason, StepRecord, WarmUp,
+};
+pub use runtime::{Runtime, SessionOptions};

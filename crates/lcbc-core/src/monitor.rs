@@ -1,0 +1,831 @@
+//! The run-time monitor (DESIGN §5): history, B, π, d, the ΔB check, the
+//! minimally invasive filter and the fail-safe.
+//!
+//! # History
+//!
+//! [`Monitor::observe`] encodes a frame and pushes `(z_t, p_t)`; the monitor
+//! keeps the last H entries. The action applied after each observation is
+//! recorded by [`Monitor::filter`] (automatically) or [`Monitor::commit`]; if an
+//! observation gets no action before the next one, the monitor assumes the
+//! fallback action was applied. [`Monitor::check`]`(a)` feeds the dynamics
+//! `z_{t-H+1..t}`, `a_{t-H+1..t}`, `p_{t-H+1..t}` where the last action slot is
+//! the candidate `a`.
+//!
+//! # Warm-up (fewer than H observations)
+//!
+//! With [`WarmUp::Pad`] (default) the missing older slots repeat the oldest
+//! entry (its latent, proprio and action; the candidate if the oldest entry is
+//! the current one) and every decision is flagged `warming_up`. With
+//! [`WarmUp::Fallback`] the filter returns the fallback action with reason
+//! [`Reason::WarmingUp`] until H observations exist.
+//!
+//! # Decisions
+//!
+//! [`Monitor::filter`] never fails: it keeps the nominal action if it passes;
+//! otherwise it evaluates the candidate grid in one batched dynamics + barrier
+//! call and takes the passing candidate nearest the nominal; otherwise the
+//! best-effort argmin of B(next) with [`Reason::NoCertifiedAction`]. An
+//! out-of-box nominal is clipped into the box and flagged `nominal_clipped`.
+//! A bad input, an inference error, a non-finite value or a missed deadline
+//! gives the configured fallback action with its [`Reason`]. Every call yields
+//! exactly one action and one [`StepRecord`].
+
+use std::time::{Duration, Instant};
+
+use crate::bundle::{Bundle, Manifest};
+use crate::error::{Error, Result};
+use crate::filter::{self, Choice, Verdict};
+use crate::models::Models;
+use crate::runtime::{Runtime, SessionOptions};
+
+/// What to do with fewer than H observations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WarmUp {
+    /// Pad the history by repeating the oldest entry; flag `warming_up`.
+    #[default]
+    Pad,
+    /// Return the fallback action with [`Reason::WarmingUp`].
+    Fallback,
+}
+
+/// Monitor configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MonitorConfig {
+    /// ONNX Runtime session settings.
+    pub session: SessionOptions,
+    /// Candidate grid points per action dim (default 21).
+    pub grid_points: usize,
+    /// Action applied on any failure; `None` = the centre of the action box.
+    pub fallback_action: Option<Vec<f32>>,
+    /// Behaviour with fewer than H observations.
+    pub warm_up: WarmUp,
+    /// Deadline for one step, measured from the start of `observe` to the end
+    /// of `filter`; `None` = no deadline.
+    pub deadline: Option<Duration>,
+}
+
+impl Default for MonitorConfig {
+    fn default() -> Self {
+        MonitorConfig {
+            session: SessionOptions::default(),
+            grid_points: 21,
+            fallback_action: None,
+            warm_up: WarmUp::Pad,
+            deadline: None,
+        }
+    }
+}
+
+/// Why a decision is what it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Reason {
+    /// The nominal action passes the barrier condition; kept.
+    NominalOk,
+    /// The nominal failed; replaced by the nearest certified candidate.
+    NominalUnsafe,
+    /// No candidate passes; best-effort argmin of B(next).
+    NoCertifiedAction,
+    /// Fallback: fewer than H observations (with [`WarmUp::Fallback`]).
+    WarmingUp,
+    /// Fallback: no observation yet (or the last one failed to encode).
+    NotObserved,
+    /// Fallback: an input had the wrong size.
+    InvalidInput,
+    /// Fallback: an input (frame, proprio, nominal) was NaN or infinite.
+    NonFiniteInput,
+    /// Fallback: a model returned a NaN or infinite value.
+    NonFiniteOutput,
+    /// Fallback: ONNX Runtime failed.
+    InferenceError,
+    /// Fallback: the step took longer than the deadline.
+    DeadlineMissed,
+}
+
+impl Reason {
+    /// The snake_case reason code used in records.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reason::NominalOk => "nominal_ok",
+            Reason::NominalUnsafe => "nominal_unsafe",
+            Reason::NoCertifiedAction => "no_certified_action",
+            Reason::WarmingUp => "warming_up",
+            Reason::NotObserved => "not_observed",
+            Reason::InvalidInput => "invalid_input",
+            Reason::NonFiniteInput => "non_finite_input",
+            Reason::NonFiniteOutput => "non_finite_output",
+            Reason::InferenceError => "inference_error",
+            Reason::DeadlineMissed => "deadline_missed",
+        }
+    }
+
+    /// Whether this reason means the fallback action was applied.
+    pub fn is_fallback(self) -> bool {
+        !matches!(
+            self,
+            Reason::NominalOk | Reason::NominalUnsafe | Reason::NoCertifiedAction
+        )
+    }
+
+    fn of_error(e: &Error) -> Reason {
+        match e {
+            Error::InvalidInput { reason, .. } if reason.contains("non-finite") => {
+                Reason::NonFiniteInput
+            }
+            Error::InvalidInput { .. } => Reason::InvalidInput,
+            _ => Reason::InferenceError,
+        }
+    }
+}
+
+/// The kind of decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DecisionKind {
+    /// The nominal action was kept.
+    Kept,
+    /// The nominal was replaced by a certified candidate.
+    Overridden,
+    /// No candidate passes; best-effort candidate.
+    BestEffort,
+    /// The fallback action.
+    Fallback,
+}
+
+impl DecisionKind {
+    /// snake_case name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DecisionKind::Kept => "kept",
+            DecisionKind::Overridden => "overridden",
+            DecisionKind::BestEffort => "best_effort",
+            DecisionKind::Fallback => "fallback",
+        }
+    }
+}
+
+/// One step's decision: the action to apply, the verdict behind it and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// Step counter (0-based, one per decision).
+    pub step: u64,
+    /// The action to apply (always in the box, always finite).
+    pub action: Vec<f32>,
+    /// Whether `action` differs from the (clipped) nominal.
+    pub overridden: bool,
+    /// The verdict of `action`, when one was computed.
+    pub verdict: Option<Verdict>,
+    /// Why.
+    pub reason: Reason,
+    /// The kind of decision.
+    pub kind: DecisionKind,
+    /// The nominal was outside the box and was clipped.
+    pub nominal_clipped: bool,
+    /// Fewer than H observations; the history was padded.
+    pub warming_up: bool,
+    /// A human-readable detail for fallbacks (the error message), else empty.
+    pub detail: String,
+}
+
+/// The per-step record (step, B now, B next, ΔB, decision, reason); NaN where not computed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepRecord {
+    /// Step counter.
+    pub step: u64,
+    /// B now.
+    pub b_now: f32,
+    /// B next of the applied action.
+    pub b_next: f32,
+    /// ΔB.
+    pub delta: f32,
+    /// Decision kind.
+    pub decision: DecisionKind,
+    /// Reason code.
+    pub reason: Reason,
+    /// Nominal clipped.
+    pub nominal_clipped: bool,
+    /// Warming up.
+    pub warming_up: bool,
+}
+
+impl Decision {
+    /// The record of this decision.
+    pub fn record(&self) -> StepRecord {
+        let (b_now, b_next, delta) = self.verdict.map_or((f32::NAN, f32::NAN, f32::NAN), |v| {
+            (v.b_now, v.b_next, v.delta)
+        });
+        StepRecord {
+            step: self.step,
+            b_now,
+            b_next,
+            delta,
+            decision: self.kind,
+            reason: self.reason,
+            nominal_clipped: self.nominal_clipped,
+            warming_up: self.warming_up,
+        }
+    }
+}
+
+/// A world-model prediction for one action.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// Next tokens `[T,D]`.
+    pub tokens: Vec<f32>,
+    /// Next proprio `[P]`.
+    pub proprio: Vec<f32>,
+}
+
+struct Entry {
+    z: Vec<f32>,
+    p: Vec<f32>,
+    a: Option<Vec<f32>>,
+}
+
+/// The run-time safety monitor of one bundle.
+pub struct Monitor {
+    models: Models,
+    cfg: MonitorConfig,
+    fallback: Vec<f32>,
+    candidates: Vec<f32>,
+    /// Oldest first; at most H entries.
+    hist: std::collections::VecDeque<Entry>,
+    b_now: f32,
+    policy_cache: Option<Vec<f32>>,
+    obs_error: Option<(Reason, String)>,
+    t_start: Option<Instant>,
+    step: u64,
+    // scratch
+    buf_z: Vec<f32>,
+    buf_a: Vec<f32>,
+    buf_p: Vec<f32>,
+    out_z: Vec<f32>,
+    out_p: Vec<f32>,
+    out_b: Vec<f32>,
+    spare: Vec<Entry>,
+}
+
+impl std::fmt::Debug for Monitor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Monitor")
+            .field("models", &self.models)
+            .field("config", &self.cfg)
+            .field("observations", &self.hist.len())
+            .field("step", &self.step)
+            .finish()
+    }
+}
+
+fn check_finite(what: &str, x: &[f32]) -> Result<()> {
+    if x.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::input(
+            what,
+            "contains non-finite values (NaN or Inf)",
+        ))
+    }
+}
+
+impl Monitor {
+    /// Load a bundle with the process-wide runtime ([`Runtime::get`]) and the default config.
+    pub fn load(bundle: impl AsRef<std::path::Path>) -> Result<Monitor> {
+        Self::load_with(bundle, MonitorConfig::default())
+    }
+
+    /// Load a bundle with the process-wide runtime and `cfg`.
+    pub fn load_with(bundle: impl AsRef<std::path::Path>, cfg: MonitorConfig) -> Result<Monitor> {
+        let b = Bundle::open(bundle)?;
+        let rt = Runtime::get()?;
+        Self::from_bundle(&rt, &b, cfg)
+    }
+
+    /// Build a monitor from an opened bundle and a runtime.
+    pub fn from_bundle(runtime: &Runtime, bundle: &Bundle, cfg: MonitorConfig) -> Result<Monitor> {
+        let m = &bundle.manifest;
+        let fallback = match &cfg.fallback_action {
+            None => m
+                .action_low
+                .iter()
+                .zip(&m.action_high)
+                .map(|(l, h)| 0.5 * (l + h))
+                .collect(),
+            Some(f) => {
+                if f.len() != m.action_dim {
+                    return Err(Error::Config {
+                        field: "fallback_action",
+                        reason: format!(
+                            "has {} values, the bundle's action_dim is {}",
+                            f.len(),
+                            m.action_dim
+                        ),
+                    });
+                }
+                let inside = f
+                    .iter()
+                    .zip(m.action_low.iter().zip(&m.action_high))
+                    .all(|(x, (l, h))| x.is_finite() && x >= l && x <= h);
+                if !inside {
+                    return Err(Error::Config {
+                        field: "fallback_action",
+                        reason: "must be finite and inside the action box".into(),
+                    });
+                }
+                f.clone()
+            }
+        };
+        if cfg.grid_points == 0 || cfg.grid_points.saturating_pow(m.action_dim as u32) > 100_000 {
+            return Err(Error::Config {
+                field: "grid_points",
+                reason: "must be >= 1 with grid_points^action_dim <= 100000".into(),
+            });
+        }
+        if cfg.session.intra_threads == 0 || cfg.session.intra_threads > 256 {
+            return Err(Error::Config {
+                field: "session.intra_threads",
+                reason: "must be in 1..=256".into(),
+            });
+        }
+        let candidates = filter::grid(&m.action_low, &m.action_high, cfg.grid_points);
+        let models = Models::load(runtime, bundle, &cfg.session)?;
+        Ok(Monitor {
+            models,
+            fallback,
+            candidates,
+            hist: std::collections::VecDeque::with_capacity(m.history + 1),
+            b_now: f32::NAN,
+            policy_cache: None,
+            obs_error: None,
+            t_start: None,
+            step: 0,
+            buf_z: Vec::new(),
+            buf_a: Vec::new(),
+            buf_p: Vec::new(),
+            out_z: Vec::new(),
+            out_p: Vec::new(),
+            out_b: Vec::new(),
+            spare: Vec::new(),
+            cfg,
+        })
+    }
+
+    /// The bundle's manifest.
+    pub fn manifest(&self) -> &Manifest {
+        self.models.manifest()
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MonitorConfig {
+        &self.cfg
+    }
+
+    /// The fallback action.
+    pub fn fallback_action(&self) -> &[f32] {
+        &self.fallback
+    }
+
+    /// The candidate grid, flat `[K, A]`.
+    pub fn candidates(&self) -> &[f32] {
+        &self.candidates
+    }
+
+    /// Direct access to the models, for batched evaluation.
+    pub fn models_mut(&mut self) -> &mut Models {
+        &mut self.models
+    }
+
+    /// Number of observations held (at most H).
+    pub fn observations(&self) -> usize {
+        self.hist.len()
+    }
+
+    /// Forget the history (e.g. at an episode boundary); the step counter continues.
+    pub fn reset(&mut self) {
+        while let Some(e) = self.hist.pop_front() {
+            self.spare.push(e);
+        }
+        self.b_now = f32::NAN;
+        self.policy_cache = None;
+        self.obs_error = None;
+        self.t_start = None;
+    }
+
+    /// Observe a frame (`uint8 [S,S,3]`, row-major RGB) and the proprioception (`[P]`).
+    ///
+    /// On error the history is unchanged and the next [`Monitor::filter`]
+    /// returns the fallback action with the error's reason.
+    pub fn observe(&mut self, frame: &[u8], proprio: &[f32]) -> Result<()> {
+        self.t_start = Some(Instant::now());
+        let r = self.observe_inner(frame, proprio);
+        self.obs_error = r.as_ref().err().map(|e| {
+            let reason = match Reason::of_error(e) {
+                Reason::InferenceError if matches!(e, Error::OutputShape { .. }) => {
+                    Reason::InferenceError
+                }
+                r => r,
+            };
+            (reason, e.to_string())
+        });
+        r
+    }
+
+    /// Observe a float frame with values in `[0, 255]` (rounded to u8); NaN/Inf
+    /// or out-of-range values are an error.
+    pub fn observe_f32(&mut self, frame: &[f32], proprio: &[f32]) -> Result<()> {
+        let check = (|| {
+            check_finite("frame", frame)?;
+            if frame.iter().any(|&v| !(0.0..=255.0).contains(&v)) {
+                return Err(Error::input("frame", "values must be in [0, 255]"));
+            }
+            Ok(frame.iter().map(|&v| v.round() as u8).collect::<Vec<u8>>())
+        })();
+        match check {
+            Ok(bytes) => self.observe(&bytes, proprio),
+            Err(e) => {
+                self.t_start = Some(Instant::now());
+                self.obs_error = Some((Reason::of_error(&e), e.to_string()));
+                Err(e)
+            }
+        }
+    }
+
+    fn observe_inner(&mut self, frame: &[u8], proprio: &[f32]) -> Result<()> {
+        let m = self.models.manifest();
+        let (flen, p, h) = (m.frame_len(), m.proprio_dim, m.history);
+        let s = m.frame_size;
+        if frame.len() != flen {
+            return Err(Error::input(
+                "frame",
+                format!(
+                    "has {} bytes, expected {s}x{s}x3 = {flen} (uint8 RGB, row-major)",
+                    frame.len()
+                ),
+            ));
+        }
+        if proprio.len() != p {
+            return Err(Error::input(
+                "proprio",
+                format!("has {} values, expected {p}", proprio.len()),
+            ));
+        }
+        check_finite("proprio", proprio)?;
+        let mut e = self.spare.pop().unwrap_or(Entry {
+            z: Vec::new(),
+            p: Vec::new(),
+            a: None,
+        });
+        if let Err(err) = self.models.encode_into(frame, 1, &mut e.z) {
+            self.spare.push(e);
+            return Err(err);
+        }
+        e.p.clear();
+        e.p.extend_from_slice(proprio);
+        e.a = None;
+        if let Err(err) = self.models.barrier_into(&e.z, &e.p, 1, &mut self.out_b) {
+            self.spare.push(e);
+            return Err(err);
+        }
+        let b = self.out_b.first().copied().unwrap_or(f32::NAN);
+        // the previous observation got no action: assume the fallback was applied
+        if let Some(last) = self.hist.back_mut() {
+            if last.a.is_none() {
+                last.a = Some(self.fallback.clone());
+            }
+        }
+        self.hist.push_back(e);
+        while self.hist.len() > h {
+            if let Some(old) = self.hist.pop_front() {
+                self.spare.push(old);
+            }
+        }
+        self.b_now = b;
+        self.policy_cache = None;
+        Ok(())
+    }
+
+    fn require_observation(&self) -> Result<()> {
+        if let Some((_, msg)) = &self.obs_error {
+            return Err(Error::input(
+                "observation",
+                format!("the last observe failed: {msg}"),
+            ));
+        }
+        if self.hist.is_empty() {
+            return Err(Error::input(
+                "observation",
+                "no observation yet: call observe first",
+            ));
+        }
+        Ok(())
+    }
+
+    /// B(z_t, p_t) of the latest observation.
+    pub fn barrier(&self) -> Result<f32> {
+        self.require_observation()?;
+        Ok(self.b_now)
+    }
+
+    /// π(z_t, p_t) of the latest observation (`[A]`).
+    pub fn policy_action(&mut self) -> Result<Vec<f32>> {
+        self.require_observation()?;
+        if let Some(a) = &self.policy_cache {
+            return Ok(a.clone());
+        }
+        let Some(last) = self.hist.back() else {
+            return Err(Error::input("observation", "no observation yet"));
+        };
+        let a = self.models.policy(&last.z, &last.p, 1)?;
+        self.policy_cache = Some(a.clone());
+        Ok(a)
+    }
+
+    /// Record the action applied after the latest observation (the filter does this itself).
+    pub fn commit(&mut self, action: &[f32]) -> Result<()> {
+        self.require_observation()?;
+        self.check_action("action", action)?;
+        if let Some(last) = self.hist.back_mut() {
+            last.a = Some(action.to_vec());
+        }
+        Ok(())
+    }
+
+    fn check_action(&self, what: &str, a: &[f32]) -> Result<()> {
+        let ad = self.models.manifest().action_dim;
+        if a.len() != ad {
+            return Err(Error::input(
+                what,
+                format!("has {} values, expected {ad}", a.len()),
+            ));
+        }
+        check_finite(what, a)
+    }
+
+    /// Fill the scratch buffers with `k` copies of the history, the last action
+    /// slot of copy `i` being `actions[i]`.
+    fn build_batch(&mut self, actions: &[f32], k: usize) {
+        let m = self.models.manifest();
+        let (h, a, p, ld) = (m.history, m.action_dim, m.proprio_dim, m.latent_len());
+        let n = self.hist.len();
+        self.buf_z.clear();
+        self.buf_a.clear();
+        self.buf_p.clear();
+        for c in 0..k {
+            let cand = &actions[c * a..(c + 1) * a];
+            for slot in 0..h {
+                // slots 0..h-n are padding (repeat the oldest entry)
+                let idx = (slot + n).saturating_sub(h);
+                let e = &self.hist[idx.min(n - 1)];
+                if c == 0 {
+                    // z and p do not depend on the candidate: build once, copy below
+                    self.buf_z.extend_from_slice(&e.z[..ld]);
+                    self.buf_p.extend_from_slice(&e.p[..p]);
+                }
+                let is_current = idx == n - 1;
+                match (&e.a, is_current) {
+                    (_, true) => self.buf_a.extend_from_slice(cand),
+                    (Some(act), false) => self.buf_a.extend_from_slice(act),
+                    (None, false) => self.buf_a.extend_from_slice(&self.fallback),
+                }
+            }
+        }
+        let (zl, pl) = (self.buf_z.len(), self.buf_p.len());
+        for _ in 1..k {
+            self.buf_z.extend_from_within(..zl);
+            self.buf_p.extend_from_within(..pl);
+        }
+    }
+
+    /// Verdicts of `k` actions (flat `[k, A]`) in one batched dynamics + barrier call.
+    pub fn check_many(&mut self, actions: &[f32], k: usize) -> Result<Vec<Verdict>> {
+        self.require_observation()?;
+        let ad = self.models.manifest().action_dim;
+        if actions.len() != k * ad || k == 0 {
+            return Err(Error::input(
+                "actions",
+                format!(
+                    "has {} values, expected k*{ad} with k = {k} >= 1",
+                    actions.len()
+                ),
+            ));
+        }
+        check_finite("actions", actions)?;
+        self.eval(actions, k)
+    }
+
+    fn eval(&mut self, actions: &[f32], k: usize) -> Result<Vec<Verdict>> {
+        self.build_batch(actions, k);
+        self.models.dynamics_into(
+            &self.buf_z,
+            &self.buf_a,
+            &self.buf_p,
+            k,
+            &mut self.out_z,
+            &mut self.out_p,
+        )?;
+        self.models
+            .barrier_into(&self.out_z, &self.out_p, k, &mut self.out_b)?;
+        let alpha = self.models.manifest().alpha;
+        Ok(self
+            .out_b
+            .iter()
+            .map(|&b| Verdict::new(self.b_now, b, alpha))
+            .collect())
+    }
+
+    /// The verdict of one action.
+    pub fn check(&mut self, action: &[f32]) -> Result<Verdict> {
+        self.require_observation()?;
+        self.check_action("action", action)?;
+        let v = self.eval(action, 1)?;
+        v.first()
+            .copied()
+            .ok_or_else(|| Error::input("action", "no verdict computed"))
+    }
+
+    /// The world model's prediction for one action.
+    pub fn predict(&mut self, action: &[f32]) -> Result<Prediction> {
+        self.require_observation()?;
+        self.check_action("action", action)?;
+        self.build_batch(action, 1);
+        let (z, p) = self
+            .models
+            .dynamics(&self.buf_z, &self.buf_a, &self.buf_p, 1)?;
+        Ok(Prediction {
+            tokens: z,
+            proprio: p,
+        })
+    }
+
+    fn fallback_decision(
+        &mut self,
+        reason: Reason,
+        detail: String,
+        verdict: Option<Verdict>,
+        clipped: bool,
+    ) -> Decision {
+        let action = self.fallback.clone();
+        if let Some(last) = self.hist.back_mut() {
+            last.a = Some(action.clone());
+        }
+        let warming = self.hist.len() < self.models.manifest().history;
+        self.finish(Decision {
+            step: 0,
+            action,
+            overridden: true,
+            verdict,
+            reason,
+            kind: DecisionKind::Fallback,
+            nominal_clipped: clipped,
+            warming_up: warming,
+            detail,
+        })
+    }
+
+    fn finish(&mut self, mut d: Decision) -> Decision {
+        d.step = self.step;
+        self.step += 1;
+        self.t_start = None;
+        d
+    }
+
+    /// Filter a nominal action (see the module docs). Never fails; the chosen
+    /// action is committed as the action applied after the latest observation.
+    pub fn filter(&mut self, nominal: &[f32]) -> Decision {
+        if let Some((reason, msg)) = self.obs_error.clone() {
+            return self.fallback_decision(reason, msg, None, false);
+        }
+        if self.hist.is_empty() {
+            return self.fallback_decision(
+                Reason::NotObserved,
+                "no observation yet".into(),
+                None,
+                false,
+            );
+        }
+        let m = self.models.manifest();
+        let (ad, h, alpha) = (m.action_dim, m.history, m.alpha);
+        if nominal.len() != ad {
+            let msg = format!("nominal has {} values, expected {ad}", nominal.len());
+            return self.fallback_decision(Reason::InvalidInput, msg, None, false);
+        }
+        if nominal.iter().any(|x| !x.is_finite()) {
+            return self.fallback_decision(
+                Reason::NonFiniteInput,
+                "nominal contains NaN or Inf".into(),
+                None,
+                false,
+            );
+        }
+        let mut nom = nominal.to_vec();
+        let clipped = filter::clip(&mut nom, &m.action_low, &m.action_high);
+        let warming = self.hist.len() < h;
+        if warming && self.cfg.warm_up == WarmUp::Fallback {
+            let msg = format!("{} of {h} observations", self.hist.len());
+            return self.fallback_decision(Reason::WarmingUp, msg, None, clipped);
+        }
+        if !self.b_now.is_finite() {
+            return self.fallback_decision(
+                Reason::NonFiniteOutput,
+                format!("B(now) = {}", self.b_now),
+                None,
+                clipped,
+            );
+        }
+        let mut decision = match self.eval(&nom, 1) {
+            Err(e) => {
+                return self.fallback_decision(Reason::InferenceError, e.to_string(), None, clipped)
+            }
+            Ok(v) => match v.first().copied() {
+                Some(v) if v.ok => Decision {
+                    step: 0,
+                    action: nom,
+                    overridden: false,
+                    verdict: Some(v),
+                    reason: Reason::NominalOk,
+                    kind: DecisionKind::Kept,
+                    nominal_clipped: clipped,
+                    warming_up: warming,
+                    detail: String::new(),
+                },
+                _ => {
+                    let cands = std::mem::take(&mut self.candidates);
+                    let k = cands.len() / ad.max(1);
+                    let res = self.eval(&cands, k);
+                    let out = match res {
+                        Err(e) => Err((Reason::InferenceError, e.to_string())),
+                        Ok(vs) => {
+                            let b_next: Vec<f32> = vs.iter().map(|v| v.b_next).collect();
+                            match filter::choose(&nom, &cands, self.b_now, &b_next, alpha) {
+                                Choice::Certified(i) => {
+                                    Ok((i, vs[i], Reason::NominalUnsafe, DecisionKind::Overridden))
+                                }
+                                Choice::BestEffort(i) => Ok((
+                                    i,
+                                    vs[i],
+                                    Reason::NoCertifiedAction,
+                                    DecisionKind::BestEffort,
+                                )),
+                                Choice::NoneFinite => Err((
+                                    Reason::NonFiniteOutput,
+                                    "no candidate has a finite B(next)".into(),
+                                )),
+                            }
+                        }
+                    };
+                    let action_of = |i: usize| cands[i * ad..(i + 1) * ad].to_vec();
+                    let r = out.map(|(i, v, r, kd)| (action_of(i), v, r, kd));
+                    self.candidates = cands;
+                    match r {
+                        Err((reason, msg)) => {
+                            return self.fallback_decision(reason, msg, None, clipped)
+                        }
+                        Ok((action, v, reason, kind)) => Decision {
+                            step: 0,
+                            overridden: action != nom,
+                            action,
+                            verdict: Some(v),
+                            reason,
+                            kind,
+                            nominal_clipped: clipped,
+                            warming_up: warming,
+                            detail: String::new(),
+                        },
+                    }
+                }
+            },
+        };
+        if let (Some(dl), Some(t0)) = (self.cfg.deadline, self.t_start) {
+            let el = t0.elapsed();
+            if el > dl {
+                let msg = format!("step took {el:?} > deadline {dl:?}");
+                return self.fallback_decision(
+                    Reason::DeadlineMissed,
+                    msg,
+                    decision.verdict,
+                    clipped,
+                );
+            }
+        }
+        if let Some(last) = self.hist.back_mut() {
+            last.a = Some(decision.action.clone());
+        }
+        decision.detail.clear();
+        self.finish(decision)
+    }
+
+    /// One control step: observe, then filter `nominal` (or the policy action
+    /// when `None`). Never fails; exactly one action and one record.
+    pub fn step(&mut self, frame: &[u8], proprio: &[f32], nominal: Option<&[f32]>) -> Decision {
+        if self.observe(frame, proprio).is_err() {
+            return self.filter(&[]);
+        }
+        match nominal {
+            Some(n) => self.filter(n),
+            None => match self.policy_action() {
+                Ok(a) => self.filter(&a),
+                Err(e) => {
+                    let r = Reason::of_error(&e);
+                    self.fallback_decision(r, e.to_string(), None, false)
+                }
+            },
+        }
+    }
+}
