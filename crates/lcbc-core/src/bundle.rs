@@ -162,6 +162,9 @@ pub struct ModelSpec {
     pub outputs: Vec<TensorSpec>,
 }
 
+/// `(name, dtype, dims after the batch dim)` of each tensor the contract requires.
+pub type Signature = Vec<(&'static str, DType, Vec<usize>)>;
+
 /// The parsed, checked `manifest.json`.
 #[derive(Debug, Clone)]
 pub struct Manifest {
@@ -337,13 +340,7 @@ impl Manifest {
 
     /// The signatures the contract requires for `role`, given the declared dims.
     /// The barrier output may also be `[N]`; [`Manifest::parse`] accepts both.
-    pub fn expected(
-        &self,
-        role: Role,
-    ) -> (
-        Vec<(&'static str, DType, Vec<usize>)>,
-        Vec<(&'static str, DType, Vec<usize>)>,
-    ) {
+    pub fn expected(&self, role: Role) -> (Signature, Signature) {
         let (s, t, d, h, a, p) = (
             self.frame_size,
             self.token_count,
@@ -510,7 +507,7 @@ impl Fields<'_> {
             reason: reason.to_string(),
         }
     }
-    fn leaf<'b>(field: &'b str) -> &'b str {
+    fn leaf(field: &str) -> &str {
         field.rsplit('.').next().unwrap_or(field)
     }
     fn req<'v>(&self, o: &'v Obj, field: &str) -> Result<&'v Value, BundleError> {
@@ -831,6 +828,7 @@ impl ParitySet {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
 

@@ -1,0 +1,248 @@
+//! Monitor behaviour: the filter on a hand-checkable bundle, history and
+//! warm-up semantics, deadlines, and determinism (runs, batch sizes, threads).
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use std::time::Duration;
+
+use lcbc_core::{
+    Bundle, DecisionKind, Models, Monitor, MonitorConfig, Reason, SessionOptions, WarmUp,
+};
+
+fn analytic(cfg: MonitorConfig) -> Monitor {
+    let b = Bundle::open(common::fixture("analytic")).unwrap();
+    Monitor::from_bundle(&common::runtime(), &b, cfg).unwrap()
+}
+
+/// Observe the same frame `k` times at proprio `p` with action 0 (analytic: p stays put).
+fn warm(m: &mut Monitor, p: f32, k: usize) {
+    let f = common::frame(16, 1);
+    for _ in 0..k {
+        m.observe(&f, &[p]).unwrap();
+        m.commit(&[0.0]).unwrap();
+    }
+}
+
+// Analytic bundle: p' = p + 0.1 a, B = p^2 - 1, alpha = 0.5, box [-6, 6], 21-point grid.
+
+#[test]
+fn keeps_a_passing_nominal() {
+    let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 0.5, 3);
+    let f = common::frame(16, 1);
+    m.observe(&f, &[0.5]).unwrap();
+    assert!((m.barrier().unwrap() + 0.75).abs() < 1e-6);
+    let d = m.filter(&[1.0]);
+    assert_eq!(d.kind, DecisionKind::Kept);
+    assert_eq!(d.reason, Reason::NominalOk);
+    assert_eq!(d.action, vec![1.0]);
+    assert!(!d.overridden && !d.warming_up && !d.nominal_clipped);
+    let v = d.verdict.unwrap();
+    assert!((v.b_next - (0.6f32 * 0.6 - 1.0)).abs() < 1e-6);
+    assert!(v.ok);
+}
+
+#[test]
+fn overrides_with_nearest_certified_candidate() {
+    let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 0.5, 3);
+    m.observe(&common::frame(16, 2), &[0.5]).unwrap();
+    // pass iff (0.5 + 0.1a)^2 <= 0.625 iff a <= 2.906; grid step 0.6 -> 2.4
+    let d = m.filter(&[6.0]);
+    assert_eq!(d.kind, DecisionKind::Overridden);
+    assert_eq!(d.reason, Reason::NominalUnsafe);
+    assert!(d.overridden);
+    assert!((d.action[0] - 2.4).abs() < 1e-5, "{:?}", d.action);
+    assert!(d.verdict.unwrap().ok);
+    // the override is committed as the applied action: next p prediction uses it
+    let p = m.predict(&[0.0]).unwrap();
+    assert!((p.proprio[0] - 0.5).abs() < 1e-6);
+}
+
+#[test]
+fn out_of_box_nominal_is_clipped_and_flagged() {
+    let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 0.5, 3);
+    m.observe(&common::frame(16, 2), &[-0.5]).unwrap();
+    // p = -0.5: a = 100 clipped to 6 -> p' = 0.1, passes
+    let d = m.filter(&[100.0]);
+    assert!(d.nominal_clipped);
+    assert_eq!(d.action, vec![6.0]);
+    assert_eq!(d.reason, Reason::NominalOk);
+    assert!(!d.overridden);
+}
+
+#[test]
+fn no_certified_action_is_best_effort_argmin() {
+    let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 5.0, 3);
+    let d = m.filter(&[3.0]);
+    assert_eq!(d.reason, Reason::NoCertifiedAction);
+    assert_eq!(d.kind, DecisionKind::BestEffort);
+    assert_eq!(d.action, vec![-6.0]);
+    assert!(!d.verdict.unwrap().ok);
+}
+
+#[test]
+fn predict_and_policy() {
+    let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 0.0, 1);
+    m.observe(&common::frame(16, 3), &[0.25]).unwrap();
+    let p = m.predict(&[2.0]).unwrap();
+    assert!((p.proprio[0] - 0.45).abs() < 1e-6);
+    assert_eq!(p.tokens.len(), 16 * 8);
+    let a = m.policy_action().unwrap();
+    let want = 12.0 / (1.0 + 0.25f32.exp()) - 6.0;
+    assert!((a[0] - want).abs() < 1e-5, "{a:?} vs {want}");
+}
+
+#[test]
+fn warm_up_pads_and_flags() {
+    let mut m = analytic(MonitorConfig::default());
+    let f = common::frame(16, 1);
+    for i in 0..4 {
+        m.observe(&f, &[0.5]).unwrap();
+        let d = m.filter(&[1.0]);
+        assert_eq!(d.warming_up, i < 2, "step {i}");
+        assert_eq!(d.reason, Reason::NominalOk);
+        assert_eq!(d.step, i as u64);
+    }
+}
+
+#[test]
+fn warm_up_fallback_mode() {
+    let cfg = MonitorConfig {
+        warm_up: WarmUp::Fallback,
+        fallback_action: Some(vec![-1.0]),
+        ..Default::default()
+    };
+    let mut m = analytic(cfg);
+    let f = common::frame(16, 1);
+    for i in 0..4 {
+        m.observe(&f, &[0.5]).unwrap();
+        let d = m.filter(&[1.0]);
+        if i < 2 {
+            assert_eq!(d.reason, Reason::WarmingUp);
+            assert_eq!(d.kind, DecisionKind::Fallback);
+            assert_eq!(d.action, vec![-1.0]);
+        } else {
+            assert_eq!(d.reason, Reason::NominalOk);
+        }
+    }
+}
+
+#[test]
+fn missed_deadline_falls_back() {
+    let cfg = MonitorConfig {
+        deadline: Some(Duration::from_nanos(1)),
+        ..Default::default()
+    };
+    let mut m = analytic(cfg);
+    let d = m.step(&common::frame(16, 1), &[0.5], Some(&[1.0]));
+    assert_eq!(d.reason, Reason::DeadlineMissed);
+    assert_eq!(d.action, m.fallback_action().to_vec());
+    assert!(d.verdict.is_some(), "the verdict is kept for the record");
+    let r = d.record();
+    assert_eq!(r.reason.as_str(), "deadline_missed");
+}
+
+/// check(a) feeds the dynamics z_{t-H+1..t}, a_{t-H+1..t} (last = a), p_{t-H+1..t}.
+#[test]
+fn history_semantics_match_manual_batch() {
+    let b = Bundle::open(common::fixture("tiny")).unwrap();
+    let rt = common::runtime();
+    let mut mon = Monitor::from_bundle(&rt, &b, MonitorConfig::default()).unwrap();
+    let mut models = Models::load(&rt, &b, &SessionOptions::default()).unwrap();
+    let frames: Vec<Vec<u8>> = (0..4).map(|i| common::frame(16, 10 + i)).collect();
+    let ps = [0.1f32, -0.2, 0.3, 0.7];
+    let acts = [1.0f32, -2.0, 3.0];
+    for i in 0..4 {
+        mon.observe(&frames[i], &[ps[i]]).unwrap();
+        if i < 3 {
+            mon.commit(&[acts[i]]).unwrap();
+        }
+    }
+    let v = mon.check(&[0.5]).unwrap();
+    // manual: last 3 observations (1, 2, 3), actions (-2, 3, candidate 0.5)
+    let mut z = Vec::new();
+    for f in &frames[1..4] {
+        z.extend(models.encode(f, 1).unwrap());
+    }
+    let (zn, pn) = models
+        .dynamics(&z, &[-2.0, 3.0, 0.5], &ps[1..4], 1)
+        .unwrap();
+    let bn = models.barrier(&zn, &pn, 1).unwrap();
+    let b_now = models.barrier(&z[2 * 128..], &ps[3..4], 1).unwrap();
+    assert_eq!(v.b_next.to_bits(), bn[0].to_bits());
+    assert_eq!(v.b_now.to_bits(), b_now[0].to_bits());
+    assert_eq!(mon.barrier().unwrap().to_bits(), b_now[0].to_bits());
+}
+
+fn run_sequence(threads: usize) -> Vec<(Vec<u32>, Reason, u32, u32)> {
+    let b = Bundle::open(common::fixture("tiny")).unwrap();
+    let cfg = MonitorConfig {
+        session: SessionOptions {
+            intra_threads: threads,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut m = Monitor::from_bundle(&common::runtime(), &b, cfg).unwrap();
+    let mut out = Vec::new();
+    for i in 0..60u64 {
+        let nominal = [((i as f32) * 0.77).sin() * 8.0];
+        let d = m.step(
+            &common::frame(16, i),
+            &[((i as f32) * 0.3).cos()],
+            Some(&nominal),
+        );
+        let r = d.record();
+        out.push((
+            d.action.iter().map(|x| x.to_bits()).collect(),
+            d.reason,
+            r.b_now.to_bits(),
+            r.b_next.to_bits(),
+        ));
+    }
+    out
+}
+
+#[test]
+fn deterministic_across_runs_and_threads() {
+    let a = run_sequence(1);
+    let b = run_sequence(1);
+    let c = run_sequence(2);
+    assert_eq!(a, b, "two runs differ");
+    assert_eq!(a, c, "1 vs 2 threads differ");
+    let reasons: std::collections::HashSet<_> = a.iter().map(|x| x.1).collect();
+    assert!(
+        reasons.len() >= 2,
+        "sequence should exercise more than one path: {reasons:?}"
+    );
+}
+
+#[test]
+fn deterministic_across_batch_sizes() {
+    let b = Bundle::open(common::fixture("tiny")).unwrap();
+    let mut m = Monitor::from_bundle(&common::runtime(), &b, MonitorConfig::default()).unwrap();
+    for i in 0..3 {
+        m.observe(&common::frame(16, i), &[0.2 * i as f32]).unwrap();
+        m.commit(&[i as f32]).unwrap();
+    }
+    m.observe(&common::frame(16, 9), &[0.4]).unwrap();
+    let cands = m.candidates().to_vec();
+    let many = m.check_many(&cands, cands.len()).unwrap();
+    for (i, a) in cands.iter().enumerate() {
+        let one = m.check(&[*a]).unwrap();
+        assert_eq!(
+            one.b_next.to_bits(),
+            many[i].b_next.to_bits(),
+            "candidate {i}"
+        );
+        assert_eq!(one.ok, many[i].ok);
+    }
+    let two = m.check_many(&cands[3..5], 2).unwrap();
+    assert_eq!(two[0].b_next.to_bits(), many[3].b_next.to_bits());
+    assert_eq!(two[1].b_next.to_bits(), many[4].b_next.to_bits());
+}

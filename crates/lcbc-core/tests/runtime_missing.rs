@@ -1,0 +1,39 @@
+//! A missing or wrong ONNX Runtime library is a typed error with a fix, never
+//! a panic. Its own test binary: it runs before any library is loaded in the
+//! process and changes `ORT_DYLIB_PATH`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use lcbc_core::{Error, Monitor, Runtime, RuntimeError};
+
+#[test]
+fn missing_or_bad_library_is_a_typed_error() {
+    // 1. ORT_DYLIB_PATH pointing nowhere
+    std::env::set_var("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so");
+    let e = Monitor::load(common::fixture("tiny")).unwrap_err();
+    assert!(
+        matches!(&e, Error::Runtime(RuntimeError::EnvPathMissing { .. })),
+        "{e}"
+    );
+    assert!(e.to_string().contains("ORT_DYLIB_PATH"));
+    // 2. an explicit path that does not exist
+    let e = Runtime::from_path(std::path::Path::new("/nonexistent/lib.so")).unwrap_err();
+    assert!(matches!(e, RuntimeError::PathMissing { .. }), "{e}");
+    // 3. a file that is not a library
+    let junk = std::env::temp_dir().join(format!("lcbc-junk-{}.so", std::process::id()));
+    std::fs::write(&junk, b"not a shared library").unwrap();
+    std::env::set_var("ORT_DYLIB_PATH", &junk);
+    let e = Monitor::load(common::fixture("tiny")).unwrap_err();
+    assert!(
+        matches!(&e, Error::Runtime(RuntimeError::Load { .. })),
+        "{e}"
+    );
+    assert!(e.to_string().contains("onnxruntime==1.31.1"), "{e}");
+    // 4. unset: discovery finds the installed package, and loading works afterwards
+    std::env::remove_var("ORT_DYLIB_PATH");
+    let mut m = Monitor::load(common::fixture("tiny")).unwrap();
+    m.observe(&common::frame(16, 0), &[0.0]).unwrap();
+    assert!(m.barrier().unwrap().is_finite());
+    let _ = std::fs::remove_file(junk);
+}
