@@ -57,6 +57,8 @@ where
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(&args),
     };
+    // The wheel calls this from Python, where Rust's exit-time flush never runs.
+    let _ = std::io::Write::flush(&mut std::io::stdout());
     match result {
         Ok(code) => code,
         Err(e) => {

@@ -79,8 +79,8 @@ pub enum SimError {
 /// Short alias used throughout the crate.
 pub type Result<T> = std::result::Result<T, SimError>;
 
-/// Checks that every element of `values` is finite.
-pub(crate) fn ensure_finite(what: &'static str, values: &[f64]) -> Result<()> {
+/// Checks that every element of `values` is finite, naming `what` in the error.
+pub fn ensure_finite(what: &'static str, values: &[f64]) -> Result<()> {
     match values.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
         Some(index) => Err(SimError::NonFinite {

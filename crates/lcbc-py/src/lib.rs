@@ -1,0 +1,554 @@
+//! # lcbc-py
+//!
+//! The `lcbc._lcbc` extension module: a thin layer that converts numpy
+//! arrays, calls `lcbc-sim` (or the CLI) with the GIL released, and maps
+//! errors to Python exceptions in one place ([`sim_err`]). Shapes are checked
+//! here only to turn them into clear messages; every rule lives in Rust.
+
+use lcbc_sim::data::{
+    generate as gen_episodes, EpisodeSpec, EpisodeStream as SimStream, Episodes, Policy,
+};
+use lcbc_sim::dynamics::{dubins::DubinsParams, pendulum::PendulumParams};
+use lcbc_sim::render as raster;
+use lcbc_sim::{Env, EnvId, SetKind, SimError};
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::{
+    IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+/// Maps a simulation error to its Python exception: bad input is a
+/// `ValueError`; a sampler that cannot find members is a `RuntimeError`.
+fn sim_err(e: SimError) -> PyErr {
+    match e {
+        SimError::SamplingFailed { .. } => PyRuntimeError::new_err(e.to_string()),
+        other => PyValueError::new_err(other.to_string()),
+    }
+}
+
+fn set_param(field: &mut f64, name: &str, value: &Bound<'_, PyAny>) -> PyResult<()> {
+    *field = value
+        .extract::<f64>()
+        .map_err(|_| PyTypeError::new_err(format!("params[{name:?}] must be a number")))?;
+    Ok(())
+}
+
+/// Builds an env from its name and optional parameter overrides.
+fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
+    let id: EnvId = name.parse().map_err(sim_err)?;
+    let mut env = Env::new(id);
+    if let Some(params) = params {
+        for (key, value) in params.iter() {
+            let key: String = key
+                .extract()
+                .map_err(|_| PyTypeError::new_err("params keys must be strings"))?;
+            match &mut env {
+                Env::Pendulum(p) => {
+                    let field = match key.as_str() {
+                        "mass" => &mut p.mass,
+                        "length" => &mut p.length,
+                        "gravity" => &mut p.gravity,
+                        "dt" => &mut p.dt,
+                        "max_torque" => &mut p.max_torque,
+                        _ => {
+                            return Err(PyValueError::new_err(format!(
+                                "unknown pendulum parameter {key:?}: expected mass, length, gravity, dt, max_torque"
+                            )))
+                        }
+                    };
+                    set_param(field, &key, &value)?;
+                }
+                Env::Dubins(p) => {
+                    if key == "goal" {
+                        let goal: (f64, f64) = value.extract().map_err(|_| {
+                            PyTypeError::new_err("params[\"goal\"] must be a pair of numbers")
+                        })?;
+                        p.goal = [goal.0, goal.1];
+                        continue;
+                    }
+                    let field = match key.as_str() {
+                        "speed" => &mut p.speed,
+                        "dt" => &mut p.dt,
+                        "max_turn_rate" => &mut p.max_turn_rate,
+                        "arena_half" => &mut p.arena_half,
+                        "obstacle_radius" => &mut p.obstacle_radius,
+                        "goal_radius" => &mut p.goal_radius,
+                        _ => return Err(PyValueError::new_err(format!(
+                            "unknown dubins parameter {key:?}: expected speed, dt, max_turn_rate, \
+                                 arena_half, obstacle_radius, goal, goal_radius"
+                        ))),
+                    };
+                    set_param(field, &key, &value)?;
+                }
+            }
+        }
+    }
+    env.validate().map_err(sim_err)?;
+    Ok(env)
+}
+
+/// A float64 copy of `obj` with its shape. Float and integer arrays (and
+/// sequences of numbers) are accepted; anything else is a `TypeError`.
+fn f64_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let py = obj.py();
+    let array = match obj.cast::<PyUntypedArray>() {
+        Ok(a) => a.clone(),
+        Err(_) => {
+            let np = py.import("numpy")?;
+            let converted = np.call_method1("asarray", (obj,)).map_err(|_| {
+                PyTypeError::new_err(format!("{what}: expected a numpy array of numbers"))
+            })?;
+            converted.cast_into::<PyUntypedArray>().map_err(|_| {
+                PyTypeError::new_err(format!("{what}: expected a numpy array of numbers"))
+            })?
+        }
+    };
+    let kind = array.dtype().kind();
+    if !matches!(kind, b'f' | b'i' | b'u') {
+        return Err(PyTypeError::new_err(format!(
+            "{what}: expected a float or integer array, got dtype {}",
+            array.dtype()
+        )));
+    }
+    let as_f64 = if array.is_instance_of::<PyArrayDyn<f64>>() {
+        array.into_any()
+    } else {
+        array.call_method1("astype", ("float64",))?
+    };
+    let typed = as_f64
+        .cast_into::<PyArrayDyn<f64>>()
+        .map_err(|_| PyTypeError::new_err(format!("{what}: could not convert to float64")))?;
+    let ro = typed.readonly();
+    let view = ro.as_array();
+    Ok((view.iter().copied().collect(), view.shape().to_vec()))
+}
+
+/// States as a flat `(N, d)` buffer; `single` when a 1-D state was passed.
+struct States {
+    data: Vec<f64>,
+    n: usize,
+    single: bool,
+}
+
+fn states_input(env: &Env, obj: &Bound<'_, PyAny>) -> PyResult<States> {
+    let (data, shape) = f64_input(obj, "states")?;
+    let d = env.state_dim();
+    let (n, single) = match shape.as_slice() {
+        [k] if *k == d => (1, true),
+        [n, k] if *k == d => (*n, false),
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "states: expected shape (N, {d}) or ({d},) for {}, got {shape:?}",
+                env.id()
+            )))
+        }
+    };
+    Ok(States { data, n, single })
+}
+
+fn actions_input(obj: &Bound<'_, PyAny>, states: &States) -> PyResult<Vec<f64>> {
+    let (data, shape) = f64_input(obj, "actions")?;
+    let ok = match shape.as_slice() {
+        [] => states.single,
+        [n] | [n, 1] => *n == states.n,
+        _ => false,
+    };
+    if !ok {
+        let expected = if states.single {
+            "a scalar or (1,)".to_string()
+        } else {
+            format!("({0},) or ({0}, 1)", states.n)
+        };
+        return Err(PyValueError::new_err(format!(
+            "actions: expected shape {expected}, got {shape:?}"
+        )));
+    }
+    Ok(data)
+}
+
+fn array<'py, T: numpy::Element>(
+    py: Python<'py>,
+    shape: &[usize],
+    data: Vec<T>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    Ok(a.into_pyarray(py).into_any())
+}
+
+fn to_count(value: i64, name: &str, min: i64) -> PyResult<usize> {
+    if value < min {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be >= {min}, got {value}"
+        )));
+    }
+    usize::try_from(value)
+        .map_err(|_| PyValueError::new_err(format!("{name} is too large: {value}")))
+}
+
+fn to_seed(seed: i64) -> PyResult<u64> {
+    u64::try_from(seed).map_err(|_| PyValueError::new_err(format!("seed must be >= 0, got {seed}")))
+}
+
+fn parse_set(name: &str) -> PyResult<SetKind> {
+    name.parse().map_err(sim_err)
+}
+
+/// Steps states `(N, d)` (or one state `(d,)`) under actions `(N,)`: explicit
+/// Euler, actions clipped to the action box, angles wrapped to [-π, π).
+#[pyfunction]
+#[pyo3(signature = (env, states, actions, params=None))]
+fn step<'py>(
+    py: Python<'py>,
+    env: &str,
+    states: &Bound<'py, PyAny>,
+    actions: &Bound<'py, PyAny>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let s = states_input(&env, states)?;
+    let a = actions_input(actions, &s)?;
+    let mut out = vec![0.0; s.data.len()];
+    py.detach(|| env.step_batch(&s.data, &a, &mut out))
+        .map_err(sim_err)?;
+    let shape = if s.single {
+        vec![env.state_dim()]
+    } else {
+        vec![s.n, env.state_dim()]
+    };
+    array(py, &shape, out)
+}
+
+/// Renders states `(N, d)` to frames `(N, size, size, 3)` uint8 (or one state
+/// to `(size, size, 3)`).
+#[pyfunction]
+#[pyo3(signature = (env, states, size=64, params=None))]
+fn render<'py>(
+    py: Python<'py>,
+    env: &str,
+    states: &Bound<'py, PyAny>,
+    size: i64,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let s = states_input(&env, states)?;
+    let size = to_count(size, "size", 0)?;
+    raster::check_size(size).map_err(sim_err)?;
+    let mut out = vec![0u8; s.n * raster::frame_len(size)];
+    py.detach(|| env.render_batch(&s.data, size, &mut out))
+        .map_err(sim_err)?;
+    let shape = if s.single {
+        vec![size, size, 3]
+    } else {
+        vec![s.n, size, size, 3]
+    };
+    array(py, &shape, out)
+}
+
+/// Membership of states in set "C", "U" or "D": bool `(N,)` (or one bool).
+#[pyfunction]
+#[pyo3(signature = (env, set, states, params=None))]
+fn contains<'py>(
+    py: Python<'py>,
+    env: &str,
+    set: &str,
+    states: &Bound<'py, PyAny>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let kind = parse_set(set)?;
+    let s = states_input(&env, states)?;
+    let mut out = vec![false; s.n];
+    env.contains_batch(kind, &s.data, &mut out)
+        .map_err(sim_err)?;
+    if s.single {
+        return Ok(pyo3::types::PyBool::new(py, out[0]).to_owned().into_any());
+    }
+    array(py, &[s.n], out)
+}
+
+/// `n` states drawn uniformly from set "C", "U" or "D", seeded: `(n, d)`.
+#[pyfunction]
+#[pyo3(signature = (env, set, n, seed=0, params=None))]
+fn sample<'py>(
+    py: Python<'py>,
+    env: &str,
+    set: &str,
+    n: i64,
+    seed: i64,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let kind = parse_set(set)?;
+    let n = to_count(n, "n", 0)?;
+    let seed = to_seed(seed)?;
+    let out = py.detach(|| env.sample(kind, n, seed)).map_err(sim_err)?;
+    array(py, &[n, env.state_dim()], out)
+}
+
+/// Reference-controller actions `(N,)` (or one float), clipped to the box.
+#[pyfunction]
+#[pyo3(signature = (env, states, params=None))]
+fn reference_action<'py>(
+    py: Python<'py>,
+    env: &str,
+    states: &Bound<'py, PyAny>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let s = states_input(&env, states)?;
+    let mut out = vec![0.0; s.n];
+    env.reference_batch(&s.data, &mut out).map_err(sim_err)?;
+    if s.single {
+        return Ok(pyo3::types::PyFloat::new(py, out[0]).into_any());
+    }
+    array(py, &[s.n], out)
+}
+
+/// Proprioception `(N,)` (or one float): θ̇ for the pendulum, θ for Dubins.
+#[pyfunction]
+#[pyo3(signature = (env, states, params=None))]
+fn proprio<'py>(
+    py: Python<'py>,
+    env: &str,
+    states: &Bound<'py, PyAny>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let s = states_input(&env, states)?;
+    lcbc_sim::error::ensure_finite("states", &s.data).map_err(sim_err)?;
+    let out: Vec<f64> = s
+        .data
+        .chunks_exact(env.state_dim())
+        .map(|x| env.proprio_one(x))
+        .collect();
+    if s.single {
+        return Ok(pyo3::types::PyFloat::new(py, out[0]).into_any());
+    }
+    array(py, &[s.n], out)
+}
+
+/// The env's dimensions, action box, state names and parameters.
+#[pyfunction]
+#[pyo3(signature = (env, params=None))]
+fn env_info<'py>(
+    py: Python<'py>,
+    env: &str,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let env = make_env(env, params)?;
+    let d = PyDict::new(py);
+    d.set_item("env", env.id().as_str())?;
+    d.set_item("state_dim", env.state_dim())?;
+    d.set_item("action_dim", lcbc_sim::env::ACTION_DIM)?;
+    d.set_item("proprio_dim", lcbc_sim::env::PROPRIO_DIM)?;
+    d.set_item("action_low", -env.action_limit())?;
+    d.set_item("action_high", env.action_limit())?;
+    d.set_item("state_names", PyList::new(py, env.state_names())?)?;
+    let p = PyDict::new(py);
+    match env {
+        Env::Pendulum(PendulumParams {
+            mass,
+            length,
+            gravity,
+            dt,
+            max_torque,
+        }) => {
+            p.set_item("mass", mass)?;
+            p.set_item("length", length)?;
+            p.set_item("gravity", gravity)?;
+            p.set_item("dt", dt)?;
+            p.set_item("max_torque", max_torque)?;
+        }
+        Env::Dubins(DubinsParams {
+            speed,
+            dt,
+            max_turn_rate,
+            arena_half,
+            obstacle_radius,
+            goal,
+            goal_radius,
+        }) => {
+            p.set_item("speed", speed)?;
+            p.set_item("dt", dt)?;
+            p.set_item("max_turn_rate", max_turn_rate)?;
+            p.set_item("arena_half", arena_half)?;
+            p.set_item("obstacle_radius", obstacle_radius)?;
+            p.set_item("goal", (goal[0], goal[1]))?;
+            p.set_item("goal_radius", goal_radius)?;
+        }
+    }
+    d.set_item("params", p)?;
+    Ok(d)
+}
+
+fn parse_policy(name: &str) -> PyResult<Policy> {
+    match name {
+        "random" => Ok(Policy::RandomUniform),
+        "reference" => Ok(Policy::Reference),
+        other => Err(PyValueError::new_err(format!(
+            "unknown policy {other:?}: expected \"random\" or \"reference\""
+        ))),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn make_spec(
+    policy: &str,
+    episodes: i64,
+    steps: i64,
+    frame_size: Option<i64>,
+    seed: i64,
+    init: &str,
+) -> PyResult<EpisodeSpec> {
+    let spec = EpisodeSpec {
+        episodes: to_count(episodes, "episodes", 0)?,
+        steps: to_count(steps, "steps", 1)?,
+        frame_size: frame_size
+            .map(|s| to_count(s, "frame_size", 0))
+            .transpose()?,
+        seed: to_seed(seed)?,
+        init: parse_set(init)?,
+        policy: parse_policy(policy)?,
+    };
+    spec.validate().map_err(sim_err)?;
+    Ok(spec)
+}
+
+fn episodes_dict<'py>(
+    py: Python<'py>,
+    e: Episodes,
+    frame_size: Option<usize>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let (n, t) = (e.count, e.steps);
+    d.set_item("first_episode", e.first)?;
+    d.set_item("states", array(py, &[n, t + 1, e.state_dim], e.states)?)?;
+    d.set_item("actions", array(py, &[n, t], e.actions)?)?;
+    d.set_item("proprio", array(py, &[n, t + 1], e.proprio)?)?;
+    match (e.frames, frame_size) {
+        (Some(f), Some(s)) => d.set_item("frames", array(py, &[n, t + 1, s, s, 3], f)?)?,
+        _ => d.set_item("frames", py.None())?,
+    }
+    d.set_item("in_c", array(py, &[n, t + 1], e.in_c)?)?;
+    d.set_item("in_u", array(py, &[n, t + 1], e.in_u)?)?;
+    d.set_item("in_d", array(py, &[n, t + 1], e.in_d)?)?;
+    Ok(d)
+}
+
+/// Generates episodes `[start, stop)` of a seeded data set (policy "random":
+/// uniform actions, for the world model; "reference": the reference
+/// controller, for the barrier and policy). Returns a dict of arrays:
+/// states (E, T+1, d), actions (E, T), proprio (E, T+1), frames
+/// (E, T+1, S, S, 3) uint8 or None, in_c / in_u / in_d (E, T+1) bool.
+#[pyfunction]
+#[pyo3(signature = (env, policy="random", episodes=1000, steps=50, frame_size=Some(64), seed=0, init="D", params=None, start=0, stop=None))]
+#[allow(clippy::too_many_arguments)]
+fn generate<'py>(
+    py: Python<'py>,
+    env: &str,
+    policy: &str,
+    episodes: i64,
+    steps: i64,
+    frame_size: Option<i64>,
+    seed: i64,
+    init: &str,
+    params: Option<&Bound<'py, PyDict>>,
+    start: i64,
+    stop: Option<i64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let env = make_env(env, params)?;
+    let spec = make_spec(policy, episodes, steps, frame_size, seed, init)?;
+    let start = to_count(start, "start", 0)?;
+    let stop = match stop {
+        Some(s) => to_count(s, "stop", 0)?,
+        None => spec.episodes,
+    };
+    let data = py
+        .detach(|| gen_episodes(&env, &spec, start..stop))
+        .map_err(sim_err)?;
+    episodes_dict(py, data, spec.frame_size)
+}
+
+/// Iterates over a data set in chunks of `chunk` episodes; each item is the
+/// dict `generate` returns, and together they equal one `generate` call.
+#[pyclass(module = "lcbc._lcbc")]
+struct EpisodeStream {
+    inner: SimStream,
+    frame_size: Option<usize>,
+    chunks: usize,
+}
+
+#[pymethods]
+impl EpisodeStream {
+    #[new]
+    #[pyo3(signature = (env, policy="random", episodes=1000, steps=50, frame_size=Some(64), seed=0, init="D", params=None, chunk=100))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        env: &str,
+        policy: &str,
+        episodes: i64,
+        steps: i64,
+        frame_size: Option<i64>,
+        seed: i64,
+        init: &str,
+        params: Option<&Bound<'_, PyDict>>,
+        chunk: i64,
+    ) -> PyResult<Self> {
+        let env = make_env(env, params)?;
+        let spec = make_spec(policy, episodes, steps, frame_size, seed, init)?;
+        let chunk = to_count(chunk, "chunk", 1)?;
+        Ok(EpisodeStream {
+            inner: SimStream::new(env, spec, chunk).map_err(sim_err)?,
+            frame_size: spec.frame_size,
+            chunks: spec.episodes.div_ceil(chunk),
+        })
+    }
+
+    fn __iter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    fn __next__<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let inner = &mut self.inner;
+        match py.detach(|| inner.next()) {
+            None => Ok(None),
+            Some(chunk) => Ok(Some(episodes_dict(
+                py,
+                chunk.map_err(sim_err)?,
+                self.frame_size,
+            )?)),
+        }
+    }
+
+    fn __len__(&self) -> usize {
+        self.chunks
+    }
+}
+
+/// Runs the `lcbc` command line with `argv` (argv[0] is the program name)
+/// and returns its exit code.
+#[pyfunction]
+fn run_cli(py: Python<'_>, argv: Vec<String>) -> u8 {
+    py.detach(|| lcbc_cli::run(argv))
+}
+
+/// The `lcbc._lcbc` module.
+#[pymodule]
+fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(step, m)?)?;
+    m.add_function(wrap_pyfunction!(render, m)?)?;
+    m.add_function(wrap_pyfunction!(contains, m)?)?;
+    m.add_function(wrap_pyfunction!(sample, m)?)?;
+    m.add_function(wrap_pyfunction!(reference_action, m)?)?;
+    m.add_function(wrap_pyfunction!(proprio, m)?)?;
+    m.add_function(wrap_pyfunction!(env_info, m)?)?;
+    m.add_function(wrap_pyfunction!(generate, m)?)?;
+    m.add_function(wrap_pyfunction!(run_cli, m)?)?;
+    m.add_class::<EpisodeStream>()?;
+    Ok(())
+}
