@@ -119,7 +119,7 @@ impl<'a> Canvas<'a> {
     /// A filled disc.
     pub fn disc(&mut self, centre: Px, radius: f64, colour: Rgb) {
         let pad = radius + 0.5;
-        let span = |y: f64| disc_span(centre, pad, y);
+        let span = |y: f64, grow: f64| disc_span(centre, radius + grow, y);
         let sdf = |x: f64, y: f64| {
             let (dx, dy) = (x - centre[0], y - centre[1]);
             (dx * dx + dy * dy).sqrt() - radius
@@ -138,7 +138,8 @@ impl<'a> Canvas<'a> {
         }
         let len = len2.sqrt();
         let pad = radius + 0.5;
-        let span = |y: f64| {
+        let span = |y: f64, grow: f64| {
+            let pad = radius + grow;
             let mut acc = Span::empty();
             acc.union(disc_span(a, pad, y));
             acc.union(disc_span(b, pad, y));
@@ -203,12 +204,12 @@ impl<'a> Canvas<'a> {
             edges[k] = [nx, ny, nx * p[0] + ny * p[1]];
         }
         let edges = &edges[..n];
-        let span = |y: f64| {
+        let span = |y: f64, grow: f64| {
             let mut lo = f64::NEG_INFINITY;
             let mut hi = f64::INFINITY;
             for e in edges {
-                // e0*x + e1*y - e2 <= 0.5
-                let (l, h) = linear_interval(e[1] * y - e[2], e[0], f64::NEG_INFINITY, 0.5)?;
+                // e0*x + e1*y - e2 <= grow
+                let (l, h) = linear_interval(e[1] * y - e[2], e[0], f64::NEG_INFINITY, grow)?;
                 lo = lo.max(l);
                 hi = hi.min(h);
             }
@@ -236,13 +237,18 @@ impl<'a> Canvas<'a> {
         self.convex(&[[x0, y0], [x1, y0], [x1, y1], [x0, y1]], colour);
     }
 
-    /// Visits the pixels whose centres lie in rows `[top, bottom]` and in each
-    /// row's span, blending `colour` by the coverage from `sdf`.
+    /// Visits the pixels whose centres lie in rows `[top, bottom]` and in
+    /// each row's span, blending `colour` by the coverage from `sdf`.
+    ///
+    /// `span(y, grow)` is the row's x-interval of the shape grown by `grow`
+    /// pixels (shrunk when negative). Pixels within the shape shrunk by half
+    /// a pixel are fully covered and painted without evaluating `sdf`; only
+    /// the band along the outline is shaded.
     fn shade(
         &mut self,
         top: f64,
         bottom: f64,
-        span: impl Fn(f64) -> Option<(f64, f64)>,
+        span: impl Fn(f64, f64) -> Option<(f64, f64)>,
         sdf: impl Fn(f64, f64) -> f64,
         colour: Rgb,
     ) {
@@ -250,14 +256,24 @@ impl<'a> Canvas<'a> {
             return;
         };
         let c = colour.0.map(u32::from);
+        let stride = self.width * 3;
         for j in j0..j1 {
             let y = j as f64 + 0.5;
-            let Some((xa, xb)) = span(y) else { continue };
+            let Some((xa, xb)) = span(y, 0.5) else {
+                continue;
+            };
             let Some((i0, i1)) = pixel_range(xa, xb, self.width) else {
                 continue;
             };
-            let row = &mut self.buf[j * self.width * 3..(j + 1) * self.width * 3];
-            for i in i0..i1 {
+            let (k0, k1) = span(y, -0.5)
+                .and_then(|(a, b)| pixel_range(a, b, self.width))
+                .map(|(k0, k1)| (k0.clamp(i0, i1), k1.clamp(i0, i1)))
+                .unwrap_or((i1, i1));
+            let row = &mut self.buf[j * stride..(j + 1) * stride];
+            for px in row[k0 * 3..k1 * 3].chunks_exact_mut(3) {
+                px.copy_from_slice(&colour.0);
+            }
+            for i in (i0..k0).chain(k1.max(k0)..i1) {
                 let cov = (0.5 - sdf(i as f64 + 0.5, y)).clamp(0.0, 1.0);
                 if cov <= 0.0 {
                     continue;

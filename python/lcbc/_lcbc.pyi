@@ -1,0 +1,175 @@
+"""Type stubs of the ``lcbc._lcbc`` extension module (Rust, PyO3)."""
+
+from collections.abc import Iterator, Mapping
+from typing import Any, Literal, TypedDict
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+EnvName = Literal["pendulum", "dubins"]
+SetName = Literal["C", "U", "D", "c", "u", "d"]
+PolicyName = Literal["random", "reference"]
+Params = Mapping[str, float | tuple[float, float]]
+ArrayLike = npt.ArrayLike
+
+class Episodes(TypedDict):
+    first_episode: int
+    states: npt.NDArray[np.float64]
+    actions: npt.NDArray[np.float64]
+    proprio: npt.NDArray[np.float64]
+    frames: npt.NDArray[np.uint8] | None
+    in_c: npt.NDArray[np.bool_]
+    in_u: npt.NDArray[np.bool_]
+    in_d: npt.NDArray[np.bool_]
+
+def step(env: EnvName, states: ArrayLike, actions: ArrayLike, params: Params | None = None) -> npt.NDArray[np.float64]:
+    """Step states (N, d) or (d,) under actions (N,): explicit Euler, clipped, wrapped."""
+
+def render(env: EnvName, states: ArrayLike, size: int = 64, params: Params | None = None) -> npt.NDArray[np.uint8]:
+    """Frames (N, size, size, 3) uint8 of states (N, d), or (size, size, 3) of one state."""
+
+def contains(env: EnvName, set: SetName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.bool_] | bool:
+    """Membership (N,) of states in a set, or one bool for one state."""
+
+def sample(env: EnvName, set: SetName, n: int, seed: int = 0, params: Params | None = None) -> npt.NDArray[np.float64]:
+    """n states (n, d) drawn uniformly from a set, seeded."""
+
+def reference_action(env: EnvName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.float64] | float:
+    """Reference-controller actions (N,), or one float for one state."""
+
+def proprio(env: EnvName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.float64] | float:
+    """Proprioception (N,): θ̇ for the pendulum, θ for Dubins."""
+
+def env_info(env: EnvName, params: Params | None = None) -> dict[str, Any]:
+    """Dimensions, action box, state names and parameters of an env."""
+
+def generate(
+    env: EnvName,
+    policy: PolicyName = "random",
+    episodes: int = 1000,
+    steps: int = 50,
+    frame_size: int | None = 64,
+    seed: int = 0,
+    init: SetName = "D",
+    params: Params | None = None,
+    start: int = 0,
+    stop: int | None = None,
+) -> Episodes:
+    """Episodes [start, stop) of a seeded data set, as arrays."""
+
+class EpisodeStream(Iterator[Episodes]):
+    """A seeded data set in chunks of ``chunk`` episodes."""
+
+    def __init__(
+        self,
+        env: EnvName,
+        policy: PolicyName = "random",
+        episodes: int = 1000,
+        steps: int = 50,
+        frame_size: int | None = 64,
+        seed: int = 0,
+        init: SetName = "D",
+        params: Params | None = None,
+        chunk: int = 100,
+    ) -> None: ...
+    def __iter__(self) -> EpisodeStream: ...
+    def __next__(self) -> Episodes: ...
+    def __len__(self) -> int: ...
+
+def run_cli(argv: list[str]) -> int:
+    """Run the ``lcbc`` command line; returns its exit code."""
+
+# --- monitor ---
+import os as _os
+from typing import Any as _Any, TypedDict as _TypedDict
+
+import numpy as _np
+import numpy.typing as _npt
+
+class LcbcError(Exception):
+    """Base class of every lcbc monitor error."""
+
+class BundleError(LcbcError):
+    """A wrong or damaged bundle; the message names the file and the field."""
+
+class RuntimeLoadError(LcbcError):
+    """ONNX Runtime could not be found or loaded; the message says how to fix it."""
+
+class InputError(LcbcError):
+    """An input has the wrong shape, dtype or value (e.g. NaN)."""
+
+class InferenceError(LcbcError):
+    """ONNX Runtime failed while running a model."""
+
+class ConfigError(LcbcError):
+    """An invalid Monitor option."""
+
+class Verdict(_TypedDict):
+    b_now: float
+    b_next: float
+    delta: float
+    ok: bool
+
+class Decision(_TypedDict):
+    step: int
+    action: _npt.NDArray[_np.float32]
+    overridden: bool
+    reason: str
+    kind: str
+    fallback: bool
+    verdict: Verdict | None
+    b_now: float
+    b_next: float
+    delta: float
+    nominal_clipped: bool
+    warming_up: bool
+    detail: str
+
+class Monitor:
+    """The run-time safety monitor of one bundle.
+
+    ``observe`` encodes a frame and keeps the last H latents and applied actions;
+    ``check`` evaluates ``B(next) <= alpha * B(now)`` (NaN is not ok); ``filter``
+    keeps a passing nominal action, else takes the nearest certified candidate of
+    the action grid, else the best-effort argmin (``no_certified_action``); bad
+    inputs, non-finite values, inference errors and missed deadlines give the
+    fallback action with a reason. ``filter`` and ``step`` never raise for bad values.
+    """
+
+    def __init__(
+        self,
+        bundle: str | _os.PathLike[str],
+        *,
+        grid_points: int = 21,
+        fallback_action: _npt.ArrayLike | None = None,
+        warm_up: str = "pad",
+        deadline_ms: float | None = None,
+        intra_threads: int = 1,
+        library: str | _os.PathLike[str] | None = None,
+    ) -> None: ...
+    @property
+    def manifest(self) -> dict[str, _Any]: ...
+    @property
+    def fallback_action(self) -> _npt.NDArray[_np.float32]: ...
+    @property
+    def candidates(self) -> _npt.NDArray[_np.float32]: ...
+    @property
+    def observations(self) -> int: ...
+    def reset(self) -> None: ...
+    def observe(self, frame: _npt.ArrayLike, proprio: _npt.ArrayLike) -> None: ...
+    def barrier(self) -> float: ...
+    def policy_action(self) -> _npt.NDArray[_np.float32]: ...
+    def predict(self, action: _npt.ArrayLike) -> tuple[_npt.NDArray[_np.float32], _npt.NDArray[_np.float32]]: ...
+    def check(self, action: _npt.ArrayLike) -> Verdict: ...
+    def check_many(self, actions: _npt.ArrayLike) -> dict[str, _Any]: ...
+    def commit(self, action: _npt.ArrayLike) -> None: ...
+    def filter(self, nominal: _npt.ArrayLike) -> Decision: ...
+    def step(self, frame: _npt.ArrayLike, proprio: _npt.ArrayLike, nominal: _npt.ArrayLike | None = None) -> Decision: ...
+    def encode(self, frames: _npt.NDArray[_np.uint8]) -> _npt.NDArray[_np.float32]: ...
+    def dynamics(
+        self, tokens: _npt.ArrayLike, actions: _npt.ArrayLike, proprio: _npt.ArrayLike
+    ) -> tuple[_npt.NDArray[_np.float32], _npt.NDArray[_np.float32]]: ...
+    def barrier_batch(self, tokens: _npt.ArrayLike, proprio: _npt.ArrayLike) -> _npt.NDArray[_np.float32]: ...
+    def policy_batch(self, tokens: _npt.ArrayLike, proprio: _npt.ArrayLike) -> _npt.NDArray[_np.float32]: ...
