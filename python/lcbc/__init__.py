@@ -22,6 +22,8 @@ from ._lcbc import (
     step,
 )
 
+from ._lcbc import BundleError, ConfigError, InferenceError, InputError, LcbcError, Monitor, RuntimeLoadError  # noqa: F401
+
 ENVS = ("pendulum", "dubins")
 SETS = ("C", "U", "D")
 

@@ -13,6 +13,8 @@
 //! (ONNX Runtime's one-row GEMV kernel rounds differently from its GEMM); the
 //! encoder works on `N·T >= 2` token rows already and runs as is.
 
+use std::time::Instant;
+
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
@@ -35,6 +37,8 @@ pub struct Models {
     policy: Model,
     runtime: Runtime,
     pad: [Vec<f32>; 3],
+    session_time: std::time::Duration,
+    session_runs: u64,
 }
 
 impl std::fmt::Debug for Models {
@@ -217,7 +221,15 @@ impl Models {
             policy: Model::load(runtime, bundle, Role::Policy, opts)?,
             runtime: runtime.clone(),
             pad: [Vec::new(), Vec::new(), Vec::new()],
+            session_time: std::time::Duration::ZERO,
+            session_runs: 0,
         })
+    }
+
+    /// Total wall time spent inside ONNX Runtime `Session::run` calls, and their
+    /// number, since load (for overhead accounting in benchmarks).
+    pub fn session_time(&self) -> (std::time::Duration, u64) {
+        (self.session_time, self.session_runs)
     }
 
     /// The manifest of the bundle these models came from.
@@ -231,10 +243,13 @@ impl Models {
         need("frames", frames.len(), n * s * s * 3)?;
         let m = &mut self.encoder;
         let t = TensorRef::from_array_view(([n, s, s, 3], frames)).map_err(ort_err("encoder"))?;
+        let t0 = Instant::now();
         let outs = m
             .session
             .run(ort::inputs![m.inputs[0].as_str() => t])
             .map_err(ort_err("encoder"))?;
+        self.session_time += t0.elapsed();
+        self.session_runs += 1;
         take(
             "encoder",
             &m.outputs[0],
@@ -284,6 +299,7 @@ impl Models {
         let tt = TensorRef::from_array_view(([nr, h, t, d], tokens)).map_err(&e)?;
         let ta = TensorRef::from_array_view(([nr, h, a], actions)).map_err(&e)?;
         let tp = TensorRef::from_array_view(([nr, h, p], proprio)).map_err(&e)?;
+        let t0 = Instant::now();
         let outs = m
             .session
             .run(ort::inputs![
@@ -292,6 +308,8 @@ impl Models {
                 m.inputs[2].as_str() => tp,
             ])
             .map_err(&e)?;
+        self.session_time += t0.elapsed();
+        self.session_runs += 1;
         take("dynamics", &m.outputs[0], &outs, nr * t * d, next_tokens)?;
         take("dynamics", &m.outputs[1], &outs, nr * p, next_proprio)?;
         next_tokens.truncate(n * t * d);
@@ -338,6 +356,7 @@ impl Models {
         let e = ort_err(name);
         let tt = TensorRef::from_array_view(([nr, t, d], tokens)).map_err(&e)?;
         let tp = TensorRef::from_array_view(([nr, p], proprio)).map_err(&e)?;
+        let t0 = Instant::now();
         let outs = m
             .session
             .run(ort::inputs![
@@ -345,6 +364,8 @@ impl Models {
                 m.inputs[1].as_str() => tp,
             ])
             .map_err(&e)?;
+        self.session_time += t0.elapsed();
+        self.session_runs += 1;
         take(name, &m.outputs[0], &outs, nr * width, out)?;
         out.truncate(n * width);
         Ok(())

@@ -5,6 +5,8 @@
 //! errors to Python exceptions in one place ([`sim_err`]). Shapes are checked
 //! here only to turn them into clear messages; every rule lives in Rust.
 
+mod monitor;
+
 use lcbc_sim::data::{
     generate as gen_episodes, EpisodeSpec, EpisodeStream as SimStream, Episodes, Policy,
 };
@@ -76,10 +78,12 @@ fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
                         "arena_half" => &mut p.arena_half,
                         "obstacle_radius" => &mut p.obstacle_radius,
                         "goal_radius" => &mut p.goal_radius,
-                        _ => return Err(PyValueError::new_err(format!(
+                        _ => {
+                            return Err(PyValueError::new_err(format!(
                             "unknown dubins parameter {key:?}: expected speed, dt, max_turn_rate, \
                                  arena_half, obstacle_radius, goal, goal_radius"
-                        ))),
+                        )))
+                        }
                     };
                     set_param(field, &key, &value)?;
                 }
@@ -540,6 +544,7 @@ fn run_cli(py: Python<'_>, argv: Vec<String>) -> u8 {
 #[pymodule]
 fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    monitor::register(m)?;
     m.add_function(wrap_pyfunction!(step, m)?)?;
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(contains, m)?)?;

@@ -1,0 +1,593 @@
+//! `lcbc.Monitor` and the exception hierarchy of lcbc-core.
+//!
+//! A thin layer: convert numpy arrays, call [`lcbc_core::Monitor`] with the GIL
+//! released, and map errors in one place ([`core_err`]):
+//!
+//! ```text
+//! LcbcError(Exception)
+//! ├── BundleError        a wrong or damaged bundle (names file and field)
+//! ├── RuntimeLoadError   ONNX Runtime not found / not loadable (says how to fix)
+//! ├── InputError         a frame, proprio, action or batch of the wrong size or value
+//! ├── InferenceError     ONNX Runtime failed, or a model returned a wrong shape
+//! └── ConfigError        an invalid Monitor option
+//! ```
+//!
+//! Decisions are plain dicts; every rule lives in Rust.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use lcbc_core::{
+    Decision, Error as CoreError, Monitor as CoreMonitor, MonitorConfig, Runtime, SessionOptions,
+    Verdict, WarmUp,
+};
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::{
+    IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
+use pyo3::create_exception;
+use pyo3::exceptions::PyException;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+create_exception!(
+    lcbc,
+    LcbcError,
+    PyException,
+    "Base class of every lcbc monitor error."
+);
+create_exception!(
+    lcbc,
+    BundleError,
+    LcbcError,
+    "A wrong or damaged bundle; the message names the file and the field."
+);
+create_exception!(
+    lcbc,
+    RuntimeLoadError,
+    LcbcError,
+    "ONNX Runtime could not be found or loaded; the message says how to fix it."
+);
+create_exception!(
+    lcbc,
+    InputError,
+    LcbcError,
+    "An input has the wrong shape, dtype or value (e.g. NaN)."
+);
+create_exception!(
+    lcbc,
+    InferenceError,
+    LcbcError,
+    "ONNX Runtime failed while running a model."
+);
+create_exception!(lcbc, ConfigError, LcbcError, "An invalid Monitor option.");
+
+/// The one place core errors become Python exceptions.
+fn core_err(e: CoreError) -> PyErr {
+    let msg = e.to_string();
+    match e {
+        CoreError::Runtime(_) => RuntimeLoadError::new_err(msg),
+        CoreError::Bundle(_) => BundleError::new_err(msg),
+        CoreError::InvalidInput { .. } => InputError::new_err(msg),
+        CoreError::Inference { .. } | CoreError::OutputShape { .. } => InferenceError::new_err(msg),
+        CoreError::Config { .. } => ConfigError::new_err(msg),
+    }
+}
+
+fn untyped<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, PyUntypedArray>> {
+    if let Ok(a) = obj.cast::<PyUntypedArray>() {
+        return Ok(a.clone());
+    }
+    let np = obj.py().import("numpy")?;
+    let conv = np
+        .call_method1("asarray", (obj,))
+        .map_err(|_| InputError::new_err(format!("{what}: expected a numpy array of numbers")))?;
+    conv.cast_into::<PyUntypedArray>()
+        .map_err(|_| InputError::new_err(format!("{what}: expected a numpy array of numbers")))
+}
+
+/// A float32 copy of `obj` and its shape.
+fn f32_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<f32>, Vec<usize>)> {
+    let a = untyped(obj, what)?;
+    let kind = a.dtype().kind();
+    if !matches!(kind, b'f' | b'i' | b'u' | b'b') {
+        return Err(InputError::new_err(format!(
+            "{what}: expected a numeric array, got dtype {}",
+            a.dtype()
+        )));
+    }
+    let a = if a.is_instance_of::<PyArrayDyn<f32>>() {
+        a.into_any()
+    } else {
+        a.call_method1("astype", ("float32",))?
+    };
+    let t = a
+        .cast_into::<PyArrayDyn<f32>>()
+        .map_err(|_| InputError::new_err(format!("{what}: could not convert to float32")))?;
+    let ro = t.readonly();
+    let v = ro.as_array();
+    Ok((v.iter().copied().collect(), v.shape().to_vec()))
+}
+
+enum Frames {
+    U8(Vec<u8>),
+    F32(Vec<f32>),
+}
+
+/// Frames as uint8 bytes, or float values (checked for NaN/range in Rust).
+fn frames_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Frames, Vec<usize>)> {
+    let a = untyped(obj, what)?;
+    if a.is_instance_of::<PyArrayDyn<u8>>() {
+        let t = a
+            .cast_into::<PyArrayDyn<u8>>()
+            .map_err(|_| InputError::new_err(format!("{what}: could not read uint8 array")))?;
+        let ro = t.readonly();
+        let v = ro.as_array();
+        return Ok((Frames::U8(v.iter().copied().collect()), v.shape().to_vec()));
+    }
+    let (d, s) = f32_input(&a.into_any(), what)?;
+    Ok((Frames::F32(d), s))
+}
+
+fn array<'py, T: numpy::Element>(
+    py: Python<'py>,
+    shape: &[usize],
+    data: Vec<T>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| InferenceError::new_err(e.to_string()))?;
+    Ok(a.into_pyarray(py).into_any())
+}
+
+fn expect_shape(what: &str, got: &[usize], want: &[usize]) -> PyResult<()> {
+    if got != want {
+        return Err(InputError::new_err(format!(
+            "{what}: expected shape {want:?}, got {got:?}"
+        )));
+    }
+    Ok(())
+}
+
+fn verdict_dict<'py>(py: Python<'py>, v: &Verdict) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("b_now", v.b_now)?;
+    d.set_item("b_next", v.b_next)?;
+    d.set_item("delta", v.delta)?;
+    d.set_item("ok", v.ok)?;
+    Ok(d)
+}
+
+fn decision_dict<'py>(py: Python<'py>, dec: Decision) -> PyResult<Bound<'py, PyDict>> {
+    let r = dec.record();
+    let d = PyDict::new(py);
+    d.set_item("step", dec.step)?;
+    let n = dec.action.len();
+    d.set_item("action", array(py, &[n], dec.action)?)?;
+    d.set_item("overridden", dec.overridden)?;
+    d.set_item("reason", dec.reason.as_str())?;
+    d.set_item("kind", dec.kind.as_str())?;
+    d.set_item("fallback", dec.reason.is_fallback())?;
+    match &dec.verdict {
+        Some(v) => d.set_item("verdict", verdict_dict(py, v)?)?,
+        None => d.set_item("verdict", py.None())?,
+    }
+    d.set_item("b_now", r.b_now)?;
+    d.set_item("b_next", r.b_next)?;
+    d.set_item("delta", r.delta)?;
+    d.set_item("nominal_clipped", dec.nominal_clipped)?;
+    d.set_item("warming_up", dec.warming_up)?;
+    d.set_item("detail", dec.detail)?;
+    Ok(d)
+}
+
+/// Folder of the `onnxruntime` package this interpreter would import (without importing it).
+fn onnxruntime_hint(py: Python<'_>) -> Vec<PathBuf> {
+    let find = || -> PyResult<Option<PathBuf>> {
+        let spec = py
+            .import("importlib.util")?
+            .call_method1("find_spec", ("onnxruntime",))?;
+        if spec.is_none() {
+            return Ok(None);
+        }
+        let origin: Option<String> = spec.getattr("origin")?.extract()?;
+        Ok(origin.and_then(|o| PathBuf::from(o).parent().map(|p| p.to_path_buf())))
+    };
+    find().ok().flatten().into_iter().collect()
+}
+
+/// The run-time safety monitor of one bundle (see lcbc-core's `Monitor`).
+#[pyclass(module = "lcbc")]
+pub struct Monitor {
+    inner: CoreMonitor,
+}
+
+impl Monitor {
+    fn frame_shape(&self) -> [usize; 3] {
+        let s = self.inner.manifest().frame_size;
+        [s, s, 3]
+    }
+}
+
+#[pymethods]
+impl Monitor {
+    /// Load and check a bundle; sessions are built once here.
+    #[new]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        bundle: PathBuf,
+        grid_points: usize,
+        fallback_action: Option<Bound<'_, PyAny>>,
+        warm_up: &str,
+        deadline_ms: Option<f64>,
+        intra_threads: usize,
+        library: Option<PathBuf>,
+    ) -> PyResult<Self> {
+        let warm_up = match warm_up {
+            "pad" => WarmUp::Pad,
+            "fallback" => WarmUp::Fallback,
+            other => {
+                return Err(ConfigError::new_err(format!(
+                    "warm_up must be \"pad\" or \"fallback\", got {other:?}"
+                )))
+            }
+        };
+        let deadline = match deadline_ms {
+            None => None,
+            Some(ms) if ms.is_finite() && ms > 0.0 => Some(Duration::from_secs_f64(ms / 1000.0)),
+            Some(ms) => {
+                return Err(ConfigError::new_err(format!(
+                    "deadline_ms must be a positive number, got {ms}"
+                )))
+            }
+        };
+        let fallback_action = match fallback_action {
+            None => None,
+            Some(o) => Some(f32_input(&o, "fallback_action")?.0),
+        };
+        let cfg = MonitorConfig {
+            session: SessionOptions {
+                intra_threads,
+                ..Default::default()
+            },
+            grid_points,
+            fallback_action,
+            warm_up,
+            deadline,
+        };
+        let hints = onnxruntime_hint(py);
+        let inner = py
+            .detach(move || -> Result<CoreMonitor, CoreError> {
+                let b = lcbc_core::Bundle::open(&bundle)?;
+                let rt = match library {
+                    Some(p) => Runtime::from_path(&p)?,
+                    None => Runtime::get_with_hints(&hints)?,
+                };
+                CoreMonitor::from_bundle(&rt, &b, cfg)
+            })
+            .map_err(core_err)?;
+        Ok(Monitor { inner })
+    }
+
+    /// The bundle's key facts as a dict (env, dims, action box, H, alpha, files, training).
+    #[getter]
+    fn manifest<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let m = self.inner.manifest();
+        let d = PyDict::new(py);
+        d.set_item("format_version", m.format_version)?;
+        d.set_item("name", m.name.clone())?;
+        d.set_item("env", m.env.as_str())?;
+        d.set_item("env_params", m.env_params.to_string())?;
+        d.set_item("frame_size", m.frame_size)?;
+        d.set_item("token_count", m.token_count)?;
+        d.set_item("token_dim", m.token_dim)?;
+        d.set_item("proprio_dim", m.proprio_dim)?;
+        d.set_item("action_dim", m.action_dim)?;
+        d.set_item("action_low", m.action_low.clone())?;
+        d.set_item("action_high", m.action_high.clone())?;
+        d.set_item("history", m.history)?;
+        d.set_item("alpha", m.alpha)?;
+        d.set_item("files", m.files.clone().into_iter().collect::<Vec<_>>())?;
+        d.set_item("training", m.training.to_string())?;
+        Ok(d)
+    }
+
+    /// The fallback action, shape (A,).
+    #[getter]
+    fn fallback_action<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let f = self.inner.fallback_action().to_vec();
+        array(py, &[f.len()], f)
+    }
+
+    /// The candidate grid, shape (K, A).
+    #[getter]
+    fn candidates<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let c = self.inner.candidates().to_vec();
+        let a = self.inner.manifest().action_dim;
+        array(py, &[c.len() / a.max(1), a], c)
+    }
+
+    /// Number of observations held (at most H).
+    #[getter]
+    fn observations(&self) -> usize {
+        self.inner.observations()
+    }
+
+    /// Forget the history (episode boundary).
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    /// Observe one frame (S, S, 3) — uint8, or floats in [0, 255] — and proprio (P,).
+    fn observe(
+        &mut self,
+        py: Python<'_>,
+        frame: &Bound<'_, PyAny>,
+        proprio: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let (f, fs) = frames_input(frame, "frame")?;
+        let (p, _) = f32_input(proprio, "proprio")?;
+        let want = self.frame_shape();
+        let inner = &mut self.inner;
+        if fs != want {
+            // let the core record the failed observation (next filter falls back)
+            let _ = py.detach(|| inner.observe(&[], &p));
+            return Err(InputError::new_err(format!(
+                "frame: expected shape {want:?}, got {fs:?}"
+            )));
+        }
+        py.detach(|| match &f {
+            Frames::U8(b) => inner.observe(b, &p),
+            Frames::F32(x) => inner.observe_f32(x, &p),
+        })
+        .map_err(core_err)
+    }
+
+    /// B(z_t, p_t) of the latest observation.
+    fn barrier(&self) -> PyResult<f32> {
+        self.inner.barrier().map_err(core_err)
+    }
+
+    /// π(z_t, p_t), shape (A,).
+    fn policy_action<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let inner = &mut self.inner;
+        let a = py.detach(|| inner.policy_action()).map_err(core_err)?;
+        array(py, &[a.len()], a)
+    }
+
+    /// The world model's prediction for `action`: (tokens (T, D), proprio (P,)).
+    fn predict<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: &Bound<'py, PyAny>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let (a, _) = f32_input(action, "action")?;
+        let m = self.inner.manifest();
+        let (t, d) = (m.token_count, m.token_dim);
+        let inner = &mut self.inner;
+        let p = py.detach(|| inner.predict(&a)).map_err(core_err)?;
+        let np_ = p.proprio.len();
+        Ok((array(py, &[t, d], p.tokens)?, array(py, &[np_], p.proprio)?))
+    }
+
+    /// Verdict of one action: {b_now, b_next, delta, ok}.
+    fn check<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let (a, _) = f32_input(action, "action")?;
+        let inner = &mut self.inner;
+        let v = py.detach(|| inner.check(&a)).map_err(core_err)?;
+        verdict_dict(py, &v)
+    }
+
+    /// Verdicts of K actions (K, A) in one batched call: {b_now, b_next (K,), delta (K,), ok (K,)}.
+    fn check_many<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let (a, shape) = f32_input(actions, "actions")?;
+        let ad = self.inner.manifest().action_dim;
+        let k = match shape.as_slice() {
+            [k, x] if *x == ad => *k,
+            [k] if ad == 1 => *k,
+            _ => {
+                return Err(InputError::new_err(format!(
+                    "actions: expected shape (K, {ad}), got {shape:?}"
+                )))
+            }
+        };
+        let inner = &mut self.inner;
+        let vs = py.detach(|| inner.check_many(&a, k)).map_err(core_err)?;
+        let d = PyDict::new(py);
+        d.set_item("b_now", vs.first().map_or(f32::NAN, |v| v.b_now))?;
+        d.set_item(
+            "b_next",
+            array(py, &[k], vs.iter().map(|v| v.b_next).collect())?,
+        )?;
+        d.set_item(
+            "delta",
+            array(py, &[k], vs.iter().map(|v| v.delta).collect())?,
+        )?;
+        d.set_item("ok", array(py, &[k], vs.iter().map(|v| v.ok).collect())?)?;
+        Ok(d)
+    }
+
+    /// Record the action applied after the latest observation.
+    fn commit(&mut self, action: &Bound<'_, PyAny>) -> PyResult<()> {
+        let (a, _) = f32_input(action, "action")?;
+        self.inner.commit(&a).map_err(core_err)
+    }
+
+    /// Filter a nominal action; never raises for bad values (falls back with a reason).
+    fn filter<'py>(
+        &mut self,
+        py: Python<'py>,
+        nominal: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let a = f32_input(nominal, "nominal")
+            .map(|x| x.0)
+            .unwrap_or_default();
+        let inner = &mut self.inner;
+        let d = py.detach(|| inner.filter(&a));
+        decision_dict(py, d)
+    }
+
+    /// One step: observe, then filter `nominal` (the policy action when None). Never raises for bad values.
+    #[pyo3(signature = (frame, proprio, nominal=None))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        frame: &Bound<'py, PyAny>,
+        proprio: &Bound<'py, PyAny>,
+        nominal: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        if self.observe(py, frame, proprio).is_err() {
+            let inner = &mut self.inner;
+            let d = py.detach(|| inner.filter(&[]));
+            return decision_dict(py, d);
+        }
+        match nominal {
+            Some(n) => self.filter(py, n),
+            None => {
+                let inner = &mut self.inner;
+                let d = py.detach(|| match inner.policy_action() {
+                    Ok(a) if a.iter().all(|x| x.is_finite()) => inner.filter(&a),
+                    _ => inner.filter(&[f32::NAN]),
+                });
+                decision_dict(py, d)
+            }
+        }
+    }
+
+    /// Encode frames (N, S, S, 3) uint8 -> tokens (N, T, D), one call.
+    fn encode<'py>(
+        &mut self,
+        py: Python<'py>,
+        frames: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (f, shape) = frames_input(frames, "frames")?;
+        let Frames::U8(f) = f else {
+            return Err(InputError::new_err("frames: expected dtype uint8"));
+        };
+        let [s0, s1, _] = self.frame_shape();
+        let n = match shape.as_slice() {
+            [n, a, b, 3] if *a == s0 && *b == s1 => *n,
+            _ => {
+                return Err(InputError::new_err(format!(
+                    "frames: expected shape (N, {s0}, {s1}, 3), got {shape:?}"
+                )))
+            }
+        };
+        let m = self.inner.manifest();
+        let (t, d) = (m.token_count, m.token_dim);
+        let models = self.inner.models_mut();
+        let z = py.detach(|| models.encode(&f, n)).map_err(core_err)?;
+        array(py, &[n, t, d], z)
+    }
+
+    /// Latent dynamics for N rows: tokens (N, H, T, D), actions (N, H, A), proprio (N, H, P)
+    /// -> (next_tokens (N, T, D), next_proprio (N, P)).
+    fn dynamics<'py>(
+        &mut self,
+        py: Python<'py>,
+        tokens: &Bound<'py, PyAny>,
+        actions: &Bound<'py, PyAny>,
+        proprio: &Bound<'py, PyAny>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let m = self.inner.manifest();
+        let (h, t, d, a, p) = (
+            m.history,
+            m.token_count,
+            m.token_dim,
+            m.action_dim,
+            m.proprio_dim,
+        );
+        let (z, zs) = f32_input(tokens, "tokens")?;
+        let n = zs.first().copied().unwrap_or(0);
+        expect_shape("tokens", &zs, &[n, h, t, d])?;
+        let (ac, as_) = f32_input(actions, "actions")?;
+        expect_shape("actions", &as_, &[n, h, a])?;
+        let (pr, ps) = f32_input(proprio, "proprio")?;
+        expect_shape("proprio", &ps, &[n, h, p])?;
+        let models = self.inner.models_mut();
+        let (zn, pn) = py
+            .detach(|| models.dynamics(&z, &ac, &pr, n))
+            .map_err(core_err)?;
+        Ok((array(py, &[n, t, d], zn)?, array(py, &[n, p], pn)?))
+    }
+
+    /// Barrier values for N rows: tokens (N, T, D), proprio (N, P) -> (N,).
+    fn barrier_batch<'py>(
+        &mut self,
+        py: Python<'py>,
+        tokens: &Bound<'py, PyAny>,
+        proprio: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (z, p, n) = self.head_inputs(tokens, proprio)?;
+        let models = self.inner.models_mut();
+        let b = py.detach(|| models.barrier(&z, &p, n)).map_err(core_err)?;
+        array(py, &[n], b)
+    }
+
+    /// Policy actions for N rows: tokens (N, T, D), proprio (N, P) -> (N, A).
+    fn policy_batch<'py>(
+        &mut self,
+        py: Python<'py>,
+        tokens: &Bound<'py, PyAny>,
+        proprio: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (z, p, n) = self.head_inputs(tokens, proprio)?;
+        let a = self.inner.manifest().action_dim;
+        let models = self.inner.models_mut();
+        let out = py.detach(|| models.policy(&z, &p, n)).map_err(core_err)?;
+        array(py, &[n, a], out)
+    }
+
+    fn __repr__(&self) -> String {
+        let m = self.inner.manifest();
+        format!(
+            "Monitor(env={:?}, frame_size={}, tokens=({}, {}), history={}, alpha={})",
+            m.env.as_str(),
+            m.frame_size,
+            m.token_count,
+            m.token_dim,
+            m.history,
+            m.alpha
+        )
+    }
+}
+
+impl Monitor {
+    fn head_inputs(
+        &self,
+        tokens: &Bound<'_, PyAny>,
+        proprio: &Bound<'_, PyAny>,
+    ) -> PyResult<(Vec<f32>, Vec<f32>, usize)> {
+        let m = self.inner.manifest();
+        let (t, d, p) = (m.token_count, m.token_dim, m.proprio_dim);
+        let (z, zs) = f32_input(tokens, "tokens")?;
+        let n = zs.first().copied().unwrap_or(0);
+        expect_shape("tokens", &zs, &[n, t, d])?;
+        let (pr, ps) = f32_input(proprio, "proprio")?;
+        expect_shape("proprio", &ps, &[n, p])?;
+        Ok((z, pr, n))
+    }
+}
+
+/// Add `Monitor` and the exception classes to the module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add_class::<Monitor>()?;
+    m.add("LcbcError", py.get_type::<LcbcError>())?;
+    m.add("BundleError", py.get_type::<BundleError>())?;
+    m.add("RuntimeLoadError", py.get_type::<RuntimeLoadError>())?;
+    m.add("InputError", py.get_type::<InputError>())?;
+    m.add("InferenceError", py.get_type::<InferenceError>())?;
+    m.add("ConfigError", py.get_type::<ConfigError>())?;
+    Ok(())
+}
