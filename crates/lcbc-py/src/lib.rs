@@ -78,12 +78,10 @@ fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
                         "arena_half" => &mut p.arena_half,
                         "obstacle_radius" => &mut p.obstacle_radius,
                         "goal_radius" => &mut p.goal_radius,
-                        _ => {
-                            return Err(PyValueError::new_err(format!(
+                        _ => return Err(PyValueError::new_err(format!(
                             "unknown dubins parameter {key:?}: expected speed, dt, max_turn_rate, \
                                  arena_half, obstacle_radius, goal, goal_radius"
-                        )))
-                        }
+                        ))),
                     };
                     set_param(field, &key, &value)?;
                 }
