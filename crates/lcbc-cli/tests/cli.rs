@@ -1,0 +1,219 @@
+//! End-to-end tests of the `lcbc` binary.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn lcbc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lcbc"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("lcbc-cli-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn simulate_json_is_one_object_and_deterministic() {
+    let args = [
+        "simulate",
+        "--env",
+        "pendulum",
+        "--episodes",
+        "5",
+        "--steps",
+        "100",
+        "--seed",
+        "3",
+        "--json",
+    ];
+    let a = json(&lcbc(&args));
+    let b = json(&lcbc(&args));
+    assert_eq!(a, b);
+    assert_eq!(a["summary"]["episodes"], 5);
+    assert_eq!(a["per_episode"].as_array().unwrap().len(), 5);
+    assert_eq!(a["env"], "pendulum");
+    assert_eq!(a["params"]["max_torque"], 6.0);
+    let other = json(&lcbc(&[
+        "simulate",
+        "--env",
+        "pendulum",
+        "--episodes",
+        "5",
+        "--steps",
+        "100",
+        "--seed",
+        "4",
+        "--json",
+    ]));
+    assert_ne!(a["per_episode"], other["per_episode"]);
+}
+
+#[test]
+fn pendulum_from_c_stays_safe_under_pd() {
+    let r = json(&lcbc(&[
+        "simulate",
+        "--env",
+        "pendulum",
+        "--init",
+        "C",
+        "--episodes",
+        "20",
+        "--json",
+    ]));
+    assert_eq!(r["summary"]["entered_u"], 0);
+    assert_eq!(r["summary"]["ends_in_c"], 20);
+}
+
+#[test]
+fn dubins_counts_goal_and_unsafe_entries() {
+    let r = json(&lcbc(&[
+        "simulate",
+        "--env",
+        "dubins",
+        "--init",
+        "C",
+        "--episodes",
+        "30",
+        "--json",
+    ]));
+    let s = &r["summary"];
+    assert!(s["reached_goal"].as_u64().unwrap() > 0);
+    for ep in r["per_episode"].as_array().unwrap() {
+        if ep["reached_goal"] == true {
+            // episodes stop at the goal
+            assert_eq!(ep["goal_step"], ep["steps"]);
+        }
+    }
+    // starting in U is counted as entering U
+    let u = json(&lcbc(&[
+        "simulate",
+        "--env",
+        "dubins",
+        "--init",
+        "U",
+        "--episodes",
+        "4",
+        "--json",
+    ]));
+    assert_eq!(u["summary"]["entered_u"], 4);
+}
+
+#[test]
+fn out_writes_csv_png_gif_and_summary() {
+    let dir = tmpdir("out");
+    let d = dir.to_str().unwrap();
+    let r = json(&lcbc(&[
+        "simulate",
+        "--env",
+        "dubins",
+        "--episodes",
+        "3",
+        "--steps",
+        "40",
+        "--out",
+        d,
+        "--json",
+        "--gif-size",
+        "32",
+    ]));
+    let csv = std::fs::read_to_string(dir.join("trajectories.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "episode,step,x_m,y_m,theta_rad,action,in_c,in_u"
+    );
+    let rows = lines.count();
+    let expected: u64 = r["per_episode"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["steps"].as_u64().unwrap() + 1)
+        .sum();
+    assert_eq!(rows as u64, expected);
+    let png = image::open(dir.join("trajectories.png")).unwrap();
+    assert_eq!(png.width(), 640);
+    let gif = std::fs::File::open(dir.join("episode0.gif")).unwrap();
+    let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(gif)).unwrap();
+    use image::AnimationDecoder;
+    let frames = decoder.into_frames().collect_frames().unwrap();
+    assert_eq!(
+        frames.len() as u64,
+        r["per_episode"][0]["steps"].as_u64().unwrap() + 1
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary, r);
+    // no temporary files are left behind
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let name = entry.unwrap().file_name();
+        assert!(!name.to_string_lossy().contains(".tmp"), "{name:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_flags_exit_2_with_a_clear_message() {
+    for args in [
+        vec!["simulate", "--env", "cartpole"],
+        vec!["simulate"],
+        vec!["simulate", "--env", "pendulum", "--init", "Q"],
+        vec!["simulate", "--env", "pendulum", "--episodes", "0"],
+        vec!["simulate", "--env", "pendulum", "--steps", "-3"],
+        vec!["simulate", "--env", "pendulum", "--gif-size", "8"],
+        vec!["simulate", "--env", "pendulum", "--controller", "learned"],
+        vec!["simulate", "--env", "pendulum", "--bundle", "/nonexistent"],
+        vec!["frobnicate"],
+    ] {
+        let out = lcbc(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("error"), "{args:?}: {err}");
+        assert!(
+            !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+            "{args:?}: {err}"
+        );
+        assert!(out.stdout.is_empty(), "{args:?}");
+    }
+}
+
+#[test]
+fn unwritable_out_is_an_error_not_a_panic() {
+    let file = tmpdir("file");
+    std::fs::write(&file, b"not a directory").unwrap();
+    let out = lcbc(&[
+        "simulate",
+        "--env",
+        "pendulum",
+        "--episodes",
+        "1",
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).starts_with("error: cannot create output directory")
+    );
+    let _ = std::fs::remove_file(&file);
+}
+
+#[test]
+fn help_and_version_exit_0() {
+    assert_eq!(lcbc(&["--help"]).status.code(), Some(0));
+    assert_eq!(lcbc(&["--version"]).status.code(), Some(0));
+    assert!(
+        String::from_utf8_lossy(&lcbc(&["simulate", "--help"]).stdout).contains("--controller")
+    );
+}

@@ -1,0 +1,57 @@
+"""The wheel's `lcbc` console script is the same command line as the Rust binary."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def console_script() -> str:
+    found = shutil.which("lcbc", path=str(Path(sys.executable).parent))
+    assert found, "the lcbc console script is not installed next to this interpreter"
+    return found
+
+
+def rust_binary() -> str:
+    env = os.environ.get("LCBC_BIN")
+    if env:
+        return env
+    for profile in ("debug", "release"):
+        p = ROOT / "target" / profile / "lcbc"
+        if p.exists():
+            return str(p)
+    pytest.fail("no lcbc binary: run `cargo build -p lcbc-cli` (scripts/test.sh does) or set LCBC_BIN")
+
+
+ARGS = ["simulate", "--env", "dubins", "--init", "C", "--episodes", "4", "--steps", "60", "--seed", "11", "--json"]
+
+
+def test_console_script_and_binary_give_the_same_json():
+    a = subprocess.run([console_script(), *ARGS], capture_output=True, text=True, check=True)
+    b = subprocess.run([rust_binary(), *ARGS], capture_output=True, text=True, check=True)
+    assert json.loads(a.stdout) == json.loads(b.stdout)
+    assert a.stdout.count("\n") == 1  # exactly one JSON object
+
+
+def test_console_script_bad_flag_exits_2_without_traceback():
+    r = subprocess.run([console_script(), "simulate", "--env", "nope"], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "unknown environment" in r.stderr
+    assert "Traceback" not in r.stderr and "panicked" not in r.stderr
+
+
+def test_console_script_writes_outputs(tmp_path):
+    r = subprocess.run([console_script(), "simulate", "--env", "pendulum", "--episodes", "2", "--out", str(tmp_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "entered U" in r.stdout
+    for name in ("trajectories.csv", "trajectories.png", "episode0.gif", "summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
