@@ -4,5 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
+# The venv's interpreter first on PATH: lcbc-core finds ONNX Runtime's shared
+# library through the installed onnxruntime package.
+export VIRTUAL_ENV="$PWD/.venv"
+export PATH="$VIRTUAL_ENV/bin:$PATH"
 cargo test --workspace --exclude lcbc-py
-.venv/bin/python -m pytest -q tests/python
+python -m pytest -q tests/python
