@@ -317,6 +317,84 @@ impl Models {
         Ok(())
     }
 
+    /// B at the dynamics' prediction for `n >= 2` rows, in one dynamics run and one
+    /// barrier run, feeding the dynamics outputs to the barrier without a copy.
+    /// (The monitor's hot path; `n == 1` goes through the padded calls.)
+    pub fn dynamics_barrier_into(
+        &mut self,
+        tokens: &[f32],
+        actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
+        if n < 2 {
+            let (mut z, mut p) = (Vec::new(), Vec::new());
+            self.dynamics_into(tokens, actions, proprio, n, &mut z, &mut p)?;
+            return self.barrier_into(&z, &p, n, out);
+        }
+        let mf = &self.manifest;
+        let (h, t, d, a, p) = (
+            mf.history,
+            mf.token_count,
+            mf.token_dim,
+            mf.action_dim,
+            mf.proprio_dim,
+        );
+        need("tokens", tokens.len(), n * h * t * d)?;
+        need("actions", actions.len(), n * h * a)?;
+        need("proprio", proprio.len(), n * h * p)?;
+        let e = ort_err("dynamics");
+        let tt = TensorRef::from_array_view(([n, h, t, d], tokens)).map_err(&e)?;
+        let ta = TensorRef::from_array_view(([n, h, a], actions)).map_err(&e)?;
+        let tp = TensorRef::from_array_view(([n, h, p], proprio)).map_err(&e)?;
+        let dm = &mut self.dynamics;
+        let t0 = Instant::now();
+        let outs = dm
+            .session
+            .run(ort::inputs![
+                dm.inputs[0].as_str() => tt,
+                dm.inputs[1].as_str() => ta,
+                dm.inputs[2].as_str() => tp,
+            ])
+            .map_err(&e)?;
+        self.session_time += t0.elapsed();
+        self.session_runs += 1;
+        let get = |name: &str, len: usize| -> Result<&[f32]> {
+            let v = outs.get(name).ok_or_else(|| Error::Inference {
+                model: "dynamics",
+                message: format!("output `{name}` missing"),
+            })?;
+            let (_, data) = v.try_extract_tensor::<f32>().map_err(ort_err("dynamics"))?;
+            if data.len() != len {
+                return Err(Error::OutputShape {
+                    model: "dynamics",
+                    output: name.to_string(),
+                    expected: len,
+                    got: data.len(),
+                });
+            }
+            Ok(data)
+        };
+        let zn = get(&dm.outputs[0], n * t * d)?;
+        let pn = get(&dm.outputs[1], n * p)?;
+        let eb = ort_err("barrier");
+        let bt = TensorRef::from_array_view(([n, t, d], zn)).map_err(&eb)?;
+        let bp = TensorRef::from_array_view(([n, p], pn)).map_err(&eb)?;
+        let bm = &mut self.barrier;
+        let t1 = Instant::now();
+        let bouts = bm
+            .session
+            .run(ort::inputs![
+                bm.inputs[0].as_str() => bt,
+                bm.inputs[1].as_str() => bp,
+            ])
+            .map_err(&eb)?;
+        self.session_time += t1.elapsed();
+        self.session_runs += 1;
+        take("barrier", &bm.outputs[0], &bouts, n, out)
+    }
+
     /// One step of the latent dynamics; returns (`next_tokens`, `next_proprio`).
     pub fn dynamics(
         &mut self,

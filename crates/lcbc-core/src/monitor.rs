@@ -257,8 +257,6 @@ pub struct Monitor {
     buf_z: Vec<f32>,
     buf_a: Vec<f32>,
     buf_p: Vec<f32>,
-    out_z: Vec<f32>,
-    out_p: Vec<f32>,
     out_b: Vec<f32>,
     spare: Vec<Entry>,
 }
@@ -359,8 +357,6 @@ impl Monitor {
             buf_z: Vec::new(),
             buf_a: Vec::new(),
             buf_p: Vec::new(),
-            out_z: Vec::new(),
-            out_p: Vec::new(),
             out_b: Vec::new(),
             spare: Vec::new(),
             cfg,
@@ -611,17 +607,23 @@ impl Monitor {
     }
 
     fn eval(&mut self, actions: &[f32], k: usize) -> Result<Vec<Verdict>> {
-        self.build_batch(actions, k);
-        self.models.dynamics_into(
+        // one action runs as two identical rows (batch invariance, see `models`),
+        // built here directly instead of padded again in `Models`
+        if k == 1 {
+            let pair = [actions, actions].concat();
+            self.build_batch(&pair, 2);
+        } else {
+            self.build_batch(actions, k);
+        }
+        let rows = k.max(2);
+        self.models.dynamics_barrier_into(
             &self.buf_z,
             &self.buf_a,
             &self.buf_p,
-            k,
-            &mut self.out_z,
-            &mut self.out_p,
+            rows,
+            &mut self.out_b,
         )?;
-        self.models
-            .barrier_into(&self.out_z, &self.out_p, k, &mut self.out_b)?;
+        self.out_b.truncate(k);
         let alpha = self.models.manifest().alpha;
         Ok(self
             .out_b
