@@ -11,7 +11,6 @@ use lcbc_sim::data::{
     generate as gen_episodes, EpisodeSpec, EpisodeStream as SimStream, Episodes, Policy,
 };
 use lcbc_sim::dynamics::{dubins::DubinsParams, pendulum::PendulumParams};
-use lcbc_sim::render as raster;
 use lcbc_sim::{Env, EnvId, SetKind, SimError};
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{
@@ -78,10 +77,12 @@ fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
                         "arena_half" => &mut p.arena_half,
                         "obstacle_radius" => &mut p.obstacle_radius,
                         "goal_radius" => &mut p.goal_radius,
-                        _ => return Err(PyValueError::new_err(format!(
+                        _ => {
+                            return Err(PyValueError::new_err(format!(
                             "unknown dubins parameter {key:?}: expected speed, dt, max_turn_rate, \
                                  arena_half, obstacle_radius, goal, goal_radius"
-                        ))),
+                        )))
+                        }
                     };
                     set_param(field, &key, &value)?;
                 }
@@ -238,8 +239,8 @@ fn render<'py>(
     let env = make_env(env, params)?;
     let s = states_input(&env, states)?;
     let size = to_count(size, "size", 0)?;
-    raster::check_size(size).map_err(sim_err)?;
-    let mut out = vec![0u8; s.n * raster::frame_len(size)];
+    let bytes = Env::frames_bytes(s.n, size).map_err(sim_err)?;
+    let mut out = vec![0u8; bytes];
     py.detach(|| env.render_batch(&s.data, size, &mut out))
         .map_err(sim_err)?;
     let shape = if s.single {

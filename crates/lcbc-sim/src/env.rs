@@ -17,6 +17,9 @@ use rayon::prelude::*;
 use std::fmt;
 use std::str::FromStr;
 
+/// Largest frame buffer one call produces, bytes (16 GiB).
+pub const MAX_FRAME_BYTES: usize = 1 << 34;
+
 /// Batches at least this large are stepped in parallel.
 const PAR_THRESHOLD: usize = 8192;
 
@@ -213,9 +216,17 @@ impl Env {
         Ok(())
     }
 
-    /// `n` states drawn uniformly from `kind`, seeded: `(n, state_dim)`.
+    /// `n` states drawn uniformly from `kind`, seeded: `(n, state_dim)`;
+    /// `n` is at most [`crate::data::MAX_STATES`].
     pub fn sample(&self, kind: SetKind, n: usize, seed: u64) -> Result<Vec<f64>> {
         self.validate()?;
+        if n > crate::data::MAX_STATES {
+            return Err(SimError::InvalidCount {
+                name: "n",
+                value: n,
+                reason: "at most 2^28 states per call",
+            });
+        }
         let mut rng = Rng::new(seed);
         let mut out = Vec::with_capacity(n * self.state_dim());
         for _ in 0..n {
@@ -262,6 +273,20 @@ impl Env {
             Env::Pendulum(p) => Scene::Pendulum(PendulumScene::new(p, size)?),
             Env::Dubins(p) => Scene::Dubins(DubinsScene::new(p, size)?),
         })
+    }
+
+    /// Bytes of `n` frames of side `size`, refusing more than
+    /// [`MAX_FRAME_BYTES`] (render in chunks instead).
+    pub fn frames_bytes(n: usize, size: usize) -> Result<usize> {
+        render::check_size(size)?;
+        match n.checked_mul(frame_len(size)) {
+            Some(b) if b <= MAX_FRAME_BYTES => Ok(b),
+            _ => Err(SimError::InvalidCount {
+                name: "frames",
+                value: n,
+                reason: "the frames would exceed 16 GiB; render or generate in chunks",
+            }),
+        }
     }
 
     /// Renders every state of `(N, state_dim)` into `out` (`N·size·size·3`

@@ -201,6 +201,9 @@ pub fn generate(env: &Env, spec: &EpisodeSpec, range: Range<usize>) -> Result<Ep
             reason: "must satisfy start <= end <= episodes",
         });
     }
+    if let Some(size) = spec.frame_size {
+        Env::frames_bytes(range.len() * (spec.steps + 1), size)?;
+    }
     let scene = spec.frame_size.map(|s| env.scene(s)).transpose()?;
     let parts: Vec<One> = range
         .clone()
