@@ -1,0 +1,160 @@
+"""Data from the ``lcbc`` wheel (the one simulator and renderer, in Rust).
+
+* :func:`pretrain_frames` - frames for the encoder's self-supervised pretraining.
+* :func:`encode_episodes` - random-action episodes, rendered and encoded by the
+  frozen encoder chunk by chunk (224-px frames never all sit in memory), split
+  by episode into training and held-out parts.
+* :class:`WindowSampler` - random windows of H + horizon frames for training.
+
+Indexing: frame t of an episode comes with the action applied at t (episodes
+have steps + 1 frames and steps actions) and the proprioception at t.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+import lcbc
+
+from .config import DataConfig
+
+
+def env_dims(env: str) -> dict:
+    info = lcbc.env_info(env)
+    a = info["action_dim"]
+    low = info["action_low"]
+    high = info["action_high"]
+    low = [float(low)] * a if np.isscalar(low) else [float(v) for v in low]
+    high = [float(high)] * a if np.isscalar(high) else [float(v) for v in high]
+    return {"action_dim": a, "proprio_dim": info["proprio_dim"], "action_low": low,
+            "action_high": high, "params": info["params"]}
+
+
+def _as3(x: np.ndarray) -> np.ndarray:
+    return x[..., None] if x.ndim == 2 else x
+
+
+def pretrain_frames(cfg: DataConfig) -> np.ndarray:
+    """All frames of ``cfg``'s random-action episodes, ``uint8 [M,S,S,3]``."""
+    out = []
+    for chunk in lcbc.EpisodeStream(cfg.env, policy="random", episodes=cfg.episodes, steps=cfg.steps,
+                                    frame_size=cfg.frame_size, seed=cfg.seed, chunk=cfg.chunk):
+        f = chunk["frames"]
+        out.append(f.reshape(-1, *f.shape[2:]))
+    return np.concatenate(out)
+
+
+@torch.no_grad()
+def encode_frames(encoder: torch.nn.Module, frames: np.ndarray, device: torch.device,
+                  batch: int = 512, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Frames ``uint8 [M,S,S,3]`` -> tokens ``[M,T,D]`` (on the CPU)."""
+    out = []
+    for i in range(0, len(frames), batch):
+        x = torch.from_numpy(np.ascontiguousarray(frames[i:i + batch])).to(device)
+        out.append(encoder(x).to("cpu", dtype))
+    return torch.cat(out)
+
+
+@dataclass
+class LatentEpisodes:
+    """Encoded episodes: tokens ``[E,L,T,D]``, actions ``[E,L-1,A]``,
+    proprio ``[E,L,P]``, states ``[E,L,d]`` (float64, for analysis)."""
+
+    tokens: torch.Tensor
+    actions: torch.Tensor
+    proprio: torch.Tensor
+    states: np.ndarray
+
+    def __len__(self) -> int:
+        return self.tokens.shape[0]
+
+    def subset(self, sl: slice) -> "LatentEpisodes":
+        return LatentEpisodes(self.tokens[sl], self.actions[sl], self.proprio[sl], self.states[sl])
+
+
+def encode_episodes(cfg: DataConfig, encoder: torch.nn.Module, device: torch.device,
+                    dtype: torch.dtype = torch.float32, start: int = 0,
+                    stop: int | None = None) -> LatentEpisodes:
+    """Episodes [start, stop) of ``cfg``, rendered and encoded."""
+    stop = cfg.episodes if stop is None else stop
+    toks, acts, props, states = [], [], [], []
+    for lo in range(start, stop, cfg.chunk):
+        hi = min(stop, lo + cfg.chunk)
+        ep = lcbc.generate(cfg.env, policy="random", episodes=cfg.episodes, steps=cfg.steps,
+                           frame_size=cfg.frame_size, seed=cfg.seed, start=lo, stop=hi)
+        f = ep["frames"]
+        z = encode_frames(encoder, f.reshape(-1, *f.shape[2:]), device, dtype=dtype)
+        toks.append(z.reshape(f.shape[0], f.shape[1], *z.shape[1:]))
+        acts.append(torch.from_numpy(_as3(ep["actions"]).astype(np.float32)))
+        props.append(torch.from_numpy(_as3(ep["proprio"]).astype(np.float32)))
+        states.append(ep["states"])
+    return LatentEpisodes(torch.cat(toks), torch.cat(acts), torch.cat(props), np.concatenate(states))
+
+
+def split(cfg: DataConfig, eps: LatentEpisodes) -> tuple[LatentEpisodes, LatentEpisodes]:
+    """(training, held-out): the last ``cfg.val_episodes()`` episodes are held out."""
+    n = len(eps) - cfg.val_episodes()
+    return eps.subset(slice(0, n)), eps.subset(slice(n, None))
+
+
+def wrap_np(x: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(x + np.pi, 2 * np.pi) - np.pi
+
+
+def statistics(train: LatentEpisodes, periodic: bool) -> dict[str, torch.Tensor]:
+    """Normalisation buffers of the dynamics, from the training episodes only."""
+    z = train.tokens.float()
+    d = z[:, 1:] - z[:, :-1]
+    p = train.proprio.double()
+    dp = p[:, 1:] - p[:, :-1]
+    if periodic:
+        dp = wrap_np(dp)
+    dims = tuple(range(z.ndim - 1))
+    pdims = tuple(range(p.ndim - 1))
+    eps = 1e-6
+    return {
+        "token_mean": z.mean(dim=dims),
+        "token_std": z.std(dim=dims).clamp_min(eps),
+        "token_delta_std": d.std(dim=dims).clamp_min(eps),
+        "proprio_mean": p.mean(dim=pdims).float(),
+        "proprio_std": p.std(dim=pdims).clamp_min(eps).float(),
+        "proprio_delta_std": dp.std(dim=pdims).clamp_min(eps).float(),
+    }
+
+
+class WindowSampler:
+    """Windows of ``length`` consecutive frames (with the actions between them)."""
+
+    def __init__(self, eps: LatentEpisodes, length: int, seed: int) -> None:
+        e, frames = eps.tokens.shape[:2]
+        if frames < length:
+            raise ValueError(f"episodes have {frames} frames, a window needs {length}")
+        self.eps, self.length = eps, length
+        self.starts_per_episode = frames - length + 1
+        self.count = e * self.starts_per_episode
+        self.rng = np.random.default_rng(seed)
+
+    def index(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        e = torch.from_numpy(idx // self.starts_per_episode)
+        s = torch.from_numpy(idx % self.starts_per_episode)
+        off = torch.arange(self.length)
+        fr = s[:, None] + off[None, :]
+        tokens = self.eps.tokens[e[:, None], fr].float()
+        proprio = self.eps.proprio[e[:, None], fr]
+        act_fr = (s[:, None] + off[None, :-1])
+        actions = self.eps.actions[e[:, None], act_fr]
+        # pad the last frame's (unused) action slot so every tensor has `length` frames
+        actions = torch.cat([actions, torch.zeros_like(actions[:, :1])], dim=1)
+        return tokens, actions, proprio
+
+    def sample(self, batch: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.index(self.rng.integers(0, self.count, size=batch))
+
+    def fixed(self, n: int, seed: int = 12345) -> np.ndarray:
+        """A fixed set of (at most ``n``) window indices, for evaluation."""
+        if n >= self.count:
+            return np.arange(self.count)
+        return np.sort(np.random.default_rng(seed).choice(self.count, size=n, replace=False))

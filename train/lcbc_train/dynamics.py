@@ -1,0 +1,121 @@
+"""The latent transition model d (paper §III-A, after DINO-WM).
+
+``d(z_{t-H+1..t}, a_{t-H+1..t}, p_{t-H+1..t}) -> (z_{t+1}, p_{t+1})``: a
+transformer over the patch tokens of H frames. Every token of frame i is
+concatenated with the embedding of the action applied at frame i and of the
+proprioception at frame i, then projected to the model width; a learned
+per-token position and per-frame embedding are added. The attention mask is
+frame-block causal: a token of frame i attends to every token of frames <= i, so
+the output block of frame i predicts frame i + 1 from frames <= i (this gives H
+teacher-forced targets per pass in training; the exported model returns the last
+block's prediction).
+
+Prediction is residual and normalised: ``z_{t+1} = z_t + s_z * head(x)`` with
+``s_z`` the per-dimension spread of one-step latent changes, and likewise for p;
+with ``proprio_periodic`` (Dubins' heading) p is embedded as (sin p, cos p) and
+the prediction is wrapped to [-pi, pi). All statistics are buffers, so the
+exported ONNX graph contains them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .config import DynamicsConfig
+from .encoder.common import Block, init_weights
+
+
+def wrap_angle(x: torch.Tensor) -> torch.Tensor:
+    """Wrap to [-pi, pi) with floor (exports to plain ONNX ops)."""
+    two_pi = 2.0 * math.pi
+    return x - two_pi * torch.floor((x + math.pi) / two_pi)
+
+
+def frame_causal_mask(frames: int, tokens: int) -> torch.Tensor:
+    """Additive ``[F*T, F*T]`` mask: 0 where frame(query) >= frame(key), else -1e9."""
+    f = torch.arange(frames).repeat_interleave(tokens)
+    allowed = f[:, None] >= f[None, :]
+    return torch.where(allowed, 0.0, -1e9).float()
+
+
+class LatentDynamics(nn.Module):
+    """Transformer world model over ``[N,H,T,D]`` tokens (see module doc)."""
+
+    def __init__(self, cfg: DynamicsConfig, num_tokens: int, token_dim: int, action_dim: int,
+                 proprio_dim: int, action_low: list[float], action_high: list[float]) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.history, self.num_tokens, self.token_dim = cfg.history, num_tokens, token_dim
+        self.action_dim, self.proprio_dim = action_dim, proprio_dim
+        w = cfg.width
+        lo = torch.tensor(action_low, dtype=torch.float32)
+        hi = torch.tensor(action_high, dtype=torch.float32)
+        # Normalisation statistics (set from training data by set_stats; saved).
+        self.register_buffer("action_center", (hi + lo) / 2)
+        self.register_buffer("action_half", (hi - lo) / 2)
+        self.register_buffer("token_mean", torch.zeros(token_dim))
+        self.register_buffer("token_std", torch.ones(token_dim))
+        self.register_buffer("token_delta_std", torch.ones(token_dim))
+        self.register_buffer("proprio_mean", torch.zeros(proprio_dim))
+        self.register_buffer("proprio_std", torch.ones(proprio_dim))
+        self.register_buffer("proprio_delta_std", torch.ones(proprio_dim))
+        self.register_buffer("mask", frame_causal_mask(cfg.history, num_tokens), persistent=False)
+        p_in = 2 * proprio_dim if cfg.proprio_periodic else proprio_dim
+        self.action_embed = nn.Linear(action_dim, cfg.action_embed)
+        self.proprio_embed = nn.Linear(p_in, cfg.proprio_embed)
+        self.token_in = nn.Linear(token_dim + cfg.action_embed + cfg.proprio_embed, w)
+        self.pos_embed = nn.Parameter(torch.randn(1, 1, num_tokens, w) * 0.02)
+        self.frame_embed = nn.Parameter(torch.randn(1, cfg.history, 1, w) * 0.02)
+        self.blocks = nn.ModuleList(Block(w, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.depth))
+        self.norm = nn.LayerNorm(w)
+        self.token_head = nn.Linear(w, token_dim)
+        self.proprio_head = nn.Sequential(nn.Linear(w, w), nn.GELU(), nn.Linear(w, proprio_dim))
+        init_weights(self)
+        nn.init.zeros_(self.token_head.weight)
+        nn.init.zeros_(self.proprio_head[2].weight)
+
+    @torch.no_grad()
+    def set_stats(self, stats: dict[str, torch.Tensor]) -> None:
+        for k, v in stats.items():
+            getattr(self, k).copy_(v.to(getattr(self, k)))
+
+    def _embed_proprio(self, p: torch.Tensor) -> torch.Tensor:
+        if self.cfg.proprio_periodic:
+            return torch.cat([torch.sin(p), torch.cos(p)], dim=-1)
+        return (p - self.proprio_mean) / self.proprio_std
+
+    def forward_all(self, tokens: torch.Tensor, actions: torch.Tensor,
+                    proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predictions of every block: frame i's block predicts frame i + 1.
+
+        tokens ``[N,h,T,D]``, actions ``[N,h,A]``, proprio ``[N,h,P]`` with
+        h <= H -> (``[N,h,T,D]``, ``[N,h,P]``).
+        """
+        n, h, t, d = tokens.shape
+        z = (tokens - self.token_mean) / self.token_std
+        a = self.action_embed((actions - self.action_center) / self.action_half)
+        p = self.proprio_embed(self._embed_proprio(proprio))
+        ap = torch.cat([a, p], dim=-1)[:, :, None, :].expand(-1, -1, t, -1)
+        x = self.token_in(torch.cat([z, ap], dim=-1))
+        x = x + self.pos_embed + self.frame_embed[:, :h]
+        x = x.reshape(n, h * t, -1)
+        mask = self.mask[: h * t, : h * t]
+        for blk in self.blocks:
+            x = blk(x, mask)
+        x = self.norm(x).reshape(n, h, t, -1)
+        next_tokens = tokens + self.token_delta_std * self.token_head(x)
+        dp = self.proprio_delta_std * self.proprio_head(x.mean(dim=2))
+        next_proprio = proprio + dp
+        if self.cfg.proprio_periodic:
+            next_proprio = wrap_angle(next_proprio)
+        return next_tokens, next_proprio
+
+    def forward(self, tokens: torch.Tensor, actions: torch.Tensor,
+                proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ONNX signature: ``[N,H,T,D]``, ``[N,H,A]``, ``[N,H,P]`` ->
+        ``next_tokens [N,T,D]``, ``next_proprio [N,P]`` (the last block)."""
+        nt, np_ = self.forward_all(tokens, actions, proprio)
+        return nt[:, -1], np_[:, -1]

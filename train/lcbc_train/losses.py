@@ -1,0 +1,82 @@
+"""Every training loss of the world model, in one place.
+
+* :func:`mae_loss` - masked auto-encoding loss of the ``small`` encoder's
+  self-supervised pretraining.
+* :func:`latent_consistency_loss` - paper eq. (7), L_pred = ||d(enc(o_{t-H:t}),
+  a, p) - enc(o_{t+1})||, as a mean squared error over tokens and dims.
+* :func:`proprio_loss` - the next-proprioception error (our documented addition:
+  the pendulum's sets depend on theta-dot, which one frame cannot show).
+* :func:`world_model_loss` - both, with teacher forcing over the H blocks and a
+  ``horizon``-step autoregressive rollout (paper §III-E: context 3, horizon 3).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .dynamics import LatentDynamics, wrap_angle
+
+
+def mae_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+             foreground: torch.Tensor | None = None, foreground_weight: float = 1.0) -> torch.Tensor:
+    """Weighted MSE on the hidden patches only.
+
+    pred, target ``[N,T,K]`` (K pixels per patch), mask ``[N,T]`` (1 = hidden),
+    foreground ``[N,T,K]`` bool: pixels that are not background get
+    ``foreground_weight`` (frames are mostly background).
+    """
+    err = (pred - target) ** 2
+    w = mask[..., None].expand_as(err)
+    if foreground is not None and foreground_weight != 1.0:
+        w = w * (1.0 + (foreground_weight - 1.0) * foreground.float())
+    return (err * w).sum() / w.sum().clamp_min(1.0)
+
+
+def latent_consistency_loss(pred: torch.Tensor, target: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Paper eq. (7) as an MSE over every token and dim, divided by ``scale``
+    (the mean squared one-step latent change, so that 1.0 is roughly the
+    copy-the-last-latent baseline and the optimum does not change)."""
+    return ((pred - target) ** 2).mean() / scale
+
+
+def proprio_loss(pred: torch.Tensor, target: torch.Tensor, scale: torch.Tensor,
+                 periodic: bool) -> torch.Tensor:
+    """MSE of the next proprioception per dim over ``scale`` (its one-step
+    change's spread); angles are compared on the circle."""
+    err = pred - target
+    if periodic:
+        err = wrap_angle(err)
+    return ((err / scale) ** 2).mean()
+
+
+def world_model_loss(model: LatentDynamics, tokens: torch.Tensor, actions: torch.Tensor,
+                     proprio: torch.Tensor, horizon: int,
+                     proprio_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
+    """Teacher-forced + autoregressive latent consistency on one window batch.
+
+    tokens ``[N,H+K,T,D]``, actions ``[N,H+K,A]`` (slot i: applied at frame i),
+    proprio ``[N,H+K,P]`` with K = ``horizon``. Pass 1 reads the true first H
+    frames; block i predicts frame i + 1 (teacher forcing, H targets). Passes
+    2..K feed back the model's own latest latents and proprio (autoregressive,
+    gradients flow through the rollout) and are scored on their last block.
+    """
+    h = model.history
+    scale = (model.token_delta_std ** 2).mean()
+    pscale = model.proprio_delta_std
+    periodic = model.cfg.proprio_periodic
+    nt, npp = model.forward_all(tokens[:, :h], actions[:, :h], proprio[:, :h])
+    lat = [latent_consistency_loss(nt, tokens[:, 1:h + 1], scale)]
+    prop = [proprio_loss(npp, proprio[:, 1:h + 1], pscale, periodic)]
+    hist_z = torch.cat([tokens[:, 1:h], nt[:, -1:]], dim=1)
+    hist_p = torch.cat([proprio[:, 1:h], npp[:, -1:]], dim=1)
+    for k in range(1, horizon):
+        z1, p1 = model(hist_z, actions[:, k:k + h], hist_p)
+        lat.append(latent_consistency_loss(z1, tokens[:, h + k], scale))
+        prop.append(proprio_loss(p1, proprio[:, h + k], pscale, periodic))
+        hist_z = torch.cat([hist_z[:, 1:], z1[:, None]], dim=1)
+        hist_p = torch.cat([hist_p[:, 1:], p1[:, None]], dim=1)
+    l_lat = torch.stack(lat).mean()
+    l_prop = torch.stack(prop).mean()
+    total = l_lat + proprio_weight * l_prop
+    return total, {"loss": float(total), "latent": float(l_lat), "proprio": float(l_prop),
+                   "latent_teacher": float(lat[0]), "latent_last": float(lat[-1])}
