@@ -239,9 +239,8 @@ fn render<'py>(
     let env = make_env(env, params)?;
     let s = states_input(&env, states)?;
     let size = to_count(size, "size", 0)?;
-    let bytes = Env::frames_bytes(s.n, size).map_err(sim_err)?;
-    let mut out = vec![0u8; bytes];
-    py.detach(|| env.render_batch(&s.data, size, &mut out))
+    let out = py
+        .detach(|| env.render_frames(&s.data, size))
         .map_err(sim_err)?;
     let shape = if s.single {
         vec![size, size, 3]

@@ -289,6 +289,13 @@ impl Env {
         }
     }
 
+    /// Renders every state of `(N, state_dim)` into a new buffer of
+    /// `N·size·size·3` bytes, in parallel over frames.
+    pub fn render_frames(&self, states: &[f64], size: usize) -> Result<Vec<u8>> {
+        self.check_states(states)?;
+        self.scene(size)?.render_frames(states)
+    }
+
     /// Renders every state of `(N, state_dim)` into `out` (`N·size·size·3`
     /// bytes), in parallel over frames.
     pub fn render_batch(&self, states: &[f64], size: usize, out: &mut [u8]) -> Result<()> {
@@ -325,8 +332,7 @@ impl Scene {
         }
     }
 
-    /// Renders one state into one frame buffer.
-    pub fn render_into(&self, state: &[f64], out: &mut [u8]) -> Result<()> {
+    fn check_state(&self, state: &[f64]) -> Result<()> {
         if state.len() != self.state_dim() {
             return Err(SimError::Shape {
                 what: "state",
@@ -334,10 +340,54 @@ impl Scene {
                 got: format!("{} values", state.len()),
             });
         }
+        Ok(())
+    }
+
+    /// Renders one state into one frame buffer.
+    pub fn render_into(&self, state: &[f64], out: &mut [u8]) -> Result<()> {
+        self.check_state(state)?;
         match self {
             Scene::Pendulum(s) => s.render_into(&[state[0], state[1]], out),
             Scene::Dubins(s) => s.render_into(&[state[0], state[1], state[2]], out),
         }
+    }
+
+    fn draw_foreground(&self, state: &[f64], out: &mut [u8]) -> Result<()> {
+        self.check_state(state)?;
+        match self {
+            Scene::Pendulum(s) => s.draw_foreground(&[state[0], state[1]], out),
+            Scene::Dubins(s) => s.draw_foreground(&[state[0], state[1], state[2]], out),
+        }
+    }
+
+    /// Renders `(N, state_dim)` states into a new buffer of `N` frames: the
+    /// backgrounds are written in one pass, then the states are drawn in
+    /// parallel. The same bytes as [`Self::render_batch`], with one pass over
+    /// memory fewer.
+    pub fn render_frames(&self, states: &[f64]) -> Result<Vec<u8>> {
+        let dim = self.state_dim();
+        if states.len() % dim != 0 {
+            return Err(SimError::Shape {
+                what: "states",
+                expected: format!("a multiple of {dim} values"),
+                got: format!("{} values", states.len()),
+            });
+        }
+        let n = states.len() / dim;
+        Env::frames_bytes(n, self.size())?;
+        let mut out = match self {
+            Scene::Pendulum(s) => s.background_frames(n),
+            Scene::Dubins(s) => s.background_frames(n),
+        };
+        let len = frame_len(self.size());
+        if n == 1 {
+            self.draw_foreground(states, &mut out)?;
+        } else {
+            out.par_chunks_mut(len)
+                .zip(states.par_chunks(dim))
+                .try_for_each(|(frame, s)| self.draw_foreground(s, frame))?;
+        }
+        Ok(out)
     }
 
     /// Renders `(N, state_dim)` states into `N` frames, in parallel.
@@ -444,6 +494,7 @@ mod tests {
             let mut frames = vec![0u8; 9 * frame_len(24)];
             env.render_batch(&states, 24, &mut frames).unwrap();
             let scene = env.scene(24).unwrap();
+            assert_eq!(env.render_frames(&states, 24).unwrap(), frames);
             let dim = env.state_dim();
             for k in 0..9 {
                 let mut one = vec![0u8; frame_len(24)];

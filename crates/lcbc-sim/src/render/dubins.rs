@@ -70,13 +70,20 @@ impl DubinsScene {
 
     /// Draws `state = [x, y, θ]` into `out` (`size·size·3` bytes).
     pub fn render_into(&self, state: &[f64; 3], out: &mut [u8]) -> Result<()> {
-        if out.len() != frame_len(self.size) {
-            return Err(SimError::Shape {
-                what: "frame buffer",
-                expected: format!("{} bytes ({0}×{0}×3)", self.size),
-                got: format!("{} bytes", out.len()),
-            });
-        }
+        self.check_buffer(out)?;
+        out.copy_from_slice(&self.background);
+        self.draw_foreground(state, out)
+    }
+
+    /// `n` frames holding only the static layer (arena, obstacle, goal).
+    pub fn background_frames(&self, n: usize) -> Vec<u8> {
+        self.background.repeat(n)
+    }
+
+    /// Draws the car of `state` over a frame that already holds the static
+    /// layer (see [`Self::background_frames`]).
+    pub fn draw_foreground(&self, state: &[f64; 3], out: &mut [u8]) -> Result<()> {
+        self.check_buffer(out)?;
         let [x, y, theta] = *state;
         let (s, c) = (libm::sin(theta), libm::cos(theta));
         let nose = [x + CAR_HALF_LENGTH * c, y + CAR_HALF_LENGTH * s];
@@ -84,16 +91,25 @@ impl DubinsScene {
         let left = [back[0] - CAR_HALF_WIDTH * s, back[1] + CAR_HALF_WIDTH * c];
         let right = [back[0] + CAR_HALF_WIDTH * s, back[1] - CAR_HALF_WIDTH * c];
         let car = [nose, left, right].map(|p| self.pixel_from_world(p));
-        let mut canvas = Canvas::new(out, self.size, self.size)?;
-        canvas.copy_from(&self.background)?;
-        canvas.convex(&car, CAR);
+        Canvas::new(out, self.size, self.size)?.convex(&car, CAR);
+        Ok(())
+    }
+
+    fn check_buffer(&self, out: &[u8]) -> Result<()> {
+        if out.len() != frame_len(self.size) {
+            return Err(SimError::Shape {
+                what: "frame buffer",
+                expected: format!("{} bytes ({0}×{0}×3)", self.size),
+                got: format!("{} bytes", out.len()),
+            });
+        }
         Ok(())
     }
 
     /// Draws `state` into a new buffer.
     pub fn render(&self, state: &[f64; 3]) -> Result<Vec<u8>> {
-        let mut out = vec![0u8; frame_len(self.size)];
-        self.render_into(state, &mut out)?;
+        let mut out = self.background_frames(1);
+        self.draw_foreground(state, &mut out)?;
         Ok(out)
     }
 }

@@ -52,6 +52,33 @@ impl PendulumScene {
     /// Draws `state = [θ, θ̇]` into `out` (`size·size·3` bytes). Only θ is
     /// visible; θ̇ is what proprioception is for.
     pub fn render_into(&self, state: &[f64; 2], out: &mut [u8]) -> Result<()> {
+        self.check_buffer(out)?;
+        Canvas::new(out, self.size, self.size)?.fill(BACKGROUND);
+        self.draw_foreground(state, out)
+    }
+
+    /// `n` frames holding only the background, allocated and filled in one pass.
+    pub fn background_frames(&self, n: usize) -> Vec<u8> {
+        // BACKGROUND is a uniform grey level, so one byte value fills it.
+        vec![BACKGROUND.0[0]; n * frame_len(self.size)]
+    }
+
+    /// Draws the rod and the axle of `state` over a frame that already holds
+    /// the background (see [`Self::background_frames`]).
+    pub fn draw_foreground(&self, state: &[f64; 2], out: &mut [u8]) -> Result<()> {
+        self.check_buffer(out)?;
+        let theta = state[0];
+        let l = self.length;
+        let scale = self.size as f64 / (2.0 * WINDOW_HALF * l);
+        let pivot = self.pixel_from_world([0.0, 0.0]);
+        let tip = self.pixel_from_world([l * libm::sin(theta), l * libm::cos(theta)]);
+        let mut canvas = Canvas::new(out, self.size, self.size)?;
+        canvas.capsule(pivot, tip, ROD_HALF_WIDTH * l * scale, ROD);
+        canvas.disc(pivot, AXLE_RADIUS * l * scale, AXLE);
+        Ok(())
+    }
+
+    fn check_buffer(&self, out: &[u8]) -> Result<()> {
         if out.len() != frame_len(self.size) {
             return Err(SimError::Shape {
                 what: "frame buffer",
@@ -59,22 +86,13 @@ impl PendulumScene {
                 got: format!("{} bytes", out.len()),
             });
         }
-        let theta = state[0];
-        let l = self.length;
-        let scale = self.size as f64 / (2.0 * WINDOW_HALF * l);
-        let pivot = self.pixel_from_world([0.0, 0.0]);
-        let tip = self.pixel_from_world([l * libm::sin(theta), l * libm::cos(theta)]);
-        let mut canvas = Canvas::new(out, self.size, self.size)?;
-        canvas.fill(BACKGROUND);
-        canvas.capsule(pivot, tip, ROD_HALF_WIDTH * l * scale, ROD);
-        canvas.disc(pivot, AXLE_RADIUS * l * scale, AXLE);
         Ok(())
     }
 
     /// Draws `state` into a new buffer.
     pub fn render(&self, state: &[f64; 2]) -> Result<Vec<u8>> {
-        let mut out = vec![0u8; frame_len(self.size)];
-        self.render_into(state, &mut out)?;
+        let mut out = self.background_frames(1);
+        self.draw_foreground(state, &mut out)?;
         Ok(out)
     }
 }
