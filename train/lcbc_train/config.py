@@ -342,9 +342,10 @@ class ExportConfig(_Config):
 
     opset: int = 18
     """ONNX opset."""
-    exporter: str = "dynamo"
-    """``dynamo`` (torch.export-based, the maintained exporter) or ``torchscript``
-    (``dynamo=False``, deprecated in torch 2.15 but faster); both write one file."""
+    exporter: str = "torchscript"
+    """``torchscript`` (``torch.onnx.export(..., dynamo=False)``: still in torch
+    2.15, though deprecated; seconds per model) or ``dynamo`` (torch.export-based,
+    ``external_data=False``; 10-60 s per model). Both write one file and pass parity."""
     parity_batch: int = 4
     """Samples in the parity set checked (torch vs onnxruntime) and stored."""
     atol: float = 1e-4

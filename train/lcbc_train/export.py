@@ -53,7 +53,24 @@ def export_onnx(module: torch.nn.Module, args: tuple[torch.Tensor, ...], path: P
     for init in model.graph.initializer:
         if init.data_location == onnx.TensorProto.EXTERNAL:
             raise RuntimeError(f"{path}: initializer {init.name} stored outside the file")
-    onnx.checker.check_model(model)
+    # Declare the contract's shapes: batch "N", every other dim fixed (the
+    # TorchScript exporter leaves some output dims symbolic).
+    with torch.no_grad():
+        ref = module(*args)
+    ref = ref if isinstance(ref, tuple) else (ref,)
+    for vi, t in list(zip(model.graph.input, args)) + list(zip(model.graph.output, ref)):
+        dims = vi.type.tensor_type.shape.dim
+        if len(dims) != t.ndim:
+            raise RuntimeError(f"{path}: {vi.name} has rank {len(dims)}, expected {t.ndim}")
+        for i, d in enumerate(dims):
+            if i == 0:
+                d.Clear()
+                d.dim_param = "N"
+            else:
+                d.Clear()
+                d.dim_value = int(t.shape[i])
+    onnx.checker.check_model(model, full_check=True)
+    onnx.save(model, str(path))
 
 
 def session(path: Path, threads: int = 1) -> ort.InferenceSession:

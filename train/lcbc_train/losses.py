@@ -78,5 +78,5 @@ def world_model_loss(model: LatentDynamics, tokens: torch.Tensor, actions: torch
     l_lat = torch.stack(lat).mean()
     l_prop = torch.stack(prop).mean()
     total = l_lat + proprio_weight * l_prop
-    return total, {"loss": float(total), "latent": float(l_lat), "proprio": float(l_prop),
-                   "latent_teacher": float(lat[0]), "latent_last": float(lat[-1])}
+    parts = {"loss": total, "latent": l_lat, "proprio": l_prop, "latent_teacher": lat[0], "latent_last": lat[-1]}
+    return total, {k: float(v.detach()) for k, v in parts.items()}

@@ -75,8 +75,8 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
             loss.backward()
             opt.step()
             if step % pc.log_every == 0 or step == pc.steps - 1:
-                history.append({"step": step, "loss": float(loss), "seconds": timer()})
-                log(f"pretrain-encoder step {step:5d}  mae {float(loss):.4f}  {timer():.0f}s")
+                history.append({"step": step, "loss": float(loss.detach()), "seconds": timer()})
+                log(f"pretrain-encoder step {step:5d}  mae {float(loss.detach()):.4f}  {timer():.0f}s")
         mae.eval()
         with torch.no_grad():
             vgen = torch.Generator(device=device).manual_seed(999)
