@@ -10,3 +10,4 @@ export VIRTUAL_ENV="$PWD/.venv"
 export PATH="$VIRTUAL_ENV/bin:$PATH"
 cargo test --workspace --exclude lcbc-py
 python -m pytest -q tests/python
+python -m pytest -q train/tests
