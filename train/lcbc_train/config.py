@@ -423,6 +423,7 @@ def preset(env: str, name: str = "cpu") -> RunConfig:
                                  proprio_embed=10, proprio_periodic=periodic),
             steps=20000, batch_size=32, lr=5e-4, warmup_steps=500, eval_windows=4096,
         ),
+        export=ExportConfig(parity_batch=2),
     )
 
 
