@@ -29,6 +29,9 @@ const PALETTE: [Rgb; 6] = [
     Rgb([23, 190, 207]),
 ];
 
+/// Maps a state to its point in the plotted plane.
+type Projection = fn(&[f64]) -> [f64; 2];
+
 /// Maps a world rectangle onto the plot area.
 struct Axes {
     x: (f64, f64),
@@ -66,7 +69,7 @@ pub fn state_plane(env: &Env, episodes: &[&[f64]]) -> Result<Vec<u8>, SimError> 
     let mut c = Canvas::new(&mut buf, PLOT_SIZE, PLOT_SIZE)?;
     c.fill(NEUTRAL);
     let dim = env.state_dim();
-    let (axes, proj): (Axes, fn(&[f64]) -> [f64; 2]) = match env {
+    let (axes, proj): (Axes, Projection) = match env {
         Env::Pendulum(_) => (pendulum_background(&mut c), |s| {
             [lcbc_sim::dynamics::wrap_angle(s[0]), s[1]]
         }),

@@ -4,6 +4,8 @@
 //!
 //! Run with `cargo bench -p lcbc-sim` (or `scripts/bench.sh` for everything).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use lcbc_sim::dynamics::{dubins::DubinsParams, pendulum::PendulumParams};
 use lcbc_sim::render::{dubins as rd, frame_len, pendulum as rp};

@@ -2,6 +2,8 @@
 //! `tests/golden/` at the repository root (also read by the Python tests).
 //! Set `LCBC_BLESS=1` to rewrite them after an intended change of the scenes.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use lcbc_sim::{Env, EnvId};
 use std::path::PathBuf;
 

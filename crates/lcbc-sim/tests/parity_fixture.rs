@@ -4,6 +4,13 @@
 //! compare `lcbc`'s results with the same file, to the bit. Set
 //! `LCBC_BLESS=1` to rewrite it after an intended change.
 
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::approx_constant
+)]
+
 use lcbc_sim::{Env, EnvId, SetKind};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};

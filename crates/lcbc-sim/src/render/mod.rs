@@ -119,7 +119,7 @@ impl<'a> Canvas<'a> {
     /// A filled disc.
     pub fn disc(&mut self, centre: Px, radius: f64, colour: Rgb) {
         let pad = radius + 0.5;
-        let span = |y: f64, grow: f64| disc_span(centre, radius + grow, y);
+        let span = |y: f64| disc_span(centre, pad, y);
         let sdf = |x: f64, y: f64| {
             let (dx, dy) = (x - centre[0], y - centre[1]);
             (dx * dx + dy * dy).sqrt() - radius
@@ -132,31 +132,25 @@ impl<'a> Canvas<'a> {
     pub fn capsule(&mut self, a: Px, b: Px, radius: f64, colour: Rgb) {
         let d = [b[0] - a[0], b[1] - a[1]];
         let len2 = d[0] * d[0] + d[1] * d[1];
-        if len2 <= 1e-18 {
+        if len2 <= 1e-18 || !len2.is_finite() {
             self.disc(a, radius, colour);
             return;
         }
-        let len = len2.sqrt();
+        let inv_len2 = 1.0 / len2;
+        let inv_len = len2.sqrt().recip();
+        // Along the segment, t(x) = t0(y) + x·t_slope, with t ∈ [0, 1] on it;
+        // across it, n(x) = n0(y) + x·n_slope, the signed distance.
+        let t_slope = Slope::new(d[0] * inv_len2);
+        let n_slope = Slope::new(-d[1] * inv_len);
         let pad = radius + 0.5;
-        let span = |y: f64, grow: f64| {
-            let pad = radius + grow;
+        let span = |y: f64| {
             let mut acc = Span::empty();
             acc.union(disc_span(a, pad, y));
             acc.union(disc_span(b, pad, y));
-            // along the segment: 0 <= ((p-a)·d)/|d|² <= 1
-            let along = linear_interval(
-                (y - a[1]) * d[1] / len2 - a[0] * d[0] / len2,
-                d[0] / len2,
-                0.0,
-                1.0,
-            );
-            // across it: |((p-a)×d)|/|d| <= pad
-            let across = linear_interval(
-                ((y - a[1]) * d[0] + a[0] * d[1]) / len,
-                -d[1] / len,
-                -pad,
-                pad,
-            );
+            let t0 = ((y - a[1]) * d[1] - a[0] * d[0]) * inv_len2;
+            let n0 = ((y - a[1]) * d[0] + a[0] * d[1]) * inv_len;
+            let along = linear_interval(t0, t_slope, 0.0, 1.0);
+            let across = linear_interval(n0, n_slope, -pad, pad);
             if let (Some(p), Some(q)) = (along, across) {
                 acc.union(intersect(p, q));
             }
@@ -164,7 +158,7 @@ impl<'a> Canvas<'a> {
         };
         let sdf = |x: f64, y: f64| {
             let (px, py) = (x - a[0], y - a[1]);
-            let h = ((px * d[0] + py * d[1]) / len2).clamp(0.0, 1.0);
+            let h = ((px * d[0] + py * d[1]) * inv_len2).clamp(0.0, 1.0);
             let (ex, ey) = (px - h * d[0], py - h * d[1]);
             (ex * ex + ey * ey).sqrt() - radius
         };
@@ -193,6 +187,7 @@ impl<'a> Canvas<'a> {
         // outward unit normals (nx, ny) and offsets: sd = nx*x + ny*y - off
         let sign = if area2 > 0.0 { 1.0 } else { -1.0 };
         let mut edges = [[0.0f64; 3]; 8];
+        let mut slopes = [Slope::new(0.0); 8];
         for k in 0..n {
             let (p, q) = (vertices[k], vertices[(k + 1) % n]);
             let (ex, ey) = (q[0] - p[0], q[1] - p[1]);
@@ -202,14 +197,16 @@ impl<'a> Canvas<'a> {
             }
             let (nx, ny) = (sign * ey / len, -sign * ex / len);
             edges[k] = [nx, ny, nx * p[0] + ny * p[1]];
+            slopes[k] = Slope::new(nx);
         }
         let edges = &edges[..n];
-        let span = |y: f64, grow: f64| {
+        let slopes = &slopes[..n];
+        let span = |y: f64| {
             let mut lo = f64::NEG_INFINITY;
             let mut hi = f64::INFINITY;
-            for e in edges {
-                // e0*x + e1*y - e2 <= grow
-                let (l, h) = linear_interval(e[1] * y - e[2], e[0], f64::NEG_INFINITY, grow)?;
+            for (e, slope) in edges.iter().zip(slopes) {
+                // e0*x + e1*y - e2 <= 0.5
+                let (l, h) = linear_interval(e[1] * y - e[2], *slope, f64::NEG_INFINITY, 0.5)?;
                 lo = lo.max(l);
                 hi = hi.min(h);
             }
@@ -240,15 +237,15 @@ impl<'a> Canvas<'a> {
     /// Visits the pixels whose centres lie in rows `[top, bottom]` and in
     /// each row's span, blending `colour` by the coverage from `sdf`.
     ///
-    /// `span(y, grow)` is the row's x-interval of the shape grown by `grow`
-    /// pixels (shrunk when negative). Pixels within the shape shrunk by half
-    /// a pixel are fully covered and painted without evaluating `sdf`; only
-    /// the band along the outline is shaded.
+    /// `span(y)` is the row's x-interval of the shape grown by half a pixel.
+    /// Shapes are convex, so along a row the coverage rises to 1, stays, and
+    /// falls: each row is shaded inwards from both ends until a fully covered
+    /// pixel, and the run between is painted without evaluating `sdf`.
     fn shade(
         &mut self,
         top: f64,
         bottom: f64,
-        span: impl Fn(f64, f64) -> Option<(f64, f64)>,
+        span: impl Fn(f64) -> Option<(f64, f64)>,
         sdf: impl Fn(f64, f64) -> f64,
         colour: Rgb,
     ) {
@@ -257,39 +254,69 @@ impl<'a> Canvas<'a> {
         };
         let c = colour.0.map(u32::from);
         let stride = self.width * 3;
+        // 16 pixels of the colour, to paint fully covered runs 48 bytes at a time
+        let mut run = [0u8; 48];
+        for px in run.chunks_exact_mut(3) {
+            px.copy_from_slice(&colour.0);
+        }
+        // Blends one pixel; returns whether it is fully covered.
+        let blend = |px: &mut [u8], d: f64| -> bool {
+            let cov = (0.5 - d).clamp(0.0, 1.0);
+            let a = (cov * 255.0 + 0.5) as u32;
+            if a >= 255 {
+                px.copy_from_slice(&colour.0);
+                return true;
+            }
+            if a > 0 {
+                for k in 0..3 {
+                    let v = (u32::from(px[k]) * (255 - a) + c[k] * a + 127) / 255;
+                    px[k] = v as u8;
+                }
+            }
+            false
+        };
         for j in j0..j1 {
             let y = j as f64 + 0.5;
-            let Some((xa, xb)) = span(y, 0.5) else {
-                continue;
-            };
+            let Some((xa, xb)) = span(y) else { continue };
             let Some((i0, i1)) = pixel_range(xa, xb, self.width) else {
                 continue;
             };
-            let (k0, k1) = span(y, -0.5)
-                .and_then(|(a, b)| pixel_range(a, b, self.width))
-                .map(|(k0, k1)| (k0.clamp(i0, i1), k1.clamp(i0, i1)))
-                .unwrap_or((i1, i1));
             let row = &mut self.buf[j * stride..(j + 1) * stride];
-            for px in row[k0 * 3..k1 * 3].chunks_exact_mut(3) {
-                px.copy_from_slice(&colour.0);
+            let mut lo = i0;
+            while lo < i1 && !blend(&mut row[lo * 3..lo * 3 + 3], sdf(lo as f64 + 0.5, y)) {
+                lo += 1;
             }
-            for i in (i0..k0).chain(k1.max(k0)..i1) {
-                let cov = (0.5 - sdf(i as f64 + 0.5, y)).clamp(0.0, 1.0);
-                if cov <= 0.0 {
-                    continue;
-                }
-                let a = (cov * 255.0 + 0.5) as u32;
-                let px = &mut row[i * 3..i * 3 + 3];
-                if a >= 255 {
-                    px.copy_from_slice(&colour.0);
-                } else {
-                    for k in 0..3 {
-                        let v = (u32::from(px[k]) * (255 - a) + c[k] * a + 127) / 255;
-                        px[k] = v as u8;
-                    }
-                }
+            if lo == i1 {
+                continue;
             }
+            let mut hi = i1;
+            while hi > lo + 1
+                && !blend(
+                    &mut row[(hi - 1) * 3..hi * 3],
+                    sdf((hi - 1) as f64 + 0.5, y),
+                )
+            {
+                hi -= 1;
+            }
+            let mut solid = row[lo * 3..hi * 3].chunks_exact_mut(48);
+            for block in &mut solid {
+                block.copy_from_slice(&run);
+            }
+            let rest = solid.into_remainder();
+            let n = rest.len();
+            rest.copy_from_slice(&run[..n]);
         }
+    }
+}
+
+/// `floor` for |x| < 2^52 without a libm call (the x86-64 baseline has no
+/// rounding instruction); exact, so it changes no pixel.
+fn floor_fast(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
     }
 }
 
@@ -299,8 +326,9 @@ fn pixel_range(lo: f64, hi: f64, n: usize) -> Option<(usize, usize)> {
         // NaN or infinite extents: draw nothing rather than loop forever.
         return None;
     }
-    let first = (lo - 0.5).ceil().max(0.0);
-    let last = (hi - 0.5).floor().min(n as f64 - 1.0);
+    const FAR: f64 = 1e15;
+    let first = (-floor_fast(-(lo - 0.5).clamp(-FAR, FAR))).max(0.0);
+    let last = floor_fast((hi - 0.5).clamp(-FAR, FAR)).min(n as f64 - 1.0);
     if last < first {
         return None;
     }
@@ -318,12 +346,28 @@ fn disc_span(c: Px, r: f64, y: f64) -> Option<(f64, f64)> {
     Some((c[0] - h, c[0] + h))
 }
 
+/// A slope with its reciprocal, computed once per shape rather than per row.
+#[derive(Clone, Copy)]
+struct Slope {
+    value: f64,
+    inv: f64,
+}
+
+impl Slope {
+    fn new(value: f64) -> Self {
+        Slope {
+            value,
+            inv: value.recip(),
+        }
+    }
+}
+
 /// `{x : lo <= c0 + slope·x <= hi}` as an interval.
-fn linear_interval(c0: f64, slope: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
-    if slope.abs() < 1e-15 {
+fn linear_interval(c0: f64, slope: Slope, lo: f64, hi: f64) -> Option<(f64, f64)> {
+    if slope.value.abs() < 1e-15 {
         return (lo <= c0 && c0 <= hi).then_some((f64::NEG_INFINITY, f64::INFINITY));
     }
-    let (a, b) = ((lo - c0) / slope, (hi - c0) / slope);
+    let (a, b) = ((lo - c0) * slope.inv, (hi - c0) * slope.inv);
     Some(if a <= b { (a, b) } else { (b, a) })
 }
 
