@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from ._lcbc import (
     EpisodeStream,
+    Renderer,
     __version__,
     contains,
     env_info,
@@ -31,6 +32,7 @@ __all__ = [
     "ENVS",
     "SETS",
     "EpisodeStream",
+    "Renderer",
     "__version__",
     "contains",
     "env_info",

@@ -30,6 +30,15 @@ def step(env: EnvName, states: ArrayLike, actions: ArrayLike, params: Params | N
 def render(env: EnvName, states: ArrayLike, size: int = 64, params: Params | None = None) -> npt.NDArray[np.uint8]:
     """Frames (N, size, size, 3) uint8 of states (N, d), or (size, size, 3) of one state."""
 
+class Renderer:
+    """A renderer for one env and frame size (the scene is built once)."""
+
+    def __init__(self, env: EnvName, size: int = 64, params: Params | None = None) -> None: ...
+    @property
+    def size(self) -> int: ...
+    def render(self, states: ArrayLike) -> npt.NDArray[np.uint8]:
+        """Frames (N, S, S, 3) uint8 of states (N, d), or (S, S, 3) of one state."""
+
 def contains(env: EnvName, set: SetName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.bool_] | bool:
     """Membership (N,) of states in a set, or one bool for one state."""
 

@@ -42,7 +42,7 @@ class _LcbcEnv(gym.Env):
         if obs_mode not in ("state", "pixels"):
             raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
         info = _lcbc.env_info(self._name, params)
-        _lcbc.render(self._name, np.zeros(info["state_dim"]), size, params)  # validates size
+        self._renderer = _lcbc.Renderer(self._name, size, params)  # validates size
         self.render_mode = render_mode
         self.size = int(size)
         self.obs_mode = obs_mode
@@ -83,7 +83,7 @@ class _LcbcEnv(gym.Env):
         if self.obs_mode == "state":
             return self.state.copy()
         return {
-            "pixels": _lcbc.render(self._name, self.state, self.size, self._user_params),
+            "pixels": self._renderer.render(self.state),
             "proprio": np.array([_lcbc.proprio(self._name, self.state, self._user_params)]),
         }
 
@@ -125,7 +125,7 @@ class _LcbcEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None
-        return _lcbc.render(self._name, self.state, self.size, self._user_params)
+        return self._renderer.render(self.state)
 
 
 class Pendulum(_LcbcEnv):

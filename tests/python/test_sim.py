@@ -128,3 +128,16 @@ def test_reference_controllers():
     assert lcbc.reference_action("dubins", [0.0, 0.0, -math.pi / 2]) == 2.0
     acts = lcbc.reference_action("dubins", lcbc.sample("dubins", "D", 100, seed=1))
     assert np.all(np.abs(acts) <= 2.0)
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_renderer_equals_render(env):
+    r = lcbc.Renderer(env, 48)
+    assert r.size == 48
+    s = lcbc.sample(env, "D", 5, seed=2)
+    assert np.array_equal(r.render(s), lcbc.render(env, s, 48))
+    assert np.array_equal(r.render(s[0]), lcbc.render(env, s[0], 48))
+    with pytest.raises(ValueError, match="not finite"):
+        r.render(np.full(s.shape[1], np.nan))
+    with pytest.raises(ValueError, match="frame size"):
+        lcbc.Renderer(env, 8)

@@ -250,6 +250,51 @@ fn render<'py>(
     array(py, &shape, out)
 }
 
+/// A renderer for one env and frame size: builds the scene (for Dubins, its
+/// static layer) once, for loops that render one frame at a time.
+#[pyclass(module = "lcbc._lcbc", frozen)]
+struct Renderer {
+    env: Env,
+    scene: lcbc_sim::Scene,
+}
+
+#[pymethods]
+impl Renderer {
+    #[new]
+    #[pyo3(signature = (env, size=64, params=None))]
+    fn new(env: &str, size: i64, params: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let env = make_env(env, params)?;
+        let scene = env.scene(to_count(size, "size", 0)?).map_err(sim_err)?;
+        Ok(Renderer { env, scene })
+    }
+
+    /// Frame side in pixels.
+    #[getter]
+    fn size(&self) -> usize {
+        self.scene.size()
+    }
+
+    /// Frames of states `(N, d)` → `(N, S, S, 3)` uint8, or one state → `(S, S, 3)`.
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        states: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let s = states_input(&self.env, states)?;
+        lcbc_sim::error::ensure_finite("states", &s.data).map_err(sim_err)?;
+        let out = py
+            .detach(|| self.scene.render_frames(&s.data))
+            .map_err(sim_err)?;
+        let size = self.scene.size();
+        let shape = if s.single {
+            vec![size, size, 3]
+        } else {
+            vec![s.n, size, size, 3]
+        };
+        array(py, &shape, out)
+    }
+}
+
 /// Membership of states in set "C", "U" or "D": bool `(N,)` (or one bool).
 #[pyfunction]
 #[pyo3(signature = (env, set, states, params=None))]
@@ -553,5 +598,6 @@ fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(generate, m)?)?;
     m.add_function(wrap_pyfunction!(run_cli, m)?)?;
     m.add_class::<EpisodeStream>()?;
+    m.add_class::<Renderer>()?;
     Ok(())
 }
