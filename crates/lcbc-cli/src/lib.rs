@@ -4,13 +4,23 @@
 //! command and returns the process exit code; the `lcbc` binary and the
 //! Python wheel's `lcbc` console script both call it, so they behave the same.
 //!
+//! Modules: [`simulate`] (closed loops), [`verify`] (grid certificate
+//! checks, with [`history`] for histories consistent with the true dynamics
+//! and [`stats`] for Clopper–Pearson bounds), [`bundles`] (finding the
+//! shipped bundle), and private plotting and output helpers.
+//!
 //! Exit codes: 0 success, 1 a safety property failed (used by `verify`),
 //! 2 usage error or failure. Errors are printed as one `error: …` line on
 //! stderr, never as a panic; `--json` prints exactly one JSON object on stdout.
 
+pub mod bundles;
+mod heatmap;
+pub mod history;
 mod output;
 mod plot;
-mod simulate;
+pub mod simulate;
+pub mod stats;
+pub mod verify;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
@@ -29,6 +39,10 @@ enum Command {
     /// Run closed-loop episodes of an environment under a controller and
     /// summarise safety (entering U) and liveness (reaching C or the goal).
     Simulate(simulate::SimulateArgs),
+    /// Check the barrier certificate over a grid of states: B, the policy's
+    /// action, and the ΔB condition under the world model and the true
+    /// dynamics; exit 0 when it holds, 1 when violated, 2 on error.
+    Verify(verify::VerifyArgs),
 }
 
 /// Exit code of a successful run.
@@ -56,6 +70,7 @@ where
     };
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(&args),
+        Command::Verify(args) => verify::run(&args),
     };
     // The wheel calls this from Python, where Rust's exit-time flush never runs.
     let _ = std::io::Write::flush(&mut std::io::stdout());

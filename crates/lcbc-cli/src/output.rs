@@ -66,3 +66,14 @@ pub fn gif_bytes(size: u32, frames: &[Vec<u8>], delay_ms: u32) -> Result<Vec<u8>
     }
     Ok(out)
 }
+
+/// Prints `text` and a newline on stdout; a closed pipe (`| head`) is not an
+/// error worth a panic, any other failure is reported.
+pub fn print_line(text: &str) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(anyhow::Error::new(e).context("cannot write to stdout")),
+    }
+}

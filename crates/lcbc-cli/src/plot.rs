@@ -4,6 +4,10 @@
 //!
 //! Pendulum: θ (x axis, [-π, π]) against θ̇ (y axis, [-3.5, 3.5]).
 //! Dubins: the arena, x against y, with the obstacle and the goal.
+//!
+//! Also the shared pieces of the verify heatmaps: [`Axes`] (world to pixel),
+//! [`Field`] (a scalar field on a grid) and its zero level set by marching
+//! squares.
 
 use lcbc_sim::dynamics::dubins::DubinsParams;
 use lcbc_sim::render::{Canvas, Px, Rgb};
@@ -32,39 +36,146 @@ const PALETTE: [Rgb; 6] = [
 /// Maps a state to its point in the plotted plane.
 type Projection = fn(&[f64]) -> [f64; 2];
 
-/// Maps a world rectangle onto the plot area.
-struct Axes {
-    x: (f64, f64),
-    y: (f64, f64),
+/// Maps a world rectangle onto a square plot area of a canvas.
+pub(crate) struct Axes {
+    pub x: (f64, f64),
+    pub y: (f64, f64),
+    /// Top-left pixel of the plot area.
+    pub origin: [f64; 2],
+    /// Side of the plot area, pixels.
+    pub span: f64,
 }
 
 impl Axes {
-    fn px(&self, p: [f64; 2]) -> Px {
-        let span = PLOT_SIZE as f64 - 2.0 * MARGIN;
+    /// Axes filling a `PLOT_SIZE²` image inside its margin.
+    pub fn full(x: (f64, f64), y: (f64, f64)) -> Axes {
+        Axes {
+            x,
+            y,
+            origin: [MARGIN, MARGIN],
+            span: PLOT_SIZE as f64 - 2.0 * MARGIN,
+        }
+    }
+    pub fn px(&self, p: [f64; 2]) -> Px {
         [
-            MARGIN + (p[0] - self.x.0) / (self.x.1 - self.x.0) * span,
-            MARGIN + (self.y.1 - p[1]) / (self.y.1 - self.y.0) * span,
+            self.origin[0] + (p[0] - self.x.0) / (self.x.1 - self.x.0) * self.span,
+            self.origin[1] + (self.y.1 - p[1]) / (self.y.1 - self.y.0) * self.span,
         ]
     }
-    fn rect(&self, c: &mut Canvas, a: [f64; 2], b: [f64; 2], colour: Rgb) {
+    pub fn rect(&self, c: &mut Canvas, a: [f64; 2], b: [f64; 2], colour: Rgb) {
         c.rect(self.px(a), self.px(b), colour);
     }
-    fn frame(&self, c: &mut Canvas) {
-        let (x0, x1, y0, y1) = (self.x.0, self.x.1, self.y.0, self.y.1);
-        for (a, b) in [
+    /// The outline of the world rectangle `a`–`b`.
+    pub fn outline(&self, c: &mut Canvas, a: [f64; 2], b: [f64; 2], width: f64, colour: Rgb) {
+        let (x0, x1, y0, y1) = (a[0], b[0], a[1], b[1]);
+        for (p, q) in [
             ([x0, y0], [x1, y0]),
             ([x1, y0], [x1, y1]),
             ([x1, y1], [x0, y1]),
             ([x0, y1], [x0, y0]),
         ] {
-            c.capsule(self.px(a), self.px(b), 0.75, FRAME);
+            c.capsule(self.px(p), self.px(q), width, colour);
         }
+    }
+    /// The outline of a world circle.
+    pub fn circle(&self, c: &mut Canvas, centre: [f64; 2], r: f64, width: f64, colour: Rgb) {
+        let n = 64;
+        let at = |k: usize| {
+            let t = 2.0 * PI * k as f64 / n as f64;
+            self.px([centre[0] + r * t.cos(), centre[1] + r * t.sin()])
+        };
+        for k in 0..n {
+            c.capsule(at(k), at(k + 1), width, colour);
+        }
+    }
+    pub fn frame(&self, c: &mut Canvas) {
+        self.outline(c, [self.x.0, self.y.0], [self.x.1, self.y.1], 0.75, FRAME);
     }
 }
 
+/// A scalar field sampled on a regular grid over a state plane: `values[i *
+/// ny + j]` at `(x.0 + i·dx, y.0 + j·dy)`, `nx, ny >= 2`.
+pub(crate) struct Field<'a> {
+    pub values: &'a [f64],
+    pub nx: usize,
+    pub ny: usize,
+    pub x: (f64, f64),
+    pub y: (f64, f64),
+}
+
+impl Field<'_> {
+    fn at(&self, i: usize, j: usize) -> f64 {
+        self.values[i * self.ny + j]
+    }
+    fn point(&self, i: f64, j: f64) -> [f64; 2] {
+        [
+            self.x.0 + i * (self.x.1 - self.x.0) / (self.nx - 1) as f64,
+            self.y.0 + j * (self.y.1 - self.y.0) / (self.ny - 1) as f64,
+        ]
+    }
+
+    /// Segments of the zero level set `{v = 0}` (marching squares, linear
+    /// interpolation along cell edges; squares with a non-finite corner are
+    /// skipped), in world coordinates.
+    pub fn zero_level(&self) -> Vec<([f64; 2], [f64; 2])> {
+        let mut out = Vec::new();
+        if self.nx < 2 || self.ny < 2 || self.values.len() != self.nx * self.ny {
+            return out;
+        }
+        for i in 0..self.nx - 1 {
+            for j in 0..self.ny - 1 {
+                let c = [
+                    (0.0, 0.0, self.at(i, j)),
+                    (1.0, 0.0, self.at(i + 1, j)),
+                    (1.0, 1.0, self.at(i + 1, j + 1)),
+                    (0.0, 1.0, self.at(i, j + 1)),
+                ];
+                if c.iter().any(|v| !v.2.is_finite()) {
+                    continue;
+                }
+                let mut cross = Vec::with_capacity(4);
+                for k in 0..4 {
+                    let (a, b) = (c[k], c[(k + 1) % 4]);
+                    if (a.2 <= 0.0) != (b.2 <= 0.0) {
+                        let t = a.2 / (a.2 - b.2);
+                        let t = if t.is_finite() {
+                            t.clamp(0.0, 1.0)
+                        } else {
+                            0.5
+                        };
+                        cross.push(self.point(
+                            i as f64 + a.0 + t * (b.0 - a.0),
+                            j as f64 + a.1 + t * (b.1 - a.1),
+                        ));
+                    }
+                }
+                for pair in cross.chunks_exact(2) {
+                    out.push((pair[0], pair[1]));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Draws the zero level set of `b` on `c`.
+pub(crate) fn draw_zero_level(c: &mut Canvas, axes: &Axes, b: &Field, colour: Rgb) {
+    for (p, q) in b.zero_level() {
+        c.capsule(axes.px(p), axes.px(q), 1.0, colour);
+    }
+}
+
+/// Colour of the zero level set of B.
+pub(crate) const LEVEL: Rgb = Rgb([0, 0, 0]);
+
 /// Draws the trajectories `(states of each episode, flat (T+1, dim))` of
-/// `env` over its state plane; returns RGB8 bytes of a `PLOT_SIZE²` image.
-pub fn state_plane(env: &Env, episodes: &[&[f64]]) -> Result<Vec<u8>, SimError> {
+/// `env` over its state plane, with the zero level set of B when `level` is
+/// given; returns RGB8 bytes of a `PLOT_SIZE²` image.
+pub fn state_plane(
+    env: &Env,
+    episodes: &[&[f64]],
+    level: Option<&Field>,
+) -> Result<Vec<u8>, SimError> {
     let mut buf = vec![0u8; PLOT_SIZE * PLOT_SIZE * 3];
     let mut c = Canvas::new(&mut buf, PLOT_SIZE, PLOT_SIZE)?;
     c.fill(NEUTRAL);
@@ -75,6 +186,9 @@ pub fn state_plane(env: &Env, episodes: &[&[f64]]) -> Result<Vec<u8>, SimError> 
         }),
         Env::Dubins(p) => (dubins_background(&mut c, p), |s| [s[0], s[1]]),
     };
+    if let Some(b) = level {
+        draw_zero_level(&mut c, &axes, b, LEVEL);
+    }
     let wraps = matches!(env, Env::Pendulum(_));
     for (k, states) in episodes.iter().enumerate() {
         let colour = PALETTE[k % PALETTE.len()];
@@ -97,10 +211,7 @@ pub fn state_plane(env: &Env, episodes: &[&[f64]]) -> Result<Vec<u8>, SimError> 
 
 fn pendulum_background(c: &mut Canvas) -> Axes {
     let th = psets::THETA_DOT_MAX;
-    let axes = Axes {
-        x: (-PI, PI),
-        y: (-th, th),
-    };
+    let axes = Axes::full((-PI, PI), (-th, th));
     let [sa, sb] = psets::SAFE_BOX_HALF;
     let [ca, cb] = psets::C_HALF;
     axes.rect(c, [-PI, -th], [PI, th], U_FILL);
@@ -113,15 +224,12 @@ fn pendulum_background(c: &mut Canvas) -> Axes {
 
 fn dubins_background(c: &mut Canvas, p: &DubinsParams) -> Axes {
     let a = p.arena_half;
-    let axes = Axes {
-        x: (-a, a),
-        y: (-a, a),
-    };
+    let axes = Axes::full((-a, a), (-a, a));
     let (i, u) = (dsets::C_INNER_HALF, dsets::U_HALF);
     axes.rect(c, [-a, -a], [a, a], C_FILL);
     axes.rect(c, [-i, -i], [i, i], NEUTRAL);
     axes.rect(c, [-u, -u], [u, u], U_FILL);
-    let scale = (PLOT_SIZE as f64 - 2.0 * MARGIN) / (2.0 * a);
+    let scale = axes.span / (2.0 * a);
     c.disc(
         axes.px([0.0, 0.0]),
         p.obstacle_radius * scale,
@@ -140,14 +248,47 @@ mod tests {
     fn draws_trajectories_over_the_sets() {
         for id in EnvId::ALL {
             let env = Env::new(id);
-            let empty = state_plane(&env, &[]).unwrap();
+            let empty = state_plane(&env, &[], None).unwrap();
             let states = match id {
                 EnvId::Pendulum => vec![2.0, 2.0, 1.0, 1.0, 0.0, 0.0],
                 EnvId::Dubins => vec![-1.2, -1.2, 0.0, -1.0, 1.0, 0.0, 1.0, 1.0, 0.0],
             };
-            let drawn = state_plane(&env, &[&states]).unwrap();
+            let drawn = state_plane(&env, &[&states], None).unwrap();
             assert_eq!(drawn.len(), PLOT_SIZE * PLOT_SIZE * 3);
             assert_ne!(empty, drawn);
+        }
+    }
+}
+
+#[cfg(test)]
+mod level_tests {
+    use super::*;
+
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn zero_level_of_a_circle_lies_on_the_circle() {
+        let n = 41;
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                let x = -1.0 + 2.0 * i as f64 / (n - 1) as f64;
+                let y = -1.0 + 2.0 * j as f64 / (n - 1) as f64;
+                v.push(x * x + y * y - 0.25);
+            }
+        }
+        let f = Field {
+            values: &v,
+            nx: n,
+            ny: n,
+            x: (-1.0, 1.0),
+            y: (-1.0, 1.0),
+        };
+        let segs = f.zero_level();
+        assert!(segs.len() > 20);
+        for (p, q) in segs {
+            for r in [p, q] {
+                assert!(((r[0] * r[0] + r[1] * r[1]).sqrt() - 0.5).abs() < 0.01);
+            }
         }
     }
 }

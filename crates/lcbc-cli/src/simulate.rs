@@ -6,14 +6,29 @@
 //! early only when a Dubins car reaches its goal. Reported per episode:
 //! whether any state (the start included) was in U, the first step in C or
 //! at the goal, and whether it ended in C.
+//!
+//! Controllers: `reference` (the env's PD / P-on-heading controller on the
+//! true state, no model needed), `learned` (the bundle's policy π(z, p) on
+//! rendered, encoded frames, unfiltered) and `filtered` (the default: π
+//! passed through the [`lcbc_core::Monitor`]'s minimally invasive filter).
+//! Rendering and encoding are in the loop: each step renders the true state
+//! at the bundle's frame size and feeds frame and proprioception to the
+//! monitor. With a bundle (always for learned/filtered; optional for
+//! reference, which then only monitors) each step records B(now), and each
+//! episode reports the filter's overrides, its `no_certified_action` and
+//! fallback decisions, min and max B, and the steps inside `{B ≤ 0}` whose
+//! next B violated `B(next) <= α·B(now)`. `--bundle` defaults to the shipped
+//! bundle `models/<env>` (see [`crate::bundles`]).
 
-use crate::output::{ensure_dir, gif_bytes, png_bytes, write_atomic};
+use crate::bundles;
+use crate::output::{ensure_dir, gif_bytes, png_bytes, print_line, write_atomic};
 use crate::{plot, EXIT_OK};
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use lcbc_core::{Monitor, MonitorConfig, Reason, Runtime};
 use lcbc_sim::rng::Rng;
-use lcbc_sim::{Env, EnvId, SetKind};
+use lcbc_sim::{Env, EnvId, Scene, SetKind};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -36,7 +51,7 @@ pub struct SimulateArgs {
     #[arg(long, value_parser = parse_env)]
     pub env: EnvId,
     /// Controller closing the loop.
-    #[arg(long, value_enum, default_value_t = ControllerKind::Reference)]
+    #[arg(long, value_enum, default_value_t = ControllerKind::Filtered)]
     pub controller: ControllerKind,
     /// Set the initial states are drawn from: C (safe), U (unsafe) or D (domain).
     #[arg(long, value_parser = parse_set, default_value = "D")]
@@ -56,7 +71,8 @@ pub struct SimulateArgs {
     /// Print one JSON object on stdout instead of the text summary.
     #[arg(long)]
     pub json: bool,
-    /// Model bundle directory (for the learned and filtered controllers).
+    /// Model bundle directory (default: the shipped bundle models/<env> for
+    /// learned and filtered; with reference, only B is monitored).
     #[arg(long)]
     pub bundle: Option<PathBuf>,
     /// Side of the GIF's frames, pixels (16..=1024).
@@ -64,7 +80,8 @@ pub struct SimulateArgs {
     pub gif_size: u32,
 }
 
-fn parse_env(s: &str) -> Result<EnvId, String> {
+/// Parses an env name for clap.
+pub fn parse_env(s: &str) -> Result<EnvId, String> {
     s.parse().map_err(|e: lcbc_sim::SimError| e.to_string())
 }
 
@@ -87,11 +104,56 @@ pub struct Episode {
     pub goal: Option<usize>,
     /// Whether the last state is in C.
     pub ends_in_c: bool,
+    /// B(now) at every state `(T+1,)` (NaN without a bundle or on error).
+    pub b: Vec<f32>,
+    /// Per step `(T,)`: whether the filter changed the nominal action.
+    pub overridden: Vec<bool>,
+    /// Per step `(T,)`: the decision's reason (`nominal_ok`, `no_certified_action`, …).
+    pub reasons: Vec<&'static str>,
+    /// Steps where the monitor failed and the fallback action was applied.
+    pub errors: usize,
 }
 
-/// Runs one episode of the reference controller.
-fn reference_episode(
+impl Episode {
+    fn count(&self, f: impl Fn(&str) -> bool) -> usize {
+        self.reasons.iter().filter(|r| f(r)).count()
+    }
+    /// Steps `t` with B(t) ≤ 0 whose B(t+1) fails `B(t+1) <= α·B(t)` (NaN included).
+    fn inside_violations(&self, alpha: f32) -> usize {
+        self.b
+            .windows(2)
+            .filter(|w| w[0].is_finite() && w[0] <= 0.0)
+            .filter(|w| !lcbc_core::filter::condition(w[0], w[1], alpha))
+            .count()
+    }
+}
+
+/// The monitor and its scene, when a bundle is in the loop.
+struct Loop {
+    monitor: Monitor,
+    scene: Scene,
+    frame: Vec<u8>,
+}
+
+impl Loop {
+    /// Observes `state`; returns B(now) (NaN on error).
+    fn observe(&mut self, env: &Env, state: &[f64]) -> f32 {
+        let p = [env.proprio_one(state) as f32];
+        if self.scene.render_into(state, &mut self.frame).is_err() {
+            return f32::NAN;
+        }
+        match self.monitor.observe(&self.frame, &p) {
+            Ok(()) => self.monitor.barrier().unwrap_or(f32::NAN),
+            Err(_) => f32::NAN,
+        }
+    }
+}
+
+/// Runs one episode of `controller` (with `lp` in the loop when given).
+fn episode(
     env: &Env,
+    controller: ControllerKind,
+    mut lp: Option<&mut Loop>,
     init: SetKind,
     steps: usize,
     seed: u64,
@@ -109,19 +171,79 @@ fn reference_episode(
         Env::Pendulum(_) => false,
     };
     let mut goal = at_goal(&states).then_some(0);
+    let (mut b, mut overridden, mut reasons, mut errors) =
+        (Vec::new(), Vec::new(), Vec::new(), 0usize);
+    if let Some(l) = lp.as_deref_mut() {
+        l.monitor.reset();
+    }
     for t in 0..steps {
         if goal.is_some() {
             break;
         }
-        let s = &states[t * dim..(t + 1) * dim];
-        let a = env.reference_one(s);
-        env.step_batch(s, &[a], &mut next)?;
+        let s = states[t * dim..(t + 1) * dim].to_vec();
+        let a = match (controller, lp.as_deref_mut()) {
+            (ControllerKind::Reference, None) => {
+                b.push(f32::NAN);
+                env.reference_one(&s)
+            }
+            (ControllerKind::Reference, Some(l)) => {
+                b.push(l.observe(env, &s));
+                let a = env.reference_one(&s);
+                let _ = l.monitor.commit(&[a.clamp(-limit, limit) as f32]);
+                overridden.push(false);
+                reasons.push("reference");
+                a
+            }
+            (ControllerKind::Learned, Some(l)) => {
+                b.push(l.observe(env, &s));
+                match l.monitor.policy_action() {
+                    Ok(a) if a.first().is_some_and(|v| v.is_finite()) => {
+                        let _ = l.monitor.commit(&a);
+                        overridden.push(false);
+                        reasons.push("policy");
+                        f64::from(a[0])
+                    }
+                    _ => {
+                        errors += 1;
+                        let fb = l.monitor.fallback_action().to_vec();
+                        let _ = l.monitor.commit(&fb);
+                        overridden.push(true);
+                        reasons.push(Reason::InferenceError.as_str());
+                        fb.first().map_or(0.0, |v| f64::from(*v))
+                    }
+                }
+            }
+            (ControllerKind::Filtered, Some(l)) => {
+                let p = [env.proprio_one(&s) as f32];
+                l.scene.render_into(&s, &mut l.frame)?;
+                let d = l.monitor.step(&l.frame, &p, None);
+                b.push(
+                    d.verdict
+                        .map(|v| v.b_now)
+                        .unwrap_or_else(|| l.monitor.barrier().unwrap_or(f32::NAN)),
+                );
+                if d.reason.is_fallback() {
+                    errors += 1;
+                }
+                overridden.push(d.overridden);
+                reasons.push(d.reason.as_str());
+                d.action.first().map_or(0.0, |v| f64::from(*v))
+            }
+            (_, None) => anyhow::bail!("internal error: {controller:?} needs a bundle"),
+        };
+        env.step_batch(&s, &[a], &mut next)?;
         actions.push(a.clamp(-limit, limit));
         states.extend_from_slice(&next);
         if at_goal(&next) {
             goal = Some(t + 1);
         }
     }
+    // B at the last state
+    let last = states[states.len() - dim..].to_vec();
+    b.push(match lp {
+        Some(l) => l.observe(env, &last),
+        None => f32::NAN,
+    });
     let first = |kind: SetKind| states.chunks_exact(dim).position(|s| env.contains(kind, s));
     let ends_in_c = states
         .chunks_exact(dim)
@@ -134,27 +256,77 @@ fn reference_episode(
         ends_in_c,
         states,
         actions,
+        b,
+        overridden,
+        reasons,
+        errors,
     })
 }
 
-/// Runs `lcbc simulate`.
-pub fn run(args: &SimulateArgs) -> Result<u8> {
-    if args.controller != ControllerKind::Reference {
-        bail!(
-            "--controller {:?} needs a trained bundle and the run-time monitor, which this build \
-             does not include yet; use --controller reference",
-            args.controller
-        );
-    }
-    if args.bundle.is_some() {
-        bail!("--bundle is only used by the learned and filtered controllers");
-    }
-    let env = Env::new(args.env);
-    let (episodes, steps) = (args.episodes as usize, args.steps as usize);
-    let bar = if args.json {
-        ProgressBar::hidden()
-    } else {
+/// Options of one simulate run (the CLI flags, also built by the Python binding).
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Environment.
+    pub env: EnvId,
+    /// Controller.
+    pub controller: ControllerKind,
+    /// Initial set.
+    pub init: SetKind,
+    /// Episodes.
+    pub episodes: usize,
+    /// Steps per episode.
+    pub steps: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Bundle (`None`: the shipped one for learned/filtered, none for reference).
+    pub bundle: Option<PathBuf>,
+    /// Output folder.
+    pub out: Option<PathBuf>,
+    /// GIF frame side.
+    pub gif_size: usize,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// The result of a simulate run.
+#[derive(Debug)]
+pub struct Outcome {
+    /// The report (what `summary.json` holds).
+    pub report: Value,
+    /// The episodes.
+    pub episodes: Vec<Episode>,
+}
+
+/// Runs the episodes and writes the files.
+pub fn simulate(opts: &Options) -> Result<Outcome> {
+    let mut env = Env::new(opts.env);
+    let needs = opts.controller != ControllerKind::Reference;
+    let mut lp = match (&opts.bundle, needs) {
+        (None, false) => None,
+        (explicit, _) => {
+            let dir = bundles::resolve(explicit.as_deref(), opts.env)?;
+            let bundle = bundles::open(&dir, opts.env)?;
+            env = bundles::env_of(&bundle, opts.env)?;
+            let rt = Runtime::get().context("cannot load ONNX Runtime")?;
+            let monitor = Monitor::from_bundle(&rt, &bundle, MonitorConfig::default())
+                .with_context(|| format!("cannot use bundle {}", dir.display()))?;
+            let size = bundle.manifest.frame_size;
+            Some((
+                Loop {
+                    monitor,
+                    scene: env.scene(size)?,
+                    frame: vec![0u8; lcbc_sim::render::frame_len(size)],
+                },
+                dir,
+                bundle,
+            ))
+        }
+    };
+    let (episodes, steps) = (opts.episodes, opts.steps);
+    let bar = if opts.progress {
         ProgressBar::new(episodes as u64)
+    } else {
+        ProgressBar::hidden()
     };
     bar.set_style(
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes ({elapsed})")
@@ -164,26 +336,114 @@ pub fn run(args: &SimulateArgs) -> Result<u8> {
     bar.set_prefix("simulate");
     let mut runs = Vec::with_capacity(episodes);
     for e in 0..episodes {
-        runs.push(reference_episode(&env, args.init, steps, args.seed, e)?);
+        let l = lp.as_mut().map(|(l, _, _)| l);
+        runs.push(episode(
+            &env,
+            opts.controller,
+            l,
+            opts.init,
+            steps,
+            opts.seed,
+            e,
+        )?);
         bar.inc(1);
     }
     bar.finish_and_clear();
 
-    let mut report = report(args, &env, &runs);
-    if let Some(dir) = &args.out {
-        report["files"] = write_outputs(dir, args, &env, &runs)?;
+    let info = lp.as_ref().map(|(l, dir, b)| {
+        let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
+        (
+            l.monitor.manifest().alpha,
+            json!({"path": dir, "name": b.manifest.name, "files": b.manifest.files}),
+        )
+    });
+    let mut report = report(opts, &env, &runs, info.as_ref());
+    if let Some(dir) = &opts.out {
+        let level = match lp.as_mut() {
+            Some((l, _, _)) => Some(b_field(&env, l, &runs)?),
+            None => None,
+        };
+        report["files"] = write_outputs(dir, opts, &env, &runs, level.as_ref())?;
         let pretty = serde_json::to_string_pretty(&report).context("JSON encoding failed")?;
         write_atomic(&dir.join("summary.json"), pretty.as_bytes())?;
     }
+    Ok(Outcome {
+        report,
+        episodes: runs,
+    })
+}
+
+/// Side of the grid on which B is sampled for the plot's zero level set.
+const LEVEL_GRID: usize = 81;
+
+/// B over the plotted state plane (pendulum θ × θ̇; Dubins x × y at the
+/// heading of episode 0's start), one frame per grid point, for the zero
+/// level set: `(values, nx, ny, x range, y range)`.
+fn b_field(env: &Env, l: &mut Loop, runs: &[Episode]) -> Result<Level> {
+    let n = LEVEL_GRID;
+    let lin = |lo: f64, hi: f64, k: usize| lo + (hi - lo) * k as f64 / (n - 1) as f64;
+    let (xr, yr) = match env {
+        Env::Pendulum(_) => {
+            let th = lcbc_sim::sets::pendulum::THETA_DOT_MAX;
+            ((-std::f64::consts::PI, std::f64::consts::PI), (-th, th))
+        }
+        Env::Dubins(p) => ((-p.arena_half, p.arena_half), (-p.arena_half, p.arena_half)),
+    };
+    let heading = runs
+        .first()
+        .map_or(0.0, |r| r.states.get(2).copied().unwrap_or(0.0));
+    let mut states = Vec::with_capacity(n * n * env.state_dim());
+    for i in 0..n {
+        for j in 0..n {
+            states.push(lin(xr.0, xr.1, i));
+            states.push(lin(yr.0, yr.1, j));
+            if matches!(env, Env::Dubins(_)) {
+                states.push(heading);
+            }
+        }
+    }
+    let frames = l.scene.render_frames(&states)?;
+    let p: Vec<f32> = states
+        .chunks_exact(env.state_dim())
+        .map(|s| env.proprio_one(s) as f32)
+        .collect();
+    let models = l.monitor.models_mut();
+    let z = models.encode(&frames, n * n)?;
+    let b = models.barrier(&z, &p, n * n)?;
+    Ok((b.iter().map(|&v| f64::from(v)).collect(), xr, yr))
+}
+
+/// Runs `lcbc simulate`.
+pub fn run(args: &SimulateArgs) -> Result<u8> {
+    let opts = Options {
+        env: args.env,
+        controller: args.controller,
+        init: args.init,
+        episodes: args.episodes as usize,
+        steps: args.steps as usize,
+        seed: args.seed,
+        bundle: args.bundle.clone(),
+        out: args.out.clone(),
+        gif_size: args.gif_size as usize,
+        progress: !args.json,
+    };
+    let o = simulate(&opts)?;
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        print_line(&serde_json::to_string(&o.report)?)?;
     } else {
-        print!("{}", text_summary(&report));
+        print_line(text_summary(&o.report).trim_end())?;
     }
     Ok(EXIT_OK)
 }
 
-fn report(args: &SimulateArgs, env: &Env, runs: &[Episode]) -> Value {
+fn finite_min_max(b: &[f32]) -> (Option<f32>, Option<f32>) {
+    let f = b.iter().copied().filter(|v| v.is_finite());
+    (f.clone().reduce(f32::min), f.reduce(f32::max))
+}
+
+fn report(opts: &Options, env: &Env, runs: &[Episode], bundle: Option<&(f32, Value)>) -> Value {
+    let monitored = bundle.is_some();
+    let alpha = bundle.map_or(f32::NAN, |b| b.0);
     let is_dubins = matches!(env, Env::Dubins(_));
     let count = |f: &dyn Fn(&Episode) -> bool| runs.iter().filter(|r| f(r)).count();
     let per_episode: Vec<Value> = runs
@@ -191,7 +451,8 @@ fn report(args: &SimulateArgs, env: &Env, runs: &[Episode]) -> Value {
         .enumerate()
         .map(|(e, r)| {
             let dim = env.state_dim();
-            json!({
+            let (b_min, b_max) = finite_min_max(&r.b);
+            let mut ep = json!({
                 "episode": e,
                 "initial_state": &r.states[..dim],
                 "steps": r.actions.len(),
@@ -202,7 +463,18 @@ fn report(args: &SimulateArgs, env: &Env, runs: &[Episode]) -> Value {
                 "ends_in_c": r.ends_in_c,
                 "reached_goal": is_dubins.then_some(r.goal.is_some()),
                 "goal_step": r.goal,
-            })
+            });
+            if monitored {
+                ep["overrides"] = json!(r.overridden.iter().filter(|o| **o).count());
+                ep["no_certified_action"] =
+                    json!(r.count(|s| s == Reason::NoCertifiedAction.as_str()));
+                ep["fallbacks"] = json!(r.errors);
+                ep["b_min"] = json!(b_min);
+                ep["b_max"] = json!(b_max);
+                ep["b_start"] = json!(r.b.first().filter(|v| v.is_finite()));
+                ep["delta_b_violations_inside"] = json!(r.inside_violations(alpha));
+            }
+            ep
         })
         .collect();
     let mut summary = json!({
@@ -214,18 +486,37 @@ fn report(args: &SimulateArgs, env: &Env, runs: &[Episode]) -> Value {
     if is_dubins {
         summary["reached_goal"] = json!(count(&|r| r.goal.is_some()));
     }
-    json!({
+    if monitored {
+        let sum = |f: &dyn Fn(&Episode) -> usize| runs.iter().map(f).sum::<usize>();
+        summary["overrides"] = json!(sum(&|r| r.overridden.iter().filter(|o| **o).count()));
+        summary["no_certified_action"] = json!(sum(
+            &|r| r.count(|s| s == Reason::NoCertifiedAction.as_str())
+        ));
+        summary["fallbacks"] = json!(sum(&|r| r.errors));
+        summary["decisions"] = json!(sum(&|r| r.reasons.len()));
+        let all: Vec<f32> = runs.iter().flat_map(|r| r.b.iter().copied()).collect();
+        let (lo, hi) = finite_min_max(&all);
+        summary["b_min"] = json!(lo);
+        summary["b_max"] = json!(hi);
+        summary["delta_b_violations_inside"] = json!(sum(&|r| r.inside_violations(alpha)));
+    }
+    let mut out = json!({
         "command": "simulate",
         "lcbc_version": env!("CARGO_PKG_VERSION"),
         "env": env.id().as_str(),
         "params": params_json(env),
-        "controller": "reference",
-        "init": args.init.as_str(),
-        "steps": args.steps,
-        "seed": args.seed,
+        "controller": format!("{:?}", opts.controller).to_lowercase(),
+        "init": opts.init.as_str(),
+        "steps": opts.steps,
+        "seed": opts.seed,
         "summary": summary,
         "per_episode": per_episode,
-    })
+    });
+    if let Some((alpha, b)) = bundle {
+        out["bundle"] = b.clone();
+        out["alpha"] = json!(crate::verify::alpha_f64(*alpha));
+    }
+    out
 }
 
 /// An env's parameters as JSON.
@@ -264,6 +555,24 @@ fn text_summary(report: &Value) -> String {
     if !s["reached_goal"].is_null() {
         out.push_str(&line("reached the goal", &s["reached_goal"]));
     }
+    if !s["overrides"].is_null() {
+        let d = s["decisions"].as_u64().unwrap_or(0);
+        let dl = |label: &str, v: &Value| {
+            format!("  {label:<22} {:>6} / {d} steps\n", v.as_u64().unwrap_or(0))
+        };
+        out.push_str(&dl("filter overrides", &s["overrides"]));
+        out.push_str(&dl("no_certified_action", &s["no_certified_action"]));
+        out.push_str(&dl("fallbacks", &s["fallbacks"]));
+        out.push_str(&dl(
+            "ΔB violations in B<=0",
+            &s["delta_b_violations_inside"],
+        ));
+        let _ = writeln!(
+            out,
+            "  B range                {} .. {}",
+            s["b_min"], s["b_max"]
+        );
+    }
     if let Some(files) = report.get("files").and_then(|f| f.as_object()) {
         for (k, v) in files {
             let _ = writeln!(out, "  wrote {k}: {}", v.as_str().unwrap_or("?"));
@@ -273,18 +582,21 @@ fn text_summary(report: &Value) -> String {
 }
 
 /// Writes the CSV, the plot and the GIF; returns their paths as JSON.
+type Level = (Vec<f64>, (f64, f64), (f64, f64));
+
 fn write_outputs(
     dir: &std::path::Path,
-    args: &SimulateArgs,
+    opts: &Options,
     env: &Env,
     runs: &[Episode],
+    level: Option<&Level>,
 ) -> Result<Value> {
     ensure_dir(dir)?;
     let dim = env.state_dim();
 
     let mut csv = String::from("episode,step,");
     csv.push_str(&env.state_names().join(","));
-    csv.push_str(",action,in_c,in_u\n");
+    csv.push_str(",action,in_c,in_u,b,overridden,reason\n");
     for (e, r) in runs.iter().enumerate() {
         for (t, s) in r.states.chunks_exact(dim).enumerate() {
             let _ = write!(csv, "{e},{t}");
@@ -297,23 +609,42 @@ fn write_outputs(
                 }
                 None => csv.push(','),
             }
-            let _ = writeln!(
+            let _ = write!(
                 csv,
-                ",{},{}",
+                ",{},{},",
                 u8::from(env.contains(SetKind::C, s)),
                 u8::from(env.contains(SetKind::U, s))
             );
+            match r.b.get(t) {
+                Some(b) if b.is_finite() => {
+                    let _ = write!(csv, "{b:?}");
+                }
+                _ => {}
+            }
+            match (r.overridden.get(t), r.reasons.get(t)) {
+                (Some(o), Some(reason)) => {
+                    let _ = writeln!(csv, ",{},{reason}", u8::from(*o));
+                }
+                _ => csv.push_str(",,\n"),
+            }
         }
     }
     write_atomic(&dir.join("trajectories.csv"), csv.as_bytes())?;
 
     let traces: Vec<&[f64]> = runs.iter().map(|r| r.states.as_slice()).collect();
-    let plot = plot::state_plane(env, &traces)?;
+    let field = level.map(|(v, x, y)| plot::Field {
+        values: v,
+        nx: LEVEL_GRID,
+        ny: LEVEL_GRID,
+        x: *x,
+        y: *y,
+    });
+    let plot = plot::state_plane(env, &traces, field.as_ref())?;
     let side = plot::PLOT_SIZE as u32;
     write_atomic(&dir.join("trajectories.png"), &png_bytes(side, side, plot)?)?;
 
     if let Some(first) = runs.first() {
-        let size = args.gif_size as usize;
+        let size = opts.gif_size;
         let scene = env.scene(size)?;
         let frames = first
             .states
@@ -327,7 +658,7 @@ fn write_outputs(
             Env::Pendulum(p) => p.dt,
             Env::Dubins(p) => p.dt,
         };
-        let gif = gif_bytes(args.gif_size, &frames, (dt * 1000.0).round() as u32)?;
+        let gif = gif_bytes(size as u32, &frames, (dt * 1000.0).round() as u32)?;
         write_atomic(&dir.join("episode0.gif"), &gif)?;
     }
     Ok(json!({

@@ -31,6 +31,8 @@ fn tmpdir(name: &str) -> PathBuf {
 fn simulate_json_is_one_object_and_deterministic() {
     let args = [
         "simulate",
+        "--controller",
+        "reference",
         "--env",
         "pendulum",
         "--episodes",
@@ -50,6 +52,8 @@ fn simulate_json_is_one_object_and_deterministic() {
     assert_eq!(a["params"]["max_torque"], 6.0);
     let other = json(&lcbc(&[
         "simulate",
+        "--controller",
+        "reference",
         "--env",
         "pendulum",
         "--episodes",
@@ -67,6 +71,8 @@ fn simulate_json_is_one_object_and_deterministic() {
 fn pendulum_from_c_stays_safe_under_pd() {
     let r = json(&lcbc(&[
         "simulate",
+        "--controller",
+        "reference",
         "--env",
         "pendulum",
         "--init",
@@ -83,6 +89,8 @@ fn pendulum_from_c_stays_safe_under_pd() {
 fn dubins_counts_goal_and_unsafe_entries() {
     let r = json(&lcbc(&[
         "simulate",
+        "--controller",
+        "reference",
         "--env",
         "dubins",
         "--init",
@@ -102,6 +110,8 @@ fn dubins_counts_goal_and_unsafe_entries() {
     // starting in U is counted as entering U
     let u = json(&lcbc(&[
         "simulate",
+        "--controller",
+        "reference",
         "--env",
         "dubins",
         "--init",
@@ -119,6 +129,8 @@ fn out_writes_csv_png_gif_and_summary() {
     let d = dir.to_str().unwrap();
     let r = json(&lcbc(&[
         "simulate",
+        "--controller",
+        "reference",
         "--env",
         "dubins",
         "--episodes",
@@ -135,7 +147,7 @@ fn out_writes_csv_png_gif_and_summary() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "episode,step,x_m,y_m,theta_rad,action,in_c,in_u"
+        "episode,step,x_m,y_m,theta_rad,action,in_c,in_u,b,overridden,reason"
     );
     let rows = lines.count();
     let expected: u64 = r["per_episode"]
@@ -175,7 +187,15 @@ fn bad_flags_exit_2_with_a_clear_message() {
         vec!["simulate", "--env", "pendulum", "--episodes", "0"],
         vec!["simulate", "--env", "pendulum", "--steps", "-3"],
         vec!["simulate", "--env", "pendulum", "--gif-size", "8"],
-        vec!["simulate", "--env", "pendulum", "--controller", "learned"],
+        vec![
+            "simulate",
+            "--env",
+            "pendulum",
+            "--controller",
+            "learned",
+            "--bundle",
+            "/nonexistent",
+        ],
         vec!["simulate", "--env", "pendulum", "--bundle", "/nonexistent"],
         vec!["frobnicate"],
     ] {
@@ -197,6 +217,8 @@ fn unwritable_out_is_an_error_not_a_panic() {
     std::fs::write(&file, b"not a directory").unwrap();
     let out = lcbc(&[
         "simulate",
+        "--controller",
+        "reference",
         "--env",
         "pendulum",
         "--episodes",

@@ -14,6 +14,8 @@ Bundles written:
                   the filter's answers can be computed by hand.
 * ``default``  -- random weights at the default size (S=64, T=64 x D=64), used by
                   the benchmarks.
+* ``dubins``   -- random weights, S=16, T=16 x D=8, H=3, A=P=1, for the Dubins car
+                  (turn rate box [-2, 2]); used by lcbc-cli's verify/simulate tests.
 * ``variants`` -- single ONNX files for the bad-input catalogue (wrong dtype,
                   wrong output shape, wrong output name, NaN barrier).
 
@@ -316,11 +318,19 @@ def io(name, dtype, shape):
     return {"name": name, "dtype": dtype, "shape": shape}
 
 
-def manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1) -> dict:
+PENDULUM_ENV = {"id": "pendulum", "params": {"m": 1.0, "l": 1.0, "g": 9.81, "dt": 0.05, "max_torque": 6.0}}
+DUBINS_ENV = {
+    "id": "dubins",
+    "params": {"speed": 1.0, "dt": 0.05, "max_turn_rate": 2.0, "arena_half": 1.5,
+               "obstacle_radius": 0.5, "goal": [1.2, 1.2], "goal_radius": 0.1},
+}
+
+
+def manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1, env=None) -> dict:
     return {
         "format_version": 1,
         "name": name,
-        "env": {"id": "pendulum", "params": {"m": 1.0, "l": 1.0, "g": 9.81, "dt": 0.05, "max_torque": 6.0}},
+        "env": env or PENDULUM_ENV,
         "frame_size": s,
         "tokens": {"count": t, "dim": d},
         "proprio_dim": p,
@@ -360,7 +370,8 @@ def manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1) -> dict:
     }
 
 
-def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, seed: int, n_parity: int) -> None:
+def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, seed: int, n_parity: int,
+                 env=None) -> None:
     os.makedirs(out, exist_ok=True)
     for k, v in models.items():
         with open(os.path.join(out, f"{k}.onnx"), "wb") as f:
@@ -373,7 +384,7 @@ def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, se
     for fname in ["encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx", "parity.json"]:
         with open(os.path.join(out, fname), "rb") as f:
             hashes[fname] = hashlib.sha256(f.read()).hexdigest()
-    m = manifest(alpha=alpha, hashes=hashes, name=name, **dims)
+    m = manifest(alpha=alpha, hashes=hashes, name=name, env=env, **dims)
     with open(os.path.join(out, "manifest.json"), "w") as f:
         json.dump(m, f, indent=2)
         f.write("\n")
@@ -429,6 +440,18 @@ def main() -> None:
     for k, v in variants.items():
         with open(os.path.join(vdir, k), "wb") as f:
             f.write(v)
+
+    # dubins: random weights at the tiny size, for the Dubins car
+    rng = np.random.default_rng(4)
+    dlow, dhigh = [-2.0], [2.0]
+    dub_dims = dict(s=16, t=16, d=8, h=3, a=1, p=1, low=dlow, high=dhigh)
+    dub = {
+        "encoder": encoder(rng, 16, 4, 8),
+        "dynamics": dynamics(rng, 16, 8, 3, 1, 1),
+        "barrier": head(rng, 16, 8, 1, 1, "barrier"),
+        "policy": head(rng, 16, 8, 1, 1, "policy", low=dlow, high=dhigh),
+    }
+    write_bundle(os.path.join(root, "dubins"), "dubins", dub, dub_dims, 0.9, 4, 4, env=DUBINS_ENV)
 
 
 if __name__ == "__main__":
