@@ -274,6 +274,10 @@ class DynamicsConfig(_Config):
     """Size of the action embedding concatenated to every token."""
     proprio_embed: int = 16
     """Size of the proprioception embedding concatenated to every token."""
+    token_velocity: bool = False
+    """Also feed each token's change since the previous frame (normalised; zero
+    for the first frame) as an input feature, so that extrapolating the latent
+    motion is one linear map away."""
     proprio_periodic: bool = False
     """The proprioception is an angle (Dubins' heading): it is embedded as
     (sin, cos), predicted as a wrapped increment and compared on the circle."""
@@ -288,6 +292,8 @@ class DynamicsConfig(_Config):
         _check_float(f"{path}.mlp_ratio", self.mlp_ratio, 0.0, lo_open=True)
         _check_int(f"{path}.action_embed", self.action_embed, 1)
         _check_int(f"{path}.proprio_embed", self.proprio_embed, 1)
+        if not isinstance(self.token_velocity, bool):
+            _fail(f"{path}.token_velocity", "must be true or false")
         if not isinstance(self.proprio_periodic, bool):
             _fail(f"{path}.proprio_periodic", "must be true or false")
 

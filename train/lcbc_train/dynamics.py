@@ -4,8 +4,9 @@
 transformer over the patch tokens of H frames. Every token of frame i is
 concatenated with the embedding of the action applied at frame i and of the
 proprioception at frame i, then projected to the model width; a learned
-per-token position and per-frame embedding are added. The attention mask is
-frame-block causal: a token of frame i attends to every token of frames <= i, so
+per-token position and per-frame embedding are added (with ``token_velocity``
+each token also carries its change since the previous frame). The attention
+mask is frame-block causal: a token of frame i attends to every token of frames <= i, so
 the output block of frame i predicts frame i + 1 from frames <= i (this gives H
 teacher-forced targets per pass in training; the exported model returns the last
 block's prediction).
@@ -66,7 +67,8 @@ class LatentDynamics(nn.Module):
         p_in = 2 * proprio_dim if cfg.proprio_periodic else proprio_dim
         self.action_embed = nn.Linear(action_dim, cfg.action_embed)
         self.proprio_embed = nn.Linear(p_in, cfg.proprio_embed)
-        self.token_in = nn.Linear(token_dim + cfg.action_embed + cfg.proprio_embed, w)
+        z_in = 2 * token_dim if cfg.token_velocity else token_dim
+        self.token_in = nn.Linear(z_in + cfg.action_embed + cfg.proprio_embed, w)
         self.pos_embed = nn.Parameter(torch.randn(1, 1, num_tokens, w) * 0.02)
         self.frame_embed = nn.Parameter(torch.randn(1, cfg.history, 1, w) * 0.02)
         self.blocks = nn.ModuleList(Block(w, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.depth))
@@ -96,6 +98,10 @@ class LatentDynamics(nn.Module):
         """
         n, h, t, d = tokens.shape
         z = (tokens - self.token_mean) / self.token_std
+        if self.cfg.token_velocity:
+            dz = (tokens[:, 1:] - tokens[:, :-1]) / self.token_delta_std
+            dz = torch.cat([torch.zeros_like(tokens[:, :1]), dz], dim=1)
+            z = torch.cat([z, dz], dim=-1)
         a = self.action_embed((actions - self.action_center) / self.action_half)
         p = self.proprio_embed(self._embed_proprio(proprio))
         ap = torch.cat([a, p], dim=-1)[:, :, None, :].expand(-1, -1, t, -1)
