@@ -24,6 +24,7 @@ from ._lcbc import (
 )
 
 from ._lcbc import BundleError, ConfigError, InferenceError, InputError, LcbcError, Monitor, RuntimeLoadError  # noqa: F401
+from ._lcbc import simulate, verify  # noqa: F401
 
 ENVS = ("pendulum", "dubins")
 SETS = ("C", "U", "D")
@@ -41,7 +42,9 @@ __all__ = [
     "reference_action",
     "render",
     "sample",
+    "simulate",
     "step",
+    "verify",
 ]
 
 try:  # Gymnasium is optional: `pip install lcbc[gym]`.

@@ -182,3 +182,47 @@ class Monitor:
     ) -> tuple[_npt.NDArray[_np.float32], _npt.NDArray[_np.float32]]: ...
     def barrier_batch(self, tokens: _npt.ArrayLike, proprio: _npt.ArrayLike) -> _npt.NDArray[_np.float32]: ...
     def policy_batch(self, tokens: _npt.ArrayLike, proprio: _npt.ArrayLike) -> _npt.NDArray[_np.float32]: ...
+
+# --- verify / simulate ---
+
+from collections.abc import Sequence as _Sequence
+
+def verify(
+    env: str,
+    bundle: str | _os.PathLike[str] | None = None,
+    grid: _Sequence[int] | None = None,
+    seed: int = 0,
+    prev_action: float = 0.0,
+    batch: int = 256,
+    threads: int | None = None,
+    out: str | _os.PathLike[str] | None = None,
+    progress: bool = False,
+) -> dict[str, _Any]:
+    """Check a bundle's barrier certificate over a state grid, as ``lcbc verify``.
+
+    Returns the report (the content of ``report.json``) plus ``timing``,
+    ``files`` (with ``out``) and ``cells``: per-cell numpy arrays ``index``
+    ``(n, ndim)``, ``states`` ``(n, dim)``, ``history`` ``(n, H, dim)``,
+    ``history_ok``, ``in_c``, ``in_u`` (bool), ``b_now``, ``b_next_model``,
+    ``b_next_true`` (float32), ``action`` ``(n, 1)``, ``next_states``,
+    ``margin_model``, ``margin_true`` (float64, ``b_next - alpha * b_now``),
+    ``status_model``, ``status_true`` (int8: 0 pass, 1 violation, 2 error).
+    ``report["verdict"]["holds"]`` is the certificate's verdict.
+    """
+
+def simulate(
+    env: str,
+    controller: str = "filtered",
+    init: str = "D",
+    episodes: int = 10,
+    steps: int = 200,
+    seed: int = 0,
+    bundle: str | _os.PathLike[str] | None = None,
+    out: str | _os.PathLike[str] | None = None,
+    gif_size: int = 128,
+    progress: bool = False,
+) -> dict[str, _Any]:
+    """Closed-loop episodes, as ``lcbc simulate``: the summary (``summary.json``)
+    plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``
+    ``(T,)``, ``b`` ``(T+1,)`` (NaN without a bundle), ``overridden`` ``(T,)``
+    and ``reasons`` (list of str)."""

@@ -31,7 +31,7 @@ def rust_binary() -> str:
     pytest.fail("no lcbc binary: run `cargo build -p lcbc-cli` (scripts/test.sh does) or set LCBC_BIN")
 
 
-ARGS = ["simulate", "--env", "dubins", "--init", "C", "--episodes", "4", "--steps", "60", "--seed", "11", "--json"]
+ARGS = ["simulate", "--controller", "reference", "--env", "dubins", "--init", "C", "--episodes", "4", "--steps", "60", "--seed", "11", "--json"]
 
 
 def test_console_script_and_binary_give_the_same_json():
@@ -49,7 +49,7 @@ def test_console_script_bad_flag_exits_2_without_traceback():
 
 
 def test_console_script_writes_outputs(tmp_path):
-    r = subprocess.run([console_script(), "simulate", "--env", "pendulum", "--episodes", "2", "--out", str(tmp_path)],
+    r = subprocess.run([console_script(), "simulate", "--controller", "reference", "--env", "pendulum", "--episodes", "2", "--out", str(tmp_path)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "entered U" in r.stdout

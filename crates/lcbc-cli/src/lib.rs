@@ -23,6 +23,14 @@ pub mod stats;
 pub mod verify;
 
 use clap::{Parser, Subcommand};
+
+/// The error type of the library functions (`verify::verify`,
+/// `simulate::simulate`): an error chain whose causes include the typed
+/// `lcbc_core` / `lcbc_sim` errors.
+pub type Error = anyhow::Error;
+
+/// The JSON value type of reports.
+pub type Json = serde_json::Value;
 use std::ffi::OsString;
 
 /// lcbc: learned control barrier certificates in the latent space of a world

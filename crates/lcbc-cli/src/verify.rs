@@ -762,6 +762,7 @@ fn build_report(
             "true_violations_or_errors_inside": true_bad_inside,
             "u_cells_certified": u_certified,
             "cells_without_finite_b_now": invalid_now,
+            "certified_set_empty": inside.is_empty(),
         },
     });
     Ok((report, holds))
@@ -1086,9 +1087,14 @@ fn text_summary(o: &Outcome) -> String {
             let _ = writeln!(s, "  wrote {k}: {}", p.as_str().unwrap_or("?"));
         }
     }
+    let vacuous = if o.holds && r["verdict"]["certified_set_empty"] == true {
+        " (vacuously: no cell has B <= 0)"
+    } else {
+        ""
+    };
     let _ = writeln!(
         s,
-        "certificate {}",
+        "certificate {}{vacuous}",
         if o.holds { "HOLDS" } else { "VIOLATED" }
     );
     s

@@ -16,6 +16,8 @@ Bundles written:
                   the benchmarks.
 * ``dubins``   -- random weights, S=16, T=16 x D=8, H=3, A=P=1, for the Dubins car
                   (turn rate box [-2, 2]); used by lcbc-cli's verify/simulate tests.
+* ``positive`` -- the analytic bundle with ``B = p^2 + 1 > 0`` everywhere: an empty
+                  certified set, so ``lcbc verify`` holds (vacuously) and exits 0.
 * ``variants`` -- single ONNX files for the bad-input catalogue (wrong dtype,
                   wrong output shape, wrong output name, NaN barrier).
 
@@ -216,8 +218,8 @@ def head(rng, t: int, d: int, p: int, out: int, kind: str, low=None, high=None, 
     )
 
 
-def analytic_barrier(t: int, d: int) -> bytes:
-    """B = p^2 - 1 + 0 * mean(tokens) -> [N,1]."""
+def analytic_barrier(t: int, d: int, one: float = 1.0) -> bytes:
+    """B = p^2 - one + 0 * mean(tokens) -> [N,1]."""
     nodes = [
         helper.make_node("ReduceMean", ["tokens"], ["m1"], axes=[1, 2], keepdims=0),
         helper.make_node("Unsqueeze", ["m1", "ax1"], ["m"]),
@@ -229,7 +231,7 @@ def analytic_barrier(t: int, d: int) -> bytes:
     inits = [
         _init("ax1", np.array([1], dtype=np.int64)),
         _init("zero", np.array(0.0, dtype=np.float32)),
-        _init("one", np.array(1.0, dtype=np.float32)),
+        _init("one", np.array(one, dtype=np.float32)),
     ]
     return _model(
         nodes,
@@ -452,6 +454,10 @@ def main() -> None:
         "policy": head(rng, 16, 8, 1, 1, "policy", low=dlow, high=dhigh),
     }
     write_bundle(os.path.join(root, "dubins"), "dubins", dub, dub_dims, 0.9, 4, 4, env=DUBINS_ENV)
+
+    # positive: B > 0 everywhere (verify holds vacuously)
+    positive = dict(analytic, barrier=analytic_barrier(16, 8, one=-1.0))
+    write_bundle(os.path.join(root, "positive"), "positive", positive, dims, 0.5, 5, 4)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@
 //! here only to turn them into clear messages; every rule lives in Rust.
 
 mod monitor;
+mod verify;
 
 use lcbc_sim::data::{
     generate as gen_episodes, EpisodeSpec, EpisodeStream as SimStream, Episodes, Policy,
@@ -588,6 +589,7 @@ fn run_cli(py: Python<'_>, argv: Vec<String>) -> u8 {
 fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     monitor::register(m)?;
+    verify::register(m)?;
     m.add_function(wrap_pyfunction!(step, m)?)?;
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(contains, m)?)?;

@@ -1,0 +1,502 @@
+//! End-to-end tests of `lcbc verify` and of `lcbc simulate` with a bundle in
+//! the loop, on the small fixture bundles of lcbc-core.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn lcbc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lcbc"))
+        .args(args)
+        .env_remove("LCBC_MODELS")
+        .output()
+        .unwrap()
+}
+
+fn fixture(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../lcbc-core/tests/fixtures")
+        .join(name)
+        .to_string_lossy()
+        .into_owned()
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("lcbc-verify-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn stdout_json(out: &Output) -> Value {
+    let text = String::from_utf8(out.stdout.clone()).unwrap();
+    assert_eq!(text.matches('\n').count(), 1, "one JSON line: {text}");
+    serde_json::from_str(&text).unwrap()
+}
+
+fn accounted(r: &Value) {
+    let n = r["grid"]["cells"].as_u64().unwrap();
+    for dynamics in ["model", "true"] {
+        let all = &r[dynamics]["all"];
+        let sum = |c: &Value| {
+            c["pass"].as_u64().unwrap()
+                + c["violation"].as_u64().unwrap()
+                + c["error"].as_u64().unwrap()
+        };
+        assert_eq!(sum(all), n, "{dynamics}: pass + violation + error = total");
+        assert_eq!(all["cells"].as_u64().unwrap(), n);
+        let inside = &r[dynamics]["inside"];
+        assert_eq!(sum(inside), r["b_now"]["certified_cells"].as_u64().unwrap());
+    }
+}
+
+#[test]
+fn same_inputs_give_a_bit_identical_report_whatever_threads_and_batch() {
+    let (a, b) = (tmpdir("det-a"), tmpdir("det-b"));
+    let bundle = fixture("tiny");
+    let run = |dir: &Path, threads: &str, batch: &str| {
+        lcbc(&[
+            "verify",
+            "--env",
+            "pendulum",
+            "--bundle",
+            &bundle,
+            "--grid",
+            "17x13",
+            "--seed",
+            "5",
+            "--threads",
+            threads,
+            "--batch",
+            batch,
+            "--out",
+            dir.to_str().unwrap(),
+            "--json",
+        ])
+    };
+    let oa = run(&a, "1", "7");
+    let ob = run(&b, "2", "64");
+    assert_eq!(
+        oa.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&oa.stderr)
+    );
+    assert_eq!(ob.status.code(), Some(1));
+    for f in [
+        "report.json",
+        "cells.csv",
+        "b.png",
+        "margin_model.png",
+        "margin_true.png",
+    ] {
+        let (x, y) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+        );
+        assert!(x == y, "{f} differs between runs");
+    }
+    let (mut ja, mut jb) = (stdout_json(&oa), stdout_json(&ob));
+    for j in [&mut ja, &mut jb] {
+        let o = j.as_object_mut().unwrap();
+        assert!(o.remove("timing").is_some());
+        assert!(o.remove("files").is_some());
+    }
+    assert_eq!(ja, jb);
+    // report.json is stdout's JSON without timing and files
+    let file: Value =
+        serde_json::from_slice(&std::fs::read(a.join("report.json")).unwrap()).unwrap();
+    assert_eq!(file, ja);
+    accounted(&ja);
+    assert_eq!(ja["seed"], 5);
+    assert_eq!(ja["grid"]["shape"], serde_json::json!([17, 13]));
+    assert_eq!(ja["bundle"]["files"].as_object().unwrap().len(), 5);
+    assert_eq!(ja["bundle"]["manifest_sha256"].as_str().unwrap().len(), 64);
+    let csv = std::fs::read_to_string(a.join("cells.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 17 * 13);
+    assert!(csv.starts_with("cell,i0,i1,theta_rad,theta_dot_rad_s,in_c,in_u,history_ok,b_now,"));
+    for dir in [&a, &b] {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let name = e.unwrap().file_name();
+            assert!(!name.to_string_lossy().contains(".tmp"), "{name:?}");
+        }
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+#[test]
+fn analytic_counts_match_hand_rules() {
+    // B = θ̇² − 1 and a = 12σ(−θ̇) − 6: check the report against the per-cell CSV
+    let dir = tmpdir("analytic");
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "pendulum",
+        "--bundle",
+        &fixture("analytic"),
+        "--grid",
+        "21x15",
+        "--out",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    let r = stdout_json(&out);
+    accounted(&r);
+    let csv = std::fs::read_to_string(dir.join("cells.csv")).unwrap();
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (thd, b, st, cert) = (
+        col("theta_dot_rad_s"),
+        col("b_now"),
+        col("status_true"),
+        col("certified"),
+    );
+    let mut certified = 0;
+    let mut true_viol = 0;
+    for line in lines {
+        let v: Vec<&str> = line.split(',').collect();
+        let w: f64 = v[thd].parse().unwrap();
+        let bb: f32 = v[b].parse().unwrap();
+        assert!((bb - ((w * w) as f32 - 1.0)).abs() < 1e-5, "B = θ̇² − 1");
+        certified += usize::from(v[cert] == "1");
+        true_viol += usize::from(v[cert] == "1" && v[st] == "violation");
+    }
+    assert_eq!(r["b_now"]["certified_cells"], certified);
+    assert_eq!(r["true"]["inside"]["violation"], true_viol);
+    // U states with |θ̇| < 1 are certified by this barrier: the verdict must say violated
+    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(r["verdict"]["criteria"]["no_u_cell_certified"], false);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_positive_barrier_holds_vacuously_and_exits_0() {
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "pendulum",
+        "--bundle",
+        &fixture("positive"),
+        "--grid",
+        "9x9",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    assert!(text.contains("certificate HOLDS (vacuously"), "{text}");
+}
+
+#[test]
+fn dubins_grid_has_headings_panels_and_all_cells() {
+    let dir = tmpdir("dubins");
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "dubins",
+        "--bundle",
+        &fixture("dubins"),
+        "--grid",
+        "7x6x4",
+        "--out",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    let r = stdout_json(&out);
+    accounted(&r);
+    assert_eq!(r["grid"]["cells"], 7 * 6 * 4);
+    assert_eq!(r["params"]["max_turn_rate"], 2.0);
+    let png = image::open(dir.join("b.png")).unwrap();
+    assert_eq!((png.width(), png.height()), (640, 640)); // 2×2 panels of 320
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn nan_barrier_cells_are_errors_not_passes() {
+    let dir = tmpdir("nan-bundle");
+    std::fs::create_dir_all(&dir).unwrap();
+    let src = PathBuf::from(fixture("tiny"));
+    for f in [
+        "encoder.onnx",
+        "dynamics.onnx",
+        "policy.onnx",
+        "parity.json",
+    ] {
+        std::fs::copy(src.join(f), dir.join(f)).unwrap();
+    }
+    let nan = std::fs::read(PathBuf::from(fixture("variants")).join("barrier_nan.onnx")).unwrap();
+    std::fs::write(dir.join("barrier.onnx"), &nan).unwrap();
+    let mut m: Value =
+        serde_json::from_slice(&std::fs::read(src.join("manifest.json")).unwrap()).unwrap();
+    m["files"]["barrier.onnx"] = Value::from(lcbc_core::bundle::sha256_hex(&nan));
+    std::fs::write(dir.join("manifest.json"), serde_json::to_vec(&m).unwrap()).unwrap();
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "pendulum",
+        "--bundle",
+        dir.to_str().unwrap(),
+        "--grid",
+        "5x4",
+        "--json",
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = stdout_json(&out);
+    accounted(&r);
+    assert_eq!(r["true"]["all"]["error"], 20);
+    assert_eq!(r["model"]["all"]["pass"], 0);
+    assert_eq!(r["verdict"]["criteria"]["all_cells_evaluated"], false);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_flags_and_bad_bundles_exit_2_with_one_error_line() {
+    let damaged = tmpdir("damaged");
+    std::fs::create_dir_all(&damaged).unwrap();
+    let src = PathBuf::from(fixture("tiny"));
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), damaged.join(e.file_name())).unwrap();
+    }
+    let mut bytes = std::fs::read(damaged.join("barrier.onnx")).unwrap();
+    let k = bytes.len() / 2;
+    bytes[k] ^= 0xff;
+    std::fs::write(damaged.join("barrier.onnx"), bytes).unwrap();
+    let tiny = fixture("tiny");
+    let d = damaged.to_str().unwrap().to_string();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["verify"], "--env"),
+        (vec!["verify", "--env", "cartpole"], "unknown environment"),
+        (
+            vec!["verify", "--env", "pendulum", "--bundle", "/nonexistent"],
+            "/nonexistent",
+        ),
+        (
+            vec!["verify", "--env", "pendulum", "--bundle", &d],
+            "barrier.onnx",
+        ),
+        (
+            vec!["verify", "--env", "dubins", "--bundle", &tiny],
+            "is for the pendulum env",
+        ),
+        (
+            vec![
+                "verify", "--env", "pendulum", "--bundle", &tiny, "--grid", "5",
+            ],
+            "not a grid",
+        ),
+        (
+            vec![
+                "verify", "--env", "pendulum", "--bundle", &tiny, "--grid", "5x0",
+            ],
+            "not a grid",
+        ),
+        (
+            vec![
+                "verify", "--env", "pendulum", "--bundle", &tiny, "--grid", "5x5x5",
+            ],
+            "two counts",
+        ),
+        (
+            vec![
+                "verify", "--env", "pendulum", "--bundle", &tiny, "--batch", "0",
+            ],
+            "--batch",
+        ),
+        (
+            vec![
+                "verify",
+                "--env",
+                "pendulum",
+                "--bundle",
+                &tiny,
+                "--threads",
+                "0",
+            ],
+            "--threads",
+        ),
+        (
+            vec![
+                "verify",
+                "--env",
+                "pendulum",
+                "--bundle",
+                &tiny,
+                "--prev-action",
+                "nan",
+            ],
+            "finite",
+        ),
+        (
+            vec![
+                "verify",
+                "--env",
+                "pendulum",
+                "--bundle",
+                &tiny,
+                "--grid",
+                "5000x5000",
+            ],
+            "at most",
+        ),
+    ];
+    for (args, needle) in cases {
+        let out = lcbc(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.starts_with("error"), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(
+            !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+            "{args:?}: {err}"
+        );
+        assert!(out.stdout.is_empty(), "{args:?}");
+    }
+    let _ = std::fs::remove_dir_all(&damaged);
+}
+
+#[test]
+fn missing_shipped_bundle_is_a_clear_error() {
+    // only meaningful until the trained bundles ship under models/
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/pendulum/manifest.json");
+    if root.exists() {
+        return;
+    }
+    for args in [
+        vec!["verify", "--env", "pendulum"],
+        vec!["simulate", "--env", "pendulum", "--controller", "filtered"],
+    ] {
+        let out = lcbc(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("shipped bundle models/pendulum was not found"),
+            "{err}"
+        );
+        assert!(err.contains("--bundle"), "{err}");
+    }
+}
+
+#[test]
+fn a_killed_run_leaves_no_half_written_report() {
+    let dir = tmpdir("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lcbc"))
+        .args([
+            "verify",
+            "--env",
+            "pendulum",
+            "--bundle",
+            &fixture("default"),
+            "--grid",
+            "101x101",
+            "--threads",
+            "1",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    let _ = child.kill();
+    let _ = child.wait();
+    if let Ok(bytes) = std::fs::read(dir.join("report.json")) {
+        // finished before the kill: then it is complete
+        let _: Value = serde_json::from_slice(&bytes).unwrap();
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn simulate_with_a_bundle_in_the_loop() {
+    let bundle = fixture("analytic");
+    let run = |controller: &str| {
+        let out = lcbc(&[
+            "simulate",
+            "--env",
+            "pendulum",
+            "--bundle",
+            &bundle,
+            "--controller",
+            controller,
+            "--episodes",
+            "3",
+            "--steps",
+            "40",
+            "--seed",
+            "2",
+            "--json",
+        ]);
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        stdout_json(&out)
+    };
+    let f = run("filtered");
+    let s = &f["summary"];
+    assert_eq!(f["controller"], "filtered");
+    assert_eq!(s["decisions"], 120);
+    for k in [
+        "overrides",
+        "no_certified_action",
+        "fallbacks",
+        "b_min",
+        "b_max",
+        "delta_b_violations_inside",
+    ] {
+        assert!(!s[k].is_null(), "{k}");
+    }
+    for ep in f["per_episode"].as_array().unwrap() {
+        assert!(ep["b_min"].as_f64().unwrap() <= ep["b_max"].as_f64().unwrap());
+        assert!(!ep["entered_u"].is_null() && !ep["overrides"].is_null());
+    }
+    assert_eq!(f, run("filtered"), "deterministic");
+    let l = run("learned");
+    assert_eq!(l["summary"]["overrides"], 0);
+    let r = run("reference");
+    assert_eq!(
+        r["summary"]["decisions"], 120,
+        "reference with a bundle monitors B"
+    );
+    // --out writes the trajectories, the plot with the zero level set and the GIF
+    let dir = tmpdir("sim-out");
+    let out = lcbc(&[
+        "simulate",
+        "--env",
+        "dubins",
+        "--bundle",
+        &fixture("dubins"),
+        "--episodes",
+        "2",
+        "--steps",
+        "20",
+        "--gif-size",
+        "32",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "trajectories.csv",
+        "trajectories.png",
+        "episode0.gif",
+        "summary.json",
+    ] {
+        assert!(std::fs::metadata(dir.join(f)).unwrap().len() > 0, "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
