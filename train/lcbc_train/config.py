@@ -114,6 +114,11 @@ class DataConfig(_Config):
     """Seed of the data generator (initial states and random actions)."""
     chunk: int = 100
     """Episodes rendered and encoded at a time (bounds memory at 224 px)."""
+    windows: str = "in_d"
+    """Which windows train and score d: ``in_d`` (every frame's state in the
+    domain D, where the certificate lives; for Dubins, outside D the car has
+    left the picture, so the next frame is not a function of what was seen) or
+    ``all``."""
 
     def validate(self, path: str) -> None:
         _check_choice(f"{path}.env", self.env, ENVS)
@@ -123,6 +128,7 @@ class DataConfig(_Config):
         _check_float(f"{path}.held_out", self.held_out, 0.0, 1.0, lo_open=True, hi_open=True)
         _check_int(f"{path}.seed", self.seed, 0)
         _check_int(f"{path}.chunk", self.chunk, 1)
+        _check_choice(f"{path}.windows", self.windows, ("in_d", "all"))
         if self.val_episodes() < 1 or self.episodes - self.val_episodes() < 1:
             _fail(f"{path}.held_out", f"leaves no training or no held-out episode of {self.episodes}")
 
@@ -227,7 +233,7 @@ class PretrainConfig(_Config):
     """Width of the (discarded) MAE decoder."""
     decoder_depth: int = 1
     """Blocks of the MAE decoder."""
-    steps: int = 1500
+    steps: int = 600
     """Optimiser steps."""
     batch_size: int = 128
     """Frames per step."""
@@ -308,11 +314,11 @@ class TrainDynamicsConfig(_Config):
     """Architecture of d."""
     horizon: int = 3
     """Autoregressive prediction horizon (paper: 3)."""
-    steps: int = 3000
+    steps: int = 1500
     """Optimiser steps."""
     batch_size: int = 64
     """Windows (H + horizon frames) per step."""
-    lr: float = 1e-3
+    lr: float = 2e-3
     """Peak AdamW learning rate (linear warm-up, cosine decay)."""
     weight_decay: float = 0.01
     """AdamW weight decay."""

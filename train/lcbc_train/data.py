@@ -61,18 +61,21 @@ def encode_frames(encoder: torch.nn.Module, frames: np.ndarray, device: torch.de
 @dataclass
 class LatentEpisodes:
     """Encoded episodes: tokens ``[E,L,T,D]``, actions ``[E,L-1,A]``,
-    proprio ``[E,L,P]``, states ``[E,L,d]`` (float64, for analysis)."""
+    proprio ``[E,L,P]``, states ``[E,L,d]`` (float64, for analysis), in_d
+    ``[E,L]`` (state in the domain D)."""
 
     tokens: torch.Tensor
     actions: torch.Tensor
     proprio: torch.Tensor
     states: np.ndarray
+    in_d: np.ndarray
 
     def __len__(self) -> int:
         return self.tokens.shape[0]
 
     def subset(self, sl: slice) -> "LatentEpisodes":
-        return LatentEpisodes(self.tokens[sl], self.actions[sl], self.proprio[sl], self.states[sl])
+        return LatentEpisodes(self.tokens[sl], self.actions[sl], self.proprio[sl], self.states[sl],
+                              self.in_d[sl])
 
 
 def encode_episodes(cfg: DataConfig, encoder: torch.nn.Module, device: torch.device,
@@ -80,7 +83,7 @@ def encode_episodes(cfg: DataConfig, encoder: torch.nn.Module, device: torch.dev
                     stop: int | None = None) -> LatentEpisodes:
     """Episodes [start, stop) of ``cfg``, rendered and encoded."""
     stop = cfg.episodes if stop is None else stop
-    toks, acts, props, states = [], [], [], []
+    toks, acts, props, states, in_d = [], [], [], [], []
     for lo in range(start, stop, cfg.chunk):
         hi = min(stop, lo + cfg.chunk)
         ep = lcbc.generate(cfg.env, policy="random", episodes=cfg.episodes, steps=cfg.steps,
@@ -91,7 +94,9 @@ def encode_episodes(cfg: DataConfig, encoder: torch.nn.Module, device: torch.dev
         acts.append(torch.from_numpy(_as3(ep["actions"]).astype(np.float32)))
         props.append(torch.from_numpy(_as3(ep["proprio"]).astype(np.float32)))
         states.append(ep["states"])
-    return LatentEpisodes(torch.cat(toks), torch.cat(acts), torch.cat(props), np.concatenate(states))
+        in_d.append(ep["in_d"])
+    return LatentEpisodes(torch.cat(toks), torch.cat(acts), torch.cat(props), np.concatenate(states),
+                          np.concatenate(in_d))
 
 
 def split(cfg: DataConfig, eps: LatentEpisodes) -> tuple[LatentEpisodes, LatentEpisodes]:
@@ -126,18 +131,29 @@ def statistics(train: LatentEpisodes, periodic: bool) -> dict[str, torch.Tensor]
 
 
 class WindowSampler:
-    """Windows of ``length`` consecutive frames (with the actions between them)."""
+    """Windows of ``length`` consecutive frames (with the actions between them);
+    with ``windows="in_d"`` only those whose every frame is in D."""
 
-    def __init__(self, eps: LatentEpisodes, length: int, seed: int) -> None:
+    def __init__(self, eps: LatentEpisodes, length: int, seed: int, windows: str = "all") -> None:
         e, frames = eps.tokens.shape[:2]
         if frames < length:
             raise ValueError(f"episodes have {frames} frames, a window needs {length}")
         self.eps, self.length = eps, length
         self.starts_per_episode = frames - length + 1
-        self.count = e * self.starts_per_episode
+        if windows == "in_d":
+            ok = np.lib.stride_tricks.sliding_window_view(eps.in_d, length, axis=1).all(axis=-1)
+            self.valid = np.flatnonzero(ok.reshape(-1))
+        else:
+            self.valid = np.arange(e * self.starts_per_episode)
+        self.total = e * self.starts_per_episode
+        self.count = len(self.valid)
+        if self.count == 0:
+            raise ValueError(f"no window of {length} frames lies in D (DataConfig.windows={windows!r})")
         self.rng = np.random.default_rng(seed)
 
-    def index(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def index(self, pos: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Windows number ``pos`` (0 <= pos < count) of the valid ones."""
+        idx = self.valid[pos]
         e = torch.from_numpy(idx // self.starts_per_episode)
         s = torch.from_numpy(idx % self.starts_per_episode)
         off = torch.arange(self.length)

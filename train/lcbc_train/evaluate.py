@@ -37,10 +37,10 @@ def rollout(model: LatentDynamics, tokens: torch.Tensor, actions: torch.Tensor, 
 
 @torch.no_grad()
 def evaluate_model(model: LatentDynamics, eps, horizon: int, n_windows: int,
-                   device: torch.device, batch: int = 256) -> dict:
+                   device: torch.device, batch: int = 256, windows: str = "all") -> dict:
     model.eval()
     h = model.history
-    sampler = WindowSampler(eps, h + horizon, seed=0)
+    sampler = WindowSampler(eps, h + horizon, seed=0, windows=windows)
     idx = sampler.fixed(n_windows)
     periodic = model.cfg.proprio_periodic
     se_model = np.zeros(horizon)
@@ -69,7 +69,8 @@ def evaluate_model(model: LatentDynamics, eps, horizon: int, n_windows: int,
     # wrapped values, which is about 1.8 rad for a uniform heading)
     p_std = float(eps.proprio.double().std())
     out = {
-        "windows": int(count), "episodes": int(len(eps)),
+        "windows": int(count), "window_filter": windows, "windows_available": int(sampler.count),
+        "windows_total": int(sampler.total), "episodes": int(len(eps)),
         "latent_mse": {f"{k + 1}_step": float(mse[k]) for k in range(horizon)},
         "copy_last_mse": {f"{k + 1}_step": float(base[k]) for k in range(horizon)},
         "ratio_to_copy": {f"{k + 1}_step": float(mse[k] / base[k]) for k in range(horizon)},
@@ -109,7 +110,8 @@ def evaluate_run(cfg: RunConfig, run: str | Path, log=print) -> dict:
     model = load_dynamics(run).to(device)
     dc = cfg.dynamics.data
     held = encode_episodes(dc, enc, device, start=dc.episodes - dc.val_episodes())
-    metrics = evaluate_model(model, held, cfg.dynamics.horizon, cfg.dynamics.eval_windows, device)
+    metrics = evaluate_model(model, held, cfg.dynamics.horizon, cfg.dynamics.eval_windows, device,
+                             windows=dc.windows)
     metrics.update({"seconds": timer(), "environment": environment()})
     write_json(out / "config.json", cfg.to_dict())
     write_json(out / "metrics.json", metrics)

@@ -45,7 +45,8 @@ def train_dynamics(cfg: RunConfig, run: str | Path, log=print) -> dict:
     model.set_stats(statistics(train, tc.model.proprio_periodic))
     model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
-    sampler = WindowSampler(train, tc.model.history + tc.horizon, seed=cfg.seed)
+    sampler = WindowSampler(train, tc.model.history + tc.horizon, seed=cfg.seed, windows=tc.data.windows)
+    log(f"train-dynamics: {sampler.count} of {sampler.total} training windows ({tc.data.windows})")
     history = []
     run_avg: dict[str, float] = {}
     model.train()
@@ -67,12 +68,13 @@ def train_dynamics(cfg: RunConfig, run: str | Path, log=print) -> dict:
             log(f"train-dynamics step {step:5d}  loss {run_avg['loss']:.4f}  latent {run_avg['latent']:.4f}  "
                 f"proprio {run_avg['proprio']:.4f}  {timer():.0f}s")
     t_train = timer() - t_train0
-    held_metrics = evaluate_model(model, held, tc.horizon, tc.eval_windows, device)
+    held_metrics = evaluate_model(model, held, tc.horizon, tc.eval_windows, device, windows=tc.data.windows)
     log(summary(held_metrics))
     model.to("cpu").eval()
     save_checkpoint(out / "dynamics.safetensors", model, {"model": tc.model.to_dict(), "dims": dims})
     metrics = {"held_out": held_metrics, "history": history,
-               "train_episodes": len(train), "held_out_episodes": len(held),
+               "train_episodes": len(train), "train_windows": int(sampler.count),
+               "train_windows_total": int(sampler.total), "held_out_episodes": len(held),
                "transitions": int(len(eps) * tc.data.steps),
                "seconds": {"encode_data": t_encode, "train": t_train, "total": timer()},
                "parameters": int(sum(p.numel() for p in model.parameters())),
