@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""`lcbc verify` against a plain Python loop over the same cells, side by side.
+
+The Rust side is the `lcbc verify` command line (the wheel's console script
+unless --lcbc names a binary), timed end to end as a subprocess (bundle load,
+sweep, report). The Python side is the obvious loop a user would write with
+the same pieces: per cell, render the H history frames with `lcbc.render`,
+run the bundle's encoder, barrier, policy, dynamics and barrier through
+onnxruntime-Python, step the true dynamics with `lcbc.step`, render and encode
+the true next frame, evaluate B again and the condition. The histories are
+computed beforehand with vectorised numpy (not timed: generous to Python).
+Both sides must produce the same pass/violation/error counts, which the
+script checks.
+
+    python benches/verify_vs_python.py [--bundle DIR] [--grid 101x101] [--python-cells N]
+
+Prints a table and one JSON line; --json-out writes it to a file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+import lcbc
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def pendulum_history(states: np.ndarray, h: int) -> np.ndarray:
+    g, dt = 9.81, 0.05
+    out = [states.copy()]
+    th, w = states[:, 0].copy(), states[:, 1].copy()
+    for _ in range(h - 1):
+        om = w.copy()
+        for _ in range(60):
+            om = w - (g * np.sin(th - om * dt)) * dt
+        th = np.mod(th - om * dt + np.pi, 2 * np.pi) - np.pi
+        w = om
+        out.append(np.stack([th, w], axis=1))
+    return np.stack(out[::-1], axis=1)
+
+
+def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[float, dict]:
+    man = json.loads((bundle / "manifest.json").read_text())
+    h, s, alpha = man["history"], man["frame_size"], np.float32(man["alpha"])
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    ss = {k: ort.InferenceSession(str(bundle / f"{k}.onnx"), so, providers=["CPUExecutionProvider"])
+          for k in ("encoder", "dynamics", "barrier", "policy")}
+    enc, dyn, bar, pol = ss["encoder"], ss["dynamics"], ss["barrier"], ss["policy"]
+    counts = {"model": [0, 0, 0], "true": [0, 0, 0]}
+    zeros = np.zeros((1, h - 1, 1), np.float32)
+
+    def status(b0, b1):
+        if not (np.isfinite(b0) and np.isfinite(b1)):
+            return 2
+        return 0 if b1 <= alpha * b0 else 1
+
+    t0 = time.perf_counter()
+    for i in range(states.shape[0]):
+        frames = lcbc.render("pendulum", hist[i], s)
+        (tok,) = enc.run(None, {"frames": frames})
+        p = hist[i, :, 1:2].astype(np.float32)[None]
+        z_now = tok[-1:]
+        (b_now,) = bar.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+        (a,) = pol.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+        acts = np.concatenate([zeros, a[:, None, :]], axis=1)
+        nt, npr = dyn.run(None, {"tokens": tok[None], "actions": acts, "proprio": p})
+        (b_model,) = bar.run(None, {"tokens": nt, "proprio": npr})
+        nxt = lcbc.step("pendulum", states[i], float(a[0, 0]))
+        (zn,) = enc.run(None, {"frames": lcbc.render("pendulum", nxt[None], s)})
+        (b_true,) = bar.run(None, {"tokens": zn, "proprio": np.array([[nxt[1]]], np.float32)})
+        b0 = b_now.reshape(-1)[0]
+        counts["model"][status(b0, b_model.reshape(-1)[0])] += 1
+        counts["true"][status(b0, b_true.reshape(-1)[0])] += 1
+    return time.perf_counter() - t0, counts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bundle", default=str(ROOT / "crates/lcbc-core/tests/fixtures/default"))
+    ap.add_argument("--grid", default="101x101")
+    ap.add_argument("--python-cells", type=int, default=0, help="cells for the Python loop (0 = all)")
+    ap.add_argument("--lcbc", default=None, help="lcbc binary (default: the console script next to python)")
+    ap.add_argument("--threads", default=None)
+    ap.add_argument("--json-out", default=None)
+    args = ap.parse_args()
+    exe = args.lcbc or shutil.which("lcbc", path=str(Path(sys.executable).parent)) or "lcbc"
+    nx, ny = (int(v) for v in args.grid.split("x"))
+    n = nx * ny
+
+    cmd = [exe, "verify", "--env", "pendulum", "--bundle", args.bundle, "--grid", args.grid, "--json"]
+    if args.threads:
+        cmd += ["--threads", args.threads]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode not in (0, 1):
+        sys.exit(f"lcbc verify failed: {r.stderr}")
+    rep = json.loads(r.stdout)
+
+    # the grid exactly as lcbc verify builds it: lo + (hi - lo)·k/(n - 1), ends exact
+    def axis(lo: float, hi: float, k: int) -> np.ndarray:
+        v = lo + (hi - lo) * np.arange(k, dtype=np.float64) / (k - 1)
+        v[-1] = hi
+        return v
+
+    th, thd = axis(-np.pi, np.pi, nx), axis(-3.5, 3.5, ny)
+    states = np.stack(np.meshgrid(th, thd, indexing="ij"), -1).reshape(-1, 2)
+    man = json.loads((Path(args.bundle) / "manifest.json").read_text())
+    hist = pendulum_history(states, man["history"])
+    m = args.python_cells or n
+    py_s, counts = python_loop(Path(args.bundle), hist[:m], states[:m])
+
+    rust_cps = n / wall
+    py_cps = m / py_s
+    result = {
+        "bundle": args.bundle,
+        "grid": args.grid,
+        "cells": n,
+        "cpus": os.cpu_count(),
+        "lcbc_verify": {"wall_seconds": wall, "cells_per_second": rust_cps,
+                        "sweep_cells_per_second": rep["timing"]["cells_per_second"],
+                        "threads": rep["timing"]["threads"], "exit_code": r.returncode},
+        "python_loop": {"cells": m, "seconds": py_s, "cells_per_second": py_cps,
+                        "extrapolated_seconds_all_cells": n / py_cps},
+        "speedup_cells_per_second": rust_cps / py_cps,
+    }
+    if m == n:
+        same = all(counts[k] == [rep[k]["all"][x] for x in ("pass", "violation", "error")] for k in ("model", "true"))
+        result["same_counts"] = same
+    print(f"{'':24}{'cells':>8}{'seconds':>10}{'cells/s':>10}")
+    print(f"{'lcbc verify (Rust)':24}{n:>8}{wall:>10.2f}{rust_cps:>10.0f}")
+    print(f"{'Python loop (ort-py)':24}{m:>8}{py_s:>10.2f}{py_cps:>10.0f}")
+    print(f"speed-up: {result['speedup_cells_per_second']:.1f}x"
+          + (f"; same counts: {result['same_counts']}" if "same_counts" in result else ""))
+    print(json.dumps(result))
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
