@@ -193,7 +193,7 @@ def verify(
     grid: _Sequence[int] | None = None,
     seed: int = 0,
     prev_action: float = 0.0,
-    batch: int = 64,
+    batch: int = 8,
     threads: int | None = None,
     out: str | _os.PathLike[str] | None = None,
     progress: bool = False,

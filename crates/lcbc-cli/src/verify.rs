@@ -133,7 +133,7 @@ pub struct VerifyArgs {
     #[arg(long)]
     pub json: bool,
     /// Cells per model call (does not change results).
-    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=65536))]
     pub batch: u32,
     /// Worker threads, each with its own ONNX sessions (default: all cores; does not change results).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=256))]

@@ -103,7 +103,7 @@ fn cells_dict<'py>(py: Python<'py>, c: &Cells) -> PyResult<Bound<'py, PyDict>> {
 /// verify`); returns the report dict with `timing`, `files` (with `out`) and
 /// `cells` (per-cell numpy arrays; statuses 0 pass, 1 violation, 2 error).
 #[pyfunction]
-#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=64, threads=None, out=None, progress=false))]
+#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false))]
 #[allow(clippy::too_many_arguments)]
 fn verify<'py>(
     py: Python<'py>,
