@@ -4,4 +4,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-.venv/bin/lcbc simulate --env pendulum --init D --episodes 20 --out out/pendulum "$@"
+# The reference controller until the trained default bundles ship (models/).
+.venv/bin/lcbc simulate --env pendulum --controller reference --init D --episodes 20 --out out/pendulum "$@"
