@@ -99,11 +99,14 @@ mod tests {
     }
 
     #[test]
-    fn known_first_value() {
+    fn pinned_values() {
         // Pins the generator: a change here changes every data set.
         let mut r = Rng::new(0);
-        let first = r.next_u64();
-        assert_eq!(first, Rng::new(0).next_u64());
-        assert_ne!(first, 0);
+        assert_eq!(r.next_u64(), 11091344671253066420);
+        assert_eq!(r.next_u64(), 13793997310169335082);
+        assert_eq!(Rng::stream(5, 3).next_u64(), 4388124836607034133);
+        // SplitMix64's first output for seed 0 (Vigna's reference value).
+        let mut x = 0u64;
+        assert_eq!(splitmix64(&mut x), 0xE220_A839_7B1D_CDAF);
     }
 }
