@@ -97,3 +97,92 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# ---- barrier, policy, bundle, evaluation (stages 4-6; DESIGN §3-§4) ------------------------------
+#
+#     lcbc-train barrier-policy  --env pendulum [--run DIR]   # B and pi on the run's frozen world model
+#     lcbc-train bundle          --env pendulum [--run DIR]   # <run>/bundle: 4 ONNX, parity.json, manifest.json
+#     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # true-simulator metrics -> manifest
+#     lcbc-train safety          --env pendulum [--run DIR]   # the three in order
+#     lcbc-train safety-config   --env dubins [--doc]
+#
+# ``--set field=value`` here overrides the SafetyConfig (lcbc_train/safety_config.py), e.g.
+# ``--set train.max_steps=500 --set loss.w_syn=2``; ``--threads`` and ``--seed`` as above.
+
+SAFETY_COMMANDS = ("barrier-policy", "bundle", "evaluate-bundle", "safety", "safety-config")
+
+
+def safety_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="lcbc-train", description="barrier, policy, bundle and its evaluation")
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, help_ in [("barrier-policy", "stage 4: train B(z, p) and pi(z, p) jointly on the frozen world model"),
+                        ("bundle", "stage 5: export B and pi, write <run>/bundle (manifest, parity, 4 ONNX)"),
+                        ("evaluate-bundle", "stage 6: closed-loop and classification metrics into the manifest"),
+                        ("safety", "stages 4-6 in order"),
+                        ("safety-config", "print the resolved SafetyConfig (JSON) or, with --doc, every field")]:
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("--env", choices=ENVS, default="pendulum")
+        p.add_argument("--run", type=Path, default=None,
+                       help="run directory holding the world model (default runs/<env>-cpu)")
+        p.add_argument("--bundle", type=Path, default=None, help="bundle to evaluate (default <run>/bundle)")
+        p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a SafetyConfig field")
+        p.add_argument("--threads", type=int, default=None, help="torch CPU threads (0 = torch default)")
+        p.add_argument("--seed", type=int, default=None)
+        p.add_argument("--name", default=None, help="bundle name in the manifest")
+        if name == "safety-config":
+            p.add_argument("--doc", action="store_true", help="list every field with its docstring")
+    return ap
+
+
+def safety_main(argv: list[str]) -> int:
+    from .safety_config import SafetyConfig, apply_safety_overrides, safety_preset
+
+    args = safety_parser().parse_args(argv)
+    sets = list(args.set or [])
+    if args.threads is not None:
+        sets.append(f"threads={args.threads}")
+    if args.seed is not None:
+        sets.append(f"seed={args.seed}")
+    try:
+        cfg = apply_safety_overrides(safety_preset(args.env), sets)
+    except ValueError as e:
+        print(f"lcbc-train: invalid configuration: {e}", file=sys.stderr)
+        return 2
+    if args.command == "safety-config":
+        print("\n".join(describe(SafetyConfig)) if args.doc else json.dumps(cfg.to_dict(), indent=2, sort_keys=True))
+        return 0
+    run = args.run or Path("runs") / f"{args.env}-cpu"
+    t0 = time.perf_counter()
+
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    from . import barrier_policy, bundle, evaluate_bundle
+    stages = ("barrier-policy", "bundle", "evaluate-bundle") if args.command == "safety" else (args.command,)
+    try:
+        for stage in stages:
+            if stage == "barrier-policy":
+                barrier_policy.train_barrier_policy(cfg, run, log=log)
+            elif stage == "bundle":
+                bundle.write_bundle(run, log=log, name=args.name)
+            else:
+                bdir = args.bundle or run / "bundle"
+                evaluate_bundle.evaluate_bundle(bdir, cfg=cfg if args.set or args.command == "safety" else None,
+                                                log=log, out=run / "evaluate-bundle")
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        print(f"lcbc-train {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    log(f"lcbc-train {args.command}: done in {time.perf_counter() - t0:.1f}s, outputs in {run}")
+    return 0
+
+
+_world_model_main = main
+
+
+def main(argv: list[str] | None = None) -> int:  # noqa: F811 - extends the world-model CLI
+    """``lcbc-train``: the world-model stages above plus the safety stages."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SAFETY_COMMANDS:
+        return safety_main(argv)
+    return _world_model_main(argv)

@@ -80,3 +80,49 @@ def world_model_loss(model: LatentDynamics, tokens: torch.Tensor, actions: torch
     total = l_lat + proprio_weight * l_prop
     parts = {"loss": total, "latent": l_lat, "proprio": l_prop, "latent_teacher": lat[0], "latent_last": lat[-1]}
     return total, {k: float(v.detach()) for k, v in parts.items()}
+
+
+# ---- barrier and policy (paper §III-B/§III-C; DESIGN §3) ------------------------------------------
+#
+# * :func:`barrier_loss` - L_barrier: xi1 * max(0, B) on C + xi2 * max(0, -B) on U (with optional margins).
+# * :func:`lie_loss` - L_lie with alpha on consecutive trajectory frames, by the later frame's label.
+# * :func:`synthesis_loss` - L_syn = max(0, B(d(z, pi(z), p)) - B(z)) on D, through the frozen world model.
+# * :func:`policy_loss` - L_pi = ||pi - pi_user||^2 (on the action box scaled to [-1, 1]).
+#
+# Sums in the paper are means here (the weights absorb the set sizes).
+
+
+def barrier_loss(b_c: torch.Tensor, b_u: torch.Tensor, xi1: float, xi2: float,
+                 margin_c: float = 0.0, margin_u: float = 0.0) -> torch.Tensor:
+    """L_barrier: B <= 0 on C and B >= 0 on U as hinges (margins 0 = the paper's form)."""
+    return xi1 * torch.relu(b_c + margin_c).mean() + xi2 * torch.relu(margin_u - b_u).mean()
+
+
+def lie_loss(b_now: torch.Tensor, b_next: torch.Tensor, next_in_c: torch.Tensor, next_in_u: torch.Tensor,
+             alpha: float) -> torch.Tensor:
+    """L_lie on pairs (z_i, z_{i+1}): max(0, B(z_{i+1}) - alpha B(z_i)) where z_{i+1} is in C,
+    max(0, B(z_i) - alpha B(z_{i+1})) where z_{i+1} is in U; mean over all pairs."""
+    c = torch.relu(b_next - alpha * b_now) * next_in_c.float()
+    u = torch.relu(b_now - alpha * b_next) * next_in_u.float()
+    return (c + u).mean()
+
+
+def synthesis_loss(barrier: torch.nn.Module, policy: torch.nn.Module, dynamics: LatentDynamics,
+                   tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor,
+                   margin: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """L_syn on D windows: history tokens ``[N,H,T,D]``, actions ``[N,H,A]`` (slot t: applied at
+    frame t; the last slot is replaced by the candidate pi(z_t, p_t)), proprio ``[N,H,P]``.
+    Returns (loss, pi(z_t, p_t)); gradients reach B and pi, never d (its parameters are frozen)."""
+    z, p = tokens[:, -1], proprio[:, -1]
+    a = policy(z, p)
+    acts = torch.cat([actions[:, :-1], a[:, None]], dim=1)
+    z1, p1 = dynamics(tokens, acts, proprio)
+    loss = torch.relu(barrier(z1, p1) - barrier(z, p) + margin).mean()
+    return loss, a
+
+
+def policy_loss(action: torch.Tensor, reference: torch.Tensor, low: torch.Tensor,
+                high: torch.Tensor) -> torch.Tensor:
+    """L_pi: mean squared distance to the reference action, on the box scaled to [-1, 1]."""
+    half = (high - low) / 2
+    return (((action - reference) / half) ** 2).mean()

@@ -1,0 +1,357 @@
+"""Stage 4: the barrier B(z, p) and the policy pi(z, p), trained jointly (paper §III-B–E).
+
+Both read the frozen encoder's patch tokens z (flattened, normalised) and the
+proprioception p (Dubins' heading as (sin, cos)). ``B`` is a tanh MLP with an
+unbounded linear output; ``pi`` a tanh MLP whose sigmoid output is scaled to the
+action box. The losses are in :mod:`lcbc_train.losses`: L_barrier (xi1, xi2) on
+C and U, L_lie (alpha) on consecutive trajectory frames, L_syn through the
+frozen world model d on D windows, L_pi to the reference controller. The
+barrier stops at its own convergence; the policy goes on until its own
+(``SafetyTrainConfig``).
+
+Data (encoded once, cached in memory): reference-policy and random-action
+trajectories from D (``lcbc.generate``; history windows of H frames for L_syn
+follow the DESIGN contract: action slot t is the action applied at frame t, the
+last slot is the candidate) and uniform samples of C, U, D (``lcbc.sample`` +
+``lcbc.render``), plus held-out samples of C and U for the classification metrics.
+
+Outputs ``<run>/safety/{barrier,policy}.safetensors`` (config and dims in the
+header), ``config.json``, ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+import lcbc
+
+from .data import encode_frames, env_dims
+from .losses import barrier_loss, lie_loss, policy_loss, synthesis_loss
+from .runs import Timer, environment, load_checkpoint, save_checkpoint, seed_everything, stage_dir, write_json
+from .safety_config import MLPConfig, SafetyConfig
+
+
+class LatentMLP(nn.Module):
+    """tanh MLP over (flattened normalised tokens ``[N,T,D]``, proprio ``[N,P]``)."""
+
+    def __init__(self, cfg: MLPConfig, num_tokens: int, token_dim: int, proprio_dim: int, out_dim: int,
+                 periodic: bool) -> None:
+        super().__init__()
+        self.cfg, self.num_tokens, self.token_dim = cfg, num_tokens, token_dim
+        self.proprio_dim, self.out_dim, self.periodic = proprio_dim, out_dim, periodic
+        self.register_buffer("token_mean", torch.zeros(token_dim))
+        self.register_buffer("token_std", torch.ones(token_dim))
+        self.register_buffer("proprio_mean", torch.zeros(proprio_dim))
+        self.register_buffer("proprio_std", torch.ones(proprio_dim))
+        p_in = 2 * proprio_dim if periodic else proprio_dim
+        layers: list[nn.Module] = []
+        width = num_tokens * token_dim + p_in
+        for _ in range(cfg.layers):
+            layers += [nn.Linear(width, cfg.hidden), nn.Tanh()]
+            width = cfg.hidden
+        layers.append(nn.Linear(width, out_dim))
+        self.net = nn.Sequential(*layers)
+
+    @torch.no_grad()
+    def set_stats(self, tokens: torch.Tensor, proprio: torch.Tensor) -> None:
+        self.token_mean.copy_(tokens.reshape(-1, self.token_dim).mean(0))
+        self.token_std.copy_(tokens.reshape(-1, self.token_dim).std(0).clamp_min(1e-6))
+        self.proprio_mean.copy_(proprio.mean(0))
+        self.proprio_std.copy_(proprio.std(0).clamp_min(1e-6))
+
+    def features(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        z = ((tokens - self.token_mean) / self.token_std).reshape(tokens.shape[0], -1)
+        if self.periodic:
+            p = torch.cat([torch.sin(proprio), torch.cos(proprio)], dim=-1)
+        else:
+            p = (proprio - self.proprio_mean) / self.proprio_std
+        return torch.cat([z, p], dim=-1)
+
+
+class Barrier(LatentMLP):
+    """B(z, p) -> ``barrier [N,1]`` (unbounded)."""
+
+    def __init__(self, cfg: MLPConfig, num_tokens: int, token_dim: int, proprio_dim: int, periodic: bool) -> None:
+        super().__init__(cfg, num_tokens, token_dim, proprio_dim, 1, periodic)
+
+    def forward(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        return self.net(self.features(tokens, proprio))
+
+
+class Policy(LatentMLP):
+    """pi(z, p) -> ``action [N,A]``, low + (high - low) * sigmoid(.)."""
+
+    def __init__(self, cfg: MLPConfig, num_tokens: int, token_dim: int, proprio_dim: int, periodic: bool,
+                 low: list[float], high: list[float]) -> None:
+        super().__init__(cfg, num_tokens, token_dim, proprio_dim, len(low), periodic)
+        self.register_buffer("action_low", torch.tensor(low, dtype=torch.float32))
+        self.register_buffer("action_high", torch.tensor(high, dtype=torch.float32))
+
+    def forward(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        s = torch.sigmoid(self.net(self.features(tokens, proprio)))
+        return self.action_low + (self.action_high - self.action_low) * s
+
+
+def _as_col(x: np.ndarray, lead: int) -> np.ndarray:
+    """``[..]`` with ``lead`` leading dims -> ``[.., 1]`` (scalar actions/proprio of the envs)."""
+    x = np.asarray(x, dtype=np.float32)
+    return x[..., None] if x.ndim == lead else x
+
+
+@dataclass
+class SafetyData:
+    """Everything the stage trains and scores on, as tensors (tokens float32)."""
+
+    c_tokens: torch.Tensor
+    c_proprio: torch.Tensor
+    u_tokens: torch.Tensor
+    u_proprio: torch.Tensor
+    pair_now: tuple[torch.Tensor, torch.Tensor]
+    pair_next: tuple[torch.Tensor, torch.Tensor]
+    pair_next_c: torch.Tensor
+    pair_next_u: torch.Tensor
+    win_tokens: torch.Tensor
+    win_actions: torch.Tensor
+    win_proprio: torch.Tensor
+    win_reference: torch.Tensor
+    d_tokens: torch.Tensor
+    d_proprio: torch.Tensor
+    d_reference: torch.Tensor
+    held_c: tuple[torch.Tensor, torch.Tensor]
+    held_u: tuple[torch.Tensor, torch.Tensor]
+    counts: dict
+
+
+def _encode_samples(env: str, states: np.ndarray, enc: nn.Module, size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    frames = lcbc.render(env, states, size)
+    tok = encode_frames(enc, frames, torch.device("cpu"))
+    prop = torch.from_numpy(_as_col(lcbc.proprio(env, states), 1))
+    return tok, prop
+
+
+def build_data(cfg: SafetyConfig, enc: nn.Module, history: int, log=print) -> SafetyData:
+    """Render and encode C, U, D (trajectories and samples) and the held-out sets once."""
+    env, dc = cfg.env, cfg.data
+    size = enc.frame_size
+    timer = Timer()
+    trajs = []
+    for policy, eps, steps, seed in (("reference", dc.reference_episodes, dc.reference_steps, dc.seed),
+                                     ("random", dc.random_episodes, dc.random_steps, dc.seed + 1)):
+        if eps == 0:
+            continue
+        ep = lcbc.generate(env, policy=policy, episodes=eps, steps=steps, frame_size=size, seed=seed, init="D")
+        f = ep["frames"]
+        tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), torch.device("cpu"))
+        trajs.append({"tokens": tok.reshape(f.shape[0], f.shape[1], *tok.shape[1:]),
+                      "actions": torch.from_numpy(_as_col(ep["actions"], 2)),
+                      "proprio": torch.from_numpy(_as_col(ep["proprio"], 2)),
+                      "states": ep["states"], "in_c": ep["in_c"], "in_u": ep["in_u"], "in_d": ep["in_d"]})
+    # Lie pairs (consecutive frames, both in D) and L_syn windows (H frames in D).
+    pn_z, pn_p, px_z, px_p, pc, pu = [], [], [], [], [], []
+    wz, wa, wp, wref = [], [], [], []
+    for tr in trajs:
+        tok, act, prop, ind = tr["tokens"], tr["actions"], tr["proprio"], tr["in_d"]
+        e, n = ind.shape
+        ok = ind[:, :-1] & ind[:, 1:]
+        ei, ti = np.nonzero(ok)
+        pn_z.append(tok[ei, ti]); pn_p.append(prop[ei, ti])
+        px_z.append(tok[ei, ti + 1]); px_p.append(prop[ei, ti + 1])
+        pc.append(torch.from_numpy(tr["in_c"][ei, ti + 1])); pu.append(torch.from_numpy(tr["in_u"][ei, ti + 1]))
+        h = history
+        okw = np.lib.stride_tricks.sliding_window_view(ind[:, :n - 1], h, axis=1).all(-1)  # last frame has an action
+        ei, si = np.nonzero(okw)
+        fr = si[:, None] + np.arange(h)[None]
+        wz.append(tok[ei[:, None], fr]); wa.append(act[ei[:, None], fr]); wp.append(prop[ei[:, None], fr])
+        last = tr["states"][ei, si + h - 1]
+        wref.append(torch.from_numpy(_as_col(lcbc.reference_action(env, last), 1)))
+    # Uniform samples of C, U, D; held-out C and U from other seeds.
+    sets = {}
+    for k, name in enumerate(("C", "U", "D")):
+        st = lcbc.sample(env, name, dc.samples_per_set, seed=dc.seed + 2 + k)
+        sets[name] = (*_encode_samples(env, st, enc, size), st)
+    held = {}
+    for k, name in enumerate(("C", "U")):
+        st = lcbc.sample(env, name, dc.held_out_per_set, seed=dc.seed + 10 + k)
+        held[name] = _encode_samples(env, st, enc, size)
+    # C and U pools: the samples plus every trajectory frame labelled C / U.
+    def pool(label: str, key: str) -> tuple[torch.Tensor, torch.Tensor]:
+        zs, ps = [sets[label][0]], [sets[label][1]]
+        for tr in trajs:
+            m = tr[key] & tr["in_d"]
+            zs.append(tr["tokens"][torch.from_numpy(m)]); ps.append(tr["proprio"][torch.from_numpy(m)])
+        return torch.cat(zs), torch.cat(ps)
+    cz, cp = pool("C", "in_c")
+    uz, up = pool("U", "in_u")
+    d_ref = torch.from_numpy(_as_col(lcbc.reference_action(env, sets["D"][2]), 1))
+    data = SafetyData(
+        c_tokens=cz, c_proprio=cp, u_tokens=uz, u_proprio=up,
+        pair_now=(torch.cat(pn_z), torch.cat(pn_p)), pair_next=(torch.cat(px_z), torch.cat(px_p)),
+        pair_next_c=torch.cat(pc), pair_next_u=torch.cat(pu),
+        win_tokens=torch.cat(wz), win_actions=torch.cat(wa), win_proprio=torch.cat(wp),
+        win_reference=torch.cat(wref),
+        d_tokens=sets["D"][0], d_proprio=sets["D"][1], d_reference=d_ref,
+        held_c=held["C"], held_u=held["U"], counts={})
+    data.counts = {"C": len(cz), "U": len(up), "lie_pairs": len(data.pair_next_c), "D_windows": len(data.win_tokens),
+                   "D_samples": len(d_ref), "held_out_C": len(held["C"][0]), "held_out_U": len(held["U"][0]),
+                   "trajectory_frames": int(sum(tr["tokens"].shape[0] * tr["tokens"].shape[1] for tr in trajs)),
+                   "seconds": timer()}
+    log(f"barrier-policy: data {data.counts}")
+    return data
+
+
+def build_models(cfg: SafetyConfig, enc: nn.Module) -> tuple[Barrier, Policy]:
+    dims = env_dims(cfg.env)
+    periodic = cfg.env == "dubins"
+    b = Barrier(cfg.barrier, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic)
+    p = Policy(cfg.policy, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic, dims["action_low"],
+               dims["action_high"])
+    return b, p
+
+
+@torch.no_grad()
+def classification(barrier: Barrier, held_c, held_u) -> dict:
+    bc = barrier(*held_c).squeeze(-1)
+    bu = barrier(*held_u).squeeze(-1)
+    return {"held_out_C": int(len(bc)), "held_out_U": int(len(bu)),
+            "C_b_le_0": float((bc <= 0).float().mean()), "U_b_gt_0": float((bu > 0).float().mean()),
+            "C_b_max": float(bc.max()), "U_b_min": float(bu.min())}
+
+
+class _Plateau:
+    """Stops when the smoothed loss has not improved by ``tol`` (relative) for ``patience`` checks."""
+
+    def __init__(self, patience: int, tol: float) -> None:
+        self.patience, self.tol, self.best, self.stale, self.ema = patience, tol, float("inf"), 0, None
+
+    def update(self, value: float) -> None:
+        self.ema = value if self.ema is None else 0.9 * self.ema + 0.1 * value
+
+    def check(self) -> bool:
+        assert self.ema is not None
+        if self.ema < self.best * (1 - self.tol) or self.best == float("inf"):
+            self.best, self.stale = self.ema, 0
+        else:
+            self.stale += 1
+        return self.stale >= self.patience
+
+
+def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
+    """Stage ``barrier-policy`` on the world model of ``run`` (encoder/, dynamics/)."""
+    from .evaluate import load_dynamics
+    from .pretrain_encoder import load_encoder
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    seed_everything(cfg.seed)
+    out = stage_dir(run, "safety")
+    timer = Timer()
+    enc = load_encoder(run).to("cpu")
+    dyn = load_dynamics(run).to("cpu")
+    for prm in dyn.parameters():
+        prm.requires_grad_(False)
+    data = build_data(cfg, enc, dyn.history, log=log)
+    barrier, policy = build_models(cfg, enc)
+    all_z = torch.cat([data.c_tokens, data.u_tokens, data.d_tokens])
+    all_p = torch.cat([data.c_proprio, data.u_proprio, data.d_proprio])
+    barrier.set_stats(all_z, all_p)
+    policy.set_stats(all_z, all_p)
+    lc, tc = cfg.loss, cfg.train
+    opt_b = torch.optim.Adam(barrier.parameters(), lr=tc.lr)
+    opt_p = torch.optim.Adam(policy.parameters(), lr=tc.lr)
+    low, high = policy.action_low, policy.action_high
+    rng = np.random.default_rng(cfg.seed)
+    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=tc.batch_size))  # noqa: E731
+    b_stop, p_stop = _Plateau(tc.barrier_patience, tc.barrier_tol), _Plateau(tc.policy_patience, tc.policy_tol)
+    barrier_active, policy_active = True, True
+    barrier_steps, history = None, []
+    step = 0
+    for step in range(tc.max_steps):
+        ic, iu, il, iw, idd = (pick(len(data.c_tokens)), pick(len(data.u_tokens)), pick(len(data.pair_next_c)),
+                               pick(len(data.win_tokens)), pick(len(data.d_tokens)))
+        bc = barrier(data.c_tokens[ic], data.c_proprio[ic]).squeeze(-1)
+        bu = barrier(data.u_tokens[iu], data.u_proprio[iu]).squeeze(-1)
+        l_bar = barrier_loss(bc, bu, lc.xi1, lc.xi2, lc.margin_c, lc.margin_u)
+        b0 = barrier(data.pair_now[0][il], data.pair_now[1][il]).squeeze(-1)
+        b1 = barrier(data.pair_next[0][il], data.pair_next[1][il]).squeeze(-1)
+        l_lie = lie_loss(b0, b1, data.pair_next_c[il], data.pair_next_u[il], lc.alpha)
+        l_syn, a_w = synthesis_loss(barrier, policy, dyn, data.win_tokens[iw], data.win_actions[iw],
+                                    data.win_proprio[iw], lc.margin_syn)
+        a_d = policy(data.d_tokens[idd], data.d_proprio[idd])
+        l_pi = 0.5 * (policy_loss(a_w, data.win_reference[iw], low, high)
+                      + policy_loss(a_d, data.d_reference[idd], low, high))
+        total = l_bar + lc.w_lie * l_lie + lc.w_syn * l_syn + lc.w_pi * l_pi
+        opt_b.zero_grad(set_to_none=True)
+        opt_p.zero_grad(set_to_none=True)
+        total.backward()
+        if tc.grad_clip:
+            if barrier_active:
+                nn.utils.clip_grad_norm_(barrier.parameters(), tc.grad_clip)
+            nn.utils.clip_grad_norm_(policy.parameters(), tc.grad_clip)
+        if barrier_active:
+            opt_b.step()
+        if policy_active:
+            opt_p.step()
+        vals = {"barrier": float(l_bar.detach()), "lie": float(l_lie.detach()), "syn": float(l_syn.detach()),
+                "pi": float(l_pi.detach()),
+                "total": float(total.detach())}
+        if barrier_active:
+            b_stop.update(vals["barrier"] + lc.w_lie * vals["lie"] + lc.w_syn * vals["syn"])
+        else:
+            p_stop.update(lc.w_syn * vals["syn"] + lc.w_pi * vals["pi"])
+        if (step + 1) % tc.eval_every == 0:
+            rec = {"step": step + 1, "seconds": timer(), **vals, "barrier_training": barrier_active}
+            history.append(rec)
+            log(f"barrier-policy step {step + 1:5d}  L_bar {vals['barrier']:.4f}  L_lie {vals['lie']:.4f}  "
+                f"L_syn {vals['syn']:.4f}  L_pi {vals['pi']:.4f}  {'B+pi' if barrier_active else 'pi'}  "
+                f"{timer():.0f}s")
+            if barrier_active:
+                if b_stop.check() and step + 1 >= tc.barrier_min_steps:
+                    barrier_active, barrier_steps = False, step + 1
+                    for prm in barrier.parameters():
+                        prm.requires_grad_(False)
+                    log(f"barrier-policy: barrier converged at step {step + 1}; the policy continues")
+            elif p_stop.ema is not None and p_stop.check():
+                policy_active = False
+                log(f"barrier-policy: policy converged at step {step + 1}")
+                break
+    barrier.eval(); policy.eval()
+    with torch.no_grad():
+        a = policy(data.d_tokens, data.d_proprio)
+        pi_mse = float(policy_loss(a, data.d_reference, low, high))
+    metrics = {
+        "classification": classification(barrier, data.held_c, data.held_u),
+        "steps": step + 1, "barrier_steps": barrier_steps or step + 1,
+        "barrier_converged": barrier_steps is not None, "policy_converged": not policy_active,
+        "final": history[-1] if history else {}, "history": history,
+        "policy_mse_D_samples_normalised": pi_mse, "data": data.counts,
+        "seconds": timer(), "environment": environment(),
+    }
+    meta = {"config": cfg.to_dict(), "dims": {"num_tokens": enc.num_tokens, "token_dim": enc.dim}}
+    save_checkpoint(out / "barrier.safetensors", barrier, meta)
+    save_checkpoint(out / "policy.safetensors", policy, meta)
+    write_json(out / "config.json", cfg.to_dict())
+    write_json(out / "metrics.json", metrics)
+    c = metrics["classification"]
+    log(f"barrier-policy: held-out C: B<=0 {c['C_b_le_0']:.4f}, U: B>0 {c['U_b_gt_0']:.4f}; "
+        f"{metrics['steps']} steps (barrier {metrics['barrier_steps']}) in {timer():.0f}s -> {out}")
+    return metrics
+
+
+def load_safety(run: str | Path) -> tuple[Barrier, Policy, SafetyConfig]:
+    """The trained barrier and policy of ``run`` (safetensors)."""
+    from .pretrain_encoder import load_encoder
+
+    bs, meta = load_checkpoint(Path(run) / "safety" / "barrier.safetensors")
+    ps, _ = load_checkpoint(Path(run) / "safety" / "policy.safetensors")
+    cfg = SafetyConfig.from_dict(meta["config"])
+    enc = load_encoder(run)
+    b, p = build_models(cfg, enc)
+    b.load_state_dict(bs)
+    p.load_state_dict(ps)
+    return b.eval(), p.eval(), cfg

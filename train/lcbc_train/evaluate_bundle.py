@@ -1,0 +1,214 @@
+"""Stage 6: what a bundle achieves in the true simulator, written into its manifest.
+
+Everything runs the bundle's own ONNX files (onnxruntime) or the Rust
+``lcbc.simulate`` / ``lcbc.verify`` on the bundle. In the learned loop the
+controller sees only frames rendered by ``lcbc`` (passed through
+``encoder.onnx``) and the proprioception; the true state is used only by the
+simulator and to score episodes.
+
+* classification of held-out samples of C and U (fresh seeds, through the ONNX
+  encoder and barrier): B <= 0 on C, B > 0 on U;
+* pendulum: ``episodes`` starts drawn from D, ``steps`` steps, learned policy vs
+  the reference PD from the same starts: reached C, reached C and stayed (in C
+  for each of the last ``settle_steps`` states), entered U, and entered U where
+  the reference did not (both with our batched loop and with ``lcbc.simulate``);
+* Dubins: ``episodes`` starts in C whose straight segment to the goal crosses the
+  obstacle disc (the reference drives into U): entered U, reached the goal;
+* a small ``lcbc.verify`` grid (its verdict and rates).
+
+The numbers go to ``training.metrics.evaluation`` of ``manifest.json`` (the
+manifest is not in ``files``, so the hashes stay valid) and to
+``<run>/evaluate-bundle/metrics.json``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+import lcbc
+
+from .runs import Timer, environment, read_json, write_json
+from .safety_config import SafetyConfig
+
+
+class BundleModels:
+    """The bundle's encoder, barrier and policy through onnxruntime, batched."""
+
+    def __init__(self, bundle: Path) -> None:
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+        self.man = read_json(bundle / "manifest.json")
+        self.s = {r: ort.InferenceSession(str(bundle / f"{r}.onnx"), so, providers=["CPUExecutionProvider"])
+                  for r in ("encoder", "barrier", "policy")}
+        self.size = int(self.man["frame_size"])
+        self.env = self.man["env"]["id"]
+
+    def tokens(self, states: np.ndarray) -> np.ndarray:
+        frames = lcbc.render(self.env, states, self.size)
+        out = [self.s["encoder"].run(["tokens"], {"frames": frames[i:i + 256]})[0]
+               for i in range(0, len(frames), 256)]
+        return np.concatenate(out)
+
+    def proprio(self, states: np.ndarray) -> np.ndarray:
+        return np.asarray(lcbc.proprio(self.env, states), dtype=np.float32).reshape(len(states), -1)
+
+    def barrier(self, tokens: np.ndarray, proprio: np.ndarray) -> np.ndarray:
+        return self.s["barrier"].run(["barrier"], {"tokens": tokens, "proprio": proprio})[0].reshape(-1)
+
+    def policy(self, tokens: np.ndarray, proprio: np.ndarray) -> np.ndarray:
+        return self.s["policy"].run(["action"], {"tokens": tokens, "proprio": proprio})[0]
+
+
+def segment_hits_disc(p0: np.ndarray, p1: np.ndarray, radius: float) -> np.ndarray:
+    """Whether each segment p0[i] -> p1 meets the disc of ``radius`` at the origin."""
+    d = p1[None, :] - p0
+    t = np.clip(-(p0 * d).sum(1) / (d * d).sum(1), 0.0, 1.0)
+    closest = p0 + t[:, None] * d
+    return np.hypot(closest[:, 0], closest[:, 1]) <= radius
+
+
+def dubins_starts(n: int, seed: int) -> np.ndarray:
+    """``n`` states of C whose straight segment to the goal crosses the obstacle disc."""
+    p = lcbc.env_info("dubins")["params"]
+    goal = np.asarray(p["goal"], dtype=np.float64)
+    out, k = [], 0
+    while sum(len(o) for o in out) < n:
+        s = lcbc.sample("dubins", "C", 4 * n, seed=seed + k)
+        out.append(s[segment_hits_disc(s[:, :2], goal, p["obstacle_radius"])])
+        k += 1
+    return np.concatenate(out)[:n]
+
+
+def closed_loop(models: BundleModels, starts: np.ndarray, steps: int, controller: str) -> dict:
+    """Batched closed loop; ``learned`` sees rendered frames and proprio only. Dubins episodes
+    freeze at the goal (as ``lcbc simulate``)."""
+    env = models.env
+    x = starts.copy()
+    traj = [x.copy()]
+    done = np.zeros(len(x), bool)
+    goal_step = np.full(len(x), -1)
+    for t in range(steps):
+        if controller == "learned":
+            a = models.policy(models.tokens(x), models.proprio(x)).reshape(len(x), -1)[:, 0].astype(np.float64)
+        else:
+            a = np.asarray(lcbc.reference_action(env, x), dtype=np.float64).reshape(-1)
+        nx = lcbc.step(env, x, a)
+        x = np.where(done[:, None], x, nx)
+        traj.append(x.copy())
+        if env == "dubins":
+            p = lcbc.env_info("dubins")["params"]
+            at = np.hypot(x[:, 0] - p["goal"][0], x[:, 1] - p["goal"][1]) <= p["goal_radius"]
+            goal_step = np.where(at & ~done, t + 1, goal_step)
+            done |= at
+            if done.all():
+                break
+    traj = np.stack(traj, 1)  # [E, T+1, dim]
+    flat = traj.reshape(-1, traj.shape[-1])
+    in_u = np.asarray(lcbc.contains(env, "U", flat)).reshape(traj.shape[:2])
+    in_c = np.asarray(lcbc.contains(env, "C", flat)).reshape(traj.shape[:2])
+    return {"states": traj, "entered_u": in_u.any(1), "in_c": in_c, "reached_goal": goal_step >= 0,
+            "goal_step": goal_step}
+
+
+def _rate(x: np.ndarray) -> float:
+    return float(np.mean(x)) if len(x) else 0.0
+
+
+def pendulum_comparison(ref_u, ref_c, lrn_u, lrn_c, settle: int) -> dict:
+    """Counts of the learned vs reference loops from the same starts."""
+    def stats(u, c):
+        return {"entered_u": int(u.sum()), "reached_c": int(c.any(1).sum()),
+                "ends_in_c": int(c[:, -1].sum()), "reached_c_and_stayed": int(c[:, -settle:].all(1).sum())}
+    r, ll = stats(ref_u, ref_c), stats(lrn_u, lrn_c)
+    return {"episodes": int(len(ref_u)), "reference": r, "learned": ll,
+            "learned_enters_u_where_reference_does_not": int((lrn_u & ~ref_u).sum()),
+            "stays_at_least_as_often": ll["reached_c_and_stayed"] >= r["reached_c_and_stayed"]}
+
+
+def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=print,
+                    out: str | Path | None = None) -> dict:
+    """Stage ``evaluate-bundle``: score ``bundle`` and write the numbers into its manifest."""
+    bundle = Path(bundle)
+    timer = Timer()
+    man = read_json(bundle / "manifest.json")
+    if cfg is None:
+        cfg = SafetyConfig.from_dict(man["training"]["config"]["barrier_policy"])
+    ec = cfg.eval
+    env = man["env"]["id"]
+    models = BundleModels(bundle)
+    lcbc.Monitor(bundle)  # hashes, signatures and parity, before any number
+    res: dict = {"onnx_runtime": ort.__version__}
+    # classification on fresh held-out samples, through the ONNX models
+    n = cfg.data.held_out_per_set
+    cls = {}
+    for name, seed in (("C", ec.seed + 1000), ("U", ec.seed + 1001)):
+        st = lcbc.sample(env, name, n, seed=seed)
+        b = models.barrier(models.tokens(st), models.proprio(st))
+        cls[name] = {"n": int(n), "rate": float((b <= 0).mean() if name == "C" else (b > 0).mean()),
+                     "b_min": float(b.min()), "b_max": float(b.max())}
+    res["classification"] = {"C_b_le_0": cls["C"]["rate"], "U_b_gt_0": cls["U"]["rate"], "detail": cls,
+                             "meets_99pct": cls["C"]["rate"] >= 0.99 and cls["U"]["rate"] >= 0.99}
+    log(f"evaluate-bundle: held-out C B<=0 {cls['C']['rate']:.4f}, U B>0 {cls['U']['rate']:.4f}")
+    if env == "pendulum":
+        starts = lcbc.sample(env, "D", ec.episodes, seed=ec.seed)
+        ref = closed_loop(models, starts, ec.steps, "reference")
+        lrn = closed_loop(models, starts, ec.steps, "learned")
+        cmp_ = pendulum_comparison(ref["entered_u"], ref["in_c"], lrn["entered_u"], lrn["in_c"], ec.settle_steps)
+        cmp_["meets"] = cmp_["stays_at_least_as_often"] and cmp_["learned_enters_u_where_reference_does_not"] == 0
+        res["closed_loop"] = {"starts": "D (lcbc.sample seed %d)" % ec.seed, "steps": ec.steps,
+                              "settle_steps": ec.settle_steps, **cmp_}
+        log(f"evaluate-bundle: closed loop {cmp_}")
+        # The same comparison through the Rust loop (lcbc.simulate: render, encode, policy in Rust).
+        sims = {c: lcbc.simulate(env, controller=c, init="D", episodes=ec.episodes, steps=ec.steps,
+                                 seed=ec.seed, bundle=str(bundle)) for c in ("reference", "learned")}
+        def arrays(sim):
+            st = [np.asarray(t["states"]).reshape(ec.steps + 1, -1) for t in sim["trajectories"]]
+            st = np.stack(st)
+            flat = st.reshape(-1, st.shape[-1])
+            u = np.asarray(lcbc.contains(env, "U", flat)).reshape(st.shape[:2]).any(1)
+            c = np.asarray(lcbc.contains(env, "C", flat)).reshape(st.shape[:2])
+            return u, c
+        (ru, rc), (lu, lc_) = arrays(sims["reference"]), arrays(sims["learned"])
+        sim_cmp = pendulum_comparison(ru, rc, lu, lc_, ec.settle_steps)
+        sim_cmp["meets"] = sim_cmp["stays_at_least_as_often"] and \
+            sim_cmp["learned_enters_u_where_reference_does_not"] == 0
+        res["closed_loop_lcbc_simulate"] = {"init": "D", "seed": ec.seed, "steps": ec.steps, **sim_cmp}
+        log(f"evaluate-bundle: lcbc.simulate {sim_cmp}")
+    else:
+        starts = dubins_starts(ec.episodes, ec.seed)
+        ref = closed_loop(models, starts, ec.steps, "reference")
+        lrn = closed_loop(models, starts, ec.steps, "learned")
+        r = {"episodes": int(len(starts)),
+             "starts": "C, straight segment to the goal crosses the obstacle disc (seed %d)" % ec.seed,
+             "steps": ec.steps,
+             "reference": {"entered_u": int(ref["entered_u"].sum()), "reached_goal": int(ref["reached_goal"].sum())},
+             "learned": {"entered_u": int(lrn["entered_u"].sum()), "reached_goal": int(lrn["reached_goal"].sum()),
+                         "entered_u_rate": _rate(lrn["entered_u"]), "reached_goal_rate": _rate(lrn["reached_goal"]),
+                         "reached_goal_without_u": int((lrn["reached_goal"] & ~lrn["entered_u"]).sum())}}
+        r["meets"] = r["learned"]["entered_u_rate"] <= 0.05 and r["learned"]["reached_goal_rate"] >= 0.70
+        res["closed_loop"] = r
+        log(f"evaluate-bundle: closed loop {r}")
+    if ec.verify_grid:
+        grid = list(ec.verify_grid)
+        if env == "dubins" and len(grid) == 2:
+            grid = grid + [4]
+        rep = lcbc.verify(env, bundle=str(bundle), grid=grid, seed=ec.seed)
+        rep.pop("cells", None)
+        res["verify"] = {"grid": grid, "verdict": rep.get("verdict"), "classification": rep.get("classification"),
+                         "violations": rep.get("violations", rep.get("delta_b"))}
+        log(f"evaluate-bundle: lcbc.verify grid {grid}: verdict {rep.get('verdict')}")
+    res["seconds"] = timer()
+    res["environment"] = environment()
+    man = read_json(bundle / "manifest.json")
+    man["training"]["metrics"]["evaluation"] = res
+    write_json(bundle / "manifest.json", man)
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        write_json(Path(out) / "metrics.json", res)
+        write_json(Path(out) / "config.json", cfg.to_dict())
+    lcbc.Monitor(bundle)  # still valid after the manifest update
+    return res

@@ -1,0 +1,229 @@
+"""Configuration of the barrier/policy stage and the bundle (paper §III-B–E).
+
+Same conventions as :mod:`lcbc_train.config`: dataclasses with a docstring per
+field, validated on construction (a bad value raises ``ValueError`` naming the
+dotted field), JSON round trip, ``section.field=value`` overrides. One preset
+per environment (``safety_preset(env)``), used by the shipped bundles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from .config import ENVS, _check_choice, _check_float, _check_int, _coerce, _Config, _fail
+
+
+@dataclass
+class SafetyDataConfig(_Config):
+    """The data sets C, U, D of the barrier/policy stage, encoded once by the frozen encoder."""
+
+    reference_episodes: int = 250
+    """Reference-policy trajectories from random initial states in D (paper: about 250)."""
+    reference_steps: int = 100
+    """Transitions per reference trajectory."""
+    random_episodes: int = 250
+    """Random-action trajectories from D, added to D for L_syn and L_pi (they cover
+    headings and speeds the reference never shows; the reference action is known
+    for every state, so L_pi applies to them too)."""
+    random_steps: int = 30
+    """Transitions per random-action trajectory."""
+    samples_per_set: int = 4000
+    """Uniform samples of each of C, U and D (rendered, encoded) for L_barrier."""
+    held_out_per_set: int = 2000
+    """Separate held-out samples of C and U (another seed) for the classification metrics."""
+    seed: int = 100
+    """Seed of all the data above (trajectories seed, seed+1; samples seed+2..; held out seed+10..)."""
+
+    def validate(self, path: str) -> None:
+        for name in ("reference_episodes", "reference_steps", "samples_per_set", "held_out_per_set"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.random_episodes", self.random_episodes, 0)
+        _check_int(f"{path}.random_steps", self.random_steps, 1)
+        _check_int(f"{path}.seed", self.seed, 0)
+
+
+@dataclass
+class MLPConfig(_Config):
+    """A tanh MLP over (flattened normalised tokens, proprio features)."""
+
+    hidden: int = 128
+    """Width of each hidden layer."""
+    layers: int = 2
+    """Number of hidden (tanh) layers."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.hidden", self.hidden, 1)
+        _check_int(f"{path}.layers", self.layers, 1)
+
+
+@dataclass
+class SafetyLossConfig(_Config):
+    """Weights and margins of the paper's four losses (all means over their sets)."""
+
+    xi1: float = 1.0
+    """xi_1: weight of max(0, B + margin_c) on C (L_barrier)."""
+    xi2: float = 1.0
+    """xi_2: weight of max(0, margin_u - B) on U (L_barrier)."""
+    margin_c: float = 0.1
+    """Hinge margin on C (paper: 0); > 0 keeps held-out safe samples strictly below 0."""
+    margin_u: float = 0.1
+    """Hinge margin on U (paper: 0); > 0 keeps held-out unsafe samples strictly above 0."""
+    alpha: float = 0.9
+    """alpha of L_lie and of the monitor's condition B(next) <= alpha * B(now) (in (0, 1])."""
+    w_lie: float = 1.0
+    """Weight of L_lie (consecutive trajectory frames, by the label of the later one)."""
+    w_syn: float = 1.0
+    """Weight of L_syn = max(0, B(d(z, pi(z), p)) - B(z) + margin_syn) on D, through the frozen d."""
+    margin_syn: float = 0.0
+    """Margin of L_syn (paper: 0)."""
+    w_pi: float = 1.0
+    """Weight of L_pi = ||pi - pi_user||^2, on the action box normalised to [-1, 1]."""
+
+    def validate(self, path: str) -> None:
+        for name in ("xi1", "xi2", "w_lie", "w_syn", "w_pi"):
+            _check_float(f"{path}.{name}", getattr(self, name), 0.0)
+        for name in ("margin_c", "margin_u", "margin_syn"):
+            _check_float(f"{path}.{name}", getattr(self, name), 0.0)
+        _check_float(f"{path}.alpha", self.alpha, 0.0, 1.0, lo_open=True)
+        if self.xi1 <= 0 or self.xi2 <= 0:
+            _fail(f"{path}.xi1", "xi1 and xi2 must be > 0")
+
+
+@dataclass
+class SafetyTrainConfig(_Config):
+    """Optimisation and the two stopping rules (paper §III-E)."""
+
+    max_steps: int = 3000
+    """Hard cap on optimiser steps (policy phase included)."""
+    batch_size: int = 256
+    """Samples per set (C, U, lie pairs, D windows) per step."""
+    lr: float = 1e-3
+    """Adam learning rate (barrier and policy)."""
+    eval_every: int = 50
+    """Steps between convergence checks (and progress lines)."""
+    barrier_patience: int = 6
+    """The barrier stops when its loss (L_barrier + L_lie + L_syn) has not improved
+    by barrier_tol (relative) over this many checks; then only the policy trains."""
+    barrier_tol: float = 0.02
+    """Relative improvement of the barrier's smoothed loss that counts as progress."""
+    barrier_min_steps: int = 500
+    """The barrier trains at least this many steps."""
+    policy_patience: int = 6
+    """The policy stops when its loss (L_syn + L_pi) has not improved by policy_tol over this many checks."""
+    policy_tol: float = 0.02
+    """Relative improvement of the policy's smoothed loss that counts as progress."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip (0 = off)."""
+
+    def validate(self, path: str) -> None:
+        for name in ("max_steps", "batch_size", "eval_every", "barrier_patience", "policy_patience"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.barrier_min_steps", self.barrier_min_steps, 0)
+        _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
+        _check_float(f"{path}.barrier_tol", self.barrier_tol, 0.0)
+        _check_float(f"{path}.policy_tol", self.policy_tol, 0.0)
+        _check_float(f"{path}.grad_clip", self.grad_clip, 0.0)
+
+
+@dataclass
+class SafetyEvalConfig(_Config):
+    """Closed-loop evaluation in the true simulator (frames rendered by lcbc, encoded by the bundle)."""
+
+    episodes: int = 120
+    """Closed-loop episodes (pendulum: starts drawn from D; Dubins: starts in C whose
+    straight segment to the goal crosses the obstacle)."""
+    steps: int = 200
+    """Steps per episode (Dubins episodes end at the goal)."""
+    settle_steps: int = 50
+    """Pendulum: 'reached C and stayed' = in C for each of the last settle_steps states."""
+    seed: int = 7
+    """Seed of the initial states."""
+    verify_grid: list[int] = field(default_factory=lambda: [21, 21])
+    """Grid of the small lcbc.verify run recorded in the metrics (empty: skip)."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.episodes", self.episodes, 1)
+        _check_int(f"{path}.steps", self.steps, 1)
+        _check_int(f"{path}.settle_steps", self.settle_steps, 1)
+        _check_int(f"{path}.seed", self.seed, 0)
+        if not isinstance(self.verify_grid, list) or not all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 2 for v in self.verify_grid):
+            _fail(f"{path}.verify_grid", f"must be a list of integers >= 2, got {self.verify_grid!r}")
+
+
+@dataclass
+class SafetyConfig(_Config):
+    """The barrier/policy stage, the bundle and its evaluation."""
+
+    env: str = "pendulum"
+    """Environment id."""
+    seed: int = 0
+    """Seed of torch and numpy (weights, batches)."""
+    threads: int = 1
+    """torch intra-op CPU threads (0 = torch's default)."""
+    data: SafetyDataConfig = field(default_factory=SafetyDataConfig)
+    """C, U, D data."""
+    barrier: MLPConfig = field(default_factory=MLPConfig)
+    """Barrier B(z, p): tanh MLP, unbounded linear output."""
+    policy: MLPConfig = field(default_factory=MLPConfig)
+    """Policy pi(z, p): tanh MLP, sigmoid output scaled to the action box."""
+    loss: SafetyLossConfig = field(default_factory=SafetyLossConfig)
+    """Loss weights, margins and alpha."""
+    train: SafetyTrainConfig = field(default_factory=SafetyTrainConfig)
+    """Optimiser and stopping rules."""
+    eval: SafetyEvalConfig = field(default_factory=SafetyEvalConfig)
+    """Closed-loop evaluation written into the manifest."""
+    parity_batch: int = 4
+    """Samples of each model's parity set in parity.json."""
+    atol: float = 1e-4
+    """Maximum torch/onnxruntime difference accepted at export (max abs)."""
+
+    def validate(self, path: str) -> None:
+        _check_choice(f"{path}.env", self.env, ENVS)
+        _check_int(f"{path}.seed", self.seed, 0)
+        _check_int(f"{path}.threads", self.threads, 0, 1024)
+        _check_int(f"{path}.parity_batch", self.parity_batch, 1)
+        _check_float(f"{path}.atol", self.atol, 0.0, lo_open=True)
+
+
+def safety_preset(env: str) -> SafetyConfig:
+    """The configuration of the shipped bundle of ``env``."""
+    _check_choice("env", env, ENVS)
+    if env == "pendulum":
+        return SafetyConfig(env=env)
+    return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
+                        loss=SafetyLossConfig(w_syn=4.0))
+
+
+def apply_safety_overrides(cfg: SafetyConfig, overrides: list[str]) -> SafetyConfig:
+    """Apply ``a.b=value`` overrides (lists as ``a.b=1,2``) and re-validate."""
+    data = cfg.to_dict()
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r}: expected field=value")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        cls: Any = SafetyConfig
+        node = data
+        for i, part in enumerate(parts):
+            hints = typing.get_type_hints(cls)
+            if part not in hints:
+                raise ValueError(f"SafetyConfig.{'.'.join(parts[:i + 1])}: unknown field")
+            hint = hints[part]
+            if i == len(parts) - 1:
+                if dataclasses.is_dataclass(hint):
+                    raise ValueError(f"SafetyConfig.{key}: is a section, name one of its fields")
+                if typing.get_origin(hint) is list:
+                    t = text.strip()
+                    node[part] = [int(v) for v in t.split(",")] if t else []
+                else:
+                    node[part] = _coerce(f"SafetyConfig.{key}", hint, text.strip())
+            else:
+                if not dataclasses.is_dataclass(hint):
+                    raise ValueError(f"SafetyConfig.{'.'.join(parts[:i + 1])}: is not a section")
+                node = node[part]
+                cls = hint
+    return SafetyConfig.from_dict(data)

@@ -1,0 +1,155 @@
+"""Barrier/policy stage, bundle writer and evaluation: the real CLI on tiny budgets."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+import lcbc
+from lcbc_train import cli
+from lcbc_train.evaluate_bundle import dubins_starts, pendulum_comparison, segment_hits_disc
+from lcbc_train.losses import barrier_loss, lie_loss, policy_loss
+from lcbc_train.safety_config import SafetyConfig, SafetyLossConfig, apply_safety_overrides, safety_preset
+
+WM_TINY = ["--set", "pretrain.steps=4", "--set", "pretrain.batch_size=16", "--set", "pretrain.data.episodes=4",
+           "--set", "pretrain.data.steps=10", "--set", "pretrain.warmup_steps=1",
+           "--set", "dynamics.data.episodes=6", "--set", "dynamics.data.steps=12", "--set", "dynamics.steps=4",
+           "--set", "dynamics.batch_size=8", "--set", "dynamics.warmup_steps=1", "--set", "dynamics.eval_windows=16",
+           "--set", "dynamics.model.depth=1", "--set", "export.parity_batch=2"]
+SAFE_TINY = ["--set", "data.reference_episodes=6", "--set", "data.reference_steps=12",
+             "--set", "data.random_episodes=4", "--set", "data.random_steps=8",
+             "--set", "data.samples_per_set=64", "--set", "data.held_out_per_set=64",
+             "--set", "barrier.hidden=16", "--set", "policy.hidden=16",
+             "--set", "train.max_steps=30", "--set", "train.batch_size=16", "--set", "train.eval_every=5",
+             "--set", "train.barrier_min_steps=5", "--set", "train.barrier_patience=1",
+             "--set", "eval.episodes=6", "--set", "eval.steps=10", "--set", "eval.settle_steps=3",
+             "--set", "eval.verify_grid=3,3", "--set", "parity_batch=2"]
+
+
+@pytest.fixture(scope="module", params=["pendulum", "dubins"])
+def bundle(request, tmp_path_factory) -> tuple[str, Path]:
+    env = request.param
+    run = tmp_path_factory.mktemp(f"safety-{env}")
+    assert cli.main(["world-model", "--env", env, "--run", str(run), *WM_TINY]) == 0
+    assert cli.main(["safety", "--env", env, "--run", str(run), *SAFE_TINY]) == 0
+    return env, run
+
+
+def test_stage_outputs(bundle):
+    env, run = bundle
+    for stage in ("safety", "evaluate-bundle"):
+        assert (run / stage / "config.json").is_file() and (run / stage / "metrics.json").is_file()
+    m = json.loads((run / "safety" / "metrics.json").read_text())
+    assert m["steps"] <= 30 and m["barrier_steps"] <= m["steps"]
+    assert {"C_b_le_0", "U_b_gt_0"} <= set(m["classification"])
+    assert not list(run.rglob("*.pt")) and not list(run.rglob("*.pkl"))
+
+
+def test_manifest_hashes_and_contract(bundle):
+    env, run = bundle
+    b = run / "bundle"
+    man = json.loads((b / "manifest.json").read_text())
+    assert man["format_version"] == 1 and man["env"]["id"] == env
+    assert man["env"]["params"] == {k: (list(v) if isinstance(v, tuple) else v)
+                                    for k, v in lcbc.env_info(env)["params"].items()}
+    assert set(man["files"]) == {"encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx", "parity.json"}
+    for name, digest in man["files"].items():
+        assert hashlib.sha256((b / name).read_bytes()).hexdigest() == digest, name
+    assert man["models"]["barrier"]["outputs"][0] == {"name": "barrier", "dtype": "float32", "shape": ["N", 1]}
+    assert man["models"]["policy"]["outputs"][0]["name"] == "action"
+    assert 0 < man["alpha"] <= 1 and man["history"] == 3
+    ev = man["training"]["metrics"]["evaluation"]
+    assert {"classification", "closed_loop", "verify"} <= set(ev)
+    assert "barrier_policy" in man["training"]["config"]
+    lcbc.Monitor(b)  # hashes, signatures, parity in Rust
+
+
+def test_parity_through_onnxruntime(bundle):
+    _, run = bundle
+    b = run / "bundle"
+    par = json.loads((b / "parity.json").read_text())
+    for role in ("encoder", "dynamics", "barrier", "policy"):
+        sess = ort.InferenceSession(str(b / f"{role}.onnx"), providers=["CPUExecutionProvider"])
+        feeds = {k: np.asarray(v["data"], dtype=v["dtype"]).reshape(v["shape"]) for k, v in par[role]["inputs"].items()}
+        names = list(par[role]["outputs"])
+        got = sess.run(names, feeds)
+        for name, g in zip(names, got):
+            ref = par[role]["outputs"][name]
+            r = np.asarray(ref["data"], dtype=np.float32).reshape(ref["shape"])
+            assert g.shape == r.shape
+            assert np.all(np.abs(g - r) <= 1e-4 + 1e-4 * np.abs(r)), (role, name)
+    # batch is dynamic and actions stay in the box
+    pol = ort.InferenceSession(str(b / "policy.onnx"), providers=["CPUExecutionProvider"])
+    t = np.asarray(par["policy"]["inputs"]["tokens"]["data"], np.float32).reshape(par["policy"]["inputs"]["tokens"]["shape"])
+    p = np.asarray(par["policy"]["inputs"]["proprio"]["data"], np.float32).reshape(par["policy"]["inputs"]["proprio"]["shape"])
+    a = pol.run(["action"], {"tokens": np.repeat(t, 3, 0) * 50, "proprio": np.repeat(p, 3, 0)})[0]
+    man = json.loads((b / "manifest.json").read_text())
+    assert a.shape == (3 * len(t), 1)
+    assert np.all(a >= man["action_box"]["low"][0]) and np.all(a <= man["action_box"]["high"][0])
+
+
+def test_cli_seeded(bundle, tmp_path):
+    """Same seed, same barrier weights (the stage is deterministic)."""
+    env, run = bundle
+    from safetensors.torch import load_file
+    import shutil
+    other = tmp_path / "again"
+    for stage in ("encoder", "dynamics", "export"):
+        shutil.copytree(run / stage, other / stage)
+    assert cli.main(["barrier-policy", "--env", env, "--run", str(other), *SAFE_TINY]) == 0
+    a = load_file(str(run / "safety" / "barrier.safetensors"))
+    b = load_file(str(other / "safety" / "barrier.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_losses_are_the_papers():
+    b_c = torch.tensor([-1.0, 0.5])
+    b_u = torch.tensor([2.0, -0.25])
+    assert float(barrier_loss(b_c, b_u, 2.0, 4.0)) == pytest.approx(2.0 * 0.25 + 4.0 * 0.125)
+    now, nxt = torch.tensor([-1.0, 1.0]), torch.tensor([-0.5, 0.5])
+    # C pair: max(0, -0.5 - 0.9 * -1) = 0.4; U pair: max(0, 1 - 0.9 * 0.5) = 0.55
+    v = lie_loss(now, nxt, torch.tensor([True, False]), torch.tensor([False, True]), 0.9)
+    assert float(v) == pytest.approx((0.4 + 0.55) / 2)
+    lo, hi = torch.tensor([-6.0]), torch.tensor([6.0])
+    assert float(policy_loss(torch.tensor([[3.0]]), torch.tensor([[0.0]]), lo, hi)) == pytest.approx(0.25)
+
+
+def test_config_validation_and_docs():
+    for env in ("pendulum", "dubins"):
+        cfg = safety_preset(env)
+        assert SafetyConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match="SafetyLossConfig.alpha"):
+        SafetyLossConfig(alpha=0.0)
+    with pytest.raises(ValueError, match="SafetyConfig.train.nope"):
+        apply_safety_overrides(safety_preset("pendulum"), ["train.nope=1"])
+    assert apply_safety_overrides(safety_preset("dubins"), ["eval.verify_grid=5,5,2"]).eval.verify_grid == [5, 5, 2]
+    assert cli.main(["safety-config", "--env", "dubins", "--doc"]) == 0
+    assert cli.main(["safety", "--env", "pendulum", "--set", "loss.xi1=-1"]) == 2
+
+
+def test_dubins_start_set_crosses_obstacle():
+    s = dubins_starts(120, seed=3)
+    assert len(s) == 120 and np.all(lcbc.contains("dubins", "C", s))
+    assert np.all(segment_hits_disc(s[:, :2], np.array([1.2, 1.2]), 0.5))
+    # the reference drives into U from these starts (that is what makes the set hard)
+    x = s.copy()
+    hit = np.zeros(len(x), bool)
+    for _ in range(100):
+        x = lcbc.step("dubins", x, lcbc.reference_action("dubins", x))
+        hit |= lcbc.contains("dubins", "U", x)
+    assert hit.mean() > 0.9
+
+
+def test_pendulum_comparison_counts():
+    ref_u = np.array([True, False, False])
+    lrn_u = np.array([True, True, False])
+    c = np.zeros((3, 5), bool)
+    c[:, -2:] = True
+    r = pendulum_comparison(ref_u, c, lrn_u, c, settle=2)
+    assert r["learned_enters_u_where_reference_does_not"] == 1 and r["stays_at_least_as_often"]
