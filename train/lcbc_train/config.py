@@ -422,6 +422,8 @@ def preset(env: str, name: str = "cpu") -> RunConfig:
             dynamics=TrainDynamicsConfig(
                 data=DataConfig(env=env, episodes=1000, steps=50, seed=0),
                 model=DynamicsConfig(proprio_periodic=periodic),
+                # Dubins' latent motion (a small car, 3-D state) needs more updates
+                steps=1500 if env == "pendulum" else 3500,
             ),
         )
     size = 224
