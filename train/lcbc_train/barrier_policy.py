@@ -37,15 +37,15 @@ from .safety_config import MLPConfig, SafetyConfig
 
 
 class LatentMLP(nn.Module):
-    """tanh MLP over (flattened normalised tokens ``[N,T,D]``, proprio ``[N,P]``)."""
+    """tanh MLP over (flattened tokens ``[N,T,D]`` normalised per position and dim, proprio ``[N,P]``)."""
 
     def __init__(self, cfg: MLPConfig, num_tokens: int, token_dim: int, proprio_dim: int, out_dim: int,
                  periodic: bool) -> None:
         super().__init__()
         self.cfg, self.num_tokens, self.token_dim = cfg, num_tokens, token_dim
         self.proprio_dim, self.out_dim, self.periodic = proprio_dim, out_dim, periodic
-        self.register_buffer("token_mean", torch.zeros(token_dim))
-        self.register_buffer("token_std", torch.ones(token_dim))
+        self.register_buffer("token_mean", torch.zeros(num_tokens, token_dim))
+        self.register_buffer("token_std", torch.ones(num_tokens, token_dim))
         self.register_buffer("proprio_mean", torch.zeros(proprio_dim))
         self.register_buffer("proprio_std", torch.ones(proprio_dim))
         p_in = 2 * proprio_dim if periodic else proprio_dim
@@ -59,8 +59,10 @@ class LatentMLP(nn.Module):
 
     @torch.no_grad()
     def set_stats(self, tokens: torch.Tensor, proprio: torch.Tensor) -> None:
-        self.token_mean.copy_(tokens.reshape(-1, self.token_dim).mean(0))
-        self.token_std.copy_(tokens.reshape(-1, self.token_dim).std(0).clamp_min(1e-6))
+        # per token position and dim: background patches barely vary, so the
+        # few pixels that carry the state stand out after normalisation
+        self.token_mean.copy_(tokens.mean(0))
+        self.token_std.copy_(tokens.std(0).clamp_min(1e-3 * float(tokens.std())))
         self.proprio_mean.copy_(proprio.mean(0))
         self.proprio_std.copy_(proprio.std(0).clamp_min(1e-6))
 

@@ -96,7 +96,7 @@ class SafetyLossConfig(_Config):
 class SafetyTrainConfig(_Config):
     """Optimisation and the two stopping rules (paper §III-E)."""
 
-    max_steps: int = 3000
+    max_steps: int = 4000
     """Hard cap on optimiser steps (policy phase included)."""
     batch_size: int = 256
     """Samples per set (C, U, lie pairs, D windows) per step."""
@@ -104,14 +104,14 @@ class SafetyTrainConfig(_Config):
     """Adam learning rate (barrier and policy)."""
     eval_every: int = 50
     """Steps between convergence checks (and progress lines)."""
-    barrier_patience: int = 6
+    barrier_patience: int = 8
     """The barrier stops when its loss (L_barrier + L_lie + L_syn) has not improved
     by barrier_tol (relative) over this many checks; then only the policy trains."""
     barrier_tol: float = 0.02
     """Relative improvement of the barrier's smoothed loss that counts as progress."""
     barrier_min_steps: int = 500
     """The barrier trains at least this many steps."""
-    policy_patience: int = 6
+    policy_patience: int = 10
     """The policy stops when its loss (L_syn + L_pi) has not improved by policy_tol over this many checks."""
     policy_tol: float = 0.02
     """Relative improvement of the policy's smoothed loss that counts as progress."""
