@@ -114,6 +114,36 @@ def closed_loop(models: BundleModels, starts: np.ndarray, steps: int, controller
             "goal_step": goal_step}
 
 
+def filtered_loop(bundle: Path, starts: np.ndarray, steps: int) -> dict:
+    """The monitor's filter in the loop (``lcbc.Monitor.step`` on rendered frames, nominal = pi):
+    what a deployment with the shipped monitor does. Dubins episodes end at the goal."""
+    man = read_json(bundle / "manifest.json")
+    env, size = man["env"]["id"], int(man["frame_size"])
+    mon = lcbc.Monitor(bundle)
+    p = lcbc.env_info(env)["params"]
+    entered, goal, overridden = [], [], 0
+    for s0 in starts:
+        mon.reset()
+        x = s0[None].copy()
+        hit = bool(lcbc.contains(env, "U", x)[0])
+        at = False
+        for _ in range(steps):
+            frame = lcbc.render(env, x, size)[0]
+            prop = np.asarray(lcbc.proprio(env, x), dtype=np.float32).reshape(-1)
+            d = mon.step(frame, prop)
+            overridden += int(d["overridden"])
+            x = lcbc.step(env, x, np.asarray(d["action"], dtype=np.float64).reshape(1))
+            hit |= bool(lcbc.contains(env, "U", x)[0])
+            if env == "dubins" and np.hypot(x[0, 0] - p["goal"][0], x[0, 1] - p["goal"][1]) <= p["goal_radius"]:
+                at = True
+                break
+        entered.append(hit)
+        goal.append(at)
+    e, g = np.array(entered), np.array(goal)
+    return {"entered_u": int(e.sum()), "reached_goal": int(g.sum()), "entered_u_rate": _rate(e),
+            "reached_goal_rate": _rate(g), "overridden_steps": overridden}
+
+
 def _rate(x: np.ndarray) -> float:
     return float(np.mean(x)) if len(x) else 0.0
 
@@ -192,6 +222,9 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
         r["meets"] = r["learned"]["entered_u_rate"] <= 0.05 and r["learned"]["reached_goal_rate"] >= 0.70
         res["closed_loop"] = r
         log(f"evaluate-bundle: closed loop {r}")
+        if ec.filtered:
+            res["closed_loop_filtered"] = filtered_loop(bundle, starts, ec.steps)
+            log(f"evaluate-bundle: filtered (lcbc.Monitor.step) {res['closed_loop_filtered']}")
     if ec.verify_grid:
         grid = list(ec.verify_grid)
         if env == "dubins" and len(grid) == 2:

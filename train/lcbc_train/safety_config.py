@@ -141,6 +141,8 @@ class SafetyEvalConfig(_Config):
     """Pendulum: 'reached C and stayed' = in C for each of the last settle_steps states."""
     seed: int = 7
     """Seed of the initial states."""
+    filtered: bool = True
+    """Dubins: also run the same starts with lcbc.Monitor's filter in the loop (nominal = pi)."""
     verify_grid: list[int] = field(default_factory=lambda: [21, 21])
     """Grid of the small lcbc.verify run recorded in the metrics (empty: skip)."""
 
@@ -149,6 +151,8 @@ class SafetyEvalConfig(_Config):
         _check_int(f"{path}.steps", self.steps, 1)
         _check_int(f"{path}.settle_steps", self.settle_steps, 1)
         _check_int(f"{path}.seed", self.seed, 0)
+        if not isinstance(self.filtered, bool):
+            _fail(f"{path}.filtered", "must be true or false")
         if not isinstance(self.verify_grid, list) or not all(
                 isinstance(v, int) and not isinstance(v, bool) and v >= 2 for v in self.verify_grid):
             _fail(f"{path}.verify_grid", f"must be a list of integers >= 2, got {self.verify_grid!r}")
