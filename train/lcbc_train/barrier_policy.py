@@ -317,6 +317,8 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
                     barrier_active, barrier_steps = False, step + 1
                     for prm in barrier.parameters():
                         prm.requires_grad_(False)
+                    for g in opt_p.param_groups:
+                        g["lr"] = tc.lr * tc.policy_lr_factor
                     log(f"barrier-policy: barrier converged at step {step + 1}; the policy continues")
             elif p_stop.ema is not None and p_stop.check():
                 policy_active = False

@@ -117,8 +117,11 @@ class SafetyTrainConfig(_Config):
     """Relative improvement of the policy's smoothed loss that counts as progress."""
     grad_clip: float = 1.0
     """Global gradient-norm clip (0 = off)."""
+    policy_lr_factor: float = 0.3
+    """When the barrier stops, the policy's learning rate is multiplied by this (finer imitation)."""
 
     def validate(self, path: str) -> None:
+        _check_float(f"{path}.policy_lr_factor", self.policy_lr_factor, 0.0, 1.0, lo_open=True)
         for name in ("max_steps", "batch_size", "eval_every", "barrier_patience", "policy_patience"):
             _check_int(f"{path}.{name}", getattr(self, name), 1)
         _check_int(f"{path}.barrier_min_steps", self.barrier_min_steps, 0)
@@ -197,9 +200,9 @@ def safety_preset(env: str) -> SafetyConfig:
     """The configuration of the shipped bundle of ``env``."""
     _check_choice("env", env, ENVS)
     if env == "pendulum":
-        return SafetyConfig(env=env)
+        return SafetyConfig(env=env, data=SafetyDataConfig(samples_per_set=8000))
     return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
-                        loss=SafetyLossConfig(w_syn=4.0))
+                        loss=SafetyLossConfig(w_syn=20.0), train=SafetyTrainConfig(policy_lr_factor=1.0))
 
 
 def apply_safety_overrides(cfg: SafetyConfig, overrides: list[str]) -> SafetyConfig:
