@@ -158,7 +158,12 @@ impl<'a> Canvas<'a> {
         };
         let sdf = |x: f64, y: f64| {
             let (px, py) = (x - a[0], y - a[1]);
-            let h = ((px * d[0] + py * d[1]) * inv_len2).clamp(0.0, 1.0);
+            let t = (px * d[0] + py * d[1]) * inv_len2;
+            if (0.0..=1.0).contains(&t) {
+                // beside the segment: the distance to its line, no square root
+                return (px * d[1] - py * d[0]).abs() * inv_len - radius;
+            }
+            let h = t.clamp(0.0, 1.0);
             let (ex, ey) = (px - h * d[0], py - h * d[1]);
             (ex * ex + ey * ey).sqrt() - radius
         };
