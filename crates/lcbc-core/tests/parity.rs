@@ -133,7 +133,9 @@ fn fixtures_are_reproduced_by_the_script() {
             return;
         }
     }
-    for sub in ["tiny", "analytic", "default", "variants", "dubins", "positive"] {
+    for sub in [
+        "tiny", "analytic", "default", "variants", "dubins", "positive",
+    ] {
         for e in std::fs::read_dir(common::fixture(sub)).unwrap() {
             let e = e.unwrap();
             let committed = std::fs::read(e.path()).unwrap();
