@@ -362,16 +362,19 @@ fn bad_flags_and_bad_bundles_exit_2_with_one_error_line() {
 
 #[test]
 fn missing_shipped_bundle_is_a_clear_error() {
-    // only meaningful until the trained bundles ship under models/
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/pendulum/manifest.json");
-    if root.exists() {
-        return;
-    }
+    // LCBC_MODELS, when set, is the only place looked in: an empty folder
+    // stands for a machine without the shipped bundles.
+    let empty = tmpdir("no-models");
+    std::fs::create_dir_all(&empty).unwrap();
     for args in [
         vec!["verify", "--env", "pendulum"],
         vec!["simulate", "--env", "pendulum", "--controller", "filtered"],
     ] {
-        let out = lcbc(&args);
+        let out = Command::new(env!("CARGO_BIN_EXE_lcbc"))
+            .args(&args)
+            .env("LCBC_MODELS", &empty)
+            .output()
+            .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{err}");
         assert!(
@@ -380,6 +383,7 @@ fn missing_shipped_bundle_is_a_clear_error() {
         );
         assert!(err.contains("--bundle"), "{err}");
     }
+    let _ = std::fs::remove_dir_all(&empty);
 }
 
 #[test]
