@@ -5,6 +5,7 @@
 //! errors to Python exceptions in one place ([`sim_err`]). Shapes are checked
 //! here only to turn them into clear messages; every rule lives in Rust.
 
+mod convert;
 mod monitor;
 mod verify;
 
@@ -14,10 +15,7 @@ use lcbc_sim::data::{
 use lcbc_sim::dynamics::{dubins::DubinsParams, pendulum::PendulumParams};
 use lcbc_sim::{Env, EnvId, SetKind, SimError};
 use numpy::ndarray::{ArrayD, IxDyn};
-use numpy::{
-    IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray,
-    PyUntypedArrayMethods,
-};
+use numpy::IntoPyArray;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -97,37 +95,14 @@ fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
 /// A float64 copy of `obj` with its shape. Float and integer arrays (and
 /// sequences of numbers) are accepted; anything else is a `TypeError`.
 fn f64_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<f64>, Vec<usize>)> {
-    let py = obj.py();
-    let array = match obj.cast::<PyUntypedArray>() {
-        Ok(a) => a.clone(),
-        Err(_) => {
-            let np = py.import("numpy")?;
-            let converted = np.call_method1("asarray", (obj,)).map_err(|_| {
-                PyTypeError::new_err(format!("{what}: expected a numpy array of numbers"))
-            })?;
-            converted.cast_into::<PyUntypedArray>().map_err(|_| {
-                PyTypeError::new_err(format!("{what}: expected a numpy array of numbers"))
-            })?
-        }
-    };
-    let kind = array.dtype().kind();
-    if !matches!(kind, b'f' | b'i' | b'u') {
-        return Err(PyTypeError::new_err(format!(
-            "{what}: expected a float or integer array, got dtype {}",
-            array.dtype()
-        )));
-    }
-    let as_f64 = if array.is_instance_of::<PyArrayDyn<f64>>() {
-        array.into_any()
-    } else {
-        array.call_method1("astype", ("float64",))?
-    };
-    let typed = as_f64
-        .cast_into::<PyArrayDyn<f64>>()
-        .map_err(|_| PyTypeError::new_err(format!("{what}: could not convert to float64")))?;
-    let ro = typed.readonly();
-    let view = ro.as_array();
-    Ok((view.iter().copied().collect(), view.shape().to_vec()))
+    convert::numeric_copy(
+        obj,
+        what,
+        "float64",
+        false,
+        "a float or integer array",
+        PyTypeError::new_err,
+    )
 }
 
 /// States as a flat `(N, d)` buffer; `single` when a 1-D state was passed.

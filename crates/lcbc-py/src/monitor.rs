@@ -22,10 +22,7 @@ use lcbc_core::{
     Verdict, WarmUp,
 };
 use numpy::ndarray::{ArrayD, IxDyn};
-use numpy::{
-    IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray,
-    PyUntypedArrayMethods,
-};
+use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArray};
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
@@ -76,38 +73,19 @@ fn core_err(e: CoreError) -> PyErr {
 }
 
 fn untyped<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, PyUntypedArray>> {
-    if let Ok(a) = obj.cast::<PyUntypedArray>() {
-        return Ok(a.clone());
-    }
-    let np = obj.py().import("numpy")?;
-    let conv = np
-        .call_method1("asarray", (obj,))
-        .map_err(|_| InputError::new_err(format!("{what}: expected a numpy array of numbers")))?;
-    conv.cast_into::<PyUntypedArray>()
-        .map_err(|_| InputError::new_err(format!("{what}: expected a numpy array of numbers")))
+    crate::convert::untyped(obj, what, InputError::new_err)
 }
 
 /// A float32 copy of `obj` and its shape.
 fn f32_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<f32>, Vec<usize>)> {
-    let a = untyped(obj, what)?;
-    let kind = a.dtype().kind();
-    if !matches!(kind, b'f' | b'i' | b'u' | b'b') {
-        return Err(InputError::new_err(format!(
-            "{what}: expected a numeric array, got dtype {}",
-            a.dtype()
-        )));
-    }
-    let a = if a.is_instance_of::<PyArrayDyn<f32>>() {
-        a.into_any()
-    } else {
-        a.call_method1("astype", ("float32",))?
-    };
-    let t = a
-        .cast_into::<PyArrayDyn<f32>>()
-        .map_err(|_| InputError::new_err(format!("{what}: could not convert to float32")))?;
-    let ro = t.readonly();
-    let v = ro.as_array();
-    Ok((v.iter().copied().collect(), v.shape().to_vec()))
+    crate::convert::numeric_copy(
+        obj,
+        what,
+        "float32",
+        true,
+        "a numeric array",
+        InputError::new_err,
+    )
 }
 
 enum Frames {
