@@ -3,33 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
-import sys
-from pathlib import Path
 
-import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def console_script() -> str:
-    found = shutil.which("lcbc", path=str(Path(sys.executable).parent))
-    assert found, "the lcbc console script is not installed next to this interpreter"
-    return found
-
-
-def rust_binary() -> str:
-    env = os.environ.get("LCBC_BIN")
-    if env:
-        return env
-    for profile in ("debug", "release"):
-        p = ROOT / "target" / profile / "lcbc"
-        if p.exists():
-            return str(p)
-    pytest.fail("no lcbc binary: run `cargo build -p lcbc-cli` (scripts/test.sh does) or set LCBC_BIN")
-
+from _commands import console_script, rust_binary
 
 ARGS = ["simulate", "--controller", "reference", "--env", "dubins", "--init", "C", "--episodes", "4", "--steps", "60", "--seed", "11", "--json"]
 

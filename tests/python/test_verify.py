@@ -4,16 +4,14 @@ through onnxruntime-Python, report/array consistency, errors, CLI parity."""
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import lcbc
+from _commands import console_script, rust_binary
 
 ROOT = Path(__file__).resolve().parents[2]
 FIX = ROOT / "crates" / "lcbc-core" / "tests" / "fixtures"
@@ -147,23 +145,6 @@ def test_dubins_cells_and_errors():
         lcbc.verify("dubins", bundle=str(FIX / "tiny"))
     with pytest.raises(ValueError, match="unknown environment"):
         lcbc.verify("cartpole")
-
-
-def console_script() -> str:
-    found = shutil.which("lcbc", path=str(Path(sys.executable).parent))
-    assert found, "the lcbc console script is not installed next to this interpreter"
-    return found
-
-
-def rust_binary() -> str:
-    env = os.environ.get("LCBC_BIN")
-    if env:
-        return env
-    for profile in ("debug", "release"):
-        p = ROOT / "target" / profile / "lcbc"
-        if p.exists():
-            return str(p)
-    pytest.fail("no lcbc binary: run `cargo build -p lcbc-cli` (scripts/test.sh does) or set LCBC_BIN")
 
 
 def test_cli_and_console_script_give_the_same_verify_json():
