@@ -277,17 +277,7 @@ impl Models {
         next_tokens: &mut Vec<f32>,
         next_proprio: &mut Vec<f32>,
     ) -> Result<()> {
-        let mf = &self.manifest;
-        let (h, t, d, a, p) = (
-            mf.history,
-            mf.token_count,
-            mf.token_dim,
-            mf.action_dim,
-            mf.proprio_dim,
-        );
-        need("tokens", tokens.len(), n * h * t * d)?;
-        need("actions", actions.len(), n * h * a)?;
-        need("proprio", proprio.len(), n * h * p)?;
+        let (h, t, d, a, p) = self.dynamics_dims(tokens, actions, proprio, n)?;
         let (tokens, actions, proprio, nr) = if n == 1 {
             let [x, y, z] = &mut self.pad;
             (dup(x, tokens), dup(y, actions), dup(z, proprio), 2)
@@ -317,6 +307,28 @@ impl Models {
         Ok(())
     }
 
+    /// `(H, T, D, A, P)` after checking the dynamics inputs hold `n` rows.
+    fn dynamics_dims(
+        &self,
+        tokens: &[f32],
+        actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+    ) -> Result<(usize, usize, usize, usize, usize)> {
+        let mf = &self.manifest;
+        let (h, t, d, a, p) = (
+            mf.history,
+            mf.token_count,
+            mf.token_dim,
+            mf.action_dim,
+            mf.proprio_dim,
+        );
+        need("tokens", tokens.len(), n * h * t * d)?;
+        need("actions", actions.len(), n * h * a)?;
+        need("proprio", proprio.len(), n * h * p)?;
+        Ok((h, t, d, a, p))
+    }
+
     /// B at the dynamics' prediction for `n >= 2` rows, in one dynamics run and one
     /// barrier run, feeding the dynamics outputs to the barrier without a copy.
     /// (The monitor's hot path; `n == 1` goes through the padded calls.)
@@ -333,17 +345,7 @@ impl Models {
             self.dynamics_into(tokens, actions, proprio, n, &mut z, &mut p)?;
             return self.barrier_into(&z, &p, n, out);
         }
-        let mf = &self.manifest;
-        let (h, t, d, a, p) = (
-            mf.history,
-            mf.token_count,
-            mf.token_dim,
-            mf.action_dim,
-            mf.proprio_dim,
-        );
-        need("tokens", tokens.len(), n * h * t * d)?;
-        need("actions", actions.len(), n * h * a)?;
-        need("proprio", proprio.len(), n * h * p)?;
+        let (h, t, d, a, p) = self.dynamics_dims(tokens, actions, proprio, n)?;
         let e = ort_err("dynamics");
         let tt = TensorRef::from_array_view(([n, h, t, d], tokens)).map_err(&e)?;
         let ta = TensorRef::from_array_view(([n, h, a], actions)).map_err(&e)?;

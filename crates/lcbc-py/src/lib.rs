@@ -312,6 +312,14 @@ fn sample<'py>(
     array(py, &[n, env.state_dim()], out)
 }
 
+/// One value per state: a float for one state, else an `(N,)` array.
+fn per_state<'py>(py: Python<'py>, s: &States, out: Vec<f64>) -> PyResult<Bound<'py, PyAny>> {
+    match (s.single, out.first()) {
+        (true, Some(&v)) => Ok(pyo3::types::PyFloat::new(py, v).into_any()),
+        _ => array(py, &[s.n], out),
+    }
+}
+
 /// Reference-controller actions `(N,)` (or one float), clipped to the box.
 #[pyfunction]
 #[pyo3(signature = (env, states, params=None))]
@@ -325,10 +333,7 @@ fn reference_action<'py>(
     let s = states_input(&env, states)?;
     let mut out = vec![0.0; s.n];
     env.reference_batch(&s.data, &mut out).map_err(sim_err)?;
-    if s.single {
-        return Ok(pyo3::types::PyFloat::new(py, out[0]).into_any());
-    }
-    array(py, &[s.n], out)
+    per_state(py, &s, out)
 }
 
 /// Proprioception `(N,)` (or one float): θ̇ for the pendulum, θ for Dubins.
@@ -348,10 +353,7 @@ fn proprio<'py>(
         .chunks_exact(env.state_dim())
         .map(|x| env.proprio_one(x))
         .collect();
-    if s.single {
-        return Ok(pyo3::types::PyFloat::new(py, out[0]).into_any());
-    }
-    array(py, &[s.n], out)
+    per_state(py, &s, out)
 }
 
 /// The env's dimensions, action box, state names and parameters.
