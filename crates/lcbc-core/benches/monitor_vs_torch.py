@@ -2,133 +2,224 @@
 """Monitor step latency: Rust (lcbc-core + ONNX Runtime) vs the same models in
 torch eager from Python, side by side in one run.
 
-The torch models are rebuilt from the bundle's ONNX weights (so both sides
-compute the same functions; checked against the parity set first), and the
-Python monitor step does what ``Monitor::step`` does: encode + B(now), the
-dynamics + B(next) check of the nominal, and when it fails the 21-candidate
-batch and the nearest passing candidate. Both sides use one thread.
+The torch side is the real ``lcbc_train`` modules (``SmallViT`` encoder,
+``LatentDynamics``, ``Barrier``, ``Policy``), with weights taken, in order of
+preference, from
 
-Usage: monitor_vs_torch.py RUST_LATENCY_BINARY [BUNDLE] [RUST_STEPS] [TORCH_STEPS]
+1. the run directory that produced the bundle (``runs/<env>-cpu``:
+   ``load_encoder``, ``load_dynamics``, ``load_safety``), if its modules
+   reproduce the bundle's parity set;
+2. the bundle's own ONNX initializers, mapped onto the modules built from the
+   manifest's ``training.config`` (named initializers by name; the exporter's
+   unnamed transposed ``MatMul`` weights in graph order onto the Linear weights
+   that have no named initializer), if that reproduces the parity set;
+3. a seeded random initialisation of the same architectures (same cost, other
+   numbers; the decision traces are then not compared).
+
+The output says which one was used and the parity error. The Python monitor
+step does what ``Monitor::step`` does: encode + B(now), the dynamics +
+B(next) check of the nominal, and when it fails the candidate batch and the
+nearest passing candidate (else the argmin). Both sides use one thread and the
+same inputs: frames rendered by ``lcbc`` for states sampled from D, written
+to a file that the Rust example reads. The first decisions of both sides are
+compared (agreement fraction: near the boundary float rounding can flip one).
+
+Usage: monitor_vs_torch.py RUST_LATENCY_BINARY [--bundle DIR] [--run DIR]
+       [--rust-steps N] [--torch-steps N] [--json-out FILE]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import re
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
-import onnx
 import torch
-from onnx import numpy_helper
+
+import lcbc
 
 torch.set_num_threads(1)
 torch.set_grad_enabled(False)
 
-
-def weights(path):
-    m = onnx.load(path)
-    return {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in m.graph.initializer}
-
-
-class Models:
-    def __init__(self, bundle, man):
-        self.m = man
-        self.e = weights(os.path.join(bundle, "encoder.onnx"))
-        self.d = weights(os.path.join(bundle, "dynamics.onnx"))
-        self.b = weights(os.path.join(bundle, "barrier.onnx"))
-        self.p = weights(os.path.join(bundle, "policy.onnx"))
-
-    def encode(self, frames):  # uint8 [N,S,S,3]
-        e = self.e
-        x = frames.to(torch.float32) * e["scale"] - e["half"]
-        sh6 = [int(v) for v in e["shape6"]]
-        sh3 = [int(v) for v in e["shape3"]]
-        n = x.shape[0]
-        x = x.reshape([n] + sh6[1:]).permute(0, 1, 3, 2, 4, 5).reshape([n] + sh3[1:])
-        return torch.tanh(x @ e["w"] + e["b"])
-
-    def dynamics(self, tokens, actions, proprio):
-        d = self.d
-        last = int(d["last"])
-        z_last = tokens[:, last]
-        z_mean = tokens.mean(dim=1)
-        n = tokens.shape[0]
-        ctx = torch.cat([actions.reshape(n, -1), proprio.reshape(n, -1)], dim=1)
-        h = torch.tanh(z_last @ d["wz"] + z_mean @ d["wm"] + (ctx @ d["wc"]).unsqueeze(1))
-        nt = z_last + h @ d["wo"]
-        npr = proprio[:, last] + (h.mean(dim=1) @ d["wp"] + ctx @ d["wpc"])
-        return nt, npr
-
-    def _head(self, w, tokens, proprio):
-        x = torch.cat([tokens.mean(dim=1), proprio], dim=1)
-        return torch.tanh(x @ w["w1"] + w["b1"]) @ w["w2"] + w["b2"]
-
-    def barrier(self, tokens, proprio):
-        return self._head(self.b, tokens, proprio).reshape(-1)
-
-    def policy(self, tokens, proprio):
-        return torch.sigmoid(self._head(self.p, tokens, proprio)) * self.p["span"] + self.p["low"]
+ROOT = Path(__file__).resolve().parents[3]
+TRACE = 2000  # decisions compared between the two sides, per stream
+STATES = 64  # distinct (frame, proprio) inputs, cycled
 
 
-def check_parity(models, bundle):
-    ps = json.load(open(os.path.join(bundle, "parity.json")))
+def parity_tensors(bundle: Path) -> dict:
+    ps = json.loads((bundle / "parity.json").read_text())
 
     def t(x):
         dt = np.uint8 if x["dtype"] == "uint8" else np.float32
         return torch.from_numpy(np.array(x["data"], dtype=dt).reshape(x["shape"]))
 
-    c = ps["encoder"]
-    err = [float((models.encode(t(c["inputs"]["frames"])) - t(c["outputs"]["tokens"])).abs().max())]
-    c = ps["dynamics"]
-    nt, npr = models.dynamics(*(t(c["inputs"][k]) for k in ["tokens", "actions", "proprio"]))
-    err += [float((nt - t(c["outputs"]["next_tokens"])).abs().max()), float((npr - t(c["outputs"]["next_proprio"])).abs().max())]
-    c = ps["barrier"]
-    err.append(float((models.barrier(t(c["inputs"]["tokens"]), t(c["inputs"]["proprio"])) - t(c["outputs"]["barrier"]).reshape(-1)).abs().max()))
-    c = ps["policy"]
-    err.append(float((models.policy(t(c["inputs"]["tokens"]), t(c["inputs"]["proprio"])) - t(c["outputs"]["action"])).abs().max()))
+    return {role: ({k: t(v) for k, v in ps[role]["inputs"].items()}, {k: t(v) for k, v in ps[role]["outputs"].items()})
+            for role in ("encoder", "dynamics", "barrier", "policy")}
+
+
+def parity_error(mods: dict, par: dict) -> float:
+    enc, dyn, bar, pol = mods["encoder"], mods["dynamics"], mods["barrier"], mods["policy"]
+    i, o = par["encoder"]
+    err = [float((enc(i["frames"]) - o["tokens"]).abs().max())]
+    i, o = par["dynamics"]
+    nt, npr = dyn(i["tokens"], i["actions"], i["proprio"])
+    err += [float((nt - o["next_tokens"]).abs().max()), float((npr - o["next_proprio"]).abs().max())]
+    i, o = par["barrier"]
+    err.append(float((bar(i["tokens"], i["proprio"]) - o["barrier"]).abs().max()))
+    i, o = par["policy"]
+    err.append(float((pol(i["tokens"], i["proprio"]) - o["action"]).abs().max()))
     return max(err)
 
 
-class TorchMonitor:
-    """The same step as lcbc_core::Monitor::step, in torch eager."""
+def from_run(run: Path) -> dict:
+    from lcbc_train.barrier_policy import load_safety
+    from lcbc_train.evaluate import load_dynamics
+    from lcbc_train.pretrain_encoder import load_encoder
 
-    def __init__(self, models, man, grid_points=21):
-        self.md = models
+    b, p, _ = load_safety(run)
+    return {"encoder": load_encoder(run), "dynamics": load_dynamics(run), "barrier": b, "policy": p}
+
+
+def from_manifest(man: dict, seed: int = 0) -> dict:
+    """The bundle's architectures from ``training.config``, seeded random weights."""
+    from lcbc_train.barrier_policy import build_models
+    from lcbc_train.config import DynamicsConfig, EncoderConfig
+    from lcbc_train.dynamics import LatentDynamics
+    from lcbc_train.encoder import build_encoder, freeze
+    from lcbc_train.safety_config import SafetyConfig
+
+    torch.manual_seed(seed)
+    cfg = man["training"]["config"]
+    enc = freeze(build_encoder(EncoderConfig.from_dict(cfg["world_model"]["encoder"]), load_weights=False))
+    box = man["action_box"]
+    dyn = LatentDynamics(DynamicsConfig.from_dict(cfg["world_model"]["dynamics"]["model"]), man["tokens"]["count"],
+                         man["tokens"]["dim"], man["action_dim"], man["proprio_dim"], box["low"], box["high"])
+    b, p = build_models(SafetyConfig.from_dict(cfg["barrier_policy"]), enc)
+    return {"encoder": enc, "dynamics": dyn.eval(), "barrier": b.eval(), "policy": p.eval()}
+
+
+def load_onnx_weights(mods: dict, bundle: Path) -> None:
+    """Copy the ONNX initializers into the modules (see the module docs); raises on any mismatch."""
+    import onnx
+    from onnx import numpy_helper
+
+    for role, mod in mods.items():
+        g = onnx.load(str(bundle / f"{role}.onnx")).graph
+        init = {i.name: numpy_helper.to_array(i) for i in g.initializer}
+        state = mod.state_dict()
+        new, missing = {}, []
+        for k, v in state.items():
+            if k in init and tuple(init[k].shape) == tuple(v.shape):
+                new[k] = torch.from_numpy(init[k].copy())
+            else:
+                missing.append(k)
+        # unnamed MatMul weights, in the order the graph uses them
+        order = []
+        for node in g.node:
+            if node.op_type == "MatMul":
+                order += [x for x in node.input if x in init and x.startswith("onnx::MatMul_") and x not in order]
+        linear = [k for k in missing if k.endswith(".weight") and state[k].ndim == 2]
+        if len(linear) != len(order):
+            raise ValueError(f"{role}: {len(linear)} unnamed Linear weights, {len(order)} unnamed MatMul initializers")
+        for k, name in zip(linear, order):
+            w = init[name].T
+            if tuple(w.shape) != tuple(state[k].shape):
+                raise ValueError(f"{role}: {name} {w.shape} does not fit {k} {tuple(state[k].shape)}")
+            new[k] = torch.from_numpy(np.array(w, dtype=np.float32, order="C"))
+        rest = [k for k in missing if k not in new]
+        if role == "policy" and rest == ["action_high"]:
+            # the exporter folds (high - low) into one constant
+            span = [v for n, v in init.items() if n.startswith("onnx::Mul_") and v.shape == state["action_low"].shape]
+            if len(span) != 1:
+                raise ValueError("policy: cannot find the folded action span")
+            new["action_high"] = new["action_low"] + torch.from_numpy(span[0].copy())
+            rest = []
+        if rest:
+            raise ValueError(f"{role}: no initializer for {rest}")
+        mod.load_state_dict(new)
+
+
+def torch_models(bundle: Path, man: dict, run: Path | None) -> tuple[dict, str, float]:
+    par = parity_tensors(bundle)
+    tol = 1e-4
+    notes = []
+    if run is not None and (run / "safety" / "barrier.safetensors").is_file():
+        try:
+            mods = from_run(run)
+            err = parity_error(mods, par)
+            if err <= tol:
+                return mods, f"trained checkpoints of {run}", err
+            notes.append(f"{run} does not reproduce the bundle's parity set (max abs err {err:.2e})")
+        except Exception as e:  # a run dir from another version of the code
+            notes.append(f"cannot load {run}: {e}")
+    mods = from_manifest(man)
+    try:
+        load_onnx_weights(mods, bundle)
+        err = parity_error(mods, par)
+        if err <= tol:
+            return mods, "; ".join(notes + [f"the bundle's ONNX initializers mapped onto lcbc_train modules"]), err
+        notes.append(f"ONNX initializers do not reproduce the parity set (max abs err {err:.2e})")
+    except Exception as e:
+        notes.append(f"cannot map the ONNX initializers: {e}")
+    mods = from_manifest(man, seed=0)
+    return mods, "; ".join(notes + ["seeded random init (seed 0) of the manifest's architectures"]), float("nan")
+
+
+class TorchMonitor:
+    """The same step as lcbc_core::Monitor::step, in torch eager, batch 1."""
+
+    def __init__(self, mods: dict, man: dict, grid_points: int = 21) -> None:
+        self.enc, self.dyn, self.bar = mods["encoder"], mods["dynamics"], mods["barrier"]
         self.h = man["history"]
-        self.alpha = man["alpha"]
+        self.alpha = np.float32(man["alpha"])
         lo, hi = man["action_box"]["low"][0], man["action_box"]["high"][0]
         self.lo, self.hi = lo, hi
-        self.cands = torch.linspace(lo, hi, grid_points).reshape(-1, 1)
-        self.fallback = torch.tensor([0.5 * (lo + hi)])
+        g = lo + (np.arange(grid_points, dtype=np.float64) / (grid_points - 1)) * (hi - lo)  # as filter::grid
+        self.cands = torch.from_numpy(g.astype(np.float32)).reshape(-1, 1)
+        self.fallback = torch.tensor([0.5 * (lo + hi)], dtype=torch.float32)
+        self.reset()
+
+    def reset(self) -> None:
         self.z, self.p, self.a = [], [], []
 
-    def step(self, frame, proprio, nominal):
-        z = self.md.encode(frame[None])[0]
-        p = torch.tensor([proprio], dtype=torch.float32)
-        b_now = float(self.md.barrier(z[None], p[None])[0])
-        self.z.append(z)
-        self.p.append(p)
-        self.a.append(self.fallback)
-        self.z, self.p, self.a = self.z[-self.h :], self.p[-self.h :], self.a[-self.h :]
+    def step(self, frame: torch.Tensor, proprio: torch.Tensor, nominal: float):
+        z = self.enc(frame[None])  # [1,T,D]
+        p = proprio[None]  # [1,P]
+        b_now = float(self.bar(z, p)[0, 0])
+        if self.a and self.a[-1] is None:
+            self.a[-1] = self.fallback
+        self.z.append(z[0])
+        self.p.append(proprio)
+        self.a.append(None)
+        self.z, self.p, self.a = self.z[-self.h:], self.p[-self.h:], self.a[-self.h:]
         pad = self.h - len(self.z)
-        zs = torch.stack([self.z[0]] * pad + self.z)
-        ps = torch.stack([self.p[0]] * pad + self.p)
-        past = torch.stack([self.a[0]] * pad + self.a[:-1]) if self.h > 1 else torch.zeros(0, 1)
+        zs = torch.stack([self.z[0]] * pad + self.z)[None]
+        ps = torch.stack([self.p[0]] * pad + self.p)[None]
         nom = torch.tensor([min(max(nominal, self.lo), self.hi)], dtype=torch.float32)
-        acts = torch.cat([past, nom[None]], dim=0)
-        zn, pn = self.md.dynamics(zs[None], acts[None], ps[None])
-        b_next = float(self.md.barrier(zn, pn)[0])
-        if np.isfinite(b_now) and np.isfinite(b_next) and b_next <= self.alpha * b_now:
+        past_slots = ([self.a[0]] * pad + self.a)[:-1]
+        past = [nom if a is None else a for a in past_slots]  # padding of the current entry: the candidate
+        acts = torch.stack(past + [nom])[None]
+        zn, pn = self.dyn(zs, acts, ps)
+        b_next = float(self.bar(zn, pn)[0, 0])
+        thr = float(np.float32(self.alpha) * np.float32(b_now))  # alpha * b_now in f32, as in Rust
+        if np.isfinite(b_now) and np.isfinite(b_next) and b_next <= thr:
             action, reason = nom, "nominal_ok"
         else:
             k = self.cands.shape[0]
-            acts = torch.cat([past[None].expand(k, -1, -1), self.cands[:, None, :]], dim=1)
-            zn, pn = self.md.dynamics(zs[None].expand(k, -1, -1, -1), acts, ps[None].expand(k, -1, -1))
-            bn = self.md.barrier(zn, pn)
-            ok = torch.isfinite(bn) & (bn <= self.alpha * b_now)
+            acts = torch.empty(k, self.h, self.cands.shape[1])
+            for j, a in enumerate(past_slots):
+                acts[:, j] = self.cands if a is None else a  # a padded slot of the current entry: the candidate
+            acts[:, -1] = self.cands
+            zn, pn = self.dyn(zs.expand(k, -1, -1, -1), acts, ps.expand(k, -1, -1))
+            bn = self.bar(zn, pn)[:, 0]
+            ok = torch.isfinite(bn) & (bn <= thr)
             if bool(ok.any()) and np.isfinite(b_now):
                 dist = torch.where(ok, (self.cands[:, 0] - nom[0]).abs(), torch.full_like(bn, float("inf")))
                 action, reason = self.cands[int(dist.argmin())], "nominal_unsafe"
@@ -138,62 +229,112 @@ class TorchMonitor:
         return action, reason
 
 
+def nominal_of(stream: str, i: int, hi: float) -> float:
+    # the same f32 arithmetic as examples/latency.rs
+    if stream == "mixed":
+        return float(np.float32(np.sin(np.float32(i) * np.float32(0.37))) * np.float32(hi))
+    return 0.0
+
+
 def pct(x, q):
-    return float(np.percentile(np.asarray(x), q * 100, method="nearest"))
+    s = np.sort(np.asarray(x))
+    return float(s[min(len(s) - 1, int(round((len(s) - 1) * q)))])
 
 
-def torch_bench(mon, man, steps, stream):
-    s = man["frame_size"]
-    rng = np.random.default_rng(0)
-    frames = [torch.from_numpy(rng.integers(0, 256, (s, s, 3), dtype=np.uint8)) for _ in range(32)]
-    lat, not_kept = [], 0
+def torch_bench(mon: TorchMonitor, frames, proprio, steps: int, stream: str, hi: float, warm: int) -> dict:
+    mon.reset()
+    for i in range(warm):
+        mon.step(frames[i % len(frames)], proprio[i % len(frames)], nominal_of(stream, i, hi))
+    mon.reset()
+    lat, not_kept, trace = np.empty(steps), 0, []
     for i in range(steps):
-        nominal = np.sin(i * 0.37) * man["action_box"]["high"][0] if stream == "mixed" else 0.0
+        nominal = nominal_of(stream, i, hi)
         t0 = time.perf_counter()
-        _, reason = mon.step(frames[i % 32], float(np.sin(i * 0.05)), nominal)
-        lat.append((time.perf_counter() - t0) * 1e6)
+        action, reason = mon.step(frames[i % len(frames)], proprio[i % len(frames)], nominal)
+        lat[i] = (time.perf_counter() - t0) * 1e6
         not_kept += reason != "nominal_ok"
+        if i < TRACE:
+            trace.append((float(action[0]), reason))
     return {
         "steps": steps,
         "p50_us": pct(lat, 0.5),
         "p99_us": pct(lat, 0.99),
         "p999_us": pct(lat, 0.999),
-        "mean_us": float(np.mean(lat)),
+        "max_us": float(lat.max()),
+        "mean_us": float(lat.mean()),
         "not_kept_fraction": not_kept / steps,
+        "trace": trace,
     }
 
 
-def main():
-    binary = sys.argv[1]
-    here = os.path.dirname(os.path.abspath(__file__))
-    bundle = sys.argv[2] if len(sys.argv) > 2 else os.path.join(here, "..", "tests", "fixtures", "default")
-    rust_steps = int(sys.argv[3]) if len(sys.argv) > 3 else 100_000
-    torch_steps = int(sys.argv[4]) if len(sys.argv) > 4 else 20_000
-    man = json.load(open(os.path.join(bundle, "manifest.json")))
-    models = Models(bundle, man)
-    perr = check_parity(models, bundle)
-    print(f"torch re-implementation vs parity set: max abs err {perr:.2e}", file=sys.stderr)
-    rust = json.loads(subprocess.run([binary, bundle, str(rust_steps), "1"], check=True, capture_output=True, text=True).stdout)
-    res = {"bundle": os.path.abspath(bundle), "torch": torch.__version__, "torch_parity_max_abs_err": perr, "rust": rust, "torch_eager": {}}
+def loadavg() -> list[float]:
+    try:
+        return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return []
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("binary", help="the built examples/latency binary")
+    ap.add_argument("--bundle", default=str(ROOT / "models" / "pendulum"))
+    ap.add_argument("--run", default=None, help="run dir with the torch checkpoints (default runs/<env>-cpu)")
+    ap.add_argument("--rust-steps", type=int, default=100_000)
+    ap.add_argument("--torch-steps", type=int, default=100_000)
+    ap.add_argument("--warm-up", type=int, default=1000)
+    ap.add_argument("--json-out", default=None)
+    args = ap.parse_args()
+    bundle = Path(args.bundle).resolve()
+    man = json.loads((bundle / "manifest.json").read_text())
+    env = man["env"]["id"]
+    run = Path(args.run) if args.run else ROOT / "runs" / f"{env}-cpu"
+    mods, source, perr = torch_models(bundle, man, run)
+    print(f"torch weights: {source} (parity max abs err {perr:.2e})", file=sys.stderr)
+
+    states = lcbc.sample(env, "D", STATES, seed=0)
+    frames_np = np.ascontiguousarray(lcbc.render(env, states, man["frame_size"]), dtype=np.uint8)
+    prop_np = np.ascontiguousarray(np.asarray(lcbc.proprio(env, states), dtype=np.float32).reshape(STATES, -1))
+    hi = float(man["action_box"]["high"][0])
+    load_before = loadavg()
+    with tempfile.TemporaryDirectory() as tmp:
+        fpath, ppath = Path(tmp) / "frames.u8", Path(tmp) / "proprio.f32"
+        frames_np.tofile(fpath)
+        prop_np.astype("<f4").tofile(ppath)
+        cmd = [args.binary, str(bundle), str(args.rust_steps), "1", str(fpath), str(ppath), str(args.warm_up), str(TRACE)]
+        rust = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+    load_mid = loadavg()
+
+    frames = [torch.from_numpy(f.copy()) for f in frames_np]
+    proprio = [torch.from_numpy(p.copy()) for p in prop_np]
+    mon = TorchMonitor(mods, man)
+    res = {"bundle": str(bundle), "torch": torch.__version__, "torch_weights": source,
+           "torch_parity_max_abs_err": perr, "rust": rust, "torch_eager": {}}
     for stream in ["zero", "mixed"]:
-        mon = TorchMonitor(models, man)
-        torch_bench(mon, man, 500, stream)  # warm-up
-        res["torch_eager"][stream] = torch_bench(mon, man, torch_steps, stream)
+        res["torch_eager"][stream] = torch_bench(mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
+    res["loadavg"] = {"before": load_before, "after_rust": load_mid, "after_torch": loadavg()}
+    for stream in ["zero", "mixed"]:
+        t, r = res["torch_eager"][stream], rust[stream]
+        tt, rt = t.pop("trace"), r.pop("trace", [])
+        same = sum(1 for (ta, tr), (ra, rr) in zip(tt, rt) if tr == rr and abs(ta - ra) <= 1e-6)
+        res[f"{stream}_trace_agreement"] = same / max(1, min(len(tt), len(rt)))
+        res[f"{stream}_speedup_p50"] = t["p50_us"] / r["p50_us"]
+        res[f"{stream}_speedup_mean"] = t["mean_us"] / r["mean_us"]
     print(json.dumps(res, indent=2))
-    print("\nper monitor step (observe + check + filter), one thread, µs", file=sys.stderr)
-    print(f"{'stream':8} {'side':12} {'p50':>9} {'p99':>9} {'p99.9':>9} {'mean':>9} {'not kept':>9}", file=sys.stderr)
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps(res, indent=2) + "\n")
+    e = sys.stderr
+    print(f"\nbundle {bundle.name}; per monitor step (observe + check + filter), one thread, µs", file=e)
+    print(f"{'stream':8} {'side':12} {'steps':>7} {'p50':>9} {'p99':>9} {'p99.9':>9} {'mean':>9} {'not kept':>9}", file=e)
     for stream in ["zero", "mixed"]:
         for side, r in [("rust+ort", rust[stream]), ("torch eager", res["torch_eager"][stream])]:
-            print(
-                f"{stream:8} {side:12} {r['p50_us']:9.1f} {r['p99_us']:9.1f} {r['p999_us']:9.1f} {r['mean_us']:9.1f} {r['not_kept_fraction']:9.3f}",
-                file=sys.stderr,
-            )
-        t, r = res["torch_eager"][stream], rust[stream]
-        print(
-            f"{stream:8} speed-up p50 {t['p50_us'] / r['p50_us']:.1f}x, mean {t['mean_us'] / r['mean_us']:.1f}x; "
-            f"rust overhead over its ORT session runs {100 * r['overhead_over_session_runs']:.1f} %",
-            file=sys.stderr,
-        )
+            print(f"{stream:8} {side:12} {r['steps']:7d} {r['p50_us']:9.1f} {r['p99_us']:9.1f} {r['p999_us']:9.1f} "
+                  f"{r['mean_us']:9.1f} {r['not_kept_fraction']:9.3f}", file=e)
+        r = rust[stream]
+        print(f"{stream:8} speed-up p50 {res[f'{stream}_speedup_p50']:.1f}x, mean {res[f'{stream}_speedup_mean']:.1f}x; "
+              f"rust overhead over its ORT session runs {100 * r['overhead_over_session_runs']:.1f} % "
+              f"({r['session_runs_per_step']:.2f} runs/step); same decisions in the first {TRACE}: "
+              f"{100 * res[f'{stream}_trace_agreement']:.1f} %", file=e)
+    print(f"load average before/after rust/after torch: {load_before} {load_mid} {res['loadavg']['after_torch']}", file=e)
 
 
 if __name__ == "__main__":

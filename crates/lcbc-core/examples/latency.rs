@@ -3,14 +3,22 @@
 //! Runtime's `Session::run` calls.
 //!
 //! ```text
-//! cargo run --release -p lcbc-core --example latency -- [BUNDLE] [STEPS] [THREADS]
+//! cargo run --release -p lcbc-core --example latency -- \
+//!     [BUNDLE] [STEPS] [THREADS] [FRAMES.u8 PROPRIO.f32] [WARM_UP] [TRACE]
 //! ```
+//!
+//! The inputs cycle over K (frame, proprio) pairs: raw `uint8 [K,S,S,3]` and
+//! little-endian `f32 [K,P]` files (what `benches/monitor_vs_torch.py`
+//! writes, so both sides see the same inputs), or, without files, frames
+//! rendered by lcbc-sim for 64 states sampled from D (seed 0). Default bundle:
+//! the shipped `models/pendulum`.
 //!
 //! Prints one JSON object: p50/p99/p99.9/mean in µs per step, the sum of
 //! session-run time per step and the overhead of the monitor over it, for two
-//! nominal streams: `zero` (nominal 0: kept when it passes)
-//! and `mixed` (a sinusoid over the box: some steps evaluate the 21-candidate
-//! batch).
+//! nominal streams: `zero` (nominal 0: kept when it passes) and `mixed` (a
+//! sinusoid over the box: more steps evaluate the 21-candidate batch). Each
+//! stream starts from an empty history, after `WARM_UP` steps of itself; the
+//! first `TRACE` decisions (action, reason) are printed for comparison.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::time::Instant;
@@ -22,36 +30,54 @@ fn pct(sorted: &[f64], q: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
-fn frame(s: usize, seed: u64) -> Vec<u8> {
-    let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-    (0..s * s * 3)
-        .map(|_| {
-            x = x
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (x >> 56) as u8
-        })
-        .collect()
+struct Inputs {
+    frames: Vec<Vec<u8>>,
+    proprio: Vec<Vec<f32>>,
 }
 
-fn run(mon: &mut Monitor, steps: usize, mixed: bool, frames: &[Vec<u8>]) -> serde_json::Value {
+fn nominal(mixed: bool, i: usize, hi: f32) -> [f32; 1] {
+    if mixed {
+        [((i as f32) * 0.37).sin() * hi]
+    } else {
+        [0.0]
+    }
+}
+
+fn run(
+    mon: &mut Monitor,
+    steps: usize,
+    warm_up: usize,
+    trace_len: usize,
+    mixed: bool,
+    inp: &Inputs,
+) -> serde_json::Value {
+    let hi = mon.manifest().action_high[0];
+    let k = inp.frames.len();
+    mon.reset();
+    for i in 0..warm_up {
+        let d = mon.step(
+            &inp.frames[i % k],
+            &inp.proprio[i % k],
+            Some(&nominal(mixed, i, hi)),
+        );
+        std::hint::black_box(&d);
+    }
+    mon.reset();
     let (t_before, n_before) = mon.models_mut().session_time();
     let mut lat = Vec::with_capacity(steps);
+    let mut trace = Vec::with_capacity(trace_len.min(steps));
     let mut overridden = 0usize;
-    let (lo, hi) = (mon.manifest().action_low[0], mon.manifest().action_high[0]);
     let t_all = Instant::now();
     for i in 0..steps {
-        let p = [((i as f32) * 0.05).sin()];
-        let nominal = if mixed {
-            [((i as f32) * 0.37).sin() * hi]
-        } else {
-            [0.0f32.clamp(lo, hi)]
-        };
+        let nom = nominal(mixed, i, hi);
         let t0 = Instant::now();
-        let d = mon.step(&frames[i % frames.len()], &p, Some(&nominal));
+        let d = mon.step(&inp.frames[i % k], &inp.proprio[i % k], Some(&nom));
         lat.push(t0.elapsed().as_secs_f64() * 1e6);
         if d.reason != Reason::NominalOk {
             overridden += 1;
+        }
+        if i < trace_len {
+            trace.push(serde_json::json!([d.action[0], d.reason.as_str()]));
         }
         std::hint::black_box(&d);
     }
@@ -72,13 +98,51 @@ fn run(mon: &mut Monitor, steps: usize, mixed: bool, frames: &[Vec<u8>]) -> serd
         "overhead_over_session_runs": (total - sess) / sess,
         "not_kept_fraction": overridden as f64 / steps as f64,
         "wall_s": wall / 1e6,
+        "trace": trace,
     })
+}
+
+fn inputs(b: &Bundle, files: Option<(&String, &String)>) -> Inputs {
+    let m = &b.manifest;
+    let (flen, p) = (m.frame_len(), m.proprio_dim);
+    let (fbytes, pvals): (Vec<u8>, Vec<f32>) = match files {
+        Some((f, pf)) => {
+            let fb = std::fs::read(f).expect("frames file");
+            let pb = std::fs::read(pf).expect("proprio file");
+            let pv = pb
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            (fb, pv)
+        }
+        None => {
+            let id: lcbc_sim::EnvId = m.env.as_str().parse().expect("env id");
+            let env = lcbc_sim::Env::new(id);
+            let states = env.sample(lcbc_sim::SetKind::D, 64, 0).expect("sample");
+            let frames = env.render_frames(&states, m.frame_size).expect("render");
+            let dim = env.state_dim();
+            let pv = states
+                .chunks_exact(dim)
+                .map(|s| env.proprio_one(s) as f32)
+                .collect();
+            (frames, pv)
+        }
+    };
+    let k = fbytes.len() / flen;
+    assert!(
+        k > 0 && fbytes.len() == k * flen && pvals.len() == k * p,
+        "input sizes"
+    );
+    Inputs {
+        frames: fbytes.chunks_exact(flen).map(<[u8]>::to_vec).collect(),
+        proprio: pvals.chunks_exact(p).map(<[f32]>::to_vec).collect(),
+    }
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let bundle = args.get(1).cloned().unwrap_or_else(|| {
-        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/default").to_string()
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/pendulum").to_string()
     });
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(100_000);
     let threads: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
@@ -104,16 +168,21 @@ fn main() {
         ..Default::default()
     };
     let mut mon = Monitor::from_bundle(&rt, &b, cfg).unwrap();
-    let s = b.manifest.frame_size;
-    let frames: Vec<Vec<u8>> = (0..32).map(|i| frame(s, i)).collect();
-    // warm-up
-    run(&mut mon, 2000, true, &frames);
-    let kept = run(&mut mon, steps, false, &frames);
-    let mixed = run(&mut mon, steps, true, &frames);
+    let file = |i: usize| args.get(i).filter(|s| !s.is_empty());
+    let inp = inputs(&b, file(4).zip(file(5)));
+    let warm_up: usize = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let trace: usize = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let kept = run(&mut mon, steps, warm_up, trace, false, &inp);
+    let mixed = run(&mut mon, steps, warm_up, trace, true, &inp);
     let out = serde_json::json!({
         "bundle": bundle,
         "library": rt.library().display().to_string(),
         "intra_threads": threads,
+        "single_row_exact": {
+            "dynamics": mon.models_mut().single_row_exact(lcbc_core::Role::Dynamics),
+            "barrier": mon.models_mut().single_row_exact(lcbc_core::Role::Barrier),
+            "policy": mon.models_mut().single_row_exact(lcbc_core::Role::Policy),
+        },
         "zero": kept,
         "mixed": mixed,
     });

@@ -8,10 +8,16 @@
 //! what the [`crate::Monitor`] uses per step and what `verify` uses to sweep a
 //! grid in one call per model.
 //!
-//! Batch invariance: results are bit-identical whatever the batch size. The
-//! dynamics, barrier and policy run a single row as two identical rows
-//! (ONNX Runtime's one-row GEMV kernel rounds differently from its GEMM); the
-//! encoder works on `N·T >= 2` token rows already and runs as is.
+//! Batch invariance: results are bit-identical whatever the batch size. A
+//! model whose graph multiplies an `[N, K]` matrix can take ONNX Runtime's
+//! one-row GEMV kernel at `N = 1`, which rounds differently from its GEMM. At
+//! load, each of the dynamics, barrier and policy is probed: [`PROBE_ROWS`]
+//! deterministic rows are run as one batch and one row at a time, and if every
+//! single-row output equals its batch row to the bit the model runs single
+//! rows as they are; otherwise (the models of the test fixtures) a single row
+//! runs as two identical rows, which takes the GEMM path. Transformers over
+//! `N·T` token rows (the shipped encoder and dynamics) pass the probe and
+//! are not doubled. The encoder works on `N·T >= 2` token rows and runs as is.
 
 use std::time::Instant;
 
@@ -26,6 +32,29 @@ struct Model {
     session: Session,
     inputs: Vec<String>,
     outputs: Vec<String>,
+    /// One row gives the same bits as that row in a batch (see the module docs).
+    single_row_exact: bool,
+}
+
+/// Rows of the load-time batch-invariance probe.
+pub const PROBE_ROWS: usize = 4;
+
+/// Deterministic probe values in `[lo, hi)` (a fixed LCG; no randomness).
+fn probe_values(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
+    (0..n)
+        .map(|_| {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (x >> 40) as f32 / (1u64 << 24) as f32;
+            lo + (hi - lo) * u
+        })
+        .collect()
+}
+
+fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
 /// The loaded models of one bundle.
@@ -152,6 +181,7 @@ impl Model {
             session,
             inputs,
             outputs,
+            single_row_exact: false,
         })
     }
 }
@@ -213,7 +243,7 @@ fn take(
 impl Models {
     /// Build the four sessions and check their signatures against the manifest.
     pub fn load(runtime: &Runtime, bundle: &Bundle, opts: &SessionOptions) -> Result<Models> {
-        Ok(Models {
+        let mut m = Models {
             manifest: bundle.manifest.clone(),
             encoder: Model::load(runtime, bundle, Role::Encoder, opts)?,
             dynamics: Model::load(runtime, bundle, Role::Dynamics, opts)?,
@@ -223,7 +253,101 @@ impl Models {
             pad: [Vec::new(), Vec::new(), Vec::new()],
             session_time: std::time::Duration::ZERO,
             session_runs: 0,
-        })
+        };
+        m.probe_single_rows();
+        Ok(m)
+    }
+
+    /// The load-time batch-invariance probe (module docs). A probe that fails
+    /// to run leaves the model on the two-row path; the error shows up again
+    /// on the first real call.
+    fn probe_single_rows(&mut self) {
+        let mf = &self.manifest;
+        let (h, ld, a, p, r) = (
+            mf.history,
+            mf.latent_len(),
+            mf.action_dim,
+            mf.proprio_dim,
+            PROBE_ROWS,
+        );
+        let tokens = probe_values(r * h * ld, 1, -2.0, 2.0);
+        let mut actions = probe_values(r * h * a, 2, 0.0, 1.0);
+        for (i, x) in actions.iter_mut().enumerate() {
+            let (lo, hi) = (mf.action_low[i % a], mf.action_high[i % a]);
+            *x = lo + (hi - lo) * *x;
+        }
+        let proprio = probe_values(r * h * p, 3, -2.0, 2.0);
+        // each model on its own: the flags start false, so every batch below
+        // runs as is and every single row as two rows until decided
+        let rows = |buf: &[f32], width: usize, i: usize| buf[i * width..(i + 1) * width].to_vec();
+        let run_dyn = |m: &mut Models, n: usize, z: &[f32], ac: &[f32], pr: &[f32]| {
+            let (mut zn, mut pn) = (Vec::new(), Vec::new());
+            m.run_dynamics(z, ac, pr, n, false, &mut zn, &mut pn)
+                .map(|_| (zn, pn))
+        };
+        let dyn_ok = (|| -> Result<bool> {
+            let (zb, pb) = run_dyn(self, r, &tokens, &actions, &proprio)?;
+            for i in 0..r {
+                let (z1, p1) = run_dyn(
+                    self,
+                    1,
+                    &rows(&tokens, h * ld, i),
+                    &rows(&actions, h * a, i),
+                    &rows(&proprio, h * p, i),
+                )?;
+                if !same_bits(&z1, &zb[i * ld..(i + 1) * ld])
+                    || !same_bits(&p1, &pb[i * p..(i + 1) * p])
+                {
+                    return Ok(false);
+                }
+            }
+            Ok(true)
+        })()
+        .unwrap_or(false);
+        let z_now = &tokens[..r * ld];
+        let p_now = &proprio[..r * p];
+        let head_ok = |m: &mut Models, role: Role, width: usize| -> bool {
+            (|| -> Result<bool> {
+                let mut ob = Vec::new();
+                m.run_head(role, z_now, p_now, r, width, false, &mut ob)?;
+                for i in 0..r {
+                    let mut o1 = Vec::new();
+                    m.run_head(
+                        role,
+                        &rows(z_now, ld, i),
+                        &rows(p_now, p, i),
+                        1,
+                        width,
+                        false,
+                        &mut o1,
+                    )?;
+                    if !same_bits(&o1, &ob[i * width..(i + 1) * width]) {
+                        return Ok(false);
+                    }
+                }
+                Ok(true)
+            })()
+            .unwrap_or(false)
+        };
+        let bar_ok = head_ok(self, Role::Barrier, 1);
+        let pol_ok = head_ok(self, Role::Policy, a);
+        self.dynamics.single_row_exact = dyn_ok;
+        self.barrier.single_row_exact = bar_ok;
+        self.policy.single_row_exact = pol_ok;
+        // the probe is not part of the caller's session time
+        self.session_time = std::time::Duration::ZERO;
+        self.session_runs = 0;
+    }
+
+    /// Whether `role` runs single rows as they are (true) or as two identical
+    /// rows (false), as decided by the load-time probe (module docs).
+    pub fn single_row_exact(&self, role: Role) -> bool {
+        match role {
+            Role::Encoder => true,
+            Role::Dynamics => self.dynamics.single_row_exact,
+            Role::Barrier => self.barrier.single_row_exact,
+            Role::Policy => self.policy.single_row_exact,
+        }
     }
 
     /// Total wall time spent inside ONNX Runtime `Session::run` calls, and their
@@ -266,6 +390,49 @@ impl Models {
         Ok(out)
     }
 
+    /// Encode `n` frames like [`Models::encode`], running the encoder once per
+    /// distinct frame: byte-identical frames (found by hash, confirmed byte
+    /// by byte) share one encoding. The encoder is batch-invariant (module
+    /// docs), so the tokens are the same bits as encoding every frame.
+    pub fn encode_distinct(&mut self, frames: &[u8], n: usize) -> Result<Vec<f32>> {
+        use std::collections::HashMap;
+        use std::hash::{Hash, Hasher};
+        let flen = self.manifest.frame_len();
+        need("frames", frames.len(), n * flen)?;
+        let frame = |i: usize| &frames[i * flen..(i + 1) * flen];
+        // representative of each frame, and the distinct frames in first-seen order
+        let mut first: HashMap<u64, Vec<usize>> = HashMap::with_capacity(n);
+        let mut slot = Vec::with_capacity(n);
+        let mut distinct: Vec<usize> = Vec::with_capacity(n);
+        for i in 0..n {
+            let mut hs = std::collections::hash_map::DefaultHasher::new();
+            frame(i).hash(&mut hs);
+            let reps = first.entry(hs.finish()).or_default();
+            match reps.iter().find(|&&u| frame(distinct[u]) == frame(i)) {
+                Some(&u) => slot.push(u),
+                None => {
+                    reps.push(distinct.len());
+                    slot.push(distinct.len());
+                    distinct.push(i);
+                }
+            }
+        }
+        if distinct.len() == n {
+            return self.encode(frames, n);
+        }
+        let mut packed = Vec::with_capacity(distinct.len() * flen);
+        for &i in &distinct {
+            packed.extend_from_slice(frame(i));
+        }
+        let z = self.encode(&packed, distinct.len())?;
+        let ld = self.manifest.latent_len();
+        let mut out = Vec::with_capacity(n * ld);
+        for &u in &slot {
+            out.extend_from_slice(&z[u * ld..(u + 1) * ld]);
+        }
+        Ok(out)
+    }
+
     /// One step of the latent dynamics for `n` rows: `tokens [n,H,T,D]`,
     /// `actions [n,H,A]`, `proprio [n,H,P]` → (`next_tokens [n,T,D]`, `next_proprio [n,P]`).
     pub fn dynamics_into(
@@ -277,8 +444,24 @@ impl Models {
         next_tokens: &mut Vec<f32>,
         next_proprio: &mut Vec<f32>,
     ) -> Result<()> {
+        let pad = !self.dynamics.single_row_exact;
+        self.run_dynamics(tokens, actions, proprio, n, pad, next_tokens, next_proprio)
+    }
+
+    /// [`Models::dynamics_into`], a single row doubled iff `pad_single`.
+    #[allow(clippy::too_many_arguments)]
+    fn run_dynamics(
+        &mut self,
+        tokens: &[f32],
+        actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+        pad_single: bool,
+        next_tokens: &mut Vec<f32>,
+        next_proprio: &mut Vec<f32>,
+    ) -> Result<()> {
         let (h, t, d, a, p) = self.dynamics_dims(tokens, actions, proprio, n)?;
-        let (tokens, actions, proprio, nr) = if n == 1 {
+        let (tokens, actions, proprio, nr) = if n == 1 && pad_single {
             let [x, y, z] = &mut self.pad;
             (dup(x, tokens), dup(y, actions), dup(z, proprio), 2)
         } else {
@@ -329,9 +512,10 @@ impl Models {
         Ok((h, t, d, a, p))
     }
 
-    /// B at the dynamics' prediction for `n >= 2` rows, in one dynamics run and one
-    /// barrier run, feeding the dynamics outputs to the barrier without a copy.
-    /// (The monitor's hot path; `n == 1` goes through the padded calls.)
+    /// B at the dynamics' prediction for `n` rows (`[n]` into `out`), in one
+    /// dynamics run and one barrier run, feeding the dynamics outputs to the
+    /// barrier without a copy (the monitor's hot path). A single row runs as
+    /// two identical rows unless both models passed the probe (module docs).
     pub fn dynamics_barrier_into(
         &mut self,
         tokens: &[f32],
@@ -340,11 +524,33 @@ impl Models {
         n: usize,
         out: &mut Vec<f32>,
     ) -> Result<()> {
-        if n < 2 {
-            let (mut z, mut p) = (Vec::new(), Vec::new());
-            self.dynamics_into(tokens, actions, proprio, n, &mut z, &mut p)?;
-            return self.barrier_into(&z, &p, n, out);
+        if n == 1 && !(self.dynamics.single_row_exact && self.barrier.single_row_exact) {
+            self.dynamics_dims(tokens, actions, proprio, n)?;
+            let mut pad = std::mem::take(&mut self.pad);
+            let [x, y, z] = &mut pad;
+            let r = self.fused_dynamics_barrier(
+                dup(x, tokens),
+                dup(y, actions),
+                dup(z, proprio),
+                2,
+                out,
+            );
+            self.pad = pad;
+            r?;
+            out.truncate(1);
+            return Ok(());
         }
+        self.fused_dynamics_barrier(tokens, actions, proprio, n, out)
+    }
+
+    fn fused_dynamics_barrier(
+        &mut self,
+        tokens: &[f32],
+        actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
         let (h, t, d, a, p) = self.dynamics_dims(tokens, actions, proprio, n)?;
         let e = ort_err("dynamics");
         let tt = TensorRef::from_array_view(([n, h, t, d], tokens)).map_err(&e)?;
@@ -419,11 +625,27 @@ impl Models {
         width: usize,
         out: &mut Vec<f32>,
     ) -> Result<()> {
+        let pad = !self.single_row_exact(role);
+        self.run_head(role, tokens, proprio, n, width, pad, out)
+    }
+
+    /// [`Models::head_into`], a single row doubled iff `pad_single`.
+    #[allow(clippy::too_many_arguments)]
+    fn run_head(
+        &mut self,
+        role: Role,
+        tokens: &[f32],
+        proprio: &[f32],
+        n: usize,
+        width: usize,
+        pad_single: bool,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
         let mf = &self.manifest;
         let (t, d, p) = (mf.token_count, mf.token_dim, mf.proprio_dim);
         need("tokens", tokens.len(), n * t * d)?;
         need("proprio", proprio.len(), n * p)?;
-        let (tokens, proprio, nr) = if n == 1 {
+        let (tokens, proprio, nr) = if n == 1 && pad_single {
             let [x, y, _] = &mut self.pad;
             (dup(x, tokens), dup(y, proprio), 2)
         } else {
@@ -505,7 +727,7 @@ impl Models {
         need("frames", frames.len(), n * h * mf.frame_len())?;
         need("proprio", proprio.len(), n * h * p)?;
         need("past_actions", past_actions.len(), n * (h - 1) * a)?;
-        let tokens = self.encode(frames, n * h)?;
+        let tokens = self.encode_distinct(frames, n * h)?;
         let mut z_now = Vec::with_capacity(n * ld);
         let mut p_now = Vec::with_capacity(n * p);
         for i in 0..n {

@@ -259,6 +259,9 @@ pub struct Monitor {
     buf_p: Vec<f32>,
     out_b: Vec<f32>,
     spare: Vec<Entry>,
+    /// The last single-action verdict for the current observation, keyed by
+    /// the action's exact bits (`check(a)` then `filter(a)` evaluates once).
+    memo: Option<(Vec<u32>, Verdict)>,
 }
 
 impl std::fmt::Debug for Monitor {
@@ -359,6 +362,7 @@ impl Monitor {
             buf_p: Vec::new(),
             out_b: Vec::new(),
             spare: Vec::new(),
+            memo: None,
             cfg,
         })
     }
@@ -400,6 +404,7 @@ impl Monitor {
         }
         self.b_now = f32::NAN;
         self.policy_cache = None;
+        self.memo = None;
         self.obs_error = None;
         self.t_start = None;
     }
@@ -410,6 +415,7 @@ impl Monitor {
     /// returns the fallback action with the error's reason.
     pub fn observe(&mut self, frame: &[u8], proprio: &[f32]) -> Result<()> {
         self.t_start = Some(Instant::now());
+        self.memo = None;
         let r = self.observe_inner(frame, proprio);
         self.obs_error = r.as_ref().err().map(|e| {
             let reason = match Reason::of_error(e) {
@@ -437,6 +443,7 @@ impl Monitor {
             Ok(bytes) => self.observe(&bytes, proprio),
             Err(e) => {
                 self.t_start = Some(Instant::now());
+                self.memo = None;
                 self.obs_error = Some((Reason::of_error(&e), e.to_string()));
                 Err(e)
             }
@@ -540,6 +547,7 @@ impl Monitor {
         if let Some(last) = self.hist.back_mut() {
             last.a = Some(action.to_vec());
         }
+        self.memo = None;
         Ok(())
     }
 
@@ -607,23 +615,17 @@ impl Monitor {
     }
 
     fn eval(&mut self, actions: &[f32], k: usize) -> Result<Vec<Verdict>> {
-        // one action runs as two identical rows (batch invariance, see `models`),
-        // built here directly instead of padded again in `Models`
         if k == 1 {
-            let pair = [actions, actions].concat();
-            self.build_batch(&pair, 2);
-        } else {
-            self.build_batch(actions, k);
+            return self.eval_one(actions).map(|v| vec![v]);
         }
-        let rows = k.max(2);
+        self.build_batch(actions, k);
         self.models.dynamics_barrier_into(
             &self.buf_z,
             &self.buf_a,
             &self.buf_p,
-            rows,
+            k,
             &mut self.out_b,
         )?;
-        self.out_b.truncate(k);
         let alpha = self.models.manifest().alpha;
         Ok(self
             .out_b
@@ -632,14 +634,43 @@ impl Monitor {
             .collect())
     }
 
+    /// The verdict of one action, memoised for the current observation by
+    /// the action's exact bits (a padded single row or not, see `models`, the
+    /// value is the one a batch would give, so reuse changes nothing).
+    fn eval_one(&mut self, action: &[f32]) -> Result<Verdict> {
+        if let Some((bits, v)) = &self.memo {
+            if bits.len() == action.len() && bits.iter().zip(action).all(|(b, a)| *b == a.to_bits())
+            {
+                return Ok(*v);
+            }
+        }
+        self.build_batch(action, 1);
+        self.models.dynamics_barrier_into(
+            &self.buf_z,
+            &self.buf_a,
+            &self.buf_p,
+            1,
+            &mut self.out_b,
+        )?;
+        let b = self.out_b.first().copied().unwrap_or(f32::NAN);
+        let v = Verdict::new(self.b_now, b, self.models.manifest().alpha);
+        let bits = match self.memo.take() {
+            Some((mut bits, _)) => {
+                bits.clear();
+                bits.extend(action.iter().map(|a| a.to_bits()));
+                bits
+            }
+            None => action.iter().map(|a| a.to_bits()).collect(),
+        };
+        self.memo = Some((bits, v));
+        Ok(v)
+    }
+
     /// The verdict of one action.
     pub fn check(&mut self, action: &[f32]) -> Result<Verdict> {
         self.require_observation()?;
         self.check_action("action", action)?;
-        let v = self.eval(action, 1)?;
-        v.first()
-            .copied()
-            .ok_or_else(|| Error::input("action", "no verdict computed"))
+        self.eval_one(action)
     }
 
     /// The world model's prediction for one action.
@@ -731,68 +762,66 @@ impl Monitor {
                 clipped,
             );
         }
-        let mut decision = match self.eval(&nom, 1) {
+        let mut decision = match self.eval_one(&nom) {
             Err(e) => {
                 return self.fallback_decision(Reason::InferenceError, e.to_string(), None, clipped)
             }
-            Ok(v) => match v.first().copied() {
-                Some(v) if v.ok => Decision {
-                    step: 0,
-                    action: nom,
-                    overridden: false,
-                    verdict: Some(v),
-                    reason: Reason::NominalOk,
-                    kind: DecisionKind::Kept,
-                    nominal_clipped: clipped,
-                    warming_up: warming,
-                    detail: String::new(),
-                },
-                _ => {
-                    let cands = std::mem::take(&mut self.candidates);
-                    let k = cands.len() / ad.max(1);
-                    let res = self.eval(&cands, k);
-                    let out = match res {
-                        Err(e) => Err((Reason::InferenceError, e.to_string())),
-                        Ok(vs) => {
-                            let b_next: Vec<f32> = vs.iter().map(|v| v.b_next).collect();
-                            match filter::choose(&nom, &cands, self.b_now, &b_next, alpha) {
-                                Choice::Certified(i) => {
-                                    Ok((i, vs[i], Reason::NominalUnsafe, DecisionKind::Overridden))
-                                }
-                                Choice::BestEffort(i) => Ok((
-                                    i,
-                                    vs[i],
-                                    Reason::NoCertifiedAction,
-                                    DecisionKind::BestEffort,
-                                )),
-                                Choice::NoneFinite => Err((
-                                    Reason::NonFiniteOutput,
-                                    "no candidate has a finite B(next)".into(),
-                                )),
-                            }
-                        }
-                    };
-                    let action_of = |i: usize| cands[i * ad..(i + 1) * ad].to_vec();
-                    let r = out.map(|(i, v, r, kd)| (action_of(i), v, r, kd));
-                    self.candidates = cands;
-                    match r {
-                        Err((reason, msg)) => {
-                            return self.fallback_decision(reason, msg, None, clipped)
-                        }
-                        Ok((action, v, reason, kind)) => Decision {
-                            step: 0,
-                            overridden: action != nom,
-                            action,
-                            verdict: Some(v),
-                            reason,
-                            kind,
-                            nominal_clipped: clipped,
-                            warming_up: warming,
-                            detail: String::new(),
-                        },
-                    }
-                }
+            Ok(v) if v.ok => Decision {
+                step: 0,
+                action: nom,
+                overridden: false,
+                verdict: Some(v),
+                reason: Reason::NominalOk,
+                kind: DecisionKind::Kept,
+                nominal_clipped: clipped,
+                warming_up: warming,
+                detail: String::new(),
             },
+            Ok(_) => {
+                let cands = std::mem::take(&mut self.candidates);
+                let k = cands.len() / ad.max(1);
+                let res = self.eval(&cands, k);
+                let out = match res {
+                    Err(e) => Err((Reason::InferenceError, e.to_string())),
+                    Ok(vs) => {
+                        let b_next: Vec<f32> = vs.iter().map(|v| v.b_next).collect();
+                        match filter::choose(&nom, &cands, self.b_now, &b_next, alpha) {
+                            Choice::Certified(i) => {
+                                Ok((i, vs[i], Reason::NominalUnsafe, DecisionKind::Overridden))
+                            }
+                            Choice::BestEffort(i) => Ok((
+                                i,
+                                vs[i],
+                                Reason::NoCertifiedAction,
+                                DecisionKind::BestEffort,
+                            )),
+                            Choice::NoneFinite => Err((
+                                Reason::NonFiniteOutput,
+                                "no candidate has a finite B(next)".into(),
+                            )),
+                        }
+                    }
+                };
+                let action_of = |i: usize| cands[i * ad..(i + 1) * ad].to_vec();
+                let r = out.map(|(i, v, r, kd)| (action_of(i), v, r, kd));
+                self.candidates = cands;
+                match r {
+                    Err((reason, msg)) => {
+                        return self.fallback_decision(reason, msg, None, clipped)
+                    }
+                    Ok((action, v, reason, kind)) => Decision {
+                        step: 0,
+                        overridden: action != nom,
+                        action,
+                        verdict: Some(v),
+                        reason,
+                        kind,
+                        nominal_clipped: clipped,
+                        warming_up: warming,
+                        detail: String::new(),
+                    },
+                }
+            }
         };
         if let (Some(dl), Some(t0)) = (self.cfg.deadline, self.t_start) {
             let el = t0.elapsed();

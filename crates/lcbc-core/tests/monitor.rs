@@ -246,3 +246,75 @@ fn deterministic_across_batch_sizes() {
     assert_eq!(two[0].b_next.to_bits(), many[3].b_next.to_bits());
     assert_eq!(two[1].b_next.to_bits(), many[4].b_next.to_bits());
 }
+
+#[test]
+fn check_then_filter_evaluates_the_nominal_once() {
+    let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 0.5, 3);
+    m.observe(&common::frame(16, 1), &[0.5]).unwrap();
+    let v = m.check(&[1.0]).unwrap();
+    let runs = m.models_mut().session_time().1;
+    let d = m.filter(&[1.0]);
+    assert_eq!(d.reason, Reason::NominalOk);
+    assert_eq!(d.verdict, Some(v));
+    assert_eq!(
+        m.models_mut().session_time().1,
+        runs,
+        "filter re-ran the nominal"
+    );
+    // another action, or a new observation, is evaluated afresh
+    m.check(&[1.5]).unwrap();
+    assert!(m.models_mut().session_time().1 > runs);
+    m.observe(&common::frame(16, 1), &[0.5]).unwrap();
+    let runs = m.models_mut().session_time().1;
+    m.check(&[1.5]).unwrap();
+    assert!(m.models_mut().session_time().1 > runs);
+}
+
+/// The shipped bundle (if present): its models are probed at load and may run
+/// single rows as they are; a single check must still equal its batch row.
+#[test]
+fn shipped_bundle_single_rows_equal_batch_rows() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/pendulum");
+    if !dir.join("manifest.json").is_file() {
+        return;
+    }
+    let b = Bundle::open(&dir).unwrap();
+    let mut m = Monitor::from_bundle(&common::runtime(), &b, MonitorConfig::default()).unwrap();
+    let s = b.manifest.frame_size;
+    for i in 0..3 {
+        m.observe(&common::frame(s, i), &[0.3 * i as f32]).unwrap();
+        m.commit(&[i as f32]).unwrap();
+    }
+    m.observe(&common::frame(s, 7), &[0.4]).unwrap();
+    let cands = m.candidates().to_vec();
+    let many = m.check_many(&cands, cands.len()).unwrap();
+    for (i, a) in cands.iter().enumerate() {
+        let one = m.check(&[*a]).unwrap();
+        assert_eq!(
+            one.b_next.to_bits(),
+            many[i].b_next.to_bits(),
+            "candidate {i}"
+        );
+    }
+    let z = m.models_mut().encode(&common::frame(s, 3), 1).unwrap();
+    let one = m.models_mut().barrier(&z, &[0.1], 1).unwrap();
+    let two = m
+        .models_mut()
+        .barrier(&[z.clone(), z].concat(), &[0.1, 0.1], 2)
+        .unwrap();
+    assert_eq!(one[0].to_bits(), two[0].to_bits());
+}
+
+#[test]
+fn probe_keeps_two_rows_for_gemv_models() {
+    // the tiny fixture's heads multiply [N, K] matrices: one row takes the GEMV
+    // kernel, so the probe must keep the two-row path (batch invariance holds either way,
+    // see deterministic_across_batch_sizes)
+    let b = Bundle::open(common::fixture("tiny")).unwrap();
+    let m = Models::load(&common::runtime(), &b, &SessionOptions::default()).unwrap();
+    assert!(m.single_row_exact(lcbc_core::Role::Encoder));
+    // (onnxruntime 1.31.1: its one-row GEMV rounds these MLPs differently)
+    assert!(!m.single_row_exact(lcbc_core::Role::Barrier));
+    assert_eq!(m.session_time().1, 0, "the probe is not counted");
+}
