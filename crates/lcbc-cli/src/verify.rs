@@ -436,7 +436,7 @@ fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<
     let q = next_cells.len();
     if q > 0 {
         let frames = ctx.scene.render_frames(&next_states)?;
-        let z = models.encode(&frames, q)?;
+        let z = models.encode_distinct(&frames, q)?;
         let p: Vec<f32> = next_states
             .chunks_exact(dim)
             .map(|s| env.proprio_one(s) as f32)
@@ -982,9 +982,9 @@ pub fn default_threads() -> usize {
         .unwrap_or(1)
 }
 
-/// Runs `lcbc verify`.
-pub fn run(args: &VerifyArgs) -> Result<u8> {
-    let opts = Options {
+/// The run options of the command-line flags.
+pub fn options(args: &VerifyArgs) -> Options {
+    Options {
         env: args.env,
         bundle: args.bundle.clone(),
         grid: args.grid.clone().map(|g| g.0),
@@ -993,8 +993,15 @@ pub fn run(args: &VerifyArgs) -> Result<u8> {
         batch: args.batch as usize,
         threads: args.threads.map_or_else(default_threads, |t| t as usize),
         out: args.out.clone(),
-        progress: true,
-    };
+        // `--json` is for programs: stdout has the one object, stderr stays
+        // quiet unless there is an error (as in `lcbc simulate`)
+        progress: !args.json,
+    }
+}
+
+/// Runs `lcbc verify`.
+pub fn run(args: &VerifyArgs) -> Result<u8> {
+    let opts = options(args);
     if !opts.prev_action.is_finite() {
         bail!("--prev-action must be finite");
     }
@@ -1104,6 +1111,23 @@ fn text_summary(o: &Outcome) -> String {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn json_runs_show_no_progress_bar() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            v: VerifyArgs,
+        }
+        use clap::Parser as _;
+        let parse = |extra: &[&str]| {
+            let mut a = vec!["verify", "--env", "pendulum"];
+            a.extend_from_slice(extra);
+            options(&Cli::try_parse_from(a).unwrap().v)
+        };
+        assert!(!parse(&["--json"]).progress);
+        assert!(parse(&[]).progress);
+    }
 
     #[test]
     fn grid_specs_parse() {

@@ -84,6 +84,14 @@ fn same_inputs_give_a_bit_identical_report_whatever_threads_and_batch() {
         String::from_utf8_lossy(&oa.stderr)
     );
     assert_eq!(ob.status.code(), Some(1));
+    // --json: the one object on stdout, nothing on stderr (no progress bar)
+    for o in [&oa, &ob] {
+        assert!(
+            o.stderr.is_empty(),
+            "stderr: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
     for f in [
         "report.json",
         "cells.csv",
