@@ -14,6 +14,10 @@ trajectories from D (``lcbc.generate``; history windows of H frames for L_syn
 follow the DESIGN contract: action slot t is the action applied at frame t, the
 last slot is the candidate) and uniform samples of C, U, D (``lcbc.sample`` +
 ``lcbc.render``), plus held-out samples of C and U for the classification metrics.
+The world model's own open-loop predictions (from true histories, under recorded
+actions) join C and U with the labels of the true states they predict, so that B
+judges d's outputs as it judges encoded frames: the monitor and L_syn only ever
+evaluate B on d's predictions (a documented addition to the paper's data).
 
 Outputs ``<run>/safety/{barrier,policy}.safetensors`` (config and dims in the
 header), ``config.json``, ``metrics.json``.
@@ -86,17 +90,23 @@ class Barrier(LatentMLP):
 
 
 class Policy(LatentMLP):
-    """pi(z, p) -> ``action [N,A]``, low + (high - low) * sigmoid(.)."""
+    """pi(z, p) -> ``action [N,A]``: ``center + half (1 + overshoot) (2 sigmoid(.) - 1)`` clipped
+    to the box [low, high] (overshoot 0: low + (high - low) sigmoid(.))."""
 
     def __init__(self, cfg: MLPConfig, num_tokens: int, token_dim: int, proprio_dim: int, periodic: bool,
-                 low: list[float], high: list[float]) -> None:
+                 low: list[float], high: list[float], overshoot: float = 0.0) -> None:
         super().__init__(cfg, num_tokens, token_dim, proprio_dim, len(low), periodic)
+        self.overshoot = float(overshoot)
         self.register_buffer("action_low", torch.tensor(low, dtype=torch.float32))
         self.register_buffer("action_high", torch.tensor(high, dtype=torch.float32))
 
     def forward(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         s = torch.sigmoid(self.net(self.features(tokens, proprio)))
-        return self.action_low + (self.action_high - self.action_low) * s
+        if self.overshoot == 0.0:
+            return self.action_low + (self.action_high - self.action_low) * s
+        center = (self.action_high + self.action_low) / 2
+        half = (self.action_high - self.action_low) / 2 * (1 + self.overshoot)
+        return torch.minimum(torch.maximum(center + half * (2 * s - 1), self.action_low), self.action_high)
 
 
 def _as_col(x: np.ndarray, lead: int) -> np.ndarray:
@@ -126,6 +136,7 @@ class SafetyData:
     d_reference: torch.Tensor
     held_c: tuple[torch.Tensor, torch.Tensor]
     held_u: tuple[torch.Tensor, torch.Tensor]
+    held_pred: dict | None
     counts: dict
 
 
@@ -136,9 +147,53 @@ def _encode_samples(env: str, states: np.ndarray, enc: nn.Module, size: int) -> 
     return tok, prop
 
 
-def build_data(cfg: SafetyConfig, enc: nn.Module, history: int, log=print) -> SafetyData:
-    """Render and encode C, U, D (trajectories and samples) and the held-out sets once."""
+@torch.no_grad()
+def predicted_sets(env: str, enc: nn.Module, dyn: nn.Module, policy: str, episodes: int, steps: int,
+                   seed: int) -> dict:
+    """Open-loop rollouts of the frozen ``dyn`` from true H-frame histories under the recorded
+    actions of ``episodes`` trajectories (``policy`` random|reference, starts in D): each
+    predicted latent and proprio, labelled by whether the true state it predicts is in C or U
+    (states that left D on the way are dropped). Returns ``tokens [M,K,T,D]``, ``proprio
+    [M,K,P]``, ``in_c``/``in_u`` ``[M,K]`` (K = ``steps``)."""
+    h = dyn.history
+    ep = lcbc.generate(env, policy=policy, episodes=episodes, steps=h + steps, frame_size=enc.frame_size,
+                       seed=seed, init="D")
+    f = ep["frames"]
+    tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), torch.device("cpu")).reshape(
+        f.shape[0], f.shape[1], enc.num_tokens, enc.dim)
+    act = torch.from_numpy(_as_col(ep["actions"], 2))
+    prop = torch.from_numpy(_as_col(ep["proprio"], 2))
+    in_d = np.logical_and.accumulate(ep["in_d"], axis=1)
+    z, p = tok[:, :h], prop[:, :h]
+    zs, ps = [], []
+    for j in range(steps):
+        z1, p1 = dyn(z, act[:, j:j + h], p)
+        zs.append(z1); ps.append(p1)
+        z, p = torch.cat([z[:, 1:], z1[:, None]], 1), torch.cat([p[:, 1:], p1[:, None]], 1)
+    nxt = slice(h, h + steps)
+    return {"tokens": torch.stack(zs, 1), "proprio": torch.stack(ps, 1),
+            "in_c": torch.from_numpy(ep["in_c"][:, nxt] & in_d[:, nxt]),
+            "in_u": torch.from_numpy(ep["in_u"][:, nxt] & in_d[:, nxt])}
+
+
+@torch.no_grad()
+def predicted_classification(barrier: nn.Module, pred: dict) -> dict:
+    """B on the world model's open-loop predictions, by horizon: share of predicted C states
+    with B <= 0 and of predicted U states with B > 0 (labels from the true states)."""
+    k = pred["tokens"].shape[1]
+    b = barrier(pred["tokens"].flatten(0, 1), pred["proprio"].flatten(0, 1)).reshape(-1, k)
+    c, u = pred["in_c"], pred["in_u"]
+    rate = lambda ok, m: float(ok[m].float().mean()) if bool(m.any()) else None  # noqa: E731
+    return {"C_b_le_0_by_step": [rate(b[:, j] <= 0, c[:, j]) for j in range(k)],
+            "U_b_gt_0_by_step": [rate(b[:, j] > 0, u[:, j]) for j in range(k)],
+            "C_states": int(c.sum()), "U_states": int(u.sum())}
+
+
+def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> SafetyData:
+    """Render and encode C, U, D (trajectories and samples) and the held-out sets once, and
+    the world model's labelled predictions (``SafetyDataConfig.predicted_*``)."""
     env, dc = cfg.env, cfg.data
+    history = dyn.history
     size = enc.frame_size
     timer = Timer()
     trajs = []
@@ -189,6 +244,19 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, history: int, log=print) -> Sa
         return torch.cat(zs), torch.cat(ps)
     cz, cp = pool("C", "in_c")
     uz, up = pool("U", "in_u")
+    # The world model's predictions, labelled by the true states they predict, join C and U.
+    n_pred = {"C": 0, "U": 0}
+    for policy, eps, seed in (("random", dc.predicted_episodes, dc.seed + 20),
+                              ("reference", dc.predicted_reference_episodes, dc.seed + 21)):
+        if eps == 0:
+            continue
+        pr = predicted_sets(env, enc, dyn, policy, eps, dc.predicted_steps, seed)
+        mc, mu = pr["in_c"], pr["in_u"]
+        cz, cp = torch.cat([cz, pr["tokens"][mc]]), torch.cat([cp, pr["proprio"][mc]])
+        uz, up = torch.cat([uz, pr["tokens"][mu]]), torch.cat([up, pr["proprio"][mu]])
+        n_pred["C"] += int(mc.sum()); n_pred["U"] += int(mu.sum())
+    held_pred = (predicted_sets(env, enc, dyn, "reference", dc.held_out_predicted_episodes, dc.predicted_steps,
+                                dc.seed + 22) if dc.held_out_predicted_episodes else None)
     d_ref = torch.from_numpy(_as_col(lcbc.reference_action(env, sets["D"][2]), 1))
     data = SafetyData(
         c_tokens=cz, c_proprio=cp, u_tokens=uz, u_proprio=up,
@@ -197,9 +265,10 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, history: int, log=print) -> Sa
         win_tokens=torch.cat(wz), win_actions=torch.cat(wa), win_proprio=torch.cat(wp),
         win_reference=torch.cat(wref),
         d_tokens=sets["D"][0], d_proprio=sets["D"][1], d_reference=d_ref,
-        held_c=held["C"], held_u=held["U"], counts={})
+        held_c=held["C"], held_u=held["U"], held_pred=held_pred, counts={})
     data.counts = {"C": len(cz), "U": len(up), "lie_pairs": len(data.pair_next_c), "D_windows": len(data.win_tokens),
                    "D_samples": len(d_ref), "held_out_C": len(held["C"][0]), "held_out_U": len(held["U"][0]),
+                   "predicted_C": n_pred["C"], "predicted_U": n_pred["U"],
                    "trajectory_frames": int(sum(tr["tokens"].shape[0] * tr["tokens"].shape[1] for tr in trajs)),
                    "seconds": timer()}
     log(f"barrier-policy: data {data.counts}")
@@ -211,7 +280,7 @@ def build_models(cfg: SafetyConfig, enc: nn.Module) -> tuple[Barrier, Policy]:
     periodic = cfg.env == "dubins"
     b = Barrier(cfg.barrier, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic)
     p = Policy(cfg.policy, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic, dims["action_low"],
-               dims["action_high"])
+               dims["action_high"], cfg.policy_overshoot)
     return b, p
 
 
@@ -257,7 +326,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     dyn = load_dynamics(run).to("cpu")
     for prm in dyn.parameters():
         prm.requires_grad_(False)
-    data = build_data(cfg, enc, dyn.history, log=log)
+    data = build_data(cfg, enc, dyn, log=log)
     barrier, policy = build_models(cfg, enc)
     all_z = torch.cat([data.c_tokens, data.u_tokens, data.d_tokens])
     all_p = torch.cat([data.c_proprio, data.u_proprio, data.d_proprio])
@@ -330,6 +399,8 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
         pi_mse = float(policy_loss(a, data.d_reference, low, high))
     metrics = {
         "classification": classification(barrier, data.held_c, data.held_u),
+        "classification_of_predictions": (predicted_classification(barrier, data.held_pred)
+                                          if data.held_pred is not None else None),
         "steps": step + 1, "barrier_steps": barrier_steps or step + 1,
         "barrier_converged": barrier_steps is not None, "policy_converged": not policy_active,
         "final": history[-1] if history else {}, "history": history,

@@ -30,18 +30,37 @@ class SafetyDataConfig(_Config):
     for every state, so L_pi applies to them too)."""
     random_steps: int = 30
     """Transitions per random-action trajectory."""
+    predicted_episodes: int = 2000
+    """Random-action histories rolled out open loop through the frozen d (no
+    gradient) for ``predicted_steps`` steps under their recorded actions; every
+    predicted latent whose true state is in C or U joins that set for L_barrier,
+    labelled by the true state it predicts. B then reads the world model's own
+    outputs as it reads encoded frames (0 = off, the paper's data)."""
+    predicted_reference_episodes: int = 1000
+    """The same with reference-policy histories (they drive into U: predicted
+    approaches to U get their true label)."""
+    predicted_steps: int = 3
+    """Open-loop horizon of those rollouts (1 = one-step predictions only)."""
+    held_out_predicted_episodes: int = 300
+    """Reference-policy histories (another seed) whose open-loop predictions score B
+    on d's outputs, by horizon (metrics only)."""
     samples_per_set: int = 4000
     """Uniform samples of each of C, U and D (rendered, encoded) for L_barrier."""
     held_out_per_set: int = 2000
     """Separate held-out samples of C and U (another seed) for the classification metrics."""
     seed: int = 100
-    """Seed of all the data above (trajectories seed, seed+1; samples seed+2..; held out seed+10..)."""
+    """Seed of all the data above (trajectories seed, seed+1; samples seed+2..; held out seed+10..;
+    predicted rollouts seed+20, seed+21)."""
 
     def validate(self, path: str) -> None:
         for name in ("reference_episodes", "reference_steps", "samples_per_set", "held_out_per_set"):
             _check_int(f"{path}.{name}", getattr(self, name), 1)
         _check_int(f"{path}.random_episodes", self.random_episodes, 0)
         _check_int(f"{path}.random_steps", self.random_steps, 1)
+        _check_int(f"{path}.predicted_episodes", self.predicted_episodes, 0)
+        _check_int(f"{path}.predicted_reference_episodes", self.predicted_reference_episodes, 0)
+        _check_int(f"{path}.held_out_predicted_episodes", self.held_out_predicted_episodes, 0)
+        _check_int(f"{path}.predicted_steps", self.predicted_steps, 1, 64)
         _check_int(f"{path}.seed", self.seed, 0)
 
 
@@ -177,6 +196,12 @@ class SafetyConfig(_Config):
     """Barrier B(z, p): tanh MLP, unbounded linear output."""
     policy: MLPConfig = field(default_factory=MLPConfig)
     """Policy pi(z, p): tanh MLP, sigmoid output scaled to the action box."""
+    policy_overshoot: float = 0.05
+    """The policy's sigmoid spans the action box widened by this fraction of its
+    half-width on each side, then is clipped to the box: a plain sigmoid only
+    approaches the bounds (its gradient vanishes there), so saturated reference
+    actions (the clipped PD's ±6 N·m) would be missed by a little, which decides
+    recoveries at the edge of the torque limit. 0 = the plain sigmoid."""
     loss: SafetyLossConfig = field(default_factory=SafetyLossConfig)
     """Loss weights, margins and alpha."""
     train: SafetyTrainConfig = field(default_factory=SafetyTrainConfig)
@@ -193,6 +218,7 @@ class SafetyConfig(_Config):
         _check_int(f"{path}.seed", self.seed, 0)
         _check_int(f"{path}.threads", self.threads, 0, 1024)
         _check_int(f"{path}.parity_batch", self.parity_batch, 1)
+        _check_float(f"{path}.policy_overshoot", self.policy_overshoot, 0.0, 1.0)
         _check_float(f"{path}.atol", self.atol, 0.0, lo_open=True)
 
 

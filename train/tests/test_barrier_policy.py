@@ -24,7 +24,9 @@ WM_TINY = ["--set", "pretrain.steps=4", "--set", "pretrain.batch_size=16", "--se
            "--set", "dynamics.model.depth=1", "--set", "export.parity_batch=2"]
 SAFE_TINY = ["--set", "data.reference_episodes=6", "--set", "data.reference_steps=12",
              "--set", "data.random_episodes=4", "--set", "data.random_steps=8",
-             "--set", "data.samples_per_set=64", "--set", "data.held_out_per_set=64",
+             "--set", "data.samples_per_set=64",
+             "--set", "data.predicted_episodes=4", "--set", "data.predicted_reference_episodes=4",
+             "--set", "data.held_out_predicted_episodes=4", "--set", "data.held_out_per_set=64",
              "--set", "barrier.hidden=16", "--set", "policy.hidden=16",
              "--set", "train.max_steps=30", "--set", "train.batch_size=16", "--set", "train.eval_every=5",
              "--set", "train.barrier_min_steps=5", "--set", "train.barrier_patience=1",
@@ -153,3 +155,56 @@ def test_pendulum_comparison_counts():
     c[:, -2:] = True
     r = pendulum_comparison(ref_u, c, lrn_u, c, settle=2)
     assert r["learned_enters_u_where_reference_does_not"] == 1 and r["stays_at_least_as_often"]
+
+
+def test_policy_reaches_the_box_bounds_exactly():
+    from lcbc_train.barrier_policy import Policy
+    from lcbc_train.safety_config import MLPConfig
+    torch.manual_seed(0)
+    for overshoot in (0.0, 0.05):
+        pol = Policy(MLPConfig(hidden=4, layers=1), 2, 3, 1, False, [-6.0], [6.0], overshoot)
+        last = pol.net[-1]
+        with torch.no_grad():
+            for sign, bound in ((1.0, 6.0), (-1.0, -6.0)):
+                last.weight.zero_()
+                last.bias.fill_(sign * 30.0)  # a saturated logit
+                a = pol(torch.randn(5, 2, 3), torch.randn(5, 1))
+                assert torch.all(a == bound) if overshoot else torch.all((a - bound).abs() < 1e-5)
+            last.bias.zero_()
+            assert torch.all(pol(torch.randn(5, 2, 3), torch.randn(5, 1)) == 0.0)  # the box's centre
+            last.weight.normal_(0, 10.0)
+            a = pol(torch.randn(64, 2, 3), torch.randn(64, 1))
+            assert torch.all(a >= -6.0) and torch.all(a <= 6.0)
+    # a plain sigmoid stays inside the open box at a moderate logit: the overshoot is what
+    # lets the clipped PD's saturated torque be matched
+    plain = Policy(MLPConfig(hidden=4, layers=1), 2, 3, 1, False, [-6.0], [6.0], 0.0)
+    with torch.no_grad():
+        plain.net[-1].weight.zero_()
+        plain.net[-1].bias.fill_(4.0)
+        assert float(plain(torch.randn(1, 2, 3), torch.randn(1, 1))) < 5.9
+
+
+def test_predicted_sets_are_labelled_by_the_true_states(tmp_path):
+    from lcbc_train.barrier_policy import predicted_sets
+    from lcbc_train.evaluate import load_dynamics
+    from lcbc_train.pretrain_encoder import load_encoder
+    run = tmp_path / "wm"
+    assert cli.main(["world-model", "--env", "pendulum", "--run", str(run), *WM_TINY]) == 0
+    enc, dyn = load_encoder(run), load_dynamics(run)
+    pr = predicted_sets("pendulum", enc, dyn, "random", 5, 4, seed=11)
+    assert pr["tokens"].shape == (5, 4, enc.num_tokens, enc.dim) and pr["proprio"].shape == (5, 4, 1)
+    # labels: the true states the predictions stand for, i.e. frames H..H+K-1 of the same episodes
+    ep = lcbc.generate("pendulum", policy="random", episodes=5, steps=dyn.history + 4, frame_size=enc.frame_size,
+                       seed=11, init="D")
+    h = dyn.history
+    assert np.array_equal(pr["in_c"].numpy(), ep["in_c"][:, h:h + 4])
+    assert np.array_equal(pr["in_u"].numpy(), ep["in_u"][:, h:h + 4])
+    # the first prediction is d on the true history under the recorded actions
+    from lcbc_train.data import encode_frames
+    f = ep["frames"][:, :h]
+    tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), torch.device("cpu")).reshape(5, h, enc.num_tokens, enc.dim)
+    act = torch.from_numpy(np.asarray(ep["actions"][:, :h], np.float32)[..., None])
+    prop = torch.from_numpy(np.asarray(ep["proprio"][:, :h], np.float32)[..., None])
+    with torch.no_grad():
+        z1, _ = dyn(tok, act, prop)
+    assert torch.allclose(pr["tokens"][:, 0], z1, atol=1e-6)
