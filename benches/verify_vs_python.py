@@ -88,7 +88,7 @@ def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[flo
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--bundle", default=str(ROOT / "crates/lcbc-core/tests/fixtures/default"))
+    ap.add_argument("--bundle", default=str(ROOT / "models" / "pendulum"))
     ap.add_argument("--grid", default="101x101")
     ap.add_argument("--python-cells", type=int, default=0, help="cells for the Python loop (0 = all)")
     ap.add_argument("--lcbc", default=None, help="lcbc binary (default: the console script next to python)")

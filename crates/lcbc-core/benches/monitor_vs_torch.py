@@ -65,7 +65,9 @@ def parity_tensors(bundle: Path) -> dict:
 
 
 def parity_error(mods: dict, par: dict) -> float:
-    enc, dyn, bar, pol = mods["encoder"], mods["dynamics"], mods["barrier"], mods["policy"]
+    """Max abs error on the parity set of the models the step runs (encoder,
+    dynamics, barrier; the step is given its nominal, so pi is not timed)."""
+    enc, dyn, bar = mods["encoder"], mods["dynamics"], mods["barrier"]
     i, o = par["encoder"]
     err = [float((enc(i["frames"]) - o["tokens"]).abs().max())]
     i, o = par["dynamics"]
@@ -73,8 +75,6 @@ def parity_error(mods: dict, par: dict) -> float:
     err += [float((nt - o["next_tokens"]).abs().max()), float((npr - o["next_proprio"]).abs().max())]
     i, o = par["barrier"]
     err.append(float((bar(i["tokens"], i["proprio"]) - o["barrier"]).abs().max()))
-    i, o = par["policy"]
-    err.append(float((pol(i["tokens"], i["proprio"]) - o["action"]).abs().max()))
     return max(err)
 
 
