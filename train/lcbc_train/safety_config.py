@@ -228,7 +228,8 @@ def safety_preset(env: str) -> SafetyConfig:
     if env == "pendulum":
         return SafetyConfig(env=env, data=SafetyDataConfig(samples_per_set=8000))
     return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
-                        loss=SafetyLossConfig(w_syn=20.0), train=SafetyTrainConfig(policy_lr_factor=1.0))
+                        loss=SafetyLossConfig(w_syn=50.0),
+                        train=SafetyTrainConfig(max_steps=3000, policy_lr_factor=1.0))
 
 
 def apply_safety_overrides(cfg: SafetyConfig, overrides: list[str]) -> SafetyConfig:

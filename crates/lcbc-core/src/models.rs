@@ -15,9 +15,11 @@
 //! deterministic rows are run as one batch and one row at a time, and if every
 //! single-row output equals its batch row to the bit the model runs single
 //! rows as they are; otherwise (the models of the test fixtures) a single row
-//! runs as two identical rows, which takes the GEMM path. Transformers over
-//! `N·T` token rows (the shipped encoder and dynamics) pass the probe and
-//! are not doubled. The encoder works on `N·T >= 2` token rows and runs as is.
+//! runs as two identical rows, which takes the GEMM path. Which models pass
+//! is a property of the graph and ONNX Runtime's kernels, so it is measured,
+//! not assumed (the shipped pendulum dynamics, barrier and policy pass; the
+//! shipped Dubins dynamics does not and runs doubled). The encoder works on
+//! `N·T >= 2` token rows and runs as is.
 
 use std::time::Instant;
 
