@@ -424,7 +424,10 @@ def load_safety(run: str | Path) -> tuple[Barrier, Policy, SafetyConfig]:
 
     bs, meta = load_checkpoint(Path(run) / "safety" / "barrier.safetensors")
     ps, _ = load_checkpoint(Path(run) / "safety" / "policy.safetensors")
-    cfg = SafetyConfig.from_dict(meta["config"])
+    raw = dict(meta["config"])
+    # checkpoints written before policy_overshoot existed were trained with the plain sigmoid
+    raw.setdefault("policy_overshoot", 0.0)
+    cfg = SafetyConfig.from_dict(raw)
     enc = load_encoder(run)
     b, p = build_models(cfg, enc)
     b.load_state_dict(bs)

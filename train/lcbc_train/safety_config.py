@@ -50,7 +50,7 @@ class SafetyDataConfig(_Config):
     """Separate held-out samples of C and U (another seed) for the classification metrics."""
     seed: int = 100
     """Seed of all the data above (trajectories seed, seed+1; samples seed+2..; held out seed+10..;
-    predicted rollouts seed+20, seed+21)."""
+    predicted rollouts seed+20, seed+21; held-out predictions seed+22)."""
 
     def validate(self, path: str) -> None:
         for name in ("reference_episodes", "reference_steps", "samples_per_set", "held_out_per_set"):
@@ -195,7 +195,7 @@ class SafetyConfig(_Config):
     barrier: MLPConfig = field(default_factory=MLPConfig)
     """Barrier B(z, p): tanh MLP, unbounded linear output."""
     policy: MLPConfig = field(default_factory=MLPConfig)
-    """Policy pi(z, p): tanh MLP, sigmoid output scaled to the action box."""
+    """Policy pi(z, p): tanh MLP, sigmoid output scaled to the action box (see policy_overshoot)."""
     policy_overshoot: float = 0.05
     """The policy's sigmoid spans the action box widened by this fraction of its
     half-width on each side, then is clipped to the box: a plain sigmoid only
