@@ -618,6 +618,18 @@ impl Monitor {
         if k == 1 {
             return self.eval_one(actions).map(|v| vec![v]);
         }
+        self.predict_barrier(actions, k)?;
+        let alpha = self.models.manifest().alpha;
+        Ok(self
+            .out_b
+            .iter()
+            .map(|&b| Verdict::new(self.b_now, b, alpha))
+            .collect())
+    }
+
+    /// B at the world model's prediction for each of `k` candidate actions,
+    /// into `out_b` (one batched dynamics + barrier call).
+    fn predict_barrier(&mut self, actions: &[f32], k: usize) -> Result<()> {
         self.build_batch(actions, k);
         self.models.dynamics_barrier_into(
             &self.buf_z,
@@ -625,13 +637,7 @@ impl Monitor {
             &self.buf_p,
             k,
             &mut self.out_b,
-        )?;
-        let alpha = self.models.manifest().alpha;
-        Ok(self
-            .out_b
-            .iter()
-            .map(|&b| Verdict::new(self.b_now, b, alpha))
-            .collect())
+        )
     }
 
     /// The verdict of one action, memoised for the current observation by
@@ -644,14 +650,7 @@ impl Monitor {
                 return Ok(*v);
             }
         }
-        self.build_batch(action, 1);
-        self.models.dynamics_barrier_into(
-            &self.buf_z,
-            &self.buf_a,
-            &self.buf_p,
-            1,
-            &mut self.out_b,
-        )?;
+        self.predict_barrier(action, 1)?;
         let b = self.out_b.first().copied().unwrap_or(f32::NAN);
         let v = Verdict::new(self.b_now, b, self.models.manifest().alpha);
         let bits = match self.memo.take() {
