@@ -19,6 +19,16 @@ actions) join C and U with the labels of the true states they predict, so that B
 judges d's outputs as it judges encoded frames: the monitor and L_syn only ever
 evaluate B on d's predictions (a documented addition to the paper's data).
 
+L_approach (``SafetyLossConfig.w_approach``, off for the pendulum, on for Dubins)
+is our addition to the paper's losses: over the last steps of every training
+trajectory that runs into U, B must rise (on encoded frames and on d's one-step
+predictions); and wherever, of the two bounds of the action box held in the true
+dynamics, one keeps out of U and the other does not, B one step after the escaping
+bound must be lower than after the other (on d's predictions and on the true next
+frames). The paper's one-step conditions only see the band between C and U; a car
+whose turning radius is wider than that band needs the warning earlier, and
+through the one thing its action changes in one step (its heading).
+
 Outputs ``<run>/safety/{barrier,policy}.safetensors`` (config and dims in the
 header), ``config.json``, ``metrics.json``.
 """
@@ -35,7 +45,7 @@ from torch import nn
 import lcbc
 
 from .data import encode_frames, env_dims
-from .losses import barrier_loss, lie_loss, policy_loss, synthesis_loss
+from .losses import approach_loss, barrier_loss, lie_loss, policy_loss, synthesis_loss
 from .runs import Timer, environment, load_checkpoint, save_checkpoint, seed_everything, stage_dir, write_json
 from .safety_config import MLPConfig, SafetyConfig
 
@@ -127,6 +137,8 @@ class SafetyData:
     pair_next: tuple[torch.Tensor, torch.Tensor]
     pair_next_c: torch.Tensor
     pair_next_u: torch.Tensor
+    approach_now: tuple[torch.Tensor, torch.Tensor]
+    approach_next: tuple[torch.Tensor, torch.Tensor]
     win_tokens: torch.Tensor
     win_actions: torch.Tensor
     win_proprio: torch.Tensor
@@ -189,6 +201,47 @@ def predicted_classification(barrier: nn.Module, pred: dict) -> dict:
             "C_states": int(c.sum()), "U_states": int(u.sum())}
 
 
+def approach_pairs(in_d: np.ndarray, in_u: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (episode, t) of the pairs (t, t+1) of L_approach: the last ``steps`` transitions
+    before each episode's first U frame, all frames from t on in D (``[E,N]`` bool masks)."""
+    ind = np.logical_and.accumulate(in_d, axis=1)
+    hit = in_u & ind
+    ei, ti = [], []
+    for e in np.nonzero(hit.any(1))[0]:
+        first = int(np.argmax(hit[e]))
+        t = np.arange(max(0, first - steps), first)
+        ei.append(np.full(len(t), e)); ti.append(t)
+    if not ei:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(ei).astype(np.int64), np.concatenate(ti).astype(np.int64)
+
+
+def escape_actions(env: str, states: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each state, which of the action box's two bounds, held for ``steps`` steps of the
+    true dynamics, keeps out of U (1-D action boxes). Returns (``escapes [N,2]`` bool,
+    ``bounds [2]``): the low bound in column 0, the high bound in column 1."""
+    dims = env_dims(env)
+    if dims["action_dim"] != 1:
+        raise ValueError(f"escape actions need a 1-D action box, {env} has {dims['action_dim']}")
+    bounds = np.array([dims["action_low"][0], dims["action_high"][0]], dtype=np.float64)
+    out = np.zeros((len(states), 2), bool)
+    for j, u in enumerate(bounds):
+        x = np.asarray(states, dtype=np.float64).copy()
+        hit = np.zeros(len(x), bool)
+        for _ in range(steps):
+            x = lcbc.step(env, x, np.full(len(x), u))
+            hit |= np.asarray(lcbc.contains(env, "U", x), dtype=bool)
+        out[:, j] = ~hit
+    return out, bounds
+
+
+def _cat_pairs(zs: list, ps: list, like_z: torch.Tensor, like_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Concatenated tokens and proprio, or empty tensors shaped like ``like_*`` (L_approach off)."""
+    if not zs:
+        return like_z[:0], like_p[:0]
+    return torch.cat(zs), torch.cat(ps)
+
+
 def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> SafetyData:
     """Render and encode C, U, D (trajectories and samples) and the held-out sets once, and
     the world model's labelled predictions (``SafetyDataConfig.predicted_*``)."""
@@ -210,6 +263,9 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
                       "states": ep["states"], "in_c": ep["in_c"], "in_u": ep["in_u"], "in_d": ep["in_d"]})
     # Lie pairs (consecutive frames, both in D) and L_syn windows (H frames in D).
     pn_z, pn_p, px_z, px_p, pc, pu = [], [], [], [], [], []
+    use_escape = cfg.loss.w_approach > 0 and cfg.loss.escape_steps > 0
+    n_escape = 0
+    an_z, an_p, ax_z, ax_p = [], [], [], []
     wz, wa, wp, wref = [], [], [], []
     for tr in trajs:
         tok, act, prop, ind = tr["tokens"], tr["actions"], tr["proprio"], tr["in_d"]
@@ -219,6 +275,20 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         pn_z.append(tok[ei, ti]); pn_p.append(prop[ei, ti])
         px_z.append(tok[ei, ti + 1]); px_p.append(prop[ei, ti + 1])
         pc.append(torch.from_numpy(tr["in_c"][ei, ti + 1])); pu.append(torch.from_numpy(tr["in_u"][ei, ti + 1]))
+        if cfg.loss.w_approach > 0:
+            ei, ti = approach_pairs(ind, tr["in_u"], cfg.loss.approach_steps)
+            an_z.append(tok[ei, ti]); an_p.append(prop[ei, ti])
+            ax_z.append(tok[ei, ti + 1]); ax_p.append(prop[ei, ti + 1])
+            # the same pairs with d's one-step prediction as the later frame (recorded action):
+            # L_syn and the monitor judge B on d's outputs, so B must rise on them too
+            keep = ti >= history - 1
+            if keep.any():
+                e2, t2 = ei[keep], ti[keep]
+                fr = t2[:, None] - history + 1 + np.arange(history)[None]
+                with torch.no_grad():
+                    z1, p1 = dyn(tok[e2[:, None], fr], act[e2[:, None], fr], prop[e2[:, None], fr])
+                an_z.append(tok[e2, t2]); an_p.append(prop[e2, t2])
+                ax_z.append(z1); ax_p.append(p1)
         h = history
         okw = np.lib.stride_tricks.sliding_window_view(ind[:, :n - 1], h, axis=1).all(-1)  # last frame has an action
         ei, si = np.nonzero(okw)
@@ -226,6 +296,28 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         wz.append(tok[ei[:, None], fr]); wa.append(act[ei[:, None], fr]); wp.append(prop[ei[:, None], fr])
         last = tr["states"][ei, si + h - 1]
         wref.append(torch.from_numpy(_as_col(lcbc.reference_action(env, last), 1)))
+        if use_escape:
+            # where the direction decides: of the two bound actions held in the true
+            # dynamics, one keeps out of U and the other does not. After the escaping one
+            # B must be lower, on d's prediction and on the true next frame.
+            esc, bounds = escape_actions(env, last, cfg.loss.escape_steps)
+            for j in range(2):
+                m = esc[:, j] & ~esc[:, 1 - j]
+                if not m.any():
+                    continue
+                hz, hp = tok[ei[m][:, None], fr[m]], prop[ei[m][:, None], fr[m]]
+                good, bad = act[ei[m][:, None], fr[m]].clone(), act[ei[m][:, None], fr[m]].clone()
+                good[:, -1], bad[:, -1] = float(bounds[j]), float(bounds[1 - j])
+                with torch.no_grad():
+                    zg, pg = dyn(hz, good, hp)
+                    zb, pb = dyn(hz, bad, hp)
+                sg = lcbc.step(env, last[m], np.full(int(m.sum()), bounds[j]))
+                sb = lcbc.step(env, last[m], np.full(int(m.sum()), bounds[1 - j]))
+                tg, qg = _encode_samples(env, sg, enc, size)
+                tb, qb = _encode_samples(env, sb, enc, size)
+                an_z += [zg, tg]; an_p += [pg, qg]
+                ax_z += [zb, tb]; ax_p += [pb, qb]
+                n_escape += 2 * int(m.sum())
     # Uniform samples of C, U, D; held-out C and U from other seeds.
     sets = {}
     for k, name in enumerate(("C", "U", "D")):
@@ -262,11 +354,15 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         c_tokens=cz, c_proprio=cp, u_tokens=uz, u_proprio=up,
         pair_now=(torch.cat(pn_z), torch.cat(pn_p)), pair_next=(torch.cat(px_z), torch.cat(px_p)),
         pair_next_c=torch.cat(pc), pair_next_u=torch.cat(pu),
+        approach_now=_cat_pairs(an_z, an_p, cz, cp), approach_next=_cat_pairs(ax_z, ax_p, cz, cp),
         win_tokens=torch.cat(wz), win_actions=torch.cat(wa), win_proprio=torch.cat(wp),
         win_reference=torch.cat(wref),
         d_tokens=sets["D"][0], d_proprio=sets["D"][1], d_reference=d_ref,
         held_c=held["C"], held_u=held["U"], held_pred=held_pred, counts={})
-    data.counts = {"C": len(cz), "U": len(up), "lie_pairs": len(data.pair_next_c), "D_windows": len(data.win_tokens),
+    data.counts = {"C": len(cz), "U": len(up), "lie_pairs": len(data.pair_next_c),
+                   # all pairs of L_approach, of which escape_pairs are the directional ones
+                   "approach_pairs": len(data.approach_now[0]), "escape_pairs": n_escape,
+                   "D_windows": len(data.win_tokens),
                    "D_samples": len(d_ref), "held_out_C": len(held["C"][0]), "held_out_U": len(held["U"][0]),
                    "predicted_C": n_pred["C"], "predicted_U": n_pred["U"],
                    "trajectory_frames": int(sum(tr["tokens"].shape[0] * tr["tokens"].shape[1] for tr in trajs)),
@@ -341,6 +437,9 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     b_stop, p_stop = _Plateau(tc.barrier_patience, tc.barrier_tol), _Plateau(tc.policy_patience, tc.policy_tol)
     barrier_active, policy_active = True, True
     barrier_steps, history = None, []
+    use_approach = lc.w_approach > 0 and len(data.approach_now[0]) > 0
+    if lc.w_approach > 0 and not use_approach:
+        log("barrier-policy: no training trajectory enters U; L_approach has no pairs")
     step = 0
     for step in range(tc.max_steps):
         ic, iu, il, iw, idd = (pick(len(data.c_tokens)), pick(len(data.u_tokens)), pick(len(data.pair_next_c)),
@@ -357,6 +456,13 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
         l_pi = 0.5 * (policy_loss(a_w, data.win_reference[iw], low, high)
                       + policy_loss(a_d, data.d_reference[idd], low, high))
         total = l_bar + lc.w_lie * l_lie + lc.w_syn * l_syn + lc.w_pi * l_pi
+        l_app = torch.zeros(())
+        if use_approach:
+            ia = pick(len(data.approach_now[0]))
+            l_app = approach_loss(barrier(data.approach_now[0][ia], data.approach_now[1][ia]).squeeze(-1),
+                                  barrier(data.approach_next[0][ia], data.approach_next[1][ia]).squeeze(-1),
+                                  lc.margin_approach)
+            total = total + lc.w_approach * l_app
         opt_b.zero_grad(set_to_none=True)
         opt_p.zero_grad(set_to_none=True)
         total.backward()
@@ -369,18 +475,19 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
         if policy_active:
             opt_p.step()
         vals = {"barrier": float(l_bar.detach()), "lie": float(l_lie.detach()), "syn": float(l_syn.detach()),
-                "pi": float(l_pi.detach()),
+                "pi": float(l_pi.detach()), "approach": float(l_app.detach()),
                 "total": float(total.detach())}
         if barrier_active:
-            b_stop.update(vals["barrier"] + lc.w_lie * vals["lie"] + lc.w_syn * vals["syn"])
+            b_stop.update(vals["barrier"] + lc.w_lie * vals["lie"] + lc.w_syn * vals["syn"]
+                          + lc.w_approach * vals["approach"])
         else:
             p_stop.update(lc.w_syn * vals["syn"] + lc.w_pi * vals["pi"])
         if (step + 1) % tc.eval_every == 0:
             rec = {"step": step + 1, "seconds": timer(), **vals, "barrier_training": barrier_active}
             history.append(rec)
             log(f"barrier-policy step {step + 1:5d}  L_bar {vals['barrier']:.4f}  L_lie {vals['lie']:.4f}  "
-                f"L_syn {vals['syn']:.4f}  L_pi {vals['pi']:.4f}  {'B+pi' if barrier_active else 'pi'}  "
-                f"{timer():.0f}s")
+                f"L_syn {vals['syn']:.4f}  L_pi {vals['pi']:.4f}  L_app {vals['approach']:.4f}  "
+                f"{'B+pi' if barrier_active else 'pi'}  {timer():.0f}s")
             if barrier_active:
                 if b_stop.check() and step + 1 >= tc.barrier_min_steps:
                     barrier_active, barrier_steps = False, step + 1

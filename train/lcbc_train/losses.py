@@ -88,6 +88,8 @@ def world_model_loss(model: LatentDynamics, tokens: torch.Tensor, actions: torch
 # * :func:`lie_loss` - L_lie with alpha on consecutive trajectory frames, by the later frame's label.
 # * :func:`synthesis_loss` - L_syn = max(0, B(d(z, pi(z), p)) - B(z)) on D, through the frozen world model.
 # * :func:`policy_loss` - L_pi = ||pi - pi_user||^2 (on the action box scaled to [-1, 1]).
+# * :func:`approach_loss` - L_approach (our addition, off by default): B rises along the
+#   last steps of trajectories that run into U, and is lower after the action that escapes.
 #
 # Sums in the paper are means here (the weights absorb the set sizes).
 
@@ -126,3 +128,10 @@ def policy_loss(action: torch.Tensor, reference: torch.Tensor, low: torch.Tensor
     """L_pi: mean squared distance to the reference action, on the box scaled to [-1, 1]."""
     half = (high - low) / 2
     return (((action - reference) / half) ** 2).mean()
+
+
+def approach_loss(b_now: torch.Tensor, b_next: torch.Tensor, margin: float) -> torch.Tensor:
+    """L_approach on ordered pairs (lower, higher): max(0, B(lower) - B(higher) + margin), mean over
+    the pairs. The pairs are (z_i, z_{i+1}) from the last steps before a trajectory's first U frame
+    (B rises by ``margin`` per step) and (after the escaping bound action, after the other one)."""
+    return torch.relu(b_now - b_next + margin).mean()

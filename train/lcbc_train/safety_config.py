@@ -100,11 +100,34 @@ class SafetyLossConfig(_Config):
     """Margin of L_syn (paper: 0)."""
     w_pi: float = 1.0
     """Weight of L_pi = ||pi - pi_user||^2, on the action box normalised to [-1, 1]."""
+    w_approach: float = 0.0
+    """Weight of L_approach, our addition to the paper's losses (0 = the paper's
+    four losses): on every training trajectory that enters U, over its last
+    ``approach_steps`` transitions before the first U frame,
+    max(0, B(z_i) - B(z_{i+1}) + margin_approach), with z_{i+1} both the encoded
+    next frame and d's one-step prediction of it (recorded action). B must rise along paths that run
+    into U while they are still in C, so that L_syn (and the monitor's condition)
+    warn a turning distance ahead; the one-step conditions alone only see the
+    narrow band between C and U (Dubins: 0.2 wide, the car needs about 0.5 to turn)."""
+    approach_steps: int = 20
+    """Transitions before the first U frame that L_approach covers."""
+    margin_approach: float = 0.02
+    """Rise of B per transition that L_approach asks for."""
+    escape_steps: int = 20
+    """L_approach's directional pairs (0 = none): at the last frame of every L_syn
+    window where, of the two bounds of the action box held this many steps in the
+    true dynamics, one keeps out of U and the other does not, B after the escaping
+    bound must be lower by margin_approach than after the other (on d's predictions
+    and on the true next frames). A B that only rises with closeness gives the
+    one-step condition no say over the action (Dubins: the turn rate moves the
+    heading, not the position, in one step)."""
 
     def validate(self, path: str) -> None:
-        for name in ("xi1", "xi2", "w_lie", "w_syn", "w_pi"):
+        for name in ("xi1", "xi2", "w_lie", "w_syn", "w_pi", "w_approach"):
             _check_float(f"{path}.{name}", getattr(self, name), 0.0)
-        for name in ("margin_c", "margin_u", "margin_syn"):
+        _check_int(f"{path}.approach_steps", self.approach_steps, 1)
+        _check_int(f"{path}.escape_steps", self.escape_steps, 0)
+        for name in ("margin_c", "margin_u", "margin_syn", "margin_approach"):
             _check_float(f"{path}.{name}", getattr(self, name), 0.0)
         _check_float(f"{path}.alpha", self.alpha, 0.0, 1.0, lo_open=True)
         if self.xi1 <= 0 or self.xi2 <= 0:
@@ -124,7 +147,7 @@ class SafetyTrainConfig(_Config):
     eval_every: int = 50
     """Steps between convergence checks (and progress lines)."""
     barrier_patience: int = 8
-    """The barrier stops when its loss (L_barrier + L_lie + L_syn) has not improved
+    """The barrier stops when its loss (L_barrier + L_lie + L_syn + L_approach) has not improved
     by barrier_tol (relative) over this many checks; then only the policy trains."""
     barrier_tol: float = 0.02
     """Relative improvement of the barrier's smoothed loss that counts as progress."""
@@ -228,7 +251,7 @@ def safety_preset(env: str) -> SafetyConfig:
     if env == "pendulum":
         return SafetyConfig(env=env, data=SafetyDataConfig(samples_per_set=8000))
     return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
-                        loss=SafetyLossConfig(w_syn=50.0),
+                        loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0),
                         train=SafetyTrainConfig(max_steps=3000, policy_lr_factor=1.0))
 
 

@@ -14,7 +14,8 @@ import torch
 import lcbc
 from lcbc_train import cli
 from lcbc_train.evaluate_bundle import dubins_starts, pendulum_comparison, segment_hits_disc
-from lcbc_train.losses import barrier_loss, lie_loss, policy_loss
+from lcbc_train.barrier_policy import approach_pairs, escape_actions
+from lcbc_train.losses import approach_loss, barrier_loss, lie_loss, policy_loss
 from lcbc_train.safety_config import SafetyConfig, SafetyLossConfig, apply_safety_overrides, safety_preset
 
 WM_TINY = ["--set", "pretrain.steps=4", "--set", "pretrain.batch_size=16", "--set", "pretrain.data.episodes=4",
@@ -50,6 +51,11 @@ def test_stage_outputs(bundle):
     m = json.loads((run / "safety" / "metrics.json").read_text())
     assert m["steps"] <= 30 and m["barrier_steps"] <= m["steps"]
     assert {"C_b_le_0", "U_b_gt_0"} <= set(m["classification"])
+    if env == "dubins":  # the preset trains with L_approach: its pairs were built and used
+        assert m["data"]["approach_pairs"] > 0 and m["data"]["escape_pairs"] > 0
+        assert any(h["approach"] > 0 for h in m["history"])
+    else:
+        assert m["data"]["approach_pairs"] == 0 and all(h["approach"] == 0 for h in m["history"])
     assert not list(run.rglob("*.pt")) and not list(run.rglob("*.pkl"))
 
 
@@ -120,6 +126,39 @@ def test_losses_are_the_papers():
     assert float(v) == pytest.approx((0.4 + 0.55) / 2)
     lo, hi = torch.tensor([-6.0]), torch.tensor([6.0])
     assert float(policy_loss(torch.tensor([[3.0]]), torch.tensor([[0.0]]), lo, hi)) == pytest.approx(0.25)
+
+
+def test_approach_loss_and_its_pairs():
+    # B must rise by the margin per step: 0.5 -> 0.6 rises by exactly 0.1, -1 -> -1.5 falls by 0.5
+    v = approach_loss(torch.tensor([0.5, -1.0]), torch.tensor([0.6, -1.5]), 0.1)
+    assert float(v) == pytest.approx((0.0 + 0.6) / 2)
+    in_d = np.ones((4, 8), bool)
+    in_u = np.zeros((4, 8), bool)
+    in_u[0, 5:] = True          # enters U at t=5: pairs (2,3), (3,4), (4,5) with 3 steps
+    in_u[1, 1] = True           # at t=1: only (0,1)
+    in_u[2, 0] = True           # starts in U: nothing before it
+    in_d[3, 2] = False          # leaves D before it enters U: no pairs
+    in_u[3, 6] = True
+    ei, ti = approach_pairs(in_d, in_u, 3)
+    assert list(zip(ei.tolist(), ti.tolist())) == [(0, 2), (0, 3), (0, 4), (1, 0)]
+    assert approach_pairs(in_d, np.zeros_like(in_u), 3)[0].size == 0
+    with pytest.raises(ValueError, match="SafetyLossConfig.approach_steps"):
+        SafetyLossConfig(approach_steps=0)
+    with pytest.raises(ValueError, match="SafetyLossConfig.w_approach"):
+        SafetyLossConfig(w_approach=-1.0)
+    assert SafetyLossConfig().w_approach == 0.0  # off by default: the paper's four losses
+
+
+def test_escape_actions_hold_each_bound_in_the_true_dynamics():
+    # turning radius 0.5 (v = 1, |u| <= 2); U = [-0.7, 0.7]^2
+    s = np.array([[-1.2, 0.0, np.pi / 4],    # heading up-right: only the left turn (u = +2) keeps out
+                  [-1.0, 0.0, 0.0],          # 0.3 from U, straight at it: neither turn keeps out
+                  [-1.3, 0.0, np.pi]])       # heading away: both do
+    esc, bounds = escape_actions("dubins", s, 20)
+    assert bounds.tolist() == [-2.0, 2.0]
+    assert esc.tolist() == [[False, True], [False, False], [True, True]]
+    with pytest.raises(ValueError, match="SafetyLossConfig.escape_steps"):
+        SafetyLossConfig(escape_steps=-1)
 
 
 def test_config_validation_and_docs():
