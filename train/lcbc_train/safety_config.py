@@ -105,10 +105,11 @@ class SafetyLossConfig(_Config):
     four losses): on every training trajectory that enters U, over its last
     ``approach_steps`` transitions before the first U frame,
     max(0, B(z_i) - B(z_{i+1}) + margin_approach), with z_{i+1} both the encoded
-    next frame and d's one-step prediction of it (recorded action). B must rise along paths that run
-    into U while they are still in C, so that L_syn (and the monitor's condition)
-    warn a turning distance ahead; the one-step conditions alone only see the
-    narrow band between C and U (Dubins: 0.2 wide, the car needs about 0.5 to turn)."""
+    next frame and d's one-step prediction of it (recorded action), plus the
+    directional pairs of ``escape_steps``. B must rise along paths that run into U
+    while they are still in C, so that L_syn (and the monitor's condition) warn a
+    turning distance ahead; the one-step conditions alone only see the narrow band
+    between C and U (Dubins: 0.2 wide, the car needs about 0.5 to turn)."""
     approach_steps: int = 20
     """Transitions before the first U frame that L_approach covers."""
     margin_approach: float = 0.02
