@@ -631,13 +631,8 @@ impl Monitor {
     /// into `out_b` (one batched dynamics + barrier call).
     fn predict_barrier(&mut self, actions: &[f32], k: usize) -> Result<()> {
         self.build_batch(actions, k);
-        self.models.dynamics_barrier_into(
-            &self.buf_z,
-            &self.buf_a,
-            &self.buf_p,
-            k,
-            &mut self.out_b,
-        )
+        self.models
+            .dynamics_barrier_into(&self.buf_z, &self.buf_a, &self.buf_p, k, &mut self.out_b)
     }
 
     /// The verdict of one action, memoised for the current observation by
