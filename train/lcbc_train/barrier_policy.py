@@ -305,8 +305,9 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
                 m = esc[:, j] & ~esc[:, 1 - j]
                 if not m.any():
                     continue
-                hz, hp = tok[ei[m][:, None], fr[m]], prop[ei[m][:, None], fr[m]]
-                good, bad = act[ei[m][:, None], fr[m]].clone(), act[ei[m][:, None], fr[m]].clone()
+                rows = (ei[m][:, None], fr[m])
+                hz, hp, good = tok[rows], prop[rows], act[rows]  # advanced indexing: copies
+                bad = good.clone()
                 good[:, -1], bad[:, -1] = float(bounds[j]), float(bounds[1 - j])
                 with torch.no_grad():
                     zg, pg = dyn(hz, good, hp)
