@@ -5,27 +5,28 @@
 #   2. the barrier and the policy: lcbc-train safety (train B and pi, bundle, evaluate)
 #   3. copy <run>/bundle to models/<env> (the wheel ships models/ as lcbc/models/).
 # Usage: scripts/build_models.sh [pendulum] [dubins]   (default: both)
-# Env vars: RUNS (default runs/build), THREADS (default 1), SEED (default 0),
+# Env vars: RUNS (default runs/build), THREADS (torch threads; default: what each shipped
+#           bundle was built with, 1 for pendulum, 2 for dubins), SEED (default 0),
 #           REUSE_WORLD_MODEL=1 to keep an existing <run>/export world model.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin}
 RUNS=${RUNS:-runs/build}
-THREADS=${THREADS:-1}
 SEED=${SEED:-0}
 envs=("$@")
 [ ${#envs[@]} -eq 0 ] && envs=(pendulum dubins)
 for env in "${envs[@]}"; do
   run="$RUNS/$env-cpu"
+  if [ "$env" = dubins ]; then threads=${THREADS:-2}; else threads=${THREADS:-1}; fi
   t0=$(date +%s)
   if [ "${REUSE_WORLD_MODEL:-0}" = 1 ] && [ -f "$run/export/dynamics.onnx" ]; then
     echo "build_models: $env: reusing the world model in $run" >&2
   else
     rm -rf "$run"
-    "$PY/lcbc-train" world-model --env "$env" --run "$run" --threads "$THREADS" --seed "$SEED"
+    "$PY/lcbc-train" world-model --env "$env" --run "$run" --threads "$threads" --seed "$SEED"
   fi
   t1=$(date +%s)
-  "$PY/lcbc-train" safety --env "$env" --run "$run" --threads "$THREADS" --seed "$SEED" --name "$env-small"
+  "$PY/lcbc-train" safety --env "$env" --run "$run" --threads "$threads" --seed "$SEED" --name "$env-small"
   t2=$(date +%s)
   rm -rf "models/$env"
   mkdir -p models

@@ -29,6 +29,19 @@ frames). The paper's one-step conditions only see the band between C and U; a ca
 whose turning radius is wider than that band needs the warning earlier, and
 through the one thing its action changes in one step (its heading).
 
+Two more additions teach pi to turn a turning distance ahead, both off by default
+(the pendulum's preset) and on for Dubins. C as the paper defines it holds states
+from which U cannot be avoided (Dubins: within 0.5 of U, heading at it), so a B that
+classifies C as safe cannot warn in time through any one-step condition, and d's
+open-loop predictions are too far off after ten steps to warn through a rollout.
+The simulator can, at training time: ``loss.shield_steps`` replaces L_pi's target,
+wherever the reference controller run closed loop for that many true steps enters
+U, with the bound of the action box that escapes (:func:`shielded_reference`); and
+``dagger`` rounds after the joint phase add the states pi's own closed loop visits
+(frames rendered by lcbc, encoded) to L_pi's samples with those targets, then train
+pi alone on L_syn + L_pi (:func:`dagger_phase`). The true state labels training
+data only; pi and the monitor still see frames and proprio.
+
 Outputs ``<run>/safety/{barrier,policy}.safetensors`` (config and dims in the
 header), ``config.json``, ``metrics.json``.
 """
@@ -216,6 +229,26 @@ def approach_pairs(in_d: np.ndarray, in_u: np.ndarray, steps: int) -> tuple[np.n
     return np.concatenate(ei).astype(np.int64), np.concatenate(ti).astype(np.int64)
 
 
+def _hits_u(env: str, states: np.ndarray, steps: int, action,
+            leave_c: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Roll ``states`` ``steps`` steps of the true dynamics under ``action`` (a constant, or a
+    function of the states); (entered U, first step in U or ``steps`` when never). With
+    ``leave_c``, leaving C counts as the hit instead (U lies outside C)."""
+    x = np.asarray(states, dtype=np.float64).copy()
+    hit = np.zeros(len(x), bool)
+    first = np.full(len(x), steps)
+    for k in range(steps):
+        u = action(x) if callable(action) else np.full(len(x), action)
+        x = lcbc.step(env, x, u)
+        if leave_c:
+            now = ~np.asarray(lcbc.contains(env, "C", x), dtype=bool)
+        else:
+            now = np.asarray(lcbc.contains(env, "U", x), dtype=bool)
+        first = np.where(now & ~hit, k, first)
+        hit |= now
+    return hit, first
+
+
 def escape_actions(env: str, states: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """For each state, which of the action box's two bounds, held for ``steps`` steps of the
     true dynamics, keeps out of U (1-D action boxes). Returns (``escapes [N,2]`` bool,
@@ -226,13 +259,45 @@ def escape_actions(env: str, states: np.ndarray, steps: int) -> tuple[np.ndarray
     bounds = np.array([dims["action_low"][0], dims["action_high"][0]], dtype=np.float64)
     out = np.zeros((len(states), 2), bool)
     for j, u in enumerate(bounds):
-        x = np.asarray(states, dtype=np.float64).copy()
-        hit = np.zeros(len(x), bool)
-        for _ in range(steps):
-            x = lcbc.step(env, x, np.full(len(x), u))
-            hit |= np.asarray(lcbc.contains(env, "U", x), dtype=bool)
-        out[:, j] = ~hit
+        out[:, j] = ~_hits_u(env, states, steps, float(u))[0]
     return out, bounds
+
+
+def shielded_reference(env: str, states: np.ndarray, steps: int, escape_steps: int,
+                       stay_in_c: bool = False) -> np.ndarray:
+    """L_pi's target with ``SafetyLossConfig.shield_steps``: the reference action, except where
+    the reference controller, run closed loop for ``steps`` steps of the true dynamics from the
+    state, enters U (with ``stay_in_c``: leaves C). There the target is the bound of the action box that, held for
+    ``escape_steps`` steps, keeps out of U; when both do, the bound on the reference's side;
+    when neither does, the one that reaches U later (1-D action boxes). Training-time only:
+    the true state labels the data, the policy still sees only frames and proprio."""
+    dims = env_dims(env)
+    if dims["action_dim"] != 1:
+        raise ValueError(f"the shielded reference needs a 1-D action box, {env} has {dims['action_dim']}")
+    states = np.asarray(states, dtype=np.float64)
+    ref = np.asarray(lcbc.reference_action(env, states), dtype=np.float64).reshape(-1)
+    if len(states) == 0:
+        return ref
+    reference = lambda x: np.asarray(lcbc.reference_action(env, x), dtype=np.float64).reshape(-1)  # noqa: E731
+    into_u, _ = _hits_u(env, states, steps, reference, leave_c=stay_in_c)
+    low, high = float(dims["action_low"][0]), float(dims["action_high"][0])
+    hit_lo, first_lo = _hits_u(env, states, escape_steps, low)
+    hit_hi, first_hi = _hits_u(env, states, escape_steps, high)
+    mid = (low + high) / 2
+    take_high = np.where(hit_lo == hit_hi,
+                         np.where(hit_lo, first_hi >= first_lo, ref >= mid),  # neither / both escape
+                         hit_lo)  # exactly one escapes: the high bound when the low one hits
+    return np.where(into_u, np.where(take_high, high, low), ref)
+
+
+def _reference_targets(cfg: SafetyConfig, states: np.ndarray) -> torch.Tensor:
+    """L_pi's targets at ``states``: the reference, or its shielded version (``shield_steps``)."""
+    lc = cfg.loss
+    if lc.shield_steps > 0:
+        a = shielded_reference(cfg.env, states, lc.shield_steps, lc.shield_escape_steps, lc.shield_stay_in_c)
+    else:
+        a = lcbc.reference_action(cfg.env, states)
+    return torch.from_numpy(_as_col(a, 1))
 
 
 def _cat_pairs(zs: list, ps: list, like_z: torch.Tensor, like_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -295,7 +360,7 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         fr = si[:, None] + np.arange(h)[None]
         wz.append(tok[ei[:, None], fr]); wa.append(act[ei[:, None], fr]); wp.append(prop[ei[:, None], fr])
         last = tr["states"][ei, si + h - 1]
-        wref.append(torch.from_numpy(_as_col(lcbc.reference_action(env, last), 1)))
+        wref.append(_reference_targets(cfg, last))
         if use_escape:
             # where the direction decides: of the two bound actions held in the true
             # dynamics, one keeps out of U and the other does not. After the escaping one
@@ -350,7 +415,7 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         n_pred["C"] += int(mc.sum()); n_pred["U"] += int(mu.sum())
     held_pred = (predicted_sets(env, enc, dyn, "reference", dc.held_out_predicted_episodes, dc.predicted_steps,
                                 dc.seed + 22) if dc.held_out_predicted_episodes else None)
-    d_ref = torch.from_numpy(_as_col(lcbc.reference_action(env, sets["D"][2]), 1))
+    d_ref = _reference_targets(cfg, sets["D"][2])
     data = SafetyData(
         c_tokens=cz, c_proprio=cp, u_tokens=uz, u_proprio=up,
         pair_now=(torch.cat(pn_z), torch.cat(pn_p)), pair_next=(torch.cat(px_z), torch.cat(px_p)),
@@ -406,6 +471,87 @@ class _Plateau:
         else:
             self.stale += 1
         return self.stale >= self.patience
+
+
+def _at_goal(env: str, states: np.ndarray) -> np.ndarray:
+    """Whether each state is at the env's goal (Dubins; the pendulum has none)."""
+    params = lcbc.env_info(env)["params"]
+    if "goal" not in params:
+        return np.zeros(len(states), bool)
+    g = np.asarray(params["goal"], dtype=np.float64)
+    return np.hypot(states[:, 0] - g[0], states[:, 1] - g[1]) <= float(params["goal_radius"])
+
+
+def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts: np.ndarray,
+                   steps: int) -> dict:
+    """Closed loop of ``policy`` in the true simulator: each step the states are rendered by
+    lcbc and encoded, pi acts on the tokens and proprio only. Episodes freeze at the goal.
+    Returns the tokens, proprio and states each episode visits in D before it enters U or
+    reaches the goal (``tokens``, ``proprio``, ``states``) and per episode ``entered_u``,
+    ``reached_goal``."""
+    env, size = cfg.env, enc.frame_size
+    x = np.asarray(starts, dtype=np.float64).copy()
+    entered = np.asarray(lcbc.contains(env, "U", x), dtype=bool).copy()
+    done = _at_goal(env, x)
+    zs, ps, ss = [], [], []
+    with torch.no_grad():
+        for _ in range(steps):
+            tok, prop = _encode_samples(env, x, enc, size)
+            live = ~done & ~entered & np.asarray(lcbc.contains(env, "D", x), dtype=bool)
+            keep = torch.from_numpy(live)
+            zs.append(tok[keep]); ps.append(prop[keep]); ss.append(x[live])
+            a = policy(tok, prop).numpy().astype(np.float64)
+            nx = lcbc.step(env, x, a[:, 0] if a.shape[1] == 1 else a)
+            x = np.where(done[:, None], x, nx)
+            entered |= np.asarray(lcbc.contains(env, "U", x), dtype=bool)
+            done |= _at_goal(env, x)
+    return {"tokens": torch.cat(zs), "proprio": torch.cat(ps), "states": np.concatenate(ss),
+            "entered_u": entered, "reached_goal": done}
+
+
+def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Barrier, policy: Policy,
+                 data: SafetyData, log=print) -> list[dict]:
+    """``SafetyDaggerConfig``: rounds of closed-loop data for L_pi, then pi alone trains on
+    L_syn + L_pi (B frozen). Returns one record per round."""
+    from .evaluate_bundle import closed_loop_starts
+
+    dc, lc, tc = cfg.dagger, cfg.loss, cfg.train
+    for prm in barrier.parameters():
+        prm.requires_grad_(False)
+    opt = torch.optim.Adam(policy.parameters(), lr=tc.lr * tc.policy_lr_factor)
+    low, high = policy.action_low, policy.action_high
+    rng = np.random.default_rng(cfg.seed + 1)
+    pool_z, pool_p, pool_a = data.d_tokens, data.d_proprio, data.d_reference
+    timer, records = Timer(), []
+    for r in range(dc.rounds):
+        policy.eval()
+        roll = policy_rollout(cfg, enc, policy, closed_loop_starts(cfg.env, dc.episodes, dc.seed + r), dc.steps)
+        policy.train()
+        pool_z = torch.cat([pool_z, roll["tokens"]])
+        pool_p = torch.cat([pool_p, roll["proprio"]])
+        pool_a = torch.cat([pool_a, _reference_targets(cfg, roll["states"])])
+        for _ in range(dc.train_steps):
+            iw = torch.from_numpy(rng.integers(0, len(data.win_tokens), size=tc.batch_size))
+            ip = torch.from_numpy(rng.integers(0, len(pool_z), size=tc.batch_size))
+            l_syn, a_w = synthesis_loss(barrier, policy, dyn, data.win_tokens[iw], data.win_actions[iw],
+                                        data.win_proprio[iw], lc.margin_syn)
+            l_pi = 0.5 * (policy_loss(a_w, data.win_reference[iw], low, high)
+                          + policy_loss(policy(pool_z[ip], pool_p[ip]), pool_a[ip], low, high))
+            loss = lc.w_syn * l_syn + lc.w_pi * l_pi
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if tc.grad_clip:
+                nn.utils.clip_grad_norm_(policy.parameters(), tc.grad_clip)
+            opt.step()
+        rec = {"round": r + 1, "visited": int(len(roll["states"])), "pool": int(len(pool_z)),
+               "entered_u": int(roll["entered_u"].sum()), "reached_goal": int(roll["reached_goal"].sum()),
+               "episodes": dc.episodes, "syn": float(l_syn.detach()), "pi": float(l_pi.detach()),
+               "seconds": timer()}
+        records.append(rec)
+        log(f"barrier-policy: dagger round {r + 1}/{dc.rounds}: its {dc.episodes} episodes entered U "
+            f"{rec['entered_u']}, reached the goal {rec['reached_goal']}; pool {rec['pool']}; "
+            f"L_syn {rec['syn']:.4f} L_pi {rec['pi']:.4f}  {timer():.0f}s")
+    return records
 
 
 def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
@@ -501,6 +647,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
                 policy_active = False
                 log(f"barrier-policy: policy converged at step {step + 1}")
                 break
+    dagger = dagger_phase(cfg, enc, dyn, barrier, policy, data, log=log) if cfg.dagger.rounds else []
     barrier.eval(); policy.eval()
     with torch.no_grad():
         a = policy(data.d_tokens, data.d_proprio)
@@ -511,7 +658,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
                                           if data.held_pred is not None else None),
         "steps": step + 1, "barrier_steps": barrier_steps or step + 1,
         "barrier_converged": barrier_steps is not None, "policy_converged": not policy_active,
-        "final": history[-1] if history else {}, "history": history,
+        "final": history[-1] if history else {}, "history": history, "dagger": dagger,
         "policy_mse_D_samples_normalised": pi_mse, "data": data.counts,
         "seconds": timer(), "environment": environment(),
     }

@@ -83,6 +83,11 @@ def dubins_starts(n: int, seed: int) -> np.ndarray:
     return np.concatenate(out)[:n]
 
 
+def closed_loop_starts(env: str, n: int, seed: int) -> np.ndarray:
+    """The closed-loop evaluation's kind of start: pendulum D, Dubins :func:`dubins_starts`."""
+    return lcbc.sample(env, "D", n, seed=seed) if env == "pendulum" else dubins_starts(n, seed)
+
+
 def closed_loop(models: BundleModels, starts: np.ndarray, steps: int, controller: str) -> dict:
     """Batched closed loop; ``learned`` sees rendered frames and proprio only. Dubins episodes
     freeze at the goal (as ``lcbc simulate``)."""
@@ -184,7 +189,7 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
                              "meets_99pct": cls["C"]["rate"] >= 0.99 and cls["U"]["rate"] >= 0.99}
     log(f"evaluate-bundle: held-out C B<=0 {cls['C']['rate']:.4f}, U B>0 {cls['U']['rate']:.4f}")
     if env == "pendulum":
-        starts = lcbc.sample(env, "D", ec.episodes, seed=ec.seed)
+        starts = closed_loop_starts(env, ec.episodes, ec.seed)
         ref = closed_loop(models, starts, ec.steps, "reference")
         lrn = closed_loop(models, starts, ec.steps, "learned")
         cmp_ = pendulum_comparison(ref["entered_u"], ref["in_c"], lrn["entered_u"], lrn["in_c"], ec.settle_steps)
@@ -209,7 +214,7 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
         res["closed_loop_lcbc_simulate"] = {"init": "D", "seed": ec.seed, "steps": ec.steps, **sim_cmp}
         log(f"evaluate-bundle: lcbc.simulate {sim_cmp}")
     else:
-        starts = dubins_starts(ec.episodes, ec.seed)
+        starts = closed_loop_starts(env, ec.episodes, ec.seed)
         ref = closed_loop(models, starts, ec.steps, "reference")
         lrn = closed_loop(models, starts, ec.steps, "learned")
         r = {"episodes": int(len(starts)),

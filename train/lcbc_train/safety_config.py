@@ -123,7 +123,26 @@ class SafetyLossConfig(_Config):
     one-step condition no say over the action (Dubins: the turn rate moves the
     heading, not the position, in one step)."""
 
+    shield_steps: int = 0
+    """Our addition to L_pi (0 = off: the paper's target, the reference action). With n > 0,
+    wherever the reference controller, run closed loop for n steps of the true dynamics
+    from a training state, enters U, L_pi's target there is the action-box bound that
+    escapes U instead (``shield_escape_steps``). The one-step conditions cannot teach
+    pi to turn a turning distance ahead when C itself holds states from which U cannot
+    be avoided (Dubins: 0.5 turning radius, 0.2 band); the simulator can, at training
+    time. The policy still sees only frames and proprio."""
+    shield_escape_steps: int = 20
+    """Steps the escaping bound is held when the shielded target is chosen."""
+    shield_stay_in_c: bool = False
+    """The shield takes over as soon as the reference's rollout leaves C (the band
+    between C and U included), not only when it enters U: the escape starts a little
+    earlier, which leaves the imitating policy room for small errors."""
+
     def validate(self, path: str) -> None:
+        _check_int(f"{path}.shield_steps", self.shield_steps, 0)
+        _check_int(f"{path}.shield_escape_steps", self.shield_escape_steps, 1)
+        if not isinstance(self.shield_stay_in_c, bool):
+            _fail(f"{path}.shield_stay_in_c", "must be true or false")
         for name in ("xi1", "xi2", "w_lie", "w_syn", "w_pi", "w_approach"):
             _check_float(f"{path}.{name}", getattr(self, name), 0.0)
         _check_int(f"{path}.approach_steps", self.approach_steps, 1)
@@ -172,6 +191,38 @@ class SafetyTrainConfig(_Config):
         _check_float(f"{path}.barrier_tol", self.barrier_tol, 0.0)
         _check_float(f"{path}.policy_tol", self.policy_tol, 0.0)
         _check_float(f"{path}.grad_clip", self.grad_clip, 0.0)
+
+
+@dataclass
+class SafetyDaggerConfig(_Config):
+    """Our addition after the joint phase (0 rounds = off, the paper): the policy
+    imitates its targets on the states its own closed loop visits (DAgger).
+
+    Each round runs the current pi in the true simulator from ``episodes`` starts of
+    the evaluation's kind (pendulum: D; Dubins: C with the straight line to the goal
+    through the obstacle; other seeds than the evaluation's), frames rendered by
+    lcbc and encoded, for ``steps`` steps; every state an episode visits in D
+    before it enters U or reaches the goal joins L_pi's samples with its target (the shielded reference
+    when ``loss.shield_steps`` > 0); then pi alone (B frozen) trains
+    ``train_steps`` steps on L_syn + L_pi. Imitating on the reference's states alone
+    leaves pi unseen states on its own paths, where small errors grow into U."""
+
+    rounds: int = 0
+    """Rounds (0 = off)."""
+    episodes: int = 200
+    """Closed-loop episodes per round."""
+    steps: int = 120
+    """Steps per episode."""
+    train_steps: int = 400
+    """Policy optimiser steps per round."""
+    seed: int = 1000
+    """Seed of the starts of round r: seed + r."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.rounds", self.rounds, 0)
+        for name in ("episodes", "steps", "train_steps"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.seed", self.seed, 0)
 
 
 @dataclass
@@ -230,6 +281,8 @@ class SafetyConfig(_Config):
     """Loss weights, margins and alpha."""
     train: SafetyTrainConfig = field(default_factory=SafetyTrainConfig)
     """Optimiser and stopping rules."""
+    dagger: SafetyDaggerConfig = field(default_factory=SafetyDaggerConfig)
+    """The policy's closed-loop imitation rounds after the joint phase (off by default)."""
     eval: SafetyEvalConfig = field(default_factory=SafetyEvalConfig)
     """Closed-loop evaluation written into the manifest."""
     parity_batch: int = 4
@@ -252,8 +305,10 @@ def safety_preset(env: str) -> SafetyConfig:
     if env == "pendulum":
         return SafetyConfig(env=env, data=SafetyDataConfig(samples_per_set=8000))
     return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
-                        loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0),
-                        train=SafetyTrainConfig(max_steps=3000, policy_lr_factor=1.0))
+                        loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20,
+                                                              shield_stay_in_c=True),
+                        train=SafetyTrainConfig(max_steps=2000, policy_lr_factor=1.0),
+                        dagger=SafetyDaggerConfig(rounds=6))
 
 
 def apply_safety_overrides(cfg: SafetyConfig, overrides: list[str]) -> SafetyConfig:

@@ -16,7 +16,8 @@ from lcbc_train import cli
 from lcbc_train.evaluate_bundle import dubins_starts, pendulum_comparison, segment_hits_disc
 from lcbc_train.barrier_policy import approach_pairs, escape_actions
 from lcbc_train.losses import approach_loss, barrier_loss, lie_loss, policy_loss
-from lcbc_train.safety_config import SafetyConfig, SafetyLossConfig, apply_safety_overrides, safety_preset
+from lcbc_train.safety_config import (SafetyConfig, SafetyDaggerConfig, SafetyLossConfig, apply_safety_overrides,
+                                     safety_preset)
 
 WM_TINY = ["--set", "pretrain.steps=4", "--set", "pretrain.batch_size=16", "--set", "pretrain.data.episodes=4",
            "--set", "pretrain.data.steps=10", "--set", "pretrain.warmup_steps=1",
@@ -32,7 +33,8 @@ SAFE_TINY = ["--set", "data.reference_episodes=6", "--set", "data.reference_step
              "--set", "train.max_steps=30", "--set", "train.batch_size=16", "--set", "train.eval_every=5",
              "--set", "train.barrier_min_steps=5", "--set", "train.barrier_patience=1",
              "--set", "eval.episodes=6", "--set", "eval.steps=10", "--set", "eval.settle_steps=3",
-             "--set", "eval.verify_grid=3,3", "--set", "parity_batch=2"]
+             "--set", "eval.verify_grid=3,3", "--set", "parity_batch=2",
+             "--set", "dagger.episodes=3", "--set", "dagger.steps=5", "--set", "dagger.train_steps=3"]
 
 
 @pytest.fixture(scope="module", params=["pendulum", "dubins"])
@@ -54,8 +56,14 @@ def test_stage_outputs(bundle):
     if env == "dubins":  # the preset trains with L_approach: its pairs were built and used
         assert m["data"]["approach_pairs"] > 0 and m["data"]["escape_pairs"] > 0
         assert any(h["approach"] > 0 for h in m["history"])
+        # ... and runs its DAgger rounds: each adds the states its closed loop visited
+        assert [r["round"] for r in m["dagger"]] == list(range(1, safety_preset("dubins").dagger.rounds + 1))
+        pools = [r["pool"] for r in m["dagger"]]
+        assert all(r["visited"] > 0 for r in m["dagger"]) and pools == sorted(pools)
+        assert pools[0] == m["data"]["D_samples"] + m["dagger"][0]["visited"]
     else:
         assert m["data"]["approach_pairs"] == 0 and all(h["approach"] == 0 for h in m["history"])
+        assert m["dagger"] == []
     assert not list(run.rglob("*.pt")) and not list(run.rglob("*.pkl"))
 
 
@@ -159,6 +167,50 @@ def test_escape_actions_hold_each_bound_in_the_true_dynamics():
     assert esc.tolist() == [[False, True], [False, False], [True, True]]
     with pytest.raises(ValueError, match="SafetyLossConfig.escape_steps"):
         SafetyLossConfig(escape_steps=-1)
+
+
+def test_shielded_reference_replaces_the_reference_where_it_runs_into_u():
+    from lcbc_train.barrier_policy import shielded_reference
+    s = np.array([[-1.2, 0.0, np.pi / 4],     # the reference heads past the goal line through U: turn left
+                  [1.3, -1.3, np.pi / 2],     # heading up the right side to the goal: the reference is safe
+                  [-1.0, 0.0, 0.0],           # straight at U, 0.3 away: neither bound escapes, the later one
+                  [-1.3, 0.0, np.pi]])        # heading away: the reference
+    ref = np.asarray(lcbc.reference_action("dubins", s), dtype=np.float64)
+    out = shielded_reference("dubins", s, 20, 20)
+    assert out[0] == 2.0 and ref[0] < 0
+    assert out[1] == ref[1] and out[3] == ref[3]
+    assert out[2] == 2.0  # both bounds reach U at the same step by symmetry; the tie goes to the high bound
+    assert len(shielded_reference("dubins", s[:0], 20, 20)) == 0
+    # heading up at x = 0.85: the reference keeps out of U but crosses the band between C and U
+    band = np.array([[0.85, -1.3, np.pi / 2]])
+    r = float(np.asarray(lcbc.reference_action("dubins", band))[0])
+    assert shielded_reference("dubins", band, 20, 20)[0] == r != -2.0
+    assert shielded_reference("dubins", band, 20, 20, stay_in_c=True)[0] == -2.0  # turn away (right)
+    with pytest.raises(ValueError, match="SafetyLossConfig.shield_steps"):
+        SafetyLossConfig(shield_steps=-1)
+    assert SafetyLossConfig().shield_steps == 0  # off by default: L_pi's target is the reference
+    with pytest.raises(ValueError, match="SafetyDaggerConfig.train_steps"):
+        SafetyDaggerConfig(train_steps=0)
+    assert SafetyDaggerConfig().rounds == 0 and safety_preset("pendulum").dagger.rounds == 0
+
+
+def test_policy_rollout_keeps_only_states_it_acts_in(bundle):
+    from lcbc_train.barrier_policy import load_safety, policy_rollout
+    from lcbc_train.pretrain_encoder import load_encoder
+    env, run = bundle
+    b, p, cfg = load_safety(run)
+    enc = load_encoder(run)
+    starts = lcbc.sample(env, "D", 4, seed=5)
+    u = lcbc.sample(env, "U", 1, seed=5)
+    roll = policy_rollout(cfg, enc, p, np.concatenate([starts, u]), 6)
+    assert roll["entered_u"][-1]  # started in U: entered at once, nothing collected from it
+    n = len(roll["states"])
+    assert roll["tokens"].shape == (n, enc.num_tokens, enc.dim) and roll["proprio"].shape[0] == n
+    assert n <= 4 * 6 and not np.asarray(lcbc.contains(env, "U", roll["states"])).any()
+    # the tokens are the encoded frames of those states
+    from lcbc_train.barrier_policy import _encode_samples
+    tok, _ = _encode_samples(env, roll["states"][:3], enc, enc.frame_size)
+    assert torch.allclose(tok, roll["tokens"][:3])
 
 
 def test_config_validation_and_docs():
