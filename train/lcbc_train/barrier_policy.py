@@ -36,7 +36,7 @@ classifies C as safe cannot warn in time through any one-step condition, and d's
 open-loop predictions are too far off after ten steps to warn through a rollout.
 The simulator can, at training time: ``loss.shield_steps`` replaces L_pi's target,
 wherever the reference controller run closed loop for that many true steps enters
-U, with the bound of the action box that escapes (:func:`shielded_reference`); and
+U (Dubins' preset: leaves C), with the bound of the action box that escapes (:func:`shielded_reference`); and
 ``dagger`` rounds after the joint phase add the states pi's own closed loop visits
 (frames rendered by lcbc, encoded) to L_pi's samples with those targets, then train
 pi alone on L_syn + L_pi (:func:`dagger_phase`). The true state labels training
@@ -267,10 +267,11 @@ def shielded_reference(env: str, states: np.ndarray, steps: int, escape_steps: i
                        stay_in_c: bool = False) -> np.ndarray:
     """L_pi's target with ``SafetyLossConfig.shield_steps``: the reference action, except where
     the reference controller, run closed loop for ``steps`` steps of the true dynamics from the
-    state, enters U (with ``stay_in_c``: leaves C). There the target is the bound of the action box that, held for
-    ``escape_steps`` steps, keeps out of U; when both do, the bound on the reference's side;
-    when neither does, the one that reaches U later (1-D action boxes). Training-time only:
-    the true state labels the data, the policy still sees only frames and proprio."""
+    state, enters U (with ``stay_in_c``: leaves C). There the target is the bound of the
+    action box that, held for ``escape_steps`` steps, keeps out of U; when both do, the bound
+    on the reference's side; when neither does, the one that reaches U later (1-D action
+    boxes). Training-time only: the true state labels the data, the policy still sees only
+    frames and proprio."""
     dims = env_dims(env)
     if dims["action_dim"] != 1:
         raise ValueError(f"the shielded reference needs a 1-D action box, {env} has {dims['action_dim']}")

@@ -126,8 +126,8 @@ class SafetyLossConfig(_Config):
     shield_steps: int = 0
     """Our addition to L_pi (0 = off: the paper's target, the reference action). With n > 0,
     wherever the reference controller, run closed loop for n steps of the true dynamics
-    from a training state, enters U, L_pi's target there is the action-box bound that
-    escapes U instead (``shield_escape_steps``). The one-step conditions cannot teach
+    from a training state, enters U (or leaves C, ``shield_stay_in_c``), L_pi's target
+    there is the action-box bound that escapes U instead (``shield_escape_steps``). The one-step conditions cannot teach
     pi to turn a turning distance ahead when C itself holds states from which U cannot
     be avoided (Dubins: 0.5 turning radius, 0.2 band); the simulator can, at training
     time. The policy still sees only frames and proprio."""
@@ -202,9 +202,9 @@ class SafetyDaggerConfig(_Config):
     the evaluation's kind (pendulum: D; Dubins: C with the straight line to the goal
     through the obstacle; other seeds than the evaluation's), frames rendered by
     lcbc and encoded, for ``steps`` steps; every state an episode visits in D
-    before it enters U or reaches the goal joins L_pi's samples with its target (the shielded reference
-    when ``loss.shield_steps`` > 0); then pi alone (B frozen) trains
-    ``train_steps`` steps on L_syn + L_pi. Imitating on the reference's states alone
+    before it enters U or reaches the goal joins L_pi's samples with its target
+    (the shielded reference when ``loss.shield_steps`` > 0); then pi alone (B
+    frozen) trains ``train_steps`` steps on L_syn + L_pi. Imitating on the reference's states alone
     leaves pi unseen states on its own paths, where small errors grow into U."""
 
     rounds: int = 0
@@ -305,8 +305,7 @@ def safety_preset(env: str) -> SafetyConfig:
     if env == "pendulum":
         return SafetyConfig(env=env, data=SafetyDataConfig(samples_per_set=8000))
     return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
-                        loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20,
-                                                              shield_stay_in_c=True),
+                        loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20, shield_stay_in_c=True),
                         train=SafetyTrainConfig(max_steps=2000, policy_lr_factor=1.0),
                         dagger=SafetyDaggerConfig(rounds=6))
 
