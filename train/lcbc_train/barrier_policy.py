@@ -519,12 +519,16 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
     dc, lc, tc = cfg.dagger, cfg.loss, cfg.train
     for prm in barrier.parameters():
         prm.requires_grad_(False)
-    opt = torch.optim.Adam(policy.parameters(), lr=tc.lr * tc.policy_lr_factor)
+    lr0 = tc.lr * tc.policy_lr_factor
+    opt = torch.optim.Adam(policy.parameters(), lr=lr0)
     low, high = policy.action_low, policy.action_high
     rng = np.random.default_rng(cfg.seed + 1)
     pool_z, pool_p, pool_a = data.d_tokens, data.d_proprio, data.d_reference
     timer, records = Timer(), []
     for r in range(dc.rounds):
+        lr = lr0 * dc.final_lr_factor ** (r / (dc.rounds - 1) if dc.rounds > 1 else 0.0)
+        for g in opt.param_groups:
+            g["lr"] = lr
         policy.eval()
         roll = policy_rollout(cfg, enc, policy, closed_loop_starts(cfg.env, dc.episodes, dc.seed + r), dc.steps)
         policy.train()
@@ -546,7 +550,7 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
             opt.step()
         rec = {"round": r + 1, "visited": int(len(roll["states"])), "pool": int(len(pool_z)),
                "entered_u": int(roll["entered_u"].sum()), "reached_goal": int(roll["reached_goal"].sum()),
-               "episodes": dc.episodes, "syn": float(l_syn.detach()), "pi": float(l_pi.detach()),
+               "episodes": dc.episodes, "lr": lr, "syn": float(l_syn.detach()), "pi": float(l_pi.detach()),
                "seconds": timer()}
         records.append(rec)
         log(f"barrier-policy: dagger round {r + 1}/{dc.rounds}: its {dc.episodes} episodes entered U "

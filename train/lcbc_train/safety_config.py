@@ -217,12 +217,17 @@ class SafetyDaggerConfig(_Config):
     """Policy optimiser steps per round."""
     seed: int = 1000
     """Seed of the starts of round r: seed + r."""
+    final_lr_factor: float = 1.0
+    """The rounds' learning rate (train.lr x train.policy_lr_factor) falls geometrically
+    to this fraction of itself by the last round (1 = constant): later rounds refine on
+    a growing pool instead of chasing the newest states."""
 
     def validate(self, path: str) -> None:
         _check_int(f"{path}.rounds", self.rounds, 0)
         for name in ("episodes", "steps", "train_steps"):
             _check_int(f"{path}.{name}", getattr(self, name), 1)
         _check_int(f"{path}.seed", self.seed, 0)
+        _check_float(f"{path}.final_lr_factor", self.final_lr_factor, 0.0, 1.0, lo_open=True)
 
 
 @dataclass
@@ -307,7 +312,7 @@ def safety_preset(env: str) -> SafetyConfig:
     return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
                         loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20, shield_stay_in_c=True),
                         train=SafetyTrainConfig(max_steps=2000, policy_lr_factor=1.0),
-                        dagger=SafetyDaggerConfig(rounds=6))
+                        dagger=SafetyDaggerConfig(rounds=10, final_lr_factor=0.3))
 
 
 def apply_safety_overrides(cfg: SafetyConfig, overrides: list[str]) -> SafetyConfig:
