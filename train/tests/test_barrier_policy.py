@@ -61,6 +61,11 @@ def test_stage_outputs(bundle):
         pools = [r["pool"] for r in m["dagger"]]
         assert all(r["visited"] > 0 for r in m["dagger"]) and pools == sorted(pools)
         assert pools[0] == m["data"]["D_samples"] + m["dagger"][0]["visited"]
+        dc, tc = safety_preset("dubins").dagger, safety_preset("dubins").train
+        lrs = [r["lr"] for r in m["dagger"]]  # geometric from the policy's rate to final_lr_factor of it
+        assert lrs[0] == pytest.approx(tc.lr * tc.policy_lr_factor)
+        assert lrs[-1] == pytest.approx(tc.lr * tc.policy_lr_factor * dc.final_lr_factor)
+        assert all(a > b for a, b in zip(lrs, lrs[1:]))
     else:
         assert m["data"]["approach_pairs"] == 0 and all(h["approach"] == 0 for h in m["history"])
         assert m["dagger"] == []
