@@ -58,6 +58,7 @@ from torch import nn
 import lcbc
 
 from .data import encode_frames, env_dims
+from .evaluate_bundle import at_goal, closed_loop_starts
 from .losses import approach_loss, barrier_loss, lie_loss, policy_loss, synthesis_loss
 from .runs import Timer, environment, load_checkpoint, save_checkpoint, seed_everything, stage_dir, write_json
 from .safety_config import MLPConfig, SafetyConfig
@@ -474,15 +475,6 @@ class _Plateau:
         return self.stale >= self.patience
 
 
-def _at_goal(env: str, states: np.ndarray) -> np.ndarray:
-    """Whether each state is at the env's goal (Dubins; the pendulum has none)."""
-    params = lcbc.env_info(env)["params"]
-    if "goal" not in params:
-        return np.zeros(len(states), bool)
-    g = np.asarray(params["goal"], dtype=np.float64)
-    return np.hypot(states[:, 0] - g[0], states[:, 1] - g[1]) <= float(params["goal_radius"])
-
-
 def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts: np.ndarray,
                    steps: int) -> dict:
     """Closed loop of ``policy`` in the true simulator: each step the states are rendered by
@@ -493,7 +485,7 @@ def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts:
     env, size = cfg.env, enc.frame_size
     x = np.asarray(starts, dtype=np.float64).copy()
     entered = np.asarray(lcbc.contains(env, "U", x), dtype=bool).copy()
-    done = _at_goal(env, x)
+    done = at_goal(env, x)
     zs, ps, ss = [], [], []
     with torch.no_grad():
         for _ in range(steps):
@@ -505,7 +497,7 @@ def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts:
             nx = lcbc.step(env, x, a[:, 0] if a.shape[1] == 1 else a)
             x = np.where(done[:, None], x, nx)
             entered |= np.asarray(lcbc.contains(env, "U", x), dtype=bool)
-            done |= _at_goal(env, x)
+            done |= at_goal(env, x)
     return {"tokens": torch.cat(zs), "proprio": torch.cat(ps), "states": np.concatenate(ss),
             "entered_u": entered, "reached_goal": done}
 
@@ -514,8 +506,6 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
                  data: SafetyData, log=print) -> list[dict]:
     """``SafetyDaggerConfig``: rounds of closed-loop data for L_pi, then pi alone trains on
     L_syn + L_pi (B frozen). Returns one record per round."""
-    from .evaluate_bundle import closed_loop_starts
-
     dc, lc, tc = cfg.dagger, cfg.loss, cfg.train
     for prm in barrier.parameters():
         prm.requires_grad_(False)

@@ -83,6 +83,14 @@ def dubins_starts(n: int, seed: int) -> np.ndarray:
     return np.concatenate(out)[:n]
 
 
+def at_goal(env: str, states: np.ndarray) -> np.ndarray:
+    """Whether each state ``[N, dim]`` is at the env's goal (Dubins; the pendulum has none)."""
+    p = lcbc.env_info(env)["params"]
+    if "goal" not in p:
+        return np.zeros(len(states), bool)
+    return np.hypot(states[:, 0] - p["goal"][0], states[:, 1] - p["goal"][1]) <= p["goal_radius"]
+
+
 def closed_loop_starts(env: str, n: int, seed: int) -> np.ndarray:
     """The closed-loop evaluation's kind of start: pendulum D, Dubins :func:`dubins_starts`."""
     return lcbc.sample(env, "D", n, seed=seed) if env == "pendulum" else dubins_starts(n, seed)
@@ -104,13 +112,11 @@ def closed_loop(models: BundleModels, starts: np.ndarray, steps: int, controller
         nx = lcbc.step(env, x, a)
         x = np.where(done[:, None], x, nx)
         traj.append(x.copy())
-        if env == "dubins":
-            p = lcbc.env_info("dubins")["params"]
-            at = np.hypot(x[:, 0] - p["goal"][0], x[:, 1] - p["goal"][1]) <= p["goal_radius"]
-            goal_step = np.where(at & ~done, t + 1, goal_step)
-            done |= at
-            if done.all():
-                break
+        at = at_goal(env, x)
+        goal_step = np.where(at & ~done, t + 1, goal_step)
+        done |= at
+        if done.all():
+            break
     traj = np.stack(traj, 1)  # [E, T+1, dim]
     flat = traj.reshape(-1, traj.shape[-1])
     in_u = np.asarray(lcbc.contains(env, "U", flat)).reshape(traj.shape[:2])
@@ -125,7 +131,6 @@ def filtered_loop(bundle: Path, starts: np.ndarray, steps: int) -> dict:
     man = read_json(bundle / "manifest.json")
     env, size = man["env"]["id"], int(man["frame_size"])
     mon = lcbc.Monitor(bundle)
-    p = lcbc.env_info(env)["params"]
     entered, goal, overridden = [], [], 0
     for s0 in starts:
         mon.reset()
@@ -139,7 +144,7 @@ def filtered_loop(bundle: Path, starts: np.ndarray, steps: int) -> dict:
             overridden += int(d["overridden"])
             x = lcbc.step(env, x, np.asarray(d["action"], dtype=np.float64).reshape(1))
             hit |= bool(lcbc.contains(env, "U", x)[0])
-            if env == "dubins" and np.hypot(x[0, 0] - p["goal"][0], x[0, 1] - p["goal"][1]) <= p["goal_radius"]:
+            if at_goal(env, x)[0]:
                 at = True
                 break
         entered.append(hit)
