@@ -89,13 +89,9 @@ class LatentDynamics(nn.Module):
             return torch.cat([torch.sin(p), torch.cos(p)], dim=-1)
         return (p - self.proprio_mean) / self.proprio_std
 
-    def forward_all(self, tokens: torch.Tensor, actions: torch.Tensor,
-                    proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Predictions of every block: frame i's block predicts frame i + 1.
-
-        tokens ``[N,h,T,D]``, actions ``[N,h,A]``, proprio ``[N,h,P]`` with
-        h <= H -> (``[N,h,T,D]``, ``[N,h,P]``).
-        """
+    def _embed(self, tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """The blocks' input ``[N,h*T,W]``: tokens joined with their frame's action and
+        proprio embeddings, projected, plus position and frame embeddings."""
         n, h, t, d = tokens.shape
         z = (tokens - self.token_mean) / self.token_std
         if self.cfg.token_velocity:
@@ -107,21 +103,60 @@ class LatentDynamics(nn.Module):
         ap = torch.cat([a, p], dim=-1)[:, :, None, :].expand(-1, -1, t, -1)
         x = self.token_in(torch.cat([z, ap], dim=-1))
         x = x + self.pos_embed + self.frame_embed[:, :h]
-        x = x.reshape(n, h * t, -1)
-        mask = self.mask[: h * t, : h * t]
-        for blk in self.blocks:
-            x = blk(x, mask)
-        x = self.norm(x).reshape(n, h, t, -1)
+        return x.reshape(n, h * t, -1)
+
+    def _predict(self, x: torch.Tensor, tokens: torch.Tensor,
+                 proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Heads on normalised block outputs ``x [...,T,W]`` of the frames ``tokens
+        [...,T,D]``, ``proprio [...,P]``: the residual next tokens and proprio."""
         next_tokens = tokens + self.token_delta_std * self.token_head(x)
-        dp = self.proprio_delta_std * self.proprio_head(x.mean(dim=2))
-        next_proprio = proprio + dp
+        next_proprio = proprio + self.proprio_delta_std * self.proprio_head(x.mean(dim=-2))
         if self.cfg.proprio_periodic:
             next_proprio = wrap_angle(next_proprio)
         return next_tokens, next_proprio
 
+    def forward_all(self, tokens: torch.Tensor, actions: torch.Tensor,
+                    proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predictions of every block: frame i's block predicts frame i + 1.
+
+        tokens ``[N,h,T,D]``, actions ``[N,h,A]``, proprio ``[N,h,P]`` with
+        h <= H -> (``[N,h,T,D]``, ``[N,h,P]``).
+        """
+        n, h, t, _ = tokens.shape
+        x = self._embed(tokens, actions, proprio)
+        mask = self.mask[: h * t, : h * t]
+        for blk in self.blocks:
+            x = blk(x, mask)
+        return self._predict(self.norm(x).reshape(n, h, t, -1), tokens, proprio)
+
     def forward(self, tokens: torch.Tensor, actions: torch.Tensor,
                 proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The ONNX signature: ``[N,H,T,D]``, ``[N,H,A]``, ``[N,H,P]`` ->
-        ``next_tokens [N,T,D]``, ``next_proprio [N,P]`` (the last block)."""
+        ``next_tokens [N,T,D]``, ``next_proprio [N,P]`` (the last block).
+
+        In torch this is ``forward_all(...)[:, -1]``, every block over every frame: the
+        path training and evaluation use. Under ``torch.onnx.export`` it is
+        :meth:`next_step`, so the exported graph does only the work its output needs.
+        """
+        if torch.onnx.is_in_onnx_export():
+            return self.next_step(tokens, actions, proprio)
         nt, np_ = self.forward_all(tokens, actions, proprio)
         return nt[:, -1], np_[:, -1]
+
+    def next_step(self, tokens: torch.Tensor, actions: torch.Tensor,
+                  proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`forward`'s numbers with less work (for inference and the export): the last
+        transformer block computes only the last frame's rows (every frame still gives keys
+        and values; the last frame attends to all of them, so it needs no mask) and the
+        heads run on that frame only. The same arithmetic row by row, so it agrees with
+        ``forward`` to float rounding; whether to the bit depends on the kernels. For the
+        shipped bundles' shapes the exported graph gives the same bits as the full one (in
+        onnxruntime, at batch 1, 21 and 64) and is about 1.1-1.2x faster.
+        """
+        h, t = tokens.shape[1], tokens.shape[2]
+        x = self._embed(tokens, actions, proprio)
+        mask = self.mask[: h * t, : h * t]
+        for blk in self.blocks[:-1]:
+            x = blk(x, mask)
+        x = self.blocks[-1](x, None, last=t)
+        return self._predict(self.norm(x), tokens[:, -1], proprio[:, -1])

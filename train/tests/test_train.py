@@ -168,6 +168,52 @@ def test_frame_block_causal_mask():
     assert nz.shape == (2, 3, 4, 8) and np_.shape == (2, 3, 1)
 
 
+@pytest.mark.parametrize("periodic,velocity,h", [(False, False, 3), (True, True, 3), (False, True, 2)])
+def test_next_step_is_forward(periodic: bool, velocity: bool, h: int, tmp_path: Path):
+    """next_step (the exported graph) computes only the last frame's rows of the last block;
+    its numbers are forward's, in torch and through onnxruntime, at batch 1 and many."""
+    torch.manual_seed(1)
+    m = LatentDynamics(DynamicsConfig(width=32, depth=3, heads=4, proprio_periodic=periodic,
+                                      token_velocity=velocity), 4, 8, 1, 1, [-2.0], [2.0])
+    for p in m.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    m.eval()
+    z, a, p = torch.randn(21, h, 4, 8), torch.randn(21, h, 1), torch.randn(21, h, 1)
+    with torch.no_grad():
+        full, last = m(z, a, p), m.next_step(z, a, p)
+        full_all = m.forward_all(z, a, p)
+        other = m.next_step(z, a, p * 0)[0]
+    for f, l, fa in zip(full, last, full_all):
+        assert l.shape == f.shape and torch.equal(f, fa[:, -1])
+        assert torch.allclose(f, l, rtol=0, atol=1e-6)
+    assert float((last[0] - other).abs().max()) > 1e-3  # the inputs matter
+    if h == 3:
+        from lcbc_train.export import DYNAMICS_IO, export_onnx
+
+        ec = ExportConfig()
+        calls = []
+        inner = m.next_step
+        m.next_step = lambda *x: calls.append(1) or inner(*x)  # the export must trace next_step
+        export_onnx(m, (z[:2], a[:2], p[:2]), tmp_path / "d.onnx", DYNAMICS_IO, ec.opset, ec.exporter)
+        del m.next_step
+        assert calls
+        feeds = {"tokens": z.numpy(), "actions": a.numpy(), "proprio": p.numpy()}
+        for n in (1, 21):
+            got = session(tmp_path / "d.onnx").run(None, {k: v[:n] for k, v in feeds.items()})
+            for x, y in zip(got, full):
+                assert np.allclose(x, y[:n].numpy(), rtol=0, atol=1e-5)
+
+
+def test_frames_to_float_same_values_as_channel_last_normalisation():
+    from lcbc_train.encoder.common import frames_to_float
+
+    frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (3, 8, 8, 3), dtype=np.uint8))
+    mean, std = torch.tensor([0.485, 0.456, 0.406]), torch.tensor([0.229, 0.224, 0.225])
+    old = ((frames.to(torch.float32) * (1.0 / 255.0) - mean) / std).permute(0, 3, 1, 2)
+    new = frames_to_float(frames, mean, std)
+    assert new.shape == (3, 3, 8, 8) and torch.equal(new, old)
+
+
 def test_periodic_proprio_is_wrapped():
     m = _model(periodic=True)
     with torch.no_grad():

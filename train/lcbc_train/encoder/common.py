@@ -21,15 +21,22 @@ class Attention(nn.Module):
         self.qkv = nn.Linear(dim, dim * 3, bias=bias)
         self.proj = nn.Linear(dim, dim)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
+                last: int | None = None) -> torch.Tensor:
+        """``x [B,N,C]`` -> ``[B,N,C]``; with ``last``, only the last ``last`` tokens
+        query (output ``[B,last,C]``, mask rows sliced to match), while every token still
+        gives keys and values. Each output row is the same number as without ``last``."""
         b, n, c = x.shape
         qkv = self.qkv(x).reshape(b, n, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)
         q, k, v = qkv[0], qkv[1], qkv[2]
+        if last is not None:
+            q = q[:, :, n - last:]
+            mask = None if mask is None else mask[n - last:]
         att = (q * self.scale) @ k.transpose(-2, -1)
         if mask is not None:
             att = att + mask  # additive: 0 where allowed, -inf-like where not
         att = att.softmax(dim=-1)
-        out = (att @ v).transpose(1, 2).reshape(b, n, c)
+        out = (att @ v).transpose(1, 2).reshape(b, q.shape[2], c)
         return self.proj(out)
 
 
@@ -66,9 +73,12 @@ class Block(nn.Module):
         self.mlp = Mlp(dim, int(dim * mlp_ratio))
         self.ls2 = LayerScale(dim) if layerscale else nn.Identity()
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        x = x + self.ls1(self.attn(self.norm1(x), mask))
-        return x + self.ls2(self.mlp(self.norm2(x)))
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
+                last: int | None = None) -> torch.Tensor:
+        """``last``: compute only the last ``last`` output rows (see :class:`Attention`)."""
+        y = x if last is None else x[:, x.shape[1] - last:]
+        y = y + self.ls1(self.attn(self.norm1(x), mask, last))
+        return y + self.ls2(self.mlp(self.norm2(y)))
 
 
 def sincos_2d(grid: int, dim: int) -> torch.Tensor:
@@ -99,8 +109,13 @@ def init_weights(module: nn.Module) -> None:
 
 
 def frames_to_float(frames: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
-    """uint8 ``[N,S,S,3]`` -> normalised float ``[N,3,S,S]`` (inside the graph)."""
-    x = frames.to(torch.float32) * (1.0 / 255.0)
-    x = (x - mean) / std
-    return x.permute(0, 3, 1, 2)
+    """uint8 ``[N,S,S,3]`` -> normalised float ``[N,3,S,S]`` (inside the graph).
+
+    The layout changes first and the per-channel statistics broadcast as ``[3,1,1]``: the
+    values are the same, element by element, as normalising ``[N,S,S,3]`` against a
+    trailing ``[3]``, but ONNX Runtime's broadcast over a trailing axis of 3 is slow (it
+    was over half of the small encoder's time; about 5x less this way).
+    """
+    x = frames.permute(0, 3, 1, 2).to(torch.float32) * (1.0 / 255.0)
+    return (x - mean[:, None, None]) / std[:, None, None]
 
