@@ -145,18 +145,19 @@ class LatentDynamics(nn.Module):
 
     def next_step(self, tokens: torch.Tensor, actions: torch.Tensor,
                   proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`forward`'s numbers with less work (for inference and the export): the last
+        """:meth:`forward`'s numbers with less work (for inference and the export):
+        attention is computed frame block by frame block (the queries of frame i against
+        the keys of frames <= i, no additive mask and none of the masked work), the last
         transformer block computes only the last frame's rows (every frame still gives keys
-        and values; the last frame attends to all of them, so it needs no mask) and the
-        heads run on that frame only. The same arithmetic row by row, so it agrees with
-        ``forward`` to float rounding; whether to the bit depends on the kernels. For the
-        shipped bundles' shapes the exported graph gives the same bits as the full one (in
-        onnxruntime, at batch 1, 21 and 64) and is about 1.1-1.2x faster.
+        and values) and the heads run on that frame only. The same arithmetic row by row,
+        so it agrees with ``forward`` to float rounding; whether to the bit depends on the
+        kernels. For the shipped bundles' shapes the exported graph gives the same bits as
+        the full one (in onnxruntime, at batch 1, 21 and 64) and is about 1.2-1.3x faster
+        on the filter's 21-candidate batch.
         """
-        h, t = tokens.shape[1], tokens.shape[2]
+        t = tokens.shape[2]
         x = self._embed(tokens, actions, proprio)
-        mask = self.mask[: h * t, : h * t]
         for blk in self.blocks[:-1]:
-            x = blk(x, mask)
+            x = blk(x, frame_tokens=t)
         x = self.blocks[-1](x, None, last=t)
         return self._predict(self.norm(x), tokens[:, -1], proprio[:, -1])

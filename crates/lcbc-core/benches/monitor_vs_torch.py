@@ -71,7 +71,7 @@ def parity_error(mods: dict, par: dict) -> float:
     i, o = par["encoder"]
     err = [float((enc(i["frames"]) - o["tokens"]).abs().max())]
     i, o = par["dynamics"]
-    nt, npr = dyn(i["tokens"], i["actions"], i["proprio"])
+    nt, npr = dyn.next_step(i["tokens"], i["actions"], i["proprio"])
     err += [float((nt - o["next_tokens"]).abs().max()), float((npr - o["next_proprio"]).abs().max())]
     i, o = par["barrier"]
     err.append(float((bar(i["tokens"], i["proprio"]) - o["barrier"]).abs().max()))
@@ -176,7 +176,10 @@ class TorchMonitor:
     """The same step as lcbc_core::Monitor::step, in torch eager, batch 1."""
 
     def __init__(self, mods: dict, man: dict, grid_points: int = 21) -> None:
-        self.enc, self.dyn, self.bar = mods["encoder"], mods["dynamics"], mods["barrier"]
+        self.enc, self.bar = mods["encoder"], mods["barrier"]
+        # next_step: the computation the exported dynamics graph does (the last block for
+        # the last frame only), so that both sides do the same arithmetic
+        self.dyn = mods["dynamics"].next_step
         self.h = man["history"]
         self.alpha = np.float32(man["alpha"])
         lo, hi = man["action_box"]["low"][0], man["action_box"]["high"][0]

@@ -22,13 +22,24 @@ class Attention(nn.Module):
         self.proj = nn.Linear(dim, dim)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
-                last: int | None = None) -> torch.Tensor:
-        """``x [B,N,C]`` -> ``[B,N,C]``; with ``last``, only the last ``last`` tokens
-        query (output ``[B,last,C]``, mask rows sliced to match), while every token still
-        gives keys and values. Each output row is the same number as without ``last``."""
+                last: int | None = None, frame_tokens: int | None = None) -> torch.Tensor:
+        """``x [B,N,C]`` -> ``[B,N,C]``.
+
+        ``last``: only the last ``last`` tokens query (output ``[B,last,C]``, mask rows
+        sliced to match); every token still gives keys and values. ``frame_tokens``
+        (instead of ``mask``): frame-block causal attention computed block by block, the
+        queries of frame i against the keys of frames <= i only, which is the additive
+        frame-causal mask's result without the masked work. Both are the same arithmetic
+        per output row as the plain form (the masked weights are exactly 0).
+        """
         b, n, c = x.shape
         qkv = self.qkv(x).reshape(b, n, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)
         q, k, v = qkv[0], qkv[1], qkv[2]
+        if frame_tokens is not None:
+            t = frame_tokens
+            out = torch.cat([((q[:, :, i:i + t] * self.scale) @ k[:, :, :i + t].transpose(-2, -1))
+                             .softmax(dim=-1) @ v[:, :, :i + t] for i in range(0, n, t)], dim=2)
+            return self.proj(out.transpose(1, 2).reshape(b, n, c))
         if last is not None:
             q = q[:, :, n - last:]
             mask = None if mask is None else mask[n - last:]
@@ -74,10 +85,11 @@ class Block(nn.Module):
         self.ls2 = LayerScale(dim) if layerscale else nn.Identity()
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None,
-                last: int | None = None) -> torch.Tensor:
-        """``last``: compute only the last ``last`` output rows (see :class:`Attention`)."""
+                last: int | None = None, frame_tokens: int | None = None) -> torch.Tensor:
+        """``last``: compute only the last ``last`` output rows; ``frame_tokens``:
+        frame-block causal attention without a mask (see :class:`Attention`)."""
         y = x if last is None else x[:, x.shape[1] - last:]
-        y = y + self.ls1(self.attn(self.norm1(x), mask, last))
+        y = y + self.ls1(self.attn(self.norm1(x), mask, last, frame_tokens))
         return y + self.ls2(self.mlp(self.norm2(y)))
 
 
