@@ -37,6 +37,9 @@ class Attention(nn.Module):
         q, k, v = qkv[0], qkv[1], qkv[2]
         if frame_tokens is not None:
             t = frame_tokens
+            if mask is not None or last is not None or n % t:
+                raise ValueError(f"Attention: frame_tokens={t} takes no mask or last and must divide "
+                                 f"the {n} tokens")
             out = torch.cat([((q[:, :, i:i + t] * self.scale) @ k[:, :, :i + t].transpose(-2, -1))
                              .softmax(dim=-1) @ v[:, :, :i + t] for i in range(0, n, t)], dim=2)
             return self.proj(out.transpose(1, 2).reshape(b, n, c))
