@@ -152,8 +152,8 @@ class LatentDynamics(nn.Module):
         and values) and the heads run on that frame only. The same arithmetic row by row,
         so it agrees with ``forward`` to float rounding; whether to the bit depends on the
         kernels. For the shipped bundles' shapes the exported graph gives the same bits as
-        the full one (in onnxruntime, at batch 1, 21 and 64) and is about 1.2-1.3x faster
-        on the filter's 21-candidate batch.
+        the full one (in onnxruntime, at batch 1, 21 and 666) and is 1.3-1.6x faster on
+        the filter's 21-candidate batch.
         """
         t = tokens.shape[2]
         x = self._embed(tokens, actions, proprio)

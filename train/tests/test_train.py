@@ -170,8 +170,9 @@ def test_frame_block_causal_mask():
 
 @pytest.mark.parametrize("periodic,velocity,h", [(False, False, 3), (True, True, 3), (False, True, 2)])
 def test_next_step_is_forward(periodic: bool, velocity: bool, h: int, tmp_path: Path):
-    """next_step (the exported graph) computes only the last frame's rows of the last block;
-    its numbers are forward's, in torch and through onnxruntime, at batch 1 and many."""
+    """next_step (the exported graph: block-wise frame-causal attention, the last block for
+    the last frame only) gives forward's numbers, in torch and through onnxruntime, at
+    batch 1 and many."""
     torch.manual_seed(1)
     m = LatentDynamics(DynamicsConfig(width=32, depth=3, heads=4, proprio_periodic=periodic,
                                       token_velocity=velocity), 4, 8, 1, 1, [-2.0], [2.0])
@@ -202,6 +203,15 @@ def test_next_step_is_forward(periodic: bool, velocity: bool, h: int, tmp_path: 
             got = session(tmp_path / "d.onnx").run(None, {k: v[:n] for k, v in feeds.items()})
             for x, y in zip(got, full):
                 assert np.allclose(x, y[:n].numpy(), rtol=0, atol=1e-5)
+
+
+def test_frame_block_attention_needs_whole_frames_and_no_mask():
+    from lcbc_train.encoder.common import Attention
+
+    att, x = Attention(8, 2), torch.randn(2, 12, 8)
+    for kw in ({"frame_tokens": 5}, {"frame_tokens": 4, "last": 4}, {"frame_tokens": 4, "mask": torch.zeros(12, 12)}):
+        with pytest.raises(ValueError, match="frame_tokens"):
+            att(x, **kw)
 
 
 def test_frames_to_float_same_values_as_channel_last_normalisation():

@@ -177,8 +177,9 @@ class TorchMonitor:
 
     def __init__(self, mods: dict, man: dict, grid_points: int = 21) -> None:
         self.enc, self.bar = mods["encoder"], mods["barrier"]
-        # next_step: the computation the exported dynamics graph does (the last block for
-        # the last frame only), so that both sides do the same arithmetic
+        # next_step: the computation the exported dynamics graph does (block-wise
+        # frame-causal attention, the last block for the last frame only), so that both
+        # sides do the same arithmetic
         self.dyn = mods["dynamics"].next_step
         self.h = man["history"]
         self.alpha = np.float32(man["alpha"])
