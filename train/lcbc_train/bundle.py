@@ -74,6 +74,8 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     run = Path(run)
     timer = Timer()
     barrier, policy, cfg = load_safety(run)
+    if cfg.threads:  # the run's own thread count: the torch parity outputs depend on it
+        torch.set_num_threads(cfg.threads)
     enc = load_encoder(run)
     exp = run / "export"
     for f in ("encoder.onnx", "dynamics.onnx", "parity.json"):

@@ -158,11 +158,7 @@ def safety_main(argv: list[str]) -> int:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    import torch
-
     from . import barrier_policy, bundle, evaluate_bundle
-    if cfg.threads:  # every stage, also when run alone (the torch parity outputs depend on it)
-        torch.set_num_threads(cfg.threads)
     stages = ("barrier-policy", "bundle", "evaluate-bundle") if args.command == "safety" else (args.command,)
     try:
         for stage in stages:
