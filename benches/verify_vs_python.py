@@ -12,7 +12,13 @@ computed beforehand with vectorised numpy (not timed: generous to Python).
 Both sides must produce the same pass/violation/error counts, which the
 script checks.
 
-    python benches/verify_vs_python.py [--bundle DIR] [--grid 101x101] [--python-cells N]
+A third run splits the speed-up: the same cells batched exactly as the Rust
+sweep batches them (`--batch` cells per call, byte-identical frames encoded
+once), driven from Python on one core. Its ratio to the plain loop is what
+batching buys on these graphs; the Rust sweep's ratio to it is the rest (the
+second core and the Rust-side overhead). It must give the same counts too.
+
+    python benches/verify_vs_python.py [--bundle DIR] [--grid 101x101] [--python-cells N] [--batch 8]
 
 Prints a table and one JSON line; --json-out writes it to a file.
 """
@@ -86,6 +92,61 @@ def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[flo
     return time.perf_counter() - t0, counts
 
 
+def batched_python(bundle: Path, hist: np.ndarray, states: np.ndarray, batch: int) -> tuple[float, dict]:
+    """The same cells, batched as `lcbc verify` batches them, in one process.
+
+    `batch` cells per model call, one onnxruntime intra-op thread, byte-identical
+    frames encoded once (as `Models::encode_distinct`): the arithmetic of the Rust
+    sweep on one core, driven from Python. It bounds what batching alone buys over
+    the plain loop; the Rust sweep's ratio to it is then its use of the cores."""
+    man = json.loads((bundle / "manifest.json").read_text())
+    h, s, alpha = man["history"], man["frame_size"], np.float32(man["alpha"])
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    ss = {k: ort.InferenceSession(str(bundle / f"{k}.onnx"), so, providers=["CPUExecutionProvider"])
+          for k in ("encoder", "dynamics", "barrier", "policy")}
+    enc, dyn, bar, pol = ss["encoder"], ss["dynamics"], ss["barrier"], ss["policy"]
+    counts = {"model": [0, 0, 0], "true": [0, 0, 0]}
+
+    def encode(frames: np.ndarray) -> np.ndarray:
+        first: dict[bytes, int] = {}  # frame bytes -> slot among the distinct frames
+        slot, distinct = [], []
+        for i, f in enumerate(frames):
+            key = f.tobytes()
+            if key not in first:
+                first[key] = len(distinct)
+                distinct.append(i)
+            slot.append(first[key])
+        (tok,) = enc.run(None, {"frames": frames[distinct]})
+        return tok[slot]
+
+    def tally(key: str, b0: np.ndarray, b1: np.ndarray) -> None:
+        fin = np.isfinite(b0) & np.isfinite(b1)
+        ok = fin & (b1 <= alpha * b0)
+        counts[key][0] += int(ok.sum())
+        counts[key][1] += int((fin & ~ok).sum())
+        counts[key][2] += int((~fin).sum())
+
+    t0 = time.perf_counter()
+    for lo in range(0, states.shape[0], batch):
+        hs = hist[lo:lo + batch]
+        n = hs.shape[0]
+        tok = encode(lcbc.render("pendulum", hs.reshape(-1, 2), s))
+        tok = tok.reshape(n, h, *tok.shape[1:])
+        p = hs[:, :, 1:2].astype(np.float32)
+        (b_now,) = bar.run(None, {"tokens": tok[:, -1], "proprio": p[:, -1]})
+        (a,) = pol.run(None, {"tokens": tok[:, -1], "proprio": p[:, -1]})
+        acts = np.concatenate([np.zeros((n, h - 1, 1), np.float32), a[:, None, :]], axis=1)
+        nt, npr = dyn.run(None, {"tokens": tok, "actions": acts, "proprio": p})
+        (b_model,) = bar.run(None, {"tokens": nt, "proprio": npr})
+        nxt = lcbc.step("pendulum", states[lo:lo + n], a[:, 0].astype(np.float64))
+        zn = encode(lcbc.render("pendulum", nxt, s))
+        (b_true,) = bar.run(None, {"tokens": zn, "proprio": nxt[:, 1:2].astype(np.float32)})
+        tally("model", b_now.reshape(-1), b_model.reshape(-1))
+        tally("true", b_now.reshape(-1), b_true.reshape(-1))
+    return time.perf_counter() - t0, counts
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bundle", default=str(ROOT / "models" / "pendulum"))
@@ -93,6 +154,7 @@ def main() -> None:
     ap.add_argument("--python-cells", type=int, default=0, help="cells for the Python loop (0 = all)")
     ap.add_argument("--lcbc", default=None, help="lcbc binary (default: the console script next to python)")
     ap.add_argument("--threads", default=None)
+    ap.add_argument("--batch", type=int, default=8, help="cells per call of the batched Python run (lcbc's default)")
     ap.add_argument("--json-out", default=None)
     args = ap.parse_args()
     exe = args.lcbc or shutil.which("lcbc", path=str(Path(sys.executable).parent)) or "lcbc"
@@ -121,9 +183,11 @@ def main() -> None:
     hist = pendulum_history(states, man["history"])
     m = args.python_cells or n
     py_s, counts = python_loop(Path(args.bundle), hist[:m], states[:m])
+    bt_s, bt_counts = batched_python(Path(args.bundle), hist[:m], states[:m], args.batch)
 
     rust_cps = n / wall
     py_cps = m / py_s
+    bt_cps = m / bt_s
     result = {
         "bundle": args.bundle,
         "grid": args.grid,
@@ -134,16 +198,25 @@ def main() -> None:
                         "threads": rep["timing"]["threads"], "exit_code": r.returncode},
         "python_loop": {"cells": m, "seconds": py_s, "cells_per_second": py_cps,
                         "extrapolated_seconds_all_cells": n / py_cps},
+        "batched_python": {"cells": m, "batch": args.batch, "seconds": bt_s, "cells_per_second": bt_cps},
         "speedup_cells_per_second": rust_cps / py_cps,
+        # the speed-up, split: what batching buys on one core, and what the Rust sweep adds to that
+        "batching_over_loop": bt_cps / py_cps,
+        "rust_over_batched": rust_cps / bt_cps,
     }
     if m == n:
-        same = all(counts[k] == [rep[k]["all"][x] for x in ("pass", "violation", "error")] for k in ("model", "true"))
-        result["same_counts"] = same
-    print(f"{'':24}{'cells':>8}{'seconds':>10}{'cells/s':>10}")
-    print(f"{'lcbc verify (Rust)':24}{n:>8}{wall:>10.2f}{rust_cps:>10.0f}")
-    print(f"{'Python loop (ort-py)':24}{m:>8}{py_s:>10.2f}{py_cps:>10.0f}")
+        want = {k: [rep[k]["all"][x] for x in ("pass", "violation", "error")] for k in ("model", "true")}
+        result["same_counts"] = counts == want
+        result["batched_same_counts"] = bt_counts == want
+    print(f"{'':32}{'cells':>8}{'seconds':>10}{'cells/s':>10}")
+    print(f"{'lcbc verify (Rust)':32}{n:>8}{wall:>10.2f}{rust_cps:>10.0f}")
+    print(f"{'Python loop (ort-py)':32}{m:>8}{py_s:>10.2f}{py_cps:>10.0f}")
+    print(f"{f'batched Python, 1 core (b={args.batch})':32}{m:>8}{bt_s:>10.2f}{bt_cps:>10.0f}")
     print(f"speed-up: {result['speedup_cells_per_second']:.1f}x"
-          + (f"; same counts: {result['same_counts']}" if "same_counts" in result else ""))
+          f" = batching {result['batching_over_loop']:.2f}x (one core)"
+          f" x Rust over batched Python {result['rust_over_batched']:.2f}x ({rep['timing']['threads']} threads)"
+          + (f"; same counts: {result['same_counts']}, batched: {result['batched_same_counts']}"
+             if "same_counts" in result else ""))
     print(json.dumps(result))
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(result, indent=2) + "\n")
