@@ -24,6 +24,11 @@ same inputs: frames rendered by ``lcbc`` for states sampled from D, written
 to a file that the Rust example reads. The first decisions of both sides are
 compared (agreement fraction: near the boundary float rounding can flip one).
 
+A third side runs the same Python step on the bundle's own graphs through
+onnxruntime-Python (one thread). It splits the speed-up into the runtime
+(torch eager -> onnxruntime, same Python glue) and the driver (the Python step
+-> lcbc-core); its decisions are compared with Rust's as well.
+
 Usage: monitor_vs_torch.py RUST_LATENCY_BINARY [--bundle DIR] [--run DIR]
        [--rust-steps N] [--torch-steps N] [--json-out FILE]
 """
@@ -172,15 +177,41 @@ def torch_models(bundle: Path, man: dict, run: Path | None) -> tuple[dict, str, 
     return mods, "; ".join(notes + ["seeded random init (seed 0) of the manifest's architectures"]), float("nan")
 
 
-class TorchMonitor:
-    """The same step as lcbc_core::Monitor::step, in torch eager, batch 1."""
+class OrtModels:
+    """The bundle's ONNX graphs through onnxruntime-Python (one thread), called like
+    the torch modules (torch tensors in and out), for the same Python step."""
 
-    def __init__(self, mods: dict, man: dict, grid_points: int = 21) -> None:
-        self.enc, self.bar = mods["encoder"], mods["barrier"]
-        # next_step: the computation the exported dynamics graph does (block-wise
-        # frame-causal attention, the last block for the last frame only), so that both
-        # sides do the same arithmetic
-        self.dyn = mods["dynamics"].next_step
+    def __init__(self, bundle: Path) -> None:
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+
+        def fn(role: str):
+            sess = ort.InferenceSession(str(bundle / f"{role}.onnx"), so, providers=["CPUExecutionProvider"])
+            names = [i.name for i in sess.get_inputs()]
+
+            def call(*xs):
+                out = sess.run(None, {n: x.numpy() for n, x in zip(names, xs)})
+                t = [torch.from_numpy(o) for o in out]
+                return t[0] if len(t) == 1 else tuple(t)
+
+            return call
+
+        self.encoder, self.barrier, self.next_step = fn("encoder"), fn("barrier"), fn("dynamics")
+
+
+class TorchMonitor:
+    """The same step as lcbc_core::Monitor::step, in Python, batch 1: the models are
+    lcbc_train's torch modules in eager mode, or (``OrtModels``) the bundle's graphs
+    in onnxruntime-Python, with the same glue."""
+
+    def __init__(self, enc, bar, dyn, man: dict, grid_points: int = 21) -> None:
+        # dyn: for torch, LatentDynamics.next_step, the computation the exported dynamics
+        # graph does (block-wise frame-causal attention, the last block for the last frame
+        # only), so that every side does the same arithmetic
+        self.enc, self.bar, self.dyn = enc, bar, dyn
         self.h = man["history"]
         self.alpha = np.float32(man["alpha"])
         lo, hi = man["action_box"]["low"][0], man["action_box"]["high"][0]
@@ -310,19 +341,30 @@ def main() -> None:
 
     frames = [torch.from_numpy(f.copy()) for f in frames_np]
     proprio = [torch.from_numpy(p.copy()) for p in prop_np]
-    mon = TorchMonitor(mods, man)
+    mon = TorchMonitor(mods["encoder"], mods["barrier"], mods["dynamics"].next_step, man)
+    ortm = OrtModels(bundle)
+    ort_mon = TorchMonitor(ortm.encoder, ortm.barrier, ortm.next_step, man)
     res = {"bundle": str(bundle), "torch": torch.__version__, "torch_weights": source,
-           "torch_parity_max_abs_err": perr, "rust": rust, "torch_eager": {}}
+           "torch_parity_max_abs_err": perr, "rust": rust, "torch_eager": {}, "ort_python": {}}
     for stream in ["zero", "mixed"]:
         res["torch_eager"][stream] = torch_bench(mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
-    res["loadavg"] = {"before": load_before, "after_rust": load_mid, "after_torch": loadavg()}
+    load_torch = loadavg()
     for stream in ["zero", "mixed"]:
-        t, r = res["torch_eager"][stream], rust[stream]
-        tt, rt = t.pop("trace"), r.pop("trace", [])
-        same = sum(1 for (ta, tr), (ra, rr) in zip(tt, rt) if tr == rr and abs(ta - ra) <= 1e-6)
-        res[f"{stream}_trace_agreement"] = same / max(1, min(len(tt), len(rt)))
+        res["ort_python"][stream] = torch_bench(ort_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
+    res["loadavg"] = {"before": load_before, "after_rust": load_mid, "after_torch": load_torch,
+                      "after_ort_python": loadavg()}
+    for stream in ["zero", "mixed"]:
+        t, o, r = res["torch_eager"][stream], res["ort_python"][stream], rust[stream]
+        tt, ot, rt = t.pop("trace"), o.pop("trace"), r.pop("trace", [])
+        for key, trace in [("trace_agreement", tt), ("ort_python_trace_agreement", ot)]:
+            same = sum(1 for (ta, tr), (ra, rr) in zip(trace, rt) if tr == rr and abs(ta - ra) <= 1e-6)
+            res[f"{stream}_{key}"] = same / max(1, min(len(trace), len(rt)))
         res[f"{stream}_speedup_p50"] = t["p50_us"] / r["p50_us"]
         res[f"{stream}_speedup_mean"] = t["mean_us"] / r["mean_us"]
+        # the speed-up, split: the runtime (torch eager -> onnxruntime, both driven by the
+        # same Python step) and the driver (that Python step -> lcbc-core)
+        res[f"{stream}_runtime_factor_mean"] = t["mean_us"] / o["mean_us"]
+        res[f"{stream}_driver_factor_mean"] = o["mean_us"] / r["mean_us"]
     print(json.dumps(res, indent=2))
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(res, indent=2) + "\n")
@@ -330,7 +372,8 @@ def main() -> None:
     print(f"\nbundle {bundle.name}; per monitor step (observe + check + filter), one thread, µs", file=e)
     print(f"{'stream':8} {'side':12} {'steps':>7} {'p50':>9} {'p99':>9} {'p99.9':>9} {'mean':>9} {'not kept':>9}", file=e)
     for stream in ["zero", "mixed"]:
-        for side, r in [("rust+ort", rust[stream]), ("torch eager", res["torch_eager"][stream])]:
+        for side, r in [("rust+ort", rust[stream]), ("torch eager", res["torch_eager"][stream]),
+                        ("python+ort", res["ort_python"][stream])]:
             print(f"{stream:8} {side:12} {r['steps']:7d} {r['p50_us']:9.1f} {r['p99_us']:9.1f} {r['p999_us']:9.1f} "
                   f"{r['mean_us']:9.1f} {r['not_kept_fraction']:9.3f}", file=e)
         r = rust[stream]
@@ -338,7 +381,13 @@ def main() -> None:
               f"rust overhead over its ORT session runs {100 * r['overhead_over_session_runs']:.1f} % "
               f"({r['session_runs_per_step']:.2f} runs/step); same decisions in the first {TRACE}: "
               f"{100 * res[f'{stream}_trace_agreement']:.1f} %", file=e)
-    print(f"load average before/after rust/after torch: {load_before} {load_mid} {res['loadavg']['after_torch']}", file=e)
+        print(f"{stream:8} mean split: torch eager -> onnxruntime (same Python step) "
+              f"{res[f'{stream}_runtime_factor_mean']:.2f}x, Python step -> lcbc-core "
+              f"{res[f'{stream}_driver_factor_mean']:.2f}x; python+ort same decisions as rust: "
+              f"{100 * res[f'{stream}_ort_python_trace_agreement']:.1f} %", file=e)
+    la = res["loadavg"]
+    print(f"load average before/after rust/after torch/after python+ort: {load_before} {load_mid} "
+          f"{la['after_torch']} {la['after_ort_python']}", file=e)
 
 
 if __name__ == "__main__":
