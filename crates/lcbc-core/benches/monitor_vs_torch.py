@@ -202,7 +202,7 @@ class OrtModels:
         self.encoder, self.barrier, self.next_step = fn("encoder"), fn("barrier"), fn("dynamics")
 
 
-class TorchMonitor:
+class PythonMonitor:
     """The same step as lcbc_core::Monitor::step, in Python, batch 1: the models are
     lcbc_train's torch modules in eager mode, or (``OrtModels``) the bundle's graphs
     in onnxruntime-Python, with the same glue."""
@@ -276,7 +276,7 @@ def pct(x, q):
     return float(s[min(len(s) - 1, int(round((len(s) - 1) * q)))])
 
 
-def torch_bench(mon: TorchMonitor, frames, proprio, steps: int, stream: str, hi: float, warm: int) -> dict:
+def python_bench(mon: PythonMonitor, frames, proprio, steps: int, stream: str, hi: float, warm: int) -> dict:
     mon.reset()
     for i in range(warm):
         mon.step(frames[i % len(frames)], proprio[i % len(frames)], nominal_of(stream, i, hi))
@@ -341,16 +341,16 @@ def main() -> None:
 
     frames = [torch.from_numpy(f.copy()) for f in frames_np]
     proprio = [torch.from_numpy(p.copy()) for p in prop_np]
-    mon = TorchMonitor(mods["encoder"], mods["barrier"], mods["dynamics"].next_step, man)
+    torch_mon = PythonMonitor(mods["encoder"], mods["barrier"], mods["dynamics"].next_step, man)
     ortm = OrtModels(bundle)
-    ort_mon = TorchMonitor(ortm.encoder, ortm.barrier, ortm.next_step, man)
+    ort_mon = PythonMonitor(ortm.encoder, ortm.barrier, ortm.next_step, man)
     res = {"bundle": str(bundle), "torch": torch.__version__, "torch_weights": source,
            "torch_parity_max_abs_err": perr, "rust": rust, "torch_eager": {}, "ort_python": {}}
     for stream in ["zero", "mixed"]:
-        res["torch_eager"][stream] = torch_bench(mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
+        res["torch_eager"][stream] = python_bench(torch_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
     load_torch = loadavg()
     for stream in ["zero", "mixed"]:
-        res["ort_python"][stream] = torch_bench(ort_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
+        res["ort_python"][stream] = python_bench(ort_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
     res["loadavg"] = {"before": load_before, "after_rust": load_mid, "after_torch": load_torch,
                       "after_ort_python": loadavg()}
     for stream in ["zero", "mixed"]:
