@@ -56,14 +56,18 @@ def pendulum_history(states: np.ndarray, h: int) -> np.ndarray:
     return np.stack(out[::-1], axis=1)
 
 
-def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[float, dict]:
+def bundle_sessions(bundle: Path) -> tuple[tuple, tuple]:
+    """(H, frame size, α) and the encoder, dynamics, barrier and policy sessions (one thread each)."""
     man = json.loads((bundle / "manifest.json").read_text())
-    h, s, alpha = man["history"], man["frame_size"], np.float32(man["alpha"])
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
-    ss = {k: ort.InferenceSession(str(bundle / f"{k}.onnx"), so, providers=["CPUExecutionProvider"])
-          for k in ("encoder", "dynamics", "barrier", "policy")}
-    enc, dyn, bar, pol = ss["encoder"], ss["dynamics"], ss["barrier"], ss["policy"]
+    ss = [ort.InferenceSession(str(bundle / f"{k}.onnx"), so, providers=["CPUExecutionProvider"])
+          for k in ("encoder", "dynamics", "barrier", "policy")]
+    return (man["history"], man["frame_size"], np.float32(man["alpha"])), tuple(ss)
+
+
+def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[float, dict]:
+    (h, s, alpha), (enc, dyn, bar, pol) = bundle_sessions(bundle)
     counts = {"model": [0, 0, 0], "true": [0, 0, 0]}
     zeros = np.zeros((1, h - 1, 1), np.float32)
 
@@ -99,13 +103,7 @@ def batched_python(bundle: Path, hist: np.ndarray, states: np.ndarray, batch: in
     frames encoded once (as `Models::encode_distinct`): the arithmetic of the Rust
     sweep on one core, driven from Python. It bounds what batching alone buys over
     the plain loop; the Rust sweep's ratio to it is then its use of the cores."""
-    man = json.loads((bundle / "manifest.json").read_text())
-    h, s, alpha = man["history"], man["frame_size"], np.float32(man["alpha"])
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    ss = {k: ort.InferenceSession(str(bundle / f"{k}.onnx"), so, providers=["CPUExecutionProvider"])
-          for k in ("encoder", "dynamics", "barrier", "policy")}
-    enc, dyn, bar, pol = ss["encoder"], ss["dynamics"], ss["barrier"], ss["policy"]
+    (h, s, alpha), (enc, dyn, bar, pol) = bundle_sessions(bundle)
     counts = {"model": [0, 0, 0], "true": [0, 0, 0]}
 
     def encode(frames: np.ndarray) -> np.ndarray:
