@@ -155,6 +155,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8, help="cells per call of the batched Python run (lcbc's default)")
     ap.add_argument("--json-out", default=None)
     args = ap.parse_args()
+    if args.batch < 1:
+        ap.error("--batch must be at least 1")
     exe = args.lcbc or shutil.which("lcbc", path=str(Path(sys.executable).parent)) or "lcbc"
     nx, ny = (int(v) for v in args.grid.split("x"))
     n = nx * ny

@@ -315,7 +315,7 @@ def main() -> None:
     ap.add_argument("--bundle", default=str(ROOT / "models" / "pendulum"))
     ap.add_argument("--run", default=None, help="run dir with the torch checkpoints (default runs/<env>-cpu)")
     ap.add_argument("--rust-steps", type=int, default=100_000)
-    ap.add_argument("--torch-steps", type=int, default=100_000)
+    ap.add_argument("--torch-steps", type=int, default=100_000, help="steps of each Python side (torch, onnxruntime)")
     ap.add_argument("--warm-up", type=int, default=1000)
     ap.add_argument("--json-out", default=None)
     args = ap.parse_args()
