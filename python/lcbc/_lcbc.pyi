@@ -190,7 +190,7 @@ from collections.abc import Sequence as _Sequence
 def verify(
     env: str,
     bundle: str | _os.PathLike[str] | None = None,
-    grid: _Sequence[int] | None = None,
+    grid: _Sequence[int] | str | None = None,
     seed: int = 0,
     prev_action: float = 0.0,
     batch: int = 8,
@@ -206,8 +206,13 @@ def verify(
     ``history_ok``, ``in_c``, ``in_u`` (bool), ``b_now``, ``b_next_model``,
     ``b_next_true`` (float32), ``action`` ``(n, 1)``, ``next_states``,
     ``margin_model``, ``margin_true`` (float64, ``b_next - alpha * b_now``),
-    ``status_model``, ``status_true`` (int8: 0 pass, 1 violation, 2 error).
-    ``report["verdict"]["holds"]`` is the certificate's verdict.
+    ``status_model``, ``status_true`` (int8: 0 pass, 1 violation, 2 error),
+    and ``shape``, the grid's counts (a list). ``report["verdict"]["holds"]``
+    is the certificate's verdict at the grid points only.
+
+    ``grid``: counts such as ``(101, 101)`` or a string such as ``"101x101"``
+    (default: the env's default grid). ``prev_action`` must lie in the
+    bundle's action box.
     """
 
 def simulate(

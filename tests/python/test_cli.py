@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
+import sys
 
 from _commands import console_script, rust_binary
 
@@ -31,3 +33,18 @@ def test_console_script_writes_outputs(tmp_path):
     assert "entered U" in r.stdout
     for name in ("trajectories.csv", "trajectories.png", "episode0.gif", "summary.json"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_onnxruntime_is_found_through_the_interpreter_outside_an_activated_venv(tmp_path):
+    """No VIRTUAL_ENV, no python3 on PATH, not under the checkout: the console script and
+    lcbc.verify find ONNX Runtime through the onnxruntime package of their own interpreter
+    (as lcbc.Monitor does)."""
+    env = {"HOME": os.environ.get("HOME", str(tmp_path)), "PATH": str(tmp_path / "empty")}
+    r = subprocess.run([console_script(), "verify", "--env", "pendulum", "--grid", "3x3", "--json"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode in (0, 1), r.stderr
+    assert json.loads(r.stdout)["grid"]["cells"] == 9
+    code = "import lcbc; print(lcbc.verify('pendulum', grid=[3, 3])['grid']['cells'])"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "9"

@@ -127,6 +127,20 @@ def test_bad_inputs_raise_or_fall_back(tiny):
     with pytest.raises(lcbc.InputError):
         tiny.observe(np.zeros((16, 16, 4), dtype=np.uint8), [0.0])
     assert tiny.filter([1.0])["reason"] == "invalid_input"
+    # the fallback's detail names the refused shape
+    d = tiny.step(np.zeros((3, 3, 3), dtype=np.uint8), [0.0], [1.0])
+    assert d["reason"] == "invalid_input" and "[3, 3, 3]" in d["detail"], d["detail"]
+    # floats carry uint8 values: a frame scaled to [0, 1] is refused, not read as black
+    scaled = np.full((16, 16, 3), 0.5, dtype=np.float32)
+    with pytest.raises(lcbc.InputError, match="whole numbers"):
+        tiny.observe(scaled, [0.0])
+    assert tiny.filter([1.0])["reason"] == "invalid_input"
+    tiny.observe(np.full((16, 16, 3), 7.0, dtype=np.float32), [0.0])
+    v_float = tiny.barrier()
+    tiny.reset()
+    tiny.observe(np.full((16, 16, 3), 7, dtype=np.uint8), [0.0])
+    assert tiny.barrier() == v_float
+    tiny.reset()
     nan_frame = np.full((16, 16, 3), 10.0, dtype=np.float32)
     nan_frame[0, 0, 0] = np.nan
     with pytest.raises(lcbc.InputError):

@@ -147,6 +147,23 @@ def test_dubins_cells_and_errors():
         lcbc.verify("cartpole")
 
 
+def test_grid_as_text_prev_action_in_the_box():
+    tiny = str(FIX / "tiny")
+    a = lcbc.verify("pendulum", bundle=tiny, grid=[7, 5])
+    b = lcbc.verify("pendulum", bundle=tiny, grid="7x5")
+    assert a["grid"] == b["grid"] and a["true"] == b["true"]
+    with pytest.raises(ValueError, match="is not a grid"):
+        lcbc.verify("pendulum", bundle=tiny, grid="7by5")
+    with pytest.raises(TypeError, match="sequence of counts"):
+        lcbc.verify("pendulum", bundle=tiny, grid=3.5)
+    # the histories and the model must see the same previous action: outside the box is an error
+    with pytest.raises(ValueError, match="action box"):
+        lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], prev_action=100.0)
+    with pytest.raises(ValueError, match="finite"):
+        lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], prev_action=float("nan"))
+    lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], prev_action=6.0)
+
+
 def test_cli_and_console_script_give_the_same_verify_json():
     args = ["verify", "--env", "pendulum", "--bundle", str(FIX / "analytic"), "--grid", "7x5", "--json"]
     a = subprocess.run([console_script(), *args], capture_output=True, text=True)

@@ -90,3 +90,37 @@ where
         }
     }
 }
+
+/// A JSON number for a text summary, to 6 significant digits (the JSON
+/// reports keep full precision); anything else as JSON.
+pub(crate) fn short(v: &serde_json::Value) -> String {
+    match v.as_f64() {
+        Some(x) if v.is_f64() => {
+            let t = format!("{x:.5e}");
+            // back to plain notation where that is short
+            let y: f64 = t.parse().unwrap_or(x);
+            if y == 0.0 || (1e-4..1e6).contains(&y.abs()) {
+                format!("{y}")
+            } else {
+                t
+            }
+        }
+        _ => v.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::short;
+    use serde_json::json;
+
+    #[test]
+    fn short_numbers_keep_six_significant_digits() {
+        assert_eq!(short(&json!(-0.17490975558757782)), "-0.17491");
+        assert_eq!(short(&json!(0.32315438985824585)), "0.323154");
+        assert_eq!(short(&json!(1.5e-7)), "1.50000e-7");
+        assert_eq!(short(&json!(0.0)), "0");
+        assert_eq!(short(&json!(12)), "12");
+        assert_eq!(short(&json!(null)), "null");
+    }
+}

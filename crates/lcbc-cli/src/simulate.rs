@@ -22,7 +22,7 @@
 
 use crate::bundles;
 use crate::output::{ensure_dir, gif_bytes, png_bytes, print_line, write_atomic};
-use crate::{plot, EXIT_OK};
+use crate::{plot, short, EXIT_OK};
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -570,7 +570,8 @@ fn text_summary(report: &Value) -> String {
         let _ = writeln!(
             out,
             "  B range                {} .. {}",
-            s["b_min"], s["b_max"]
+            short(&s["b_min"]),
+            short(&s["b_max"])
         );
     }
     if let Some(files) = report.get("files").and_then(|f| f.as_object()) {
@@ -665,5 +666,6 @@ fn write_outputs(
         "trajectories_csv": dir.join("trajectories.csv"),
         "trajectories_png": dir.join("trajectories.png"),
         "episode0_gif": dir.join("episode0.gif"),
+        "summary_json": dir.join("summary.json"),
     }))
 }

@@ -71,7 +71,7 @@ use crate::history;
 use crate::output::{ensure_dir, png_bytes, print_line, write_atomic};
 use crate::plot::Field;
 use crate::stats::{clopper_pearson_upper, percentile_sorted};
-use crate::{EXIT_OK, EXIT_VIOLATED};
+use crate::{short, EXIT_OK, EXIT_VIOLATED};
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -794,6 +794,16 @@ pub fn verify(opts: &Options) -> Result<Outcome> {
     if opts.threads == 0 || opts.batch == 0 {
         bail!("--threads and --batch must be at least 1");
     }
+    let mf = &bundle.manifest;
+    let (lo, hi) = (f64::from(mf.action_low[0]), f64::from(mf.action_high[0]));
+    if !opts.prev_action.is_finite() || opts.prev_action < lo || opts.prev_action > hi {
+        // the histories and the world model must see the same previous action:
+        // one outside the box would be clipped by the true dynamics but not for the model
+        bail!(
+            "the previous action (--prev-action) must be a finite number in the bundle's action box [{lo}, {hi}], got {}",
+            opts.prev_action
+        );
+    }
     if let Some(out) = &opts.out {
         ensure_dir(out)?;
     }
@@ -1002,9 +1012,6 @@ pub fn options(args: &VerifyArgs) -> Options {
 /// Runs `lcbc verify`.
 pub fn run(args: &VerifyArgs) -> Result<u8> {
     let opts = options(args);
-    if !opts.prev_action.is_finite() {
-        bail!("--prev-action must be finite");
-    }
     let o = verify(&opts)?;
     let code = if o.holds { EXIT_OK } else { EXIT_VIOLATED };
     if args.json {
@@ -1078,15 +1085,18 @@ fn text_summary(o: &Outcome) -> String {
     let _ = writeln!(
         s,
         "  world-model error |B_model - B_true|: mean {} p95 {} max {}",
-        e["mean"], e["p95"], e["max"]
+        short(&e["mean"]),
+        short(&e["p95"]),
+        short(&e["max"])
     );
     let t = &o.timing;
+    let threads = num(&t["threads"]);
     let _ = writeln!(
         s,
-        "  time {:.2} s ({:.0} cells/s, {} threads)",
+        "  time {:.2} s ({:.0} cells/s, {threads} thread{})",
         t["seconds"].as_f64().unwrap_or(0.0),
         t["cells_per_second"].as_f64().unwrap_or(0.0),
-        t["threads"]
+        if threads == 1 { "" } else { "s" }
     );
     if let Some(files) = o.files.as_ref().and_then(|f| f.as_object()) {
         for (k, v) in files {
@@ -1094,16 +1104,39 @@ fn text_summary(o: &Outcome) -> String {
             let _ = writeln!(s, "  wrote {k}: {}", p.as_str().unwrap_or("?"));
         }
     }
-    let vacuous = if o.holds && r["verdict"]["certified_set_empty"] == true {
-        " (vacuously: no cell has B <= 0)"
+    let v = &r["verdict"];
+    let cells = num(&r["grid"]["cells"]);
+    if o.holds {
+        let vacuous = if v["certified_set_empty"] == true {
+            " (vacuously: no cell has B <= 0)"
+        } else {
+            ""
+        };
+        let _ = writeln!(
+            s,
+            "certificate HOLDS{vacuous} at the {cells} grid points \
+             (only these states were checked; a finer --grid checks more)"
+        );
     } else {
-        ""
-    };
-    let _ = writeln!(
-        s,
-        "certificate {}{vacuous}",
-        if o.holds { "HOLDS" } else { "VIOLATED" }
-    );
+        let mut why = Vec::new();
+        for (key, what) in [
+            (
+                "true_violations_or_errors_inside",
+                "true-dynamics violations or errors inside B<=0",
+            ),
+            ("u_cells_certified", "cells of U certified (B <= 0)"),
+            (
+                "cells_without_finite_b_now",
+                "cells without a finite B(now) or a valid history",
+            ),
+        ] {
+            let k = num(&v[key]);
+            if k > 0 {
+                why.push(format!("{k} {what}"));
+            }
+        }
+        let _ = writeln!(s, "certificate VIOLATED: {}", why.join("; "));
+    }
     s
 }
 

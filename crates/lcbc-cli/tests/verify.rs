@@ -177,6 +177,25 @@ fn analytic_counts_match_hand_rules() {
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(r["verdict"]["criteria"]["no_u_cell_certified"], false);
     let _ = std::fs::remove_dir_all(&dir);
+    // the text summary says which criterion failed, with its count
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "pendulum",
+        "--bundle",
+        &fixture("analytic"),
+        "--grid",
+        "21x15",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    let want = "cells of U certified (B <= 0)";
+    let line = text.lines().last().unwrap();
+    assert!(line.starts_with("certificate VIOLATED: "), "{text}");
+    assert!(
+        line.contains(&format!("{} {want}", r["verdict"]["u_cells_certified"])),
+        "{text}"
+    );
 }
 
 #[test]
@@ -193,6 +212,10 @@ fn a_positive_barrier_holds_vacuously_and_exits_0() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{text}");
     assert!(text.contains("certificate HOLDS (vacuously"), "{text}");
+    assert!(
+        text.contains("at the 81 grid points (only these states were checked"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -339,6 +362,18 @@ fn bad_flags_and_bad_bundles_exit_2_with_one_error_line() {
                 "nan",
             ],
             "finite",
+        ),
+        (
+            vec![
+                "verify",
+                "--env",
+                "pendulum",
+                "--bundle",
+                &tiny,
+                "--prev-action",
+                "1000",
+            ],
+            "action box",
         ),
         (
             vec![

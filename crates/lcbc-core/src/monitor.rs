@@ -429,15 +429,39 @@ impl Monitor {
         r
     }
 
-    /// Observe a float frame with values in `[0, 255]` (rounded to u8); NaN/Inf
-    /// or out-of-range values are an error.
+    /// Record an observation that the caller refused before [`Monitor::observe`]
+    /// could see it (a binding that checks an array's shape, say): as for a
+    /// failed `observe`, the history is unchanged and the next
+    /// [`Monitor::filter`] returns the fallback action, here with reason
+    /// `invalid_input` and this error's text. Returns the error.
+    pub fn reject_observation(&mut self, what: &str, reason: impl Into<String>) -> Error {
+        let e = Error::input(what, reason);
+        self.t_start = Some(Instant::now());
+        self.memo = None;
+        self.obs_error = Some((Reason::of_error(&e), e.to_string()));
+        e
+    }
+
+    /// Observe a frame given as floats that carry uint8 values: whole numbers
+    /// in `[0, 255]`. NaN/Inf, out-of-range or fractional values are an error, so
+    /// a frame scaled to `[0, 1]` is refused instead of being read as a
+    /// nearly black image.
     pub fn observe_f32(&mut self, frame: &[f32], proprio: &[f32]) -> Result<()> {
         let check = (|| {
             check_finite("frame", frame)?;
-            if frame.iter().any(|&v| !(0.0..=255.0).contains(&v)) {
-                return Err(Error::input("frame", "values must be in [0, 255]"));
+            if let Some(&v) = frame
+                .iter()
+                .find(|&&v| !(0.0..=255.0).contains(&v) || v.fract() != 0.0)
+            {
+                return Err(Error::input(
+                    "frame",
+                    format!(
+                        "values must be whole numbers in [0, 255] (uint8 RGB), got {v}; \
+                         a frame scaled to [0, 1] must be multiplied by 255 and rounded first"
+                    ),
+                ));
             }
-            Ok(frame.iter().map(|&v| v.round() as u8).collect::<Vec<u8>>())
+            Ok(frame.iter().map(|&v| v as u8).collect::<Vec<u8>>())
         })();
         match check {
             Ok(bytes) => self.observe(&bytes, proprio),

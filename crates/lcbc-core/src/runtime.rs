@@ -4,7 +4,9 @@
 //! the PyPI `onnxruntime` wheel. [`find_library`] looks, in order, at
 //!
 //! 1. `ORT_DYLIB_PATH` (if set and non-empty it must exist; no further search),
-//! 2. the installed `onnxruntime` Python package, located by asking
+//! 2. the installed `onnxruntime` Python package: first the folders given as
+//!    hints ([`Runtime::get_with_hints`], [`register_hints`]; from Python, the
+//!    package the running interpreter would import), then by asking
 //!    `$VIRTUAL_ENV/bin/python3` and then `python3` on `PATH` for
 //!    `os.path.dirname(onnxruntime.__file__)`, and its `capi/` folder,
 //! 3. a `.venv/lib/python3*/site-packages/onnxruntime/capi` in the current
@@ -65,6 +67,22 @@ impl std::fmt::Debug for Runtime {
 }
 
 static RUNTIME: Mutex<Option<Runtime>> = Mutex::new(None);
+static HINTS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+/// Add folders that every later [`Runtime::get`] of this process searches, after
+/// `ORT_DYLIB_PATH` and before asking Python (library folders or `onnxruntime`
+/// package folders). The Python binding registers the `onnxruntime` package of
+/// the interpreter that imports it, so `lcbc.simulate`, `lcbc.verify` and the
+/// console script find the same library as `lcbc.Monitor`, even when the venv
+/// is not activated.
+pub fn register_hints(hints: &[PathBuf]) {
+    let mut g = HINTS.lock().unwrap_or_else(|e| e.into_inner());
+    for h in hints {
+        if !g.contains(h) {
+            g.push(h.clone());
+        }
+    }
+}
 
 impl Runtime {
     /// The process-wide runtime, loading the library found by [`find_library`] on first use.
@@ -80,7 +98,16 @@ impl Runtime {
         if let Some(rt) = guard.as_ref() {
             return Ok(rt.clone());
         }
-        let path = find_library_with(&Search::from_process(hints))?;
+        let mut all = hints.to_vec();
+        all.extend(
+            HINTS
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .iter()
+                .filter(|h| !hints.contains(h))
+                .cloned(),
+        );
+        let path = find_library_with(&Search::from_process(&all))?;
         let rt = load(&path)?;
         *guard = Some(rt.clone());
         Ok(rt)

@@ -380,6 +380,15 @@ fn c25_nan_inf_in_frames() {
     let mut f = vec![12.0f32; 16 * 16 * 3];
     f[3] = 300.0;
     assert!(m.observe_f32(&f, &[0.0]).is_err());
+    // a fractional value (a frame scaled to [0, 1]) is refused, not rounded to black
+    f[3] = 0.5;
+    let e = m.observe_f32(&f, &[0.0]).unwrap_err();
+    assert!(
+        matches!(&e, Error::InvalidInput { what, .. } if what == "frame"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("whole numbers"), "{e}");
+    assert_fallback(&mut m, &[1.0], Reason::InvalidInput);
     // a good float frame works
     f[3] = 3.0;
     m.observe_f32(&f, &[0.0]).unwrap();

@@ -565,6 +565,9 @@ fn run_cli(py: Python<'_>, argv: Vec<String>) -> u8 {
 #[pymodule]
 fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // every command of this process (simulate, verify, the console script) looks
+    // for ONNX Runtime in the onnxruntime package this interpreter would import
+    lcbc_core::runtime::register_hints(&monitor::onnxruntime_hint(m.py()));
     monitor::register(m)?;
     verify::register(m)?;
     m.add_function(wrap_pyfunction!(step, m)?)?;

@@ -160,7 +160,7 @@ fn decision_dict<'py>(py: Python<'py>, dec: Decision) -> PyResult<Bound<'py, PyD
 }
 
 /// Folder of the `onnxruntime` package this interpreter would import (without importing it).
-fn onnxruntime_hint(py: Python<'_>) -> Vec<PathBuf> {
+pub(crate) fn onnxruntime_hint(py: Python<'_>) -> Vec<PathBuf> {
     let find = || -> PyResult<Option<PathBuf>> {
         let spec = py
             .import("importlib.util")?
@@ -298,7 +298,7 @@ impl Monitor {
         self.inner.reset();
     }
 
-    /// Observe one frame (S, S, 3) — uint8, or floats in [0, 255] — and proprio (P,).
+    /// Observe one frame (S, S, 3) — uint8, or floats holding whole numbers in [0, 255] — and proprio (P,).
     fn observe(
         &mut self,
         py: Python<'_>,
@@ -310,11 +310,10 @@ impl Monitor {
         let want = self.frame_shape();
         let inner = &mut self.inner;
         if fs != want {
-            // let the core record the failed observation (next filter falls back)
-            let _ = py.detach(|| inner.observe(&[], &p));
-            return Err(InputError::new_err(format!(
-                "frame: expected shape {want:?}, got {fs:?}"
-            )));
+            // the core records the refused observation (the next filter falls back)
+            let e =
+                inner.reject_observation("frame", format!("expected shape {want:?}, got {fs:?}"));
+            return Err(core_err(e));
         }
         py.detach(|| match &f {
             Frames::U8(b) => inner.observe(b, &p),

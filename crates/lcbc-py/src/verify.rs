@@ -17,7 +17,7 @@ use lcbc_cli::verify::{self as verify_cli, Cells};
 use lcbc_sim::{EnvId, SetKind};
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::IntoPyArray;
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
@@ -99,6 +99,32 @@ fn cells_dict<'py>(py: Python<'py>, c: &Cells) -> PyResult<Bound<'py, PyDict>> {
     Ok(d)
 }
 
+/// A grid as counts (`(101, 101)`) or as the command line writes it (`"101x101"`).
+fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
+    if let Ok(text) = g.extract::<String>() {
+        return text
+            .parse::<verify_cli::GridSpec>()
+            .map(|s| s.0)
+            .map_err(PyValueError::new_err);
+    }
+    let counts: Vec<i64> = g.extract().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "grid must be a sequence of counts such as (101, 101) or a string such as \"101x101\", \
+             got {}",
+            g.get_type().name().map_or_else(|_| "?".to_string(), |n| n.to_string())
+        ))
+    })?;
+    counts
+        .iter()
+        .map(|&n| {
+            usize::try_from(n)
+                .ok()
+                .filter(|&n| n >= 1)
+                .ok_or_else(|| PyValueError::new_err("grid counts must be >= 1"))
+        })
+        .collect()
+}
+
 /// Checks the barrier certificate of a bundle over a state grid (as `lcbc
 /// verify`); returns the report dict with `timing`, `files` (with `out`) and
 /// `cells` (per-cell numpy arrays; statuses 0 pass, 1 violation, 2 error).
@@ -109,7 +135,7 @@ fn verify<'py>(
     py: Python<'py>,
     env: &str,
     bundle: Option<PathBuf>,
-    grid: Option<Vec<i64>>,
+    grid: Option<&Bound<'py, PyAny>>,
     seed: u64,
     prev_action: f64,
     batch: i64,
@@ -119,16 +145,8 @@ fn verify<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let grid = match grid {
         None => None,
-        Some(g) => Some(
-            g.iter()
-                .map(|&n| {
-                    usize::try_from(n)
-                        .ok()
-                        .filter(|&n| n >= 1)
-                        .ok_or_else(|| PyValueError::new_err("grid counts must be >= 1"))
-                })
-                .collect::<PyResult<Vec<usize>>>()?,
-        ),
+        Some(g) if g.is_none() => None,
+        Some(g) => Some(grid_counts(g)?),
     };
     let count = |v: i64, name: &str| {
         usize::try_from(v)
@@ -136,9 +154,6 @@ fn verify<'py>(
             .filter(|&n| n >= 1)
             .ok_or_else(|| PyValueError::new_err(format!("{name} must be >= 1")))
     };
-    if !prev_action.is_finite() {
-        return Err(PyValueError::new_err("prev_action must be finite"));
-    }
     let opts = verify_cli::Options {
         env: env_id(env)?,
         bundle,
