@@ -135,6 +135,9 @@ def test_bad_inputs_raise_or_fall_back(tiny):
     with pytest.raises(lcbc.InputError, match="whole numbers"):
         tiny.observe(scaled, [0.0])
     assert tiny.filter([1.0])["reason"] == "invalid_input"
+    # after a failed observe, a wrong action is still reported as such
+    with pytest.raises(lcbc.InputError, match="has 2 values, expected 1"):
+        tiny.check([1.0, 2.0])
     tiny.observe(np.full((16, 16, 3), 7.0, dtype=np.float32), [0.0])
     v_float = tiny.barrier()
     tiny.reset()

@@ -100,6 +100,9 @@ pub struct Episode {
     pub first_u: Option<usize>,
     /// First step whose state is in C.
     pub first_c: Option<usize>,
+    /// First step whose state is outside D, the state domain the models were
+    /// trained on (Dubins: the arena, where the car leaves the frame).
+    pub first_outside_d: Option<usize>,
     /// First step at the goal (Dubins only).
     pub goal: Option<usize>,
     /// Whether the last state is in C.
@@ -252,6 +255,9 @@ fn episode(
     Ok(Episode {
         first_u: first(SetKind::U),
         first_c: first(SetKind::C),
+        first_outside_d: states
+            .chunks_exact(dim)
+            .position(|s| !env.contains(SetKind::D, s)),
         goal,
         ends_in_c,
         states,
@@ -461,6 +467,8 @@ fn report(opts: &Options, env: &Env, runs: &[Episode], bundle: Option<&(f32, Val
                 "reached_c": r.first_c.is_some(),
                 "first_c_step": r.first_c,
                 "ends_in_c": r.ends_in_c,
+                "left_d": r.first_outside_d.is_some(),
+                "first_left_d_step": r.first_outside_d,
                 "reached_goal": is_dubins.then_some(r.goal.is_some()),
                 "goal_step": r.goal,
             });
@@ -482,6 +490,7 @@ fn report(opts: &Options, env: &Env, runs: &[Episode], bundle: Option<&(f32, Val
         "entered_u": count(&|r| r.first_u.is_some()),
         "reached_c": count(&|r| r.first_c.is_some()),
         "ends_in_c": count(&|r| r.ends_in_c),
+        "left_d": count(&|r| r.first_outside_d.is_some()),
     });
     if is_dubins {
         summary["reached_goal"] = json!(count(&|r| r.goal.is_some()));
@@ -552,6 +561,7 @@ fn text_summary(report: &Value) -> String {
     out.push_str(&line("entered U", &s["entered_u"]));
     out.push_str(&line("reached C", &s["reached_c"]));
     out.push_str(&line("ended in C", &s["ends_in_c"]));
+    out.push_str(&line("left D", &s["left_d"]));
     if !s["reached_goal"].is_null() {
         out.push_str(&line("reached the goal", &s["reached_goal"]));
     }

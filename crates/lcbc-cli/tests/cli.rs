@@ -179,6 +179,56 @@ fn out_writes_csv_png_gif_and_summary() {
 }
 
 #[test]
+fn leaving_d_is_counted_from_the_trajectories() {
+    // Dubins from C under the reference: some episodes leave the arena (D) on the way
+    let dir = tmpdir("left_d");
+    let r = json(&lcbc(&[
+        "simulate",
+        "--controller",
+        "reference",
+        "--env",
+        "dubins",
+        "--init",
+        "C",
+        "--episodes",
+        "20",
+        "--out",
+        dir.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(
+        r["files"]["summary_json"],
+        dir.join("summary.json").to_str().unwrap()
+    );
+    let csv = std::fs::read_to_string(dir.join("trajectories.csv")).unwrap();
+    let mut outside = vec![None::<u64>; 20];
+    for line in csv.lines().skip(1) {
+        let v: Vec<&str> = line.split(',').collect();
+        let (e, step): (usize, u64) = (v[0].parse().unwrap(), v[1].parse().unwrap());
+        let (x, y): (f64, f64) = (v[2].parse().unwrap(), v[3].parse().unwrap());
+        if (x.abs() > 1.5 || y.abs() > 1.5) && outside[e].is_none() {
+            outside[e] = Some(step);
+        }
+    }
+    let eps = r["per_episode"].as_array().unwrap();
+    for (e, ep) in eps.iter().enumerate() {
+        assert_eq!(ep["left_d"], outside[e].is_some(), "episode {e}");
+        assert_eq!(
+            ep["first_left_d_step"],
+            serde_json::json!(outside[e]),
+            "episode {e}"
+        );
+    }
+    let left = outside.iter().filter(|o| o.is_some()).count();
+    assert!(
+        left > 0,
+        "the reference leaves the arena from some C starts"
+    );
+    assert_eq!(r["summary"]["left_d"], left);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_flags_exit_2_with_a_clear_message() {
     for args in [
         vec!["simulate", "--env", "cartpole"],

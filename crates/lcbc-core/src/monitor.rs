@@ -686,15 +686,17 @@ impl Monitor {
 
     /// The verdict of one action.
     pub fn check(&mut self, action: &[f32]) -> Result<Verdict> {
-        self.require_observation()?;
+        // the caller's own input first, then the monitor's state
         self.check_action("action", action)?;
+        self.require_observation()?;
         self.eval_one(action)
     }
 
     /// The world model's prediction for one action.
     pub fn predict(&mut self, action: &[f32]) -> Result<Prediction> {
-        self.require_observation()?;
+        // the caller's own input first, then the monitor's state
         self.check_action("action", action)?;
+        self.require_observation()?;
         self.build_batch(action, 1);
         let (z, p) = self
             .models
