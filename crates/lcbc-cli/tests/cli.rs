@@ -182,20 +182,12 @@ fn out_writes_csv_png_gif_and_summary() {
 fn leaving_d_is_counted_from_the_trajectories() {
     // Dubins from C under the reference: some episodes leave the arena (D) on the way
     let dir = tmpdir("left_d");
-    let r = json(&lcbc(&[
-        "simulate",
-        "--controller",
-        "reference",
-        "--env",
-        "dubins",
-        "--init",
-        "C",
-        "--episodes",
-        "20",
-        "--out",
-        dir.to_str().unwrap(),
-        "--json",
-    ]));
+    let mut args: Vec<&str> =
+        "simulate --controller reference --env dubins --init C --episodes 20 --json --out"
+            .split(' ')
+            .collect();
+    args.push(dir.to_str().unwrap());
+    let r = json(&lcbc(&args));
     assert_eq!(
         r["files"]["summary_json"],
         dir.join("summary.json").to_str().unwrap()

@@ -137,18 +137,11 @@ fn same_inputs_give_a_bit_identical_report_whatever_threads_and_batch() {
 fn analytic_counts_match_hand_rules() {
     // B = θ̇² − 1 and a = 12σ(−θ̇) − 6: check the report against the per-cell CSV
     let dir = tmpdir("analytic");
-    let out = lcbc(&[
-        "verify",
-        "--env",
-        "pendulum",
-        "--bundle",
-        &fixture("analytic"),
-        "--grid",
-        "21x15",
-        "--out",
-        dir.to_str().unwrap(),
-        "--json",
-    ]);
+    let bundle = fixture("analytic");
+    let base = [
+        "verify", "--env", "pendulum", "--bundle", &bundle, "--grid", "21x15",
+    ];
+    let out = lcbc(&[&base[..], &["--out", dir.to_str().unwrap(), "--json"]].concat());
     let r = stdout_json(&out);
     accounted(&r);
     let csv = std::fs::read_to_string(dir.join("cells.csv")).unwrap();
@@ -178,15 +171,7 @@ fn analytic_counts_match_hand_rules() {
     assert_eq!(r["verdict"]["criteria"]["no_u_cell_certified"], false);
     let _ = std::fs::remove_dir_all(&dir);
     // the text summary says which criterion failed, with its count
-    let out = lcbc(&[
-        "verify",
-        "--env",
-        "pendulum",
-        "--bundle",
-        &fixture("analytic"),
-        "--grid",
-        "21x15",
-    ]);
+    let out = lcbc(&base);
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(1), "{text}");
     let want = "cells of U certified (B <= 0)";
@@ -300,7 +285,7 @@ fn bad_flags_and_bad_bundles_exit_2_with_one_error_line() {
     std::fs::write(damaged.join("barrier.onnx"), bytes).unwrap();
     let tiny = fixture("tiny");
     let d = damaged.to_str().unwrap().to_string();
-    let cases: Vec<(Vec<&str>, &str)> = vec![
+    let mut cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["verify"], "--env"),
         (vec!["verify", "--env", "cartpole"], "unknown environment"),
         (
@@ -358,36 +343,24 @@ fn bad_flags_and_bad_bundles_exit_2_with_one_error_line() {
                 "pendulum",
                 "--bundle",
                 &tiny,
-                "--prev-action",
-                "nan",
-            ],
-            "finite",
-        ),
-        (
-            vec![
-                "verify",
-                "--env",
-                "pendulum",
-                "--bundle",
-                &tiny,
-                "--prev-action",
-                "1000",
-            ],
-            "action box",
-        ),
-        (
-            vec![
-                "verify",
-                "--env",
-                "pendulum",
-                "--bundle",
-                &tiny,
                 "--grid",
                 "5000x5000",
             ],
             "at most",
         ),
     ];
+    for (v, needle) in [("nan", "finite"), ("1000", "action box")] {
+        let args = [
+            "verify",
+            "--env",
+            "pendulum",
+            "--bundle",
+            &tiny,
+            "--prev-action",
+            v,
+        ];
+        cases.push((args.to_vec(), needle));
+    }
     for (args, needle) in cases {
         let out = lcbc(&args);
         let err = String::from_utf8_lossy(&out.stderr);
