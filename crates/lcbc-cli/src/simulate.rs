@@ -71,7 +71,7 @@ pub struct SimulateArgs {
     /// Print one JSON object on stdout instead of the text summary.
     #[arg(long)]
     pub json: bool,
-    /// Model bundle directory (default: the shipped bundle models/<env> for
+    /// Model bundle directory (default: the shipped bundle `models/<env>` for
     /// learned and filtered; with reference, only B is monitored).
     #[arg(long)]
     pub bundle: Option<PathBuf>,

@@ -114,7 +114,7 @@ pub struct VerifyArgs {
     /// Environment: pendulum or dubins.
     #[arg(long, value_parser = crate::simulate::parse_env)]
     pub env: EnvId,
-    /// Model bundle directory (default: the shipped bundle models/<env>).
+    /// Model bundle directory (default: the shipped bundle `models/<env>`).
     #[arg(long)]
     pub bundle: Option<PathBuf>,
     /// Grid: θ×θ̇ for the pendulum (default 101x101), x×y×headings for Dubins (default 41x41x8).

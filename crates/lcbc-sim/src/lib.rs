@@ -11,7 +11,7 @@
 //! | [`control`] | the reference controllers (PD, P-on-heading) |
 //! | [`render`] | the deterministic anti-aliased rasteriser and the two scenes |
 //! | [`data`] | seeded, chunked dataset generation |
-//! | [`env`] | one run-time handle over both envs, with batched functions |
+//! | [`env`](mod@env) | one run-time handle over both envs, with batched functions |
 //!
 //! ```
 //! use lcbc_sim::{dynamics::pendulum, render::pendulum::PendulumScene};
