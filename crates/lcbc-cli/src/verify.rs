@@ -1101,7 +1101,11 @@ fn text_summary(o: &Outcome) -> String {
     if let Some(files) = o.files.as_ref().and_then(|f| f.as_object()) {
         for (k, v) in files {
             let p = v.get("path").unwrap_or(v);
-            let _ = writeln!(s, "  wrote {k}: {}", p.as_str().unwrap_or("?"));
+            let scale = v
+                .get("colour_scale_abs_max")
+                .map(|x| format!(" (colours saturate at ±{})", short(x)))
+                .unwrap_or_default();
+            let _ = writeln!(s, "  wrote {k}: {}{scale}", p.as_str().unwrap_or("?"));
         }
     }
     let v = &r["verdict"];

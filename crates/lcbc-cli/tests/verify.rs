@@ -171,9 +171,14 @@ fn analytic_counts_match_hand_rules() {
     assert_eq!(r["verdict"]["criteria"]["no_u_cell_certified"], false);
     let _ = std::fs::remove_dir_all(&dir);
     // the text summary says which criterion failed, with its count
-    let out = lcbc(&base);
+    let dir2 = tmpdir("analytic_text");
+    let out = lcbc(&[&base[..], &["--out", dir2.to_str().unwrap()]].concat());
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(1), "{text}");
+    // each heatmap's path comes with its colour scale
+    let b_line = text.lines().find(|l| l.contains("wrote b_png:")).unwrap();
+    assert!(b_line.contains("(colours saturate at ±"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir2);
     let want = "cells of U certified (B <= 0)";
     let line = text.lines().last().unwrap();
     assert!(line.starts_with("certificate VIOLATED: "), "{text}");
