@@ -95,7 +95,7 @@ pub fn open(dir: &Path, env: EnvId) -> Result<Bundle> {
     let got = b.manifest.env.as_str();
     if got != env.as_str() {
         bail!(
-            "bundle {} is for the {got} env, not {} (check --env and --bundle)",
+            "bundle {} is for the {got} env, not {} (check the env and the bundle you passed)",
             dir.display(),
             env.as_str()
         );

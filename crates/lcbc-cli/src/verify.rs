@@ -310,11 +310,11 @@ pub fn axes(env: &Env, shape: &[usize]) -> Result<Vec<(&'static str, Vec<f64>)>>
             ])
         }
         (Env::Pendulum(_), _) => bail!(
-            "--grid for the pendulum has two counts (θ × θ̇), e.g. 101x101; got {}",
+            "the pendulum grid has two counts (θ × θ̇), e.g. --grid 101x101 or grid=(101, 101); got {}",
             fmt_grid(shape)
         ),
         (Env::Dubins(_), _) => bail!(
-            "--grid for dubins has three counts (x × y × headings), e.g. 41x41x8; got {}",
+            "the dubins grid has three counts (x × y × headings), e.g. --grid 41x41x8 or grid=(41, 41, 8); got {}",
             fmt_grid(shape)
         ),
     }
@@ -787,12 +787,12 @@ pub fn verify(opts: &Options) -> Result<Outcome> {
         .unwrap_or(usize::MAX);
     if n > MAX_CELLS {
         bail!(
-            "--grid {} has {n} cells; at most {MAX_CELLS}",
+            "the grid {} has {n} cells; at most {MAX_CELLS}",
             fmt_grid(&shape)
         );
     }
     if opts.threads == 0 || opts.batch == 0 {
-        bail!("--threads and --batch must be at least 1");
+        bail!("threads and batch (--threads, --batch) must be at least 1");
     }
     let mf = &bundle.manifest;
     let (lo, hi) = (f64::from(mf.action_low[0]), f64::from(mf.action_high[0]));
