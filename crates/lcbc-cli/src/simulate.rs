@@ -570,8 +570,16 @@ fn text_summary(report: &Value) -> String {
         let dl = |label: &str, v: &Value| {
             format!("  {label:<22} {:>6} / {d} steps\n", v.as_u64().unwrap_or(0))
         };
-        out.push_str(&dl("filter overrides", &s["overrides"]));
-        out.push_str(&dl("no_certified_action", &s["no_certified_action"]));
+        if report["controller"] == "filtered" {
+            out.push_str(&dl("filter overrides", &s["overrides"]));
+            out.push_str(&dl("no_certified_action", &s["no_certified_action"]));
+        } else {
+            // the monitor only watches: nothing to override
+            let _ = writeln!(
+                out,
+                "  filter                 off (the monitor only evaluates B)"
+            );
+        }
         out.push_str(&dl("fallbacks", &s["fallbacks"]));
         out.push_str(&dl(
             "ΔB violations in B<=0",
