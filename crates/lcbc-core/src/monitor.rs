@@ -29,6 +29,23 @@
 //! A bad input, an inference error, a non-finite value or a missed deadline
 //! gives the configured fallback action with its [`Reason`]. Every call yields
 //! exactly one action and one [`StepRecord`].
+//!
+//! # Deadline
+//!
+//! [`MonitorConfig::deadline`] is measured from the start of `observe`. It is
+//! checked when `filter` starts, before the candidate batch and at the end; a
+//! step past it returns the fallback action with [`Reason::DeadlineMissed`]
+//! (the work not yet done is skipped). A model run in progress is not
+//! interrupted, so a step can overrun the deadline by the run it is in (for the
+//! shipped bundles, the 21-candidate batch is the longest, a few ms).
+//!
+//! # Real-time use
+//!
+//! A step makes a few dozen small heap allocations, most of them inside ONNX
+//! Runtime's session runs; none grows with the number of steps (the 100 000-step
+//! soak test checks that memory stays bounded). Loading is the slow part:
+//! finding ONNX Runtime may ask a Python interpreter where the `onnxruntime`
+//! package is, unless `ORT_DYLIB_PATH` is set (see [`crate::runtime`]).
 
 use std::time::{Duration, Instant};
 
@@ -59,8 +76,8 @@ pub struct MonitorConfig {
     pub fallback_action: Option<Vec<f32>>,
     /// Behaviour with fewer than H observations.
     pub warm_up: WarmUp,
-    /// Deadline for one step, measured from the start of `observe` to the end
-    /// of `filter`; `None` = no deadline.
+    /// Deadline for one step, measured from the start of `observe` (see the
+    /// module docs for where it is checked); `None` = no deadline.
     pub deadline: Option<Duration>,
 }
 
@@ -87,7 +104,7 @@ pub enum Reason {
     NoCertifiedAction,
     /// Fallback: fewer than H observations (with [`WarmUp::Fallback`]).
     WarmingUp,
-    /// Fallback: no observation yet (or the last one failed to encode).
+    /// Fallback: no observation yet (or none since [`Monitor::reset`]).
     NotObserved,
     /// Fallback: an input had the wrong size.
     InvalidInput,
@@ -169,9 +186,11 @@ pub struct Decision {
     pub step: u64,
     /// The action to apply (always in the box, always finite).
     pub action: Vec<f32>,
-    /// Whether `action` differs from the (clipped) nominal.
+    /// Whether `action` is not the (clipped) nominal: for a kept nominal false;
+    /// for a candidate, whether it differs from the nominal; for a fallback
+    /// always true (the fallback replaces whatever the nominal was).
     pub overridden: bool,
-    /// The verdict of `action`, when one was computed.
+    /// The verdict of `action`, when one was computed (never for a fallback).
     pub verdict: Option<Verdict>,
     /// Why.
     pub reason: Reason,
@@ -192,7 +211,7 @@ pub struct StepRecord {
     pub step: u64,
     /// B now.
     pub b_now: f32,
-    /// B next of the applied action.
+    /// B next of the applied action (NaN for a fallback: not computed).
     pub b_next: f32,
     /// ΔB.
     pub delta: f32,
@@ -286,6 +305,60 @@ fn check_finite(what: &str, x: &[f32]) -> Result<()> {
     }
 }
 
+/// Checks `cfg` against the bundle's manifest; returns the fallback action.
+fn checked_fallback(cfg: &MonitorConfig, m: &Manifest) -> Result<Vec<f32>> {
+    let fallback = match &cfg.fallback_action {
+        None => m
+            .action_low
+            .iter()
+            .zip(&m.action_high)
+            .map(|(l, h)| 0.5 * (l + h))
+            .collect(),
+        Some(f) => {
+            if f.len() != m.action_dim {
+                return Err(Error::Config {
+                    field: "fallback_action",
+                    reason: format!(
+                        "has {} values, the bundle's action_dim is {}",
+                        f.len(),
+                        m.action_dim
+                    ),
+                });
+            }
+            let inside = f
+                .iter()
+                .zip(m.action_low.iter().zip(&m.action_high))
+                .all(|(x, (l, h))| x.is_finite() && x >= l && x <= h);
+            if !inside {
+                return Err(Error::Config {
+                    field: "fallback_action",
+                    reason: "must be finite and inside the action box".into(),
+                });
+            }
+            f.clone()
+        }
+    };
+    if cfg.grid_points == 0 || cfg.grid_points.saturating_pow(m.action_dim as u32) > 100_000 {
+        return Err(Error::Config {
+            field: "grid_points",
+            reason: "must be >= 1 with grid_points^action_dim <= 100000".into(),
+        });
+    }
+    if cfg.session.intra_threads == 0 || cfg.session.intra_threads > 256 {
+        return Err(Error::Config {
+            field: "session.intra_threads",
+            reason: "must be in 1..=256".into(),
+        });
+    }
+    if cfg.session.inter_threads == 0 || cfg.session.inter_threads > 256 {
+        return Err(Error::Config {
+            field: "session.inter_threads",
+            reason: "must be in 1..=256".into(),
+        });
+    }
+    Ok(fallback)
+}
+
 impl Monitor {
     /// Load a bundle with the process-wide runtime ([`Runtime::get`]) and the default config.
     pub fn load(bundle: impl AsRef<std::path::Path>) -> Result<Monitor> {
@@ -295,6 +368,8 @@ impl Monitor {
     /// Load a bundle with the process-wide runtime and `cfg`.
     pub fn load_with(bundle: impl AsRef<std::path::Path>, cfg: MonitorConfig) -> Result<Monitor> {
         let b = Bundle::open(bundle)?;
+        // a bad config is reported as such, even where ONNX Runtime is missing
+        checked_fallback(&cfg, &b.manifest)?;
         let rt = Runtime::get()?;
         Self::from_bundle(&rt, &b, cfg)
     }
@@ -302,49 +377,7 @@ impl Monitor {
     /// Build a monitor from an opened bundle and a runtime.
     pub fn from_bundle(runtime: &Runtime, bundle: &Bundle, cfg: MonitorConfig) -> Result<Monitor> {
         let m = &bundle.manifest;
-        let fallback = match &cfg.fallback_action {
-            None => m
-                .action_low
-                .iter()
-                .zip(&m.action_high)
-                .map(|(l, h)| 0.5 * (l + h))
-                .collect(),
-            Some(f) => {
-                if f.len() != m.action_dim {
-                    return Err(Error::Config {
-                        field: "fallback_action",
-                        reason: format!(
-                            "has {} values, the bundle's action_dim is {}",
-                            f.len(),
-                            m.action_dim
-                        ),
-                    });
-                }
-                let inside = f
-                    .iter()
-                    .zip(m.action_low.iter().zip(&m.action_high))
-                    .all(|(x, (l, h))| x.is_finite() && x >= l && x <= h);
-                if !inside {
-                    return Err(Error::Config {
-                        field: "fallback_action",
-                        reason: "must be finite and inside the action box".into(),
-                    });
-                }
-                f.clone()
-            }
-        };
-        if cfg.grid_points == 0 || cfg.grid_points.saturating_pow(m.action_dim as u32) > 100_000 {
-            return Err(Error::Config {
-                field: "grid_points",
-                reason: "must be >= 1 with grid_points^action_dim <= 100000".into(),
-            });
-        }
-        if cfg.session.intra_threads == 0 || cfg.session.intra_threads > 256 {
-            return Err(Error::Config {
-                field: "session.intra_threads",
-                reason: "must be in 1..=256".into(),
-            });
-        }
+        let fallback = checked_fallback(&cfg, m)?;
         let candidates = filter::grid(&m.action_low, &m.action_high, cfg.grid_points);
         let models = Models::load(runtime, bundle, &cfg.session)?;
         Ok(Monitor {
@@ -732,6 +765,13 @@ impl Monitor {
         })
     }
 
+    /// `Some(message)` when the step started longer ago than the deadline.
+    fn past_deadline(&self, at: &str) -> Option<String> {
+        let (dl, t0) = (self.cfg.deadline?, self.t_start?);
+        let el = t0.elapsed();
+        (el > dl).then(|| format!("step took {el:?} > deadline {dl:?} ({at})"))
+    }
+
     fn finish(&mut self, mut d: Decision) -> Decision {
         d.step = self.step;
         self.step += 1;
@@ -741,6 +781,8 @@ impl Monitor {
 
     /// Filter a nominal action (see the module docs). Never fails; the chosen
     /// action is committed as the action applied after the latest observation.
+    /// Call it once per observation: a second call replaces the committed
+    /// action and counts as another step.
     pub fn filter(&mut self, nominal: &[f32]) -> Decision {
         if let Some((reason, msg)) = self.obs_error.clone() {
             return self.fallback_decision(reason, msg, None, false);
@@ -782,6 +824,9 @@ impl Monitor {
                 clipped,
             );
         }
+        if let Some(msg) = self.past_deadline("before the nominal's check") {
+            return self.fallback_decision(Reason::DeadlineMissed, msg, None, clipped);
+        }
         let mut decision = match self.eval_one(&nom) {
             Err(e) => {
                 return self.fallback_decision(Reason::InferenceError, e.to_string(), None, clipped)
@@ -798,6 +843,9 @@ impl Monitor {
                 detail: String::new(),
             },
             Ok(_) => {
+                if let Some(msg) = self.past_deadline("before the candidate batch") {
+                    return self.fallback_decision(Reason::DeadlineMissed, msg, None, clipped);
+                }
                 let cands = std::mem::take(&mut self.candidates);
                 let k = cands.len() / ad.max(1);
                 let res = self.eval(&cands, k);
@@ -843,17 +891,16 @@ impl Monitor {
                 }
             }
         };
-        if let (Some(dl), Some(t0)) = (self.cfg.deadline, self.t_start) {
-            let el = t0.elapsed();
-            if el > dl {
-                let msg = format!("step took {el:?} > deadline {dl:?}");
-                return self.fallback_decision(
-                    Reason::DeadlineMissed,
-                    msg,
-                    decision.verdict,
-                    clipped,
-                );
-            }
+        if let Some(msg) = self.past_deadline("at the end") {
+            // the discarded choice goes into the detail; the record's verdict
+            // would describe an action that is not applied
+            let b_next = decision.verdict.map_or(f32::NAN, |v| v.b_next);
+            let msg = format!(
+                "{msg}; discarded: {} action {:?} with B(next) {b_next}",
+                decision.reason.as_str(),
+                decision.action
+            );
+            return self.fallback_decision(Reason::DeadlineMissed, msg, None, clipped);
         }
         if let Some(last) = self.hist.back_mut() {
             last.a = Some(decision.action.clone());

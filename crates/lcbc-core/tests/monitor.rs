@@ -142,9 +142,27 @@ fn missed_deadline_falls_back() {
     let d = m.step(&common::frame(16, 1), &[0.5], Some(&[1.0]));
     assert_eq!(d.reason, Reason::DeadlineMissed);
     assert_eq!(d.action, m.fallback_action().to_vec());
-    assert!(d.verdict.is_some(), "the verdict is kept for the record");
+    // the fallback was not evaluated: no verdict, and the record does not borrow one
+    assert!(d.verdict.is_none());
     let r = d.record();
     assert_eq!(r.reason.as_str(), "deadline_missed");
+    assert!(r.b_next.is_nan());
+    assert!(d.detail.contains("deadline"), "{}", d.detail);
+}
+
+#[test]
+fn a_generous_deadline_changes_nothing() {
+    let mut a = analytic(MonitorConfig::default());
+    let mut b = analytic(MonitorConfig {
+        deadline: Some(Duration::from_secs(3600)),
+        ..Default::default()
+    });
+    for i in 0..20u8 {
+        let f = common::frame(16, u64::from(i));
+        let p = [0.1 * f32::from(i) - 1.0];
+        let n = [f32::from(i % 7) - 3.0];
+        assert_eq!(a.step(&f, &p, Some(&n)), b.step(&f, &p, Some(&n)));
+    }
 }
 
 /// check(a) feeds the dynamics z_{t-H+1..t}, a_{t-H+1..t} (last = a), p_{t-H+1..t}.

@@ -17,6 +17,22 @@ fn missing_or_bad_library_is_a_typed_error() {
         "{e}"
     );
     assert!(e.to_string().contains("ORT_DYLIB_PATH"));
+    // a bad config is reported as such before the runtime is looked for
+    let cfg = lcbc_core::MonitorConfig {
+        grid_points: 0,
+        ..Default::default()
+    };
+    let e = Monitor::load_with(common::fixture("tiny"), cfg).unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            Error::Config {
+                field: "grid_points",
+                ..
+            }
+        ),
+        "{e}"
+    );
     // 2. an explicit path that does not exist
     let e = Runtime::from_path(std::path::Path::new("/nonexistent/lib.so")).unwrap_err();
     assert!(matches!(e, RuntimeError::PathMissing { .. }), "{e}");
