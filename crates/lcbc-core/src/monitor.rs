@@ -450,16 +450,20 @@ impl Monitor {
         self.t_start = Some(Instant::now());
         self.memo = None;
         let r = self.observe_inner(frame, proprio);
-        self.obs_error = r.as_ref().err().map(|e| {
-            let reason = match Reason::of_error(e) {
-                Reason::InferenceError if matches!(e, Error::OutputShape { .. }) => {
-                    Reason::InferenceError
-                }
-                r => r,
-            };
-            (reason, e.to_string())
-        });
+        self.obs_error = r
+            .as_ref()
+            .err()
+            .map(|e| (Reason::of_error(e), e.to_string()));
         r
+    }
+
+    /// Marks the observation of this step as failed with `e` (the next
+    /// [`Monitor::filter`] falls back with its reason); returns `e`.
+    fn refuse_observation(&mut self, e: Error) -> Error {
+        self.t_start = Some(Instant::now());
+        self.memo = None;
+        self.obs_error = Some((Reason::of_error(&e), e.to_string()));
+        e
     }
 
     /// Record an observation that the caller refused before [`Monitor::observe`]
@@ -468,11 +472,7 @@ impl Monitor {
     /// [`Monitor::filter`] returns the fallback action, here with reason
     /// `invalid_input` and this error's text. Returns the error.
     pub fn reject_observation(&mut self, what: &str, reason: impl Into<String>) -> Error {
-        let e = Error::input(what, reason);
-        self.t_start = Some(Instant::now());
-        self.memo = None;
-        self.obs_error = Some((Reason::of_error(&e), e.to_string()));
-        e
+        self.refuse_observation(Error::input(what, reason))
     }
 
     /// Observe a frame given as floats that carry uint8 values: whole numbers
@@ -498,12 +498,7 @@ impl Monitor {
         })();
         match check {
             Ok(bytes) => self.observe(&bytes, proprio),
-            Err(e) => {
-                self.t_start = Some(Instant::now());
-                self.memo = None;
-                self.obs_error = Some((Reason::of_error(&e), e.to_string()));
-                Err(e)
-            }
+            Err(e) => Err(self.refuse_observation(e)),
         }
     }
 
