@@ -6,9 +6,12 @@
 //!
 //! Pendulum: one panel, θ (x axis) × θ̇ (y axis). Dubins: one panel per grid
 //! heading (x × y), laid out left to right, top to bottom in heading order,
-//! with the heading drawn as an arrow in the panel's corner.
+//! with the heading as the panel's title and as an arrow in its corner.
+//! Each panel has ticks and axis labels; the image has a title and a colour
+//! bar with its scale.
 
-use crate::plot::{draw_zero_level, Axes, Field, LEVEL};
+use crate::plot::{axis_labels, draw_zero_level, Axes, Field, Margins, INK, LEVEL};
+use crate::text::{self, Dir};
 use lcbc_sim::render::{Canvas, Rgb};
 use lcbc_sim::sets::{dubins as dsets, pendulum as psets};
 use lcbc_sim::{Env, SimError};
@@ -54,13 +57,23 @@ pub struct Panel<'a> {
     pub heading: Option<f64>,
 }
 
-/// Renders `panels` (each `side²` pixels) into one RGB8 image of
-/// `cols × rows` panels; returns `(width, height, bytes)`.
+/// Scale of the title and colour-bar text.
+const TITLE_SCALE: usize = 2;
+/// Width of the colour bar, pixels.
+const BAR: usize = 16;
+/// Gap between the pieces of the layout, pixels.
+const GAP: usize = 8;
+
+/// Renders `panels` (each a `span²` plot area with its ticks, labels and,
+/// for a heading, a title) into one RGB8 image: `title` on top, the panels
+/// in rows of up to 4, the colour bar (±`scale`, and the grey of a
+/// non-finite value) on the right. Returns `(width, height, bytes)`.
 pub fn render(
     env: &Env,
     panels: &[Panel],
-    side: usize,
+    span: usize,
     scale: f64,
+    title: &str,
 ) -> Result<(usize, usize, Vec<u8>), SimError> {
     let cols = match panels.len() {
         0 | 1 => 1,
@@ -69,20 +82,50 @@ pub fn render(
         _ => 4,
     };
     let rows = panels.len().div_ceil(cols).max(1);
-    let (w, h) = (cols * side, rows * side);
+    // tick text at scale 2 on a large plot area, 1 on the small Dubins panels
+    let ts = if span >= 480 { 2 } else { 1 };
+    let (xr, yr) = panels
+        .first()
+        .map_or(((0.0, 1.0), (0.0, 1.0)), |p| (p.values.x, p.values.y));
+    let titled = panels.iter().any(|p| p.heading.is_some());
+    let m = Margins::for_axes(xr, yr, ts, titled);
+    let (cell_w, cell_h) = (m.left + span + m.right, m.top + span + m.bottom);
+    let th = text::height(TITLE_SCALE);
+    let head = GAP + th + GAP;
+    let labels = bar_labels(scale);
+    let label_w = labels
+        .iter()
+        .map(|(_, l)| text::width(l, TITLE_SCALE))
+        .chain([text::width("NaN", TITLE_SCALE)])
+        .max()
+        .unwrap_or(0);
+    let bar_w = GAP + BAR + GAP + label_w + GAP;
+    // room below the bar for the swatch of a non-finite value
+    let below = m.top + span + th + GAP + BAR + GAP;
+    let (w, h) = (cols * cell_w + bar_w, head + (rows * cell_h).max(below));
     let mut buf = vec![255u8; w * h * 3];
-    let margin = (side as f64 * 0.04).round().max(4.0);
-    let span = side as f64 - 2.0 * margin;
+    let place = |k: usize, p: &Panel| {
+        let at = [(k % cols) * cell_w, head + (k / cols) * cell_h];
+        Axes::placed(p.values.x, p.values.y, at, m, span)
+    };
     for (k, p) in panels.iter().enumerate() {
-        let (px0, py0) = ((k % cols) * side, (k / cols) * side);
-        let axes = Axes {
-            x: p.values.x,
-            y: p.values.y,
-            origin: [px0 as f64 + margin, py0 as f64 + margin],
-            span,
-        };
-        paint_cells(&mut buf, w, &axes, &p.values, scale);
-        let mut c = Canvas::new(&mut buf, w, h)?;
+        paint_cells(&mut buf, w, &place(k, p), &p.values, scale);
+    }
+    let bar_x = cols * cell_w + GAP;
+    let bar_top = head + m.top;
+    paint_bar(&mut buf, w, [bar_x, bar_top], span, scale);
+    let mut c = Canvas::new(&mut buf, w, h)?;
+    text::draw(
+        &mut c,
+        GAP as f64,
+        GAP as f64,
+        title,
+        TITLE_SCALE,
+        Dir::Right,
+        INK,
+    );
+    for (k, p) in panels.iter().enumerate() {
+        let axes = place(k, p);
         outline_sets(&mut c, &axes, env);
         draw_zero_level(&mut c, &axes, &p.b, LEVEL);
         if let Some(th) = p.heading {
@@ -92,10 +135,69 @@ pub fn render(
             let tip = [centre[0] + r * th.cos(), centre[1] + r * th.sin()];
             c.capsule(axes.px(centre), axes.px(tip), 1.5, Rgb([0, 0, 0]));
             c.disc(axes.px(tip), 3.0, Rgb([0, 0, 0]));
+            let label = heading_label(th);
+            let top = axes.origin[1] - (text::height(ts) + 6) as f64;
+            text::draw(&mut c, axes.origin[0], top, &label, ts, Dir::Right, INK);
         }
         axes.frame(&mut c);
+        axes.annotate(&mut c, axis_labels(env), ts);
     }
+    // the bar's frame, its value labels and the swatch of a non-finite value
+    let (bx0, bx1) = (bar_x as f64, (bar_x + BAR) as f64);
+    let (by0, by1) = (bar_top as f64, (bar_top + span) as f64);
+    for (a, b) in [
+        ([bx0, by0], [bx1, by0]),
+        ([bx1, by0], [bx1, by1]),
+        ([bx1, by1], [bx0, by1]),
+        ([bx0, by1], [bx0, by0]),
+    ] {
+        c.capsule(a, b, 0.5, INK);
+    }
+    let lx = bx1 + GAP as f64;
+    for (frac, l) in &labels {
+        let y = by0 + frac * span as f64;
+        c.capsule([bx1, y], [bx1 + 4.0, y], 0.5, INK);
+        let top = (y - th as f64 / 2.0).round();
+        text::draw(&mut c, lx, top, l, TITLE_SCALE, Dir::Right, INK);
+    }
+    let sw = by1 + (th + GAP) as f64;
+    c.rect([bx0, sw], [bx1, sw + BAR as f64], NAN_GREY);
+    let top = (sw + (BAR - th) as f64 / 2.0).round();
+    text::draw(&mut c, lx, top, "NaN", TITLE_SCALE, Dir::Right, INK);
     Ok((w, h, buf))
+}
+
+/// The colour bar's labels: (fraction of the bar from its top, text) for
+/// +scale, +scale/2, 0, −scale/2 and −scale.
+fn bar_labels(scale: f64) -> Vec<(f64, String)> {
+    [1.0, 0.5, 0.0, -0.5, -1.0]
+        .iter()
+        .map(|t| {
+            let v = t * scale;
+            let l = text::value_label(v);
+            let l = if v > 0.0 { format!("+{l}") } else { l };
+            ((1.0 - t) / 2.0, l)
+        })
+        .collect()
+}
+
+/// A Dubins panel's title: its heading in degrees.
+fn heading_label(th: f64) -> String {
+    format!("heading {}°", text::value_label(th.to_degrees()))
+}
+
+/// Paints the colour bar: `scale` at the top, `-scale` at the bottom.
+fn paint_bar(buf: &mut [u8], width: usize, at: [usize; 2], span: usize, scale: f64) {
+    for dy in 0..span {
+        let t = 1.0 - 2.0 * (dy as f64 + 0.5) / span as f64;
+        let Rgb(rgb) = colour(t * scale, scale);
+        for dx in 0..BAR {
+            let o = ((at[1] + dy) * width + at[0] + dx) * 3;
+            if let Some(dst) = buf.get_mut(o..o + 3) {
+                dst.copy_from_slice(&rgb);
+            }
+        }
+    }
 }
 
 /// Fills the plot area: every pixel takes the colour of its nearest grid point.
@@ -158,6 +260,18 @@ mod tests {
     }
 
     #[test]
+    fn labels_have_glyphs() {
+        let l = bar_labels(0.25);
+        let texts: Vec<&str> = l.iter().map(|(_, t)| t.as_str()).collect();
+        assert_eq!(texts, ["+0.25", "+0.125", "0", "-0.125", "-0.25"]);
+        assert_eq!(heading_label(std::f64::consts::FRAC_PI_4), "heading 45°");
+        assert_eq!(heading_label(-std::f64::consts::PI), "heading -180°");
+        for t in texts.iter().copied().chain(["NaN", &heading_label(1.0)]) {
+            assert!(text::drawable(t), "{t}");
+        }
+    }
+
+    #[test]
     fn renders_panels() {
         let v: Vec<f64> = (0..25).map(|k| k as f64 - 12.0).collect();
         let f = || Field {
@@ -176,9 +290,26 @@ mod tests {
                     heading: Some(k as f64),
                 })
                 .collect();
-            let (w, h, buf) = render(&env, &panels, 100, 12.0).unwrap();
-            assert_eq!((w, h), (200, 200));
+            let (w, h, buf) = render(&env, &panels, 100, 12.0, "B(next) − α·B(now)").unwrap();
+            assert!(w > 200 && h > 200);
             assert_eq!(buf.len(), w * h * 3);
+            let at = |x: usize, y: usize| {
+                [
+                    buf[(y * w + x) * 3],
+                    buf[(y * w + x) * 3 + 1],
+                    buf[(y * w + x) * 3 + 2],
+                ]
+            };
+            // the colour bar, right of the panels: +scale at its top, -scale at its bottom
+            let m = Margins::for_axes((-1.0, 1.0), (-1.0, 1.0), 1, true);
+            let top = GAP + text::height(TITLE_SCALE) + GAP + m.top;
+            let t = |dy: usize| 1.0 - 2.0 * (dy as f64 + 0.5) / 100.0;
+            let bar_x = (0..w)
+                .rev()
+                .find(|&x| at(x, top + 25) == colour(t(25) * 12.0, 12.0).0)
+                .unwrap();
+            assert!(bar_x > 2 * (m.left + 100));
+            assert_eq!(at(bar_x, top + 75), colour(t(75) * 12.0, 12.0).0);
         }
     }
 }

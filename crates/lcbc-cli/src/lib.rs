@@ -20,6 +20,7 @@ mod output;
 mod plot;
 pub mod simulate;
 pub mod stats;
+mod text;
 pub mod verify;
 
 use clap::{Parser, Subcommand};

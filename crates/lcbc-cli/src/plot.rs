@@ -5,19 +5,31 @@
 //! Pendulum: θ (x axis, [-π, π]) against θ̇ (y axis, [-3.5, 3.5]).
 //! Dubins: the arena, x against y, with the obstacle and the goal.
 //!
-//! Also the shared pieces of the verify heatmaps: [`Axes`] (world to pixel),
-//! [`Field`] (a scalar field on a grid) and its zero level set by marching
-//! squares.
+//! Both axes carry ticks and a label, drawn with [`crate::text`].
+//!
+//! Also the shared pieces of the verify heatmaps: [`Axes`] (world to pixel,
+//! ticks and labels in its margins), [`Field`] (a scalar field on a grid)
+//! and its zero level set by marching squares.
 
+use crate::text::{self, Dir};
 use lcbc_sim::dynamics::dubins::DubinsParams;
 use lcbc_sim::render::{Canvas, Px, Rgb};
 use lcbc_sim::sets::{dubins as dsets, pendulum as psets};
 use lcbc_sim::{Env, SimError};
 use std::f64::consts::PI;
 
-/// Side of the square plot, pixels.
-pub const PLOT_SIZE: usize = 640;
-const MARGIN: f64 = 24.0;
+/// Side of the square plot area of the state-plane plot, pixels.
+pub const PLOT_SIZE: usize = 592;
+/// Scale of the state-plane plot's text (glyphs 5·scale × 7·scale pixels).
+const TEXT_SCALE: usize = 2;
+/// Colour of ticks, tick labels and axis labels.
+pub(crate) const INK: Rgb = Rgb([40, 40, 40]);
+/// Gap between a tick mark's end, its label and the axis label, pixels.
+const GAP: usize = 6;
+/// Length of a tick mark, pixels.
+const TICK: f64 = 5.0;
+/// At most this many ticks per axis.
+const MAX_TICKS: usize = 8;
 
 const U_FILL: Rgb = Rgb([250, 214, 214]);
 const C_FILL: Rgb = Rgb([204, 236, 204]);
@@ -46,14 +58,46 @@ pub(crate) struct Axes {
     pub span: f64,
 }
 
+/// Room around a plot area for its ticks and labels, pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Margins {
+    pub left: usize,
+    pub top: usize,
+    pub right: usize,
+    pub bottom: usize,
+}
+
+impl Margins {
+    /// The margins [`Axes::annotate`] needs for the world rectangle `x × y`
+    /// at text `scale`, with room for a title line above when `titled`.
+    pub fn for_axes(x: (f64, f64), y: (f64, f64), scale: usize, titled: bool) -> Margins {
+        let widest = |r: (f64, f64)| {
+            let (t, step) = text::ticks(r.0, r.1, MAX_TICKS);
+            t.iter()
+                .map(|v| text::width(&text::tick_label(*v, step), scale))
+                .max()
+                .unwrap_or(0)
+        };
+        let h = text::height(scale);
+        let tick = TICK as usize;
+        Margins {
+            left: tick + GAP + widest(y) + GAP + h + GAP,
+            top: GAP + if titled { h + GAP } else { 0 },
+            right: GAP.max(widest(x) / 2 + GAP),
+            bottom: tick + GAP + h + GAP + h + GAP,
+        }
+    }
+}
+
 impl Axes {
-    /// Axes filling a `PLOT_SIZE²` image inside its margin.
-    pub fn full(x: (f64, f64), y: (f64, f64)) -> Axes {
+    /// Axes over `x × y` with a `span²` plot area whose top-left corner is
+    /// `margins` inside `(left, top)`.
+    pub fn placed(x: (f64, f64), y: (f64, f64), at: [usize; 2], m: Margins, span: usize) -> Axes {
         Axes {
             x,
             y,
-            origin: [MARGIN, MARGIN],
-            span: PLOT_SIZE as f64 - 2.0 * MARGIN,
+            origin: [(at[0] + m.left) as f64, (at[1] + m.top) as f64],
+            span: span as f64,
         }
     }
     pub fn px(&self, p: [f64; 2]) -> Px {
@@ -90,6 +134,82 @@ impl Axes {
     }
     pub fn frame(&self, c: &mut Canvas) {
         self.outline(c, [self.x.0, self.y.0], [self.x.1, self.y.1], 0.75, FRAME);
+    }
+
+    /// Ticks with their values on the bottom and left edges, and the axis
+    /// labels, in the margins of [`Margins::for_axes`] (same `scale`).
+    pub fn annotate(&self, c: &mut Canvas, labels: (&str, &str), scale: usize) {
+        let h = text::height(scale) as f64;
+        let gap = GAP as f64;
+        let (xt, xs) = text::ticks(self.x.0, self.x.1, MAX_TICKS);
+        let below = self.origin[1] + self.span;
+        for t in &xt {
+            let [px, _] = self.px([*t, self.y.0]);
+            c.capsule([px, below], [px, below + TICK], 0.6, INK);
+            let l = text::tick_label(*t, xs);
+            let w = text::width(&l, scale) as f64;
+            let left = (px - w / 2.0).round();
+            text::draw(c, left, below + TICK + gap, &l, scale, Dir::Right, INK);
+        }
+        let (yt, ys) = text::ticks(self.y.0, self.y.1, MAX_TICKS);
+        let mut widest = 0.0f64;
+        for t in &yt {
+            let [_, py] = self.px([self.x.0, *t]);
+            let x0 = self.origin[0];
+            c.capsule([x0 - TICK, py], [x0, py], 0.6, INK);
+            let l = text::tick_label(*t, ys);
+            let w = text::width(&l, scale) as f64;
+            widest = widest.max(w);
+            let top = (py - h / 2.0).round();
+            text::draw(c, x0 - TICK - gap - w, top, &l, scale, Dir::Right, INK);
+        }
+        let (xl, yl) = labels;
+        let centre = self.origin[0] + self.span / 2.0;
+        let wx = text::width(xl, scale) as f64;
+        let y_label = below + TICK + gap + h + gap;
+        text::draw(
+            c,
+            (centre - wx / 2.0).round(),
+            y_label,
+            xl,
+            scale,
+            Dir::Right,
+            INK,
+        );
+        let wy = text::width(yl, scale) as f64;
+        let x_label = self.origin[0] - TICK - gap - widest - gap - h;
+        let middle = self.origin[1] + self.span / 2.0;
+        text::draw(
+            c,
+            x_label,
+            (middle + wy / 2.0).round(),
+            yl,
+            scale,
+            Dir::Up,
+            INK,
+        );
+    }
+}
+
+/// The axis labels of `env`'s state plane: (x, y).
+pub(crate) fn axis_labels(env: &Env) -> (&'static str, &'static str) {
+    match env {
+        Env::Pendulum(_) => ("θ (rad)", "dθ/dt (rad/s)"),
+        Env::Dubins(_) => ("x (m)", "y (m)"),
+    }
+}
+
+/// The world rectangle of `env`'s state plane: (x range, y range).
+fn plane_ranges(env: &Env) -> ((f64, f64), (f64, f64)) {
+    match env {
+        Env::Pendulum(_) => {
+            let th = psets::THETA_DOT_MAX;
+            ((-PI, PI), (-th, th))
+        }
+        Env::Dubins(p) => {
+            let a = p.arena_half;
+            ((-a, a), (-a, a))
+        }
     }
 }
 
@@ -169,22 +289,31 @@ pub(crate) fn draw_zero_level(c: &mut Canvas, axes: &Axes, b: &Field, colour: Rg
 pub(crate) const LEVEL: Rgb = Rgb([0, 0, 0]);
 
 /// Draws the trajectories `(states of each episode, flat (T+1, dim))` of
-/// `env` over its state plane, with the zero level set of B when `level` is
-/// given; returns RGB8 bytes of a `PLOT_SIZE²` image.
+/// `env` over its state plane (a `PLOT_SIZE²` plot area with ticks and axis
+/// labels around it), with the zero level set of B when `level` is given;
+/// returns `(width, height, RGB8 bytes)`.
 pub fn state_plane(
     env: &Env,
     episodes: &[&[f64]],
     level: Option<&Field>,
-) -> Result<Vec<u8>, SimError> {
-    let mut buf = vec![0u8; PLOT_SIZE * PLOT_SIZE * 3];
-    let mut c = Canvas::new(&mut buf, PLOT_SIZE, PLOT_SIZE)?;
+) -> Result<(usize, usize, Vec<u8>), SimError> {
+    let (xr, yr) = plane_ranges(env);
+    let m = Margins::for_axes(xr, yr, TEXT_SCALE, false);
+    let (w, h) = (m.left + PLOT_SIZE + m.right, m.top + PLOT_SIZE + m.bottom);
+    let mut buf = vec![0u8; w * h * 3];
+    let mut c = Canvas::new(&mut buf, w, h)?;
     c.fill(NEUTRAL);
+    let axes = Axes::placed(xr, yr, [0, 0], m, PLOT_SIZE);
     let dim = env.state_dim();
-    let (axes, proj): (Axes, Projection) = match env {
-        Env::Pendulum(_) => (pendulum_background(&mut c), |s| {
-            [lcbc_sim::dynamics::wrap_angle(s[0]), s[1]]
-        }),
-        Env::Dubins(p) => (dubins_background(&mut c, p), |s| [s[0], s[1]]),
+    let proj: Projection = match env {
+        Env::Pendulum(_) => {
+            pendulum_background(&mut c, &axes);
+            |s| [lcbc_sim::dynamics::wrap_angle(s[0]), s[1]]
+        }
+        Env::Dubins(p) => {
+            dubins_background(&mut c, &axes, p);
+            |s| [s[0], s[1]]
+        }
     };
     if let Some(b) = level {
         draw_zero_level(&mut c, &axes, b, LEVEL);
@@ -206,12 +335,12 @@ pub fn state_plane(
         }
     }
     axes.frame(&mut c);
-    Ok(buf)
+    axes.annotate(&mut c, axis_labels(env), TEXT_SCALE);
+    Ok((w, h, buf))
 }
 
-fn pendulum_background(c: &mut Canvas) -> Axes {
+fn pendulum_background(c: &mut Canvas, axes: &Axes) {
     let th = psets::THETA_DOT_MAX;
-    let axes = Axes::full((-PI, PI), (-th, th));
     let [sa, sb] = psets::SAFE_BOX_HALF;
     let [ca, cb] = psets::C_HALF;
     axes.rect(c, [-PI, -th], [PI, th], U_FILL);
@@ -219,12 +348,10 @@ fn pendulum_background(c: &mut Canvas) -> Axes {
     axes.rect(c, [-ca, -cb], [ca, cb], C_FILL);
     c.capsule(axes.px([-PI, 0.0]), axes.px([PI, 0.0]), 0.5, AXIS);
     c.capsule(axes.px([0.0, -th]), axes.px([0.0, th]), 0.5, AXIS);
-    axes
 }
 
-fn dubins_background(c: &mut Canvas, p: &DubinsParams) -> Axes {
+fn dubins_background(c: &mut Canvas, axes: &Axes, p: &DubinsParams) {
     let a = p.arena_half;
-    let axes = Axes::full((-a, a), (-a, a));
     let (i, u) = (dsets::C_INNER_HALF, dsets::U_HALF);
     axes.rect(c, [-a, -a], [a, a], C_FILL);
     axes.rect(c, [-i, -i], [i, i], NEUTRAL);
@@ -236,7 +363,6 @@ fn dubins_background(c: &mut Canvas, p: &DubinsParams) -> Axes {
         Rgb([225, 150, 150]),
     );
     c.disc(axes.px(p.goal), p.goal_radius * scale, Rgb([60, 170, 60]));
-    axes
 }
 
 #[cfg(test)]
@@ -248,14 +374,29 @@ mod tests {
     fn draws_trajectories_over_the_sets() {
         for id in EnvId::ALL {
             let env = Env::new(id);
-            let empty = state_plane(&env, &[], None).unwrap();
+            let (w, h, empty) = state_plane(&env, &[], None).unwrap();
             let states = match id {
                 EnvId::Pendulum => vec![2.0, 2.0, 1.0, 1.0, 0.0, 0.0],
                 EnvId::Dubins => vec![-1.2, -1.2, 0.0, -1.0, 1.0, 0.0, 1.0, 1.0, 0.0],
             };
-            let drawn = state_plane(&env, &[&states], None).unwrap();
-            assert_eq!(drawn.len(), PLOT_SIZE * PLOT_SIZE * 3);
+            let (_, _, drawn) = state_plane(&env, &[&states], None).unwrap();
+            assert!(w > PLOT_SIZE && h > PLOT_SIZE);
+            assert_eq!(drawn.len(), w * h * 3);
             assert_ne!(empty, drawn);
+            let (xl, yl) = axis_labels(&env);
+            assert!(text::drawable(xl) && text::drawable(yl));
+            // ink left of and below the plot area: the ticks and labels
+            let m = Margins::for_axes(
+                plane_ranges(&env).0,
+                plane_ranges(&env).1,
+                TEXT_SCALE,
+                false,
+            );
+            let dark = |x0: usize, x1: usize, y0: usize, y1: usize| {
+                (y0..y1).any(|y| (x0..x1).any(|x| drawn[(y * w + x) * 3] < 100))
+            };
+            assert!(dark(0, m.left - 1, m.top, m.top + PLOT_SIZE));
+            assert!(dark(m.left, m.left + PLOT_SIZE, m.top + PLOT_SIZE + 2, h));
         }
     }
 }

@@ -658,9 +658,11 @@ fn write_outputs(
         x: *x,
         y: *y,
     });
-    let plot = plot::state_plane(env, &traces, field.as_ref())?;
-    let side = plot::PLOT_SIZE as u32;
-    write_atomic(&dir.join("trajectories.png"), &png_bytes(side, side, plot)?)?;
+    let (w, h, plot) = plot::state_plane(env, &traces, field.as_ref())?;
+    write_atomic(
+        &dir.join("trajectories.png"),
+        &png_bytes(w as u32, h as u32, plot)?,
+    )?;
 
     if let Some(first) = runs.first() {
         let size = opts.gif_size;

@@ -937,13 +937,24 @@ fn write_outputs(
     let plane = |values: &[f64], k: usize| -> Vec<f64> {
         (0..nx * ny).map(|c| values[c * heads + k]).collect()
     };
-    let side = if heads > 1 { 320 } else { 640 };
+    // side of each panel's plot area, pixels
+    let side = if heads > 1 { 296 } else { 592 };
     let mut files = serde_json::Map::new();
     let margin_scale = heatmap::abs_max(&m_model).max(heatmap::abs_max(&m_true));
-    for (name, values, scale) in [
-        ("b", &b, heatmap::abs_max(&b)),
-        ("margin_model", &m_model, margin_scale),
-        ("margin_true", &m_true, margin_scale),
+    for (name, title, values, scale) in [
+        ("b", "B(now)", &b, heatmap::abs_max(&b)),
+        (
+            "margin_model",
+            "B(next) − α·B(now), next state from the world model",
+            &m_model,
+            margin_scale,
+        ),
+        (
+            "margin_true",
+            "B(next) − α·B(now), true next state",
+            &m_true,
+            margin_scale,
+        ),
     ] {
         let planes: Vec<(Vec<f64>, Vec<f64>)> = (0..heads)
             .map(|k| (plane(values, k), plane(&b, k)))
@@ -969,7 +980,7 @@ fn write_outputs(
                 heading: (heads > 1 || matches!(env, Env::Dubins(_))).then(|| axes[2].1[k]),
             })
             .collect();
-        let (w, h, rgb) = heatmap::render(env, &panels, side, scale)?;
+        let (w, h, rgb) = heatmap::render(env, &panels, side, scale, title)?;
         let file = format!("{name}.png");
         write_atomic(&dir.join(&file), &png_bytes(w as u32, h as u32, rgb)?)?;
         files.insert(

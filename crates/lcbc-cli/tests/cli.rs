@@ -158,7 +158,8 @@ fn out_writes_csv_png_gif_and_summary() {
         .sum();
     assert_eq!(rows as u64, expected);
     let png = image::open(dir.join("trajectories.png")).unwrap();
-    assert_eq!(png.width(), 640);
+    // a 592² plot area with its ticks and axis labels around it
+    assert!(png.width() > 592 && png.height() > 592);
     let gif = std::fs::File::open(dir.join("episode0.gif")).unwrap();
     let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(gif)).unwrap();
     use image::AnimationDecoder;

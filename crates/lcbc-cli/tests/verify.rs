@@ -228,7 +228,9 @@ fn dubins_grid_has_headings_panels_and_all_cells() {
     assert_eq!(r["grid"]["cells"], 7 * 6 * 4);
     assert_eq!(r["params"]["max_turn_rate"], 2.0);
     let png = image::open(dir.join("b.png")).unwrap();
-    assert_eq!((png.width(), png.height()), (640, 640)); // 2×2 panels of 320
+    // 2×2 panels of 296² plot areas with their ticks, and a colour bar on the right
+    let (w, h) = (png.width(), png.height());
+    assert!(w > 2 * 296 && h > 2 * 296 && w > h, "{w}×{h}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
