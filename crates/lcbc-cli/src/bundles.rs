@@ -76,8 +76,9 @@ pub fn resolve(explicit: Option<&Path>, env: EnvId) -> Result<PathBuf> {
         .map(|c| c.display().to_string())
         .collect();
     bail!(
-        "no --bundle given and the shipped bundle models/{} was not found (looked in {}{}); \
-         pass --bundle DIR or set LCBC_MODELS to a folder holding {}/manifest.json",
+        "no bundle given (--bundle DIR, or bundle= from Python) and the shipped bundle \
+         models/{} was not found (looked in {}{}); pass a bundle or set LCBC_MODELS to a \
+         folder holding {}/manifest.json",
         env.as_str(),
         shown.join(", "),
         if cands.len() > shown.len() {

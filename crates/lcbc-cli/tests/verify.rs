@@ -404,7 +404,7 @@ fn missing_shipped_bundle_is_a_clear_error() {
             err.contains("shipped bundle models/pendulum was not found"),
             "{err}"
         );
-        assert!(err.contains("--bundle"), "{err}");
+        assert!(err.contains("--bundle") && err.contains("bundle="), "{err}");
     }
     let _ = std::fs::remove_dir_all(&empty);
 }

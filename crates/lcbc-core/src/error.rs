@@ -5,6 +5,12 @@
 //! bundle, always naming the file and the field) and the run-time variants
 //! (bad inputs, inference failures, bad configuration). The Python binding maps
 //! each family onto one exception class.
+//!
+//! The error enums are `#[non_exhaustive]`: a later version may add a variant
+//! without a breaking release, so a `match` outside this crate needs a `_`
+//! arm. [`crate::Reason`], the reason code of a decision, is exhaustive on
+//! purpose: a controller that matches on it should fail to compile when a
+//! new reason appears.
 
 use std::path::PathBuf;
 
@@ -13,6 +19,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 /// Any error of lcbc-core.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// ONNX Runtime could not be found or loaded.
     #[error(transparent)]
@@ -69,6 +76,7 @@ impl Error {
 
 /// Finding or loading the ONNX Runtime shared library failed.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum RuntimeError {
     /// `ORT_DYLIB_PATH` names a file that does not exist.
     #[error("ORT_DYLIB_PATH is set to `{path}`, which does not exist; point it at libonnxruntime (e.g. .../site-packages/onnxruntime/capi/libonnxruntime.so.1.31.1) or unset it to use the installed `onnxruntime` Python package")]
@@ -111,6 +119,7 @@ pub enum RuntimeError {
 
 /// A bundle failed its checks. Every variant names the file and the field.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum BundleError {
     /// The bundle folder does not exist or is not a folder.
     #[error("bundle folder `{path}` does not exist or is not a folder")]

@@ -69,6 +69,9 @@ fn core_err(e: CoreError) -> PyErr {
         CoreError::InvalidInput { .. } => InputError::new_err(msg),
         CoreError::Inference { .. } | CoreError::OutputShape { .. } => InferenceError::new_err(msg),
         CoreError::Config { .. } => ConfigError::new_err(msg),
+        // the core's errors are non-exhaustive: a variant added later is
+        // still an lcbc error until it gets its own class here
+        _ => LcbcError::new_err(msg),
     }
 }
 

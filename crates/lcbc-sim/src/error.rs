@@ -6,7 +6,10 @@
 use thiserror::Error;
 
 /// What went wrong in a simulation, rendering or data-generation call.
+/// Non-exhaustive: a later version may add a variant, so a `match` outside
+/// this crate needs a `_` arm.
 #[derive(Debug, Error, Clone, PartialEq)]
+#[non_exhaustive]
 pub enum SimError {
     /// The environment name is not one lcbc knows.
     #[error("unknown environment {0:?}: expected \"pendulum\" or \"dubins\"")]
