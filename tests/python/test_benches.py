@@ -31,3 +31,59 @@ def test_verify_benchmark_sides_agree_with_lcbc_verify(tmp_path, batch):
     assert res["batched_python"]["batch"] == batch
     assert res["same_counts"] is True
     assert res["batched_same_counts"] is True
+
+
+def _roofline():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("roofline", ROOT / "benches" / "roofline.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_roofline_counts_matmul_gemm_and_conv_flops():
+    import numpy as np
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    w_mm = numpy_helper.from_array(rng.standard_normal((4, 5)).astype(np.float32), "w_mm")
+    w_gemm = numpy_helper.from_array(rng.standard_normal((15, 2)).astype(np.float32), "w_gemm")
+    w_conv = numpy_helper.from_array(rng.standard_normal((6, 3, 2, 2)).astype(np.float32), "w_conv")
+    nodes = [
+        helper.make_node("MatMul", ["x", "w_mm"], ["y"]),  # [N,3,4] @ [4,5]
+        helper.make_node("Reshape", ["y", "shape"], ["y2"]),  # the shape comes from a run
+        helper.make_node("Gemm", ["y2", "w_gemm"], ["g"]),  # [N,15] @ [15,2]
+        helper.make_node("Relu", ["g"], ["out"]),
+        helper.make_node("Conv", ["img", "w_conv"], ["c"]),  # [N,3,5,5] * [6,3,2,2] -> [N,6,4,4]
+    ]
+    shape = numpy_helper.from_array(np.array([-1, 15], dtype=np.int64), "shape")
+    graph = helper.make_graph(
+        nodes,
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", 3, 4]),
+         helper.make_tensor_value_info("img", TensorProto.FLOAT, ["N", 3, 5, 5])],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, None),
+         helper.make_tensor_value_info("c", TensorProto.FLOAT, None)],
+        [w_mm, w_gemm, w_conv, shape],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)], ir_version=9)
+    n = 7
+    feed = {"x": rng.standard_normal((n, 3, 4)).astype(np.float32),
+            "img": rng.standard_normal((n, 3, 5, 5)).astype(np.float32)}
+    expected = 2 * n * 3 * 5 * 4 + 2 * n * 2 * 15 + 2 * (n * 6 * 4 * 4) * (3 * 2 * 2)
+    assert _roofline().graph_flops(model, feed) == expected
+
+
+def test_roofline_runs_on_the_shipped_bundle():
+    out = _roofline().main(["--reps", "3", "--candidate-fraction", "0.5", "--torch-step-ms", "10",
+                            "--plain-cells-per-s", "100"])
+    step, cell = out["monitor_step"], out["verify_cell"]
+    # the step's work is its parts: an encode, two barriers, one dynamics row, half a candidate batch
+    m = {k: v["mflop_per_call"] for k, v in out["models"].items()}
+    assert step["mflop"] == pytest.approx(m["encoder@1"] + 2 * m["barrier@1"] + m["dynamics@1"]
+                                          + 0.5 * (m["dynamics@21"] + m["barrier@21"]))
+    assert step["ms_at_peak_1_thread"] == pytest.approx(step["mflop"] / out["gemm_peak_gflop_per_s_1_thread"])
+    assert step["max_speedup_over_torch_eager"] == pytest.approx(10 / step["ms_at_peak_1_thread"])
+    assert cell["max_speedup_over_plain_loop"] == pytest.approx(cell["cells_per_s_at_peak_all_cores"] / 100)
+    assert m["dynamics@21"] == pytest.approx(21 * m["dynamics@1"])

@@ -1,0 +1,216 @@
+"""How close the bundle's graphs run to this machine's arithmetic peak, and
+what that bounds the speed-ups of the monitor and of verify at.
+
+    python benches/roofline.py [--bundle models/pendulum] [--reps 200]
+        [--candidate-fraction F] [--torch-step-ms T] [--plain-cells-per-s P]
+
+For each model at the batch sizes the monitor and verify use, it counts the
+floating-point work of the graph (2·M·N·K per MatMul/Gemm, 2·out·K per Conv,
+with the shapes of an actual run), times one onnxruntime call on one thread (median of --reps) and reports the rate. The reference peak is a
+large single-threaded float32 GEMM in numpy's BLAS on the same core.
+
+From the counts it gives the arithmetic of one monitor step (an encode, B of
+the new latent, the nominal's dynamics + B, and, for the fraction of steps
+whose nominal fails, the candidate batch) and of one verify cell (the frames
+a cell adds, one dynamics row, B now / model next / true next, π), and the
+time each would take if every flop ran at the peak with no overhead at all.
+Divided into a measured baseline (``--torch-step-ms``: torch eager's mean
+step from ``crates/lcbc-core/benches/run_bench.sh``; ``--plain-cells-per-s``:
+the plain loop of ``benches/verify_vs_python.py``) that is an upper bound on
+the speed-up any implementation of these graphs can reach here.
+
+Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+# the BLAS reference must use one core, like the sessions
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import numpy as np  # noqa: E402
+import onnx  # noqa: E402
+import onnxruntime as ort  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def graph_flops(model: onnx.ModelProto, feed: dict) -> float:
+    """Floating-point operations of one run of `model` on `feed`: 2·M·N·K for
+    each MatMul and Gemm, 2·out·K for each Conv, with the shapes taken from
+    a run of onnxruntime on a copy of the graph that also outputs each such
+    node's first input and its output. Element-wise work is not counted (a
+    lower bound)."""
+    m = onnx.ModelProto()
+    m.CopyFrom(model)
+    nodes = [n for n in m.graph.node if n.op_type in ("MatMul", "Gemm", "Conv")]
+    known = {i.name for i in m.graph.input} | {o.name for o in m.graph.output}
+    inits = {i.name: list(i.dims) for i in m.graph.initializer}
+    extra = []
+    for n in nodes:
+        for name in (n.input[0], n.output[0]):
+            if name not in known and name not in inits and name not in extra:
+                extra.append(name)
+    for name in extra:
+        m.graph.output.append(onnx.helper.make_empty_tensor_value_info(name))
+    so = ort.SessionOptions()
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    sess = ort.InferenceSession(m.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    names = [o.name for o in sess.get_outputs()]
+    shapes = {k: list(v.shape) for k, v in feed.items()}
+    shapes.update(inits)
+    shapes.update({k: list(v.shape) for k, v in zip(names, sess.run(names, feed))})
+    total = 0.0
+    for node in nodes:
+        a, out = shapes[node.input[0]], shapes[node.output[0]]
+        if node.op_type == "MatMul":
+            k = a[-1]
+        elif node.op_type == "Gemm":
+            trans_a = next((at.i for at in node.attribute if at.name == "transA"), 0)
+            k = a[0] if trans_a else a[-1]
+        else:
+            k = int(np.prod(shapes[node.input[1]][1:]))
+        total += 2.0 * float(np.prod(out)) * k
+    return total
+
+
+def _median_s(fn, reps: int) -> float:
+    fn()
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def gemm_peak(reps: int, n: int = 768) -> float:
+    """GFLOP/s of a single-threaded n×n×n float32 GEMM (numpy's BLAS)."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((n, n), dtype=np.float32)
+    b = rng.standard_normal((n, n), dtype=np.float32)
+    s = _median_s(lambda: a @ b, max(5, reps // 20))
+    return 2.0 * n**3 / s / 1e9
+
+
+def _feed(sess: ort.InferenceSession, batch: int, rng: np.random.Generator) -> dict:
+    feed = {}
+    for i in sess.get_inputs():
+        shape = [batch] + [int(d) for d in i.shape[1:]]
+        if i.type == "tensor(uint8)":
+            feed[i.name] = rng.integers(0, 256, shape, dtype=np.uint8)
+        else:
+            feed[i.name] = rng.standard_normal(shape).astype(np.float32)
+    return feed
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--bundle", type=Path, default=ROOT / "models" / "pendulum")
+    ap.add_argument("--reps", type=int, default=200)
+    ap.add_argument(
+        "--candidate-fraction",
+        type=float,
+        default=None,
+        help="share of monitor steps that evaluate the candidate batch "
+        "(`not_kept_fraction` of the latency example); default: every step",
+    )
+    ap.add_argument("--torch-step-ms", type=float, default=None)
+    ap.add_argument("--plain-cells-per-s", type=float, default=None)
+    ap.add_argument("--verify-batch", type=int, default=8, help="cells per verify call (lcbc's default)")
+    ap.add_argument(
+        "--candidates", type=int, default=21, help="the filter's candidate count (MonitorConfig's default)"
+    )
+    args = ap.parse_args(argv)
+    if args.reps < 1 or args.verify_batch < 1 or args.candidates < 1:
+        ap.error("--reps, --verify-batch and --candidates must be >= 1")
+    if args.candidate_fraction is not None and not 0.0 <= args.candidate_fraction <= 1.0:
+        ap.error("--candidate-fraction must lie in [0, 1]")
+
+    manifest = json.loads((args.bundle / "manifest.json").read_text())
+    h = int(manifest["history"])
+    k = args.candidates
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    rng = np.random.default_rng(0)
+    vb = args.verify_batch
+    # the batch sizes each side runs: the monitor's rows, and verify's per call
+    # (frames: each cell's h - 1 past frames and its true next frame, plus the
+    # "now" frames; B: now, model next and true next)
+    batches = {
+        "encoder": sorted({1, vb * (h + 1)}),
+        "dynamics": sorted({1, k, vb}),
+        "barrier": sorted({1, k, vb, 3 * vb}),
+        "policy": sorted({1, vb}),
+    }
+    rows = {}
+    for role, sizes in batches.items():
+        model = onnx.load(str(args.bundle / manifest["models"][role]["file"]))
+        sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+        for n in sizes:
+            feed = _feed(sess, n, rng)
+            flops = graph_flops(model, feed)
+            s = _median_s(lambda: sess.run(None, feed), args.reps)
+            rows[f"{role}@{n}"] = {
+                "mflop_per_call": flops / 1e6,
+                "ms_per_call": s * 1e3,
+                "gflop_per_s": flops / s / 1e9,
+            }
+    peak = gemm_peak(args.reps)
+    for r in rows.values():
+        r["fraction_of_peak"] = r["gflop_per_s"] / peak
+
+    f = lambda key: rows[key]["mflop_per_call"]  # noqa: E731
+    frac = 1.0 if args.candidate_fraction is None else args.candidate_fraction
+    step_mflop = f("encoder@1") + 2 * f("barrier@1") + f("dynamics@1") + frac * (
+        f(f"dynamics@{k}") + f(f"barrier@{k}")
+    )
+    # a verify cell adds h - 1 past frames and one true next frame of its own;
+    # its "now" frame may be shared with the other cells of its θ in a batch,
+    # so it is not counted (a lower bound on the work, an upper bound on the
+    # rate)
+    per_frame = f(f"encoder@{vb * (h + 1)}") / (vb * (h + 1))
+    cell_mflop = (
+        h * per_frame
+        + f(f"dynamics@{vb}") / vb
+        + f(f"barrier@{3 * vb}") / vb
+        + f(f"policy@{vb}") / vb
+    )
+    cores = os.cpu_count() or 1
+    step_ms_at_peak = step_mflop / peak  # MFLOP / (GFLOP/s) = ms
+    cell_rate_at_peak = peak * 1e3 / cell_mflop * cores
+    out = {
+        "bundle": str(args.bundle),
+        "gemm_peak_gflop_per_s_1_thread": peak,
+        "models": rows,
+        "monitor_step": {
+            "candidate_fraction": frac,
+            "mflop": step_mflop,
+            "ms_at_peak_1_thread": step_ms_at_peak,
+        },
+        "verify_cell": {
+            "mflop": cell_mflop,
+            "cores": cores,
+            "cells_per_s_at_peak_all_cores": cell_rate_at_peak,
+        },
+    }
+    if args.torch_step_ms is not None:
+        out["monitor_step"]["max_speedup_over_torch_eager"] = args.torch_step_ms / step_ms_at_peak
+    if args.plain_cells_per_s is not None:
+        out["verify_cell"]["max_speedup_over_plain_loop"] = cell_rate_at_peak / args.plain_cells_per_s
+    print(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main() else 1)
