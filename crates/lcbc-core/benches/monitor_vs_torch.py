@@ -369,7 +369,7 @@ def main() -> None:
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(res, indent=2) + "\n")
     e = sys.stderr
-    print(f"\nbundle {bundle.name}; per monitor step (observe + check + filter), one thread, µs", file=e)
+    print(f"\nbundle {bundle}; per monitor step (observe + check + filter), one thread, µs", file=e)
     print(f"{'stream':8} {'side':12} {'steps':>7} {'p50':>9} {'p99':>9} {'p99.9':>9} {'mean':>9} {'not kept':>9}", file=e)
     for stream in ["zero", "mixed"]:
         for side, r in [("rust+ort", rust[stream]), ("torch eager", res["torch_eager"][stream]),
