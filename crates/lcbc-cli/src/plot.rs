@@ -90,8 +90,9 @@ impl Margins {
 }
 
 impl Axes {
-    /// Axes over `x × y` with a `span²` plot area whose top-left corner is
-    /// `margins` inside `(left, top)`.
+    /// Axes over `x × y` with a `span²` plot area in the layout cell whose
+    /// top-left pixel is `at`, the area starting `m.left` right of and
+    /// `m.top` below that pixel.
     pub fn placed(x: (f64, f64), y: (f64, f64), at: [usize; 2], m: Margins, span: usize) -> Axes {
         Axes {
             x,
