@@ -6,7 +6,8 @@ what that bounds the speed-ups of the monitor and of verify at.
 
 For each model at the batch sizes the monitor and verify use, it counts the
 floating-point work of the graph (2·M·N·K per MatMul/Gemm, 2·out·K per Conv,
-with the shapes of an actual run), times one onnxruntime call on one thread (median of --reps) and reports the rate. The reference peak is a
+with the shapes of an actual run), times one onnxruntime call on one thread
+(median of --reps) and reports the rate. The reference peak is a
 large single-threaded float32 GEMM in numpy's BLAS on the same core.
 
 From the counts it gives the arithmetic of one monitor step (an encode, B of
@@ -17,7 +18,10 @@ time each would take if every flop ran at the peak with no overhead at all.
 Divided into a measured baseline (``--torch-step-ms``: torch eager's mean
 step from ``crates/lcbc-core/benches/run_bench.sh``; ``--plain-cells-per-s``:
 the plain loop of ``benches/verify_vs_python.py``) that is an upper bound on
-the speed-up any implementation of these graphs can reach here.
+the speed-up any implementation of these graphs can reach here, with two
+limits: the peak is numpy's GEMM rate, not the cores' FMA peak, and the
+flops are these graphs' (one that shares work between candidates, or a
+smaller model, counts fewer).
 
 Prints one JSON object.
 """
@@ -32,9 +36,12 @@ import sys
 import time
 from pathlib import Path
 
-# the BLAS reference must use one core, like the sessions
-for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[var] = "1"
+# the BLAS reference must use one core, like the sessions; set before numpy
+# loads its BLAS, so only when run as a script (imported, e.g. by the tests,
+# the caller's thread settings stand)
+if __name__ == "__main__":
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS"):
+        os.environ[var] = "1"
 
 import numpy as np  # noqa: E402
 import onnx  # noqa: E402
@@ -56,7 +63,9 @@ def graph_flops(model: onnx.ModelProto, feed: dict) -> float:
     inits = {i.name: list(i.dims) for i in m.graph.initializer}
     extra = []
     for n in nodes:
-        for name in (n.input[0], n.output[0]):
+        # a Conv's weight may be computed (a Constant, a cast) rather than stored
+        wanted = (n.input[0], n.output[0]) + ((n.input[1],) if n.op_type == "Conv" else ())
+        for name in wanted:
             if name not in known and name not in inits and name not in extra:
                 extra.append(name)
     for name in extra:
@@ -186,7 +195,7 @@ def main(argv: list[str] | None = None) -> dict:
         + f(f"barrier@{3 * vb}") / vb
         + f(f"policy@{vb}") / vb
     )
-    cores = os.cpu_count() or 1
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     step_ms_at_peak = step_mflop / peak  # MFLOP / (GFLOP/s) = ms
     cell_rate_at_peak = peak * 1e3 / cell_mflop * cores
     out = {

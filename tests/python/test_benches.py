@@ -1,6 +1,7 @@
 """The cross-language benchmark scripts still measure what they claim: on a small
 grid, both Python sides of `benches/verify_vs_python.py` (the plain loop and the
-batched one that splits the ratio) reproduce `lcbc verify`'s counts."""
+batched one that splits the ratio) reproduce `lcbc verify`'s counts, and
+`benches/roofline.py` counts a hand-built graph's flops exactly."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from _commands import console_script
 ROOT = Path(__file__).resolve().parents[2]
 
 pytest.importorskip("onnxruntime")
+pytest.importorskip("onnx")
 
 
 @pytest.mark.parametrize("batch", [1, 4])
@@ -47,15 +49,17 @@ def test_roofline_counts_matmul_gemm_and_conv_flops():
     from onnx import TensorProto, helper, numpy_helper
 
     rng = np.random.default_rng(0)
-    w_mm = numpy_helper.from_array(rng.standard_normal((4, 5)).astype(np.float32), "w_mm")
-    w_gemm = numpy_helper.from_array(rng.standard_normal((15, 2)).astype(np.float32), "w_gemm")
-    w_conv = numpy_helper.from_array(rng.standard_normal((6, 3, 2, 2)).astype(np.float32), "w_conv")
+    arr = lambda name, *shape: numpy_helper.from_array(rng.standard_normal(shape).astype(np.float32), name)  # noqa: E731
     nodes = [
         helper.make_node("MatMul", ["x", "w_mm"], ["y"]),  # [N,3,4] @ [4,5]
         helper.make_node("Reshape", ["y", "shape"], ["y2"]),  # the shape comes from a run
         helper.make_node("Gemm", ["y2", "w_gemm"], ["g"]),  # [N,15] @ [15,2]
-        helper.make_node("Relu", ["g"], ["out"]),
+        helper.make_node("Transpose", ["g"], ["gt"], perm=[1, 0]),
+        helper.make_node("Gemm", ["gt", "w_gemm_t"], ["out"], transA=1),  # [2,N]^T @ [2,3]
         helper.make_node("Conv", ["img", "w_conv"], ["c"]),  # [N,3,5,5] * [6,3,2,2] -> [N,6,4,4]
+        # a grouped Conv whose weight is computed, not stored: [N,6,4,4] * [4,3,3,3], 2 groups -> [N,4,2,2]
+        helper.make_node("Identity", ["w_grouped_init"], ["w_grouped"]),
+        helper.make_node("Conv", ["c", "w_grouped"], ["c2"], group=2),
     ]
     shape = numpy_helper.from_array(np.array([-1, 15], dtype=np.int64), "shape")
     graph = helper.make_graph(
@@ -64,14 +68,19 @@ def test_roofline_counts_matmul_gemm_and_conv_flops():
         [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", 3, 4]),
          helper.make_tensor_value_info("img", TensorProto.FLOAT, ["N", 3, 5, 5])],
         [helper.make_tensor_value_info("out", TensorProto.FLOAT, None),
-         helper.make_tensor_value_info("c", TensorProto.FLOAT, None)],
-        [w_mm, w_gemm, w_conv, shape],
+         helper.make_tensor_value_info("c2", TensorProto.FLOAT, None)],
+        [arr("w_mm", 4, 5), arr("w_gemm", 15, 2), arr("w_gemm_t", 2, 3), arr("w_conv", 6, 3, 2, 2),
+         arr("w_grouped_init", 4, 3, 3, 3), shape],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)], ir_version=9)
     n = 7
     feed = {"x": rng.standard_normal((n, 3, 4)).astype(np.float32),
             "img": rng.standard_normal((n, 3, 5, 5)).astype(np.float32)}
-    expected = 2 * n * 3 * 5 * 4 + 2 * n * 2 * 15 + 2 * (n * 6 * 4 * 4) * (3 * 2 * 2)
+    expected = (2 * n * 3 * 5 * 4  # MatMul
+                + 2 * n * 2 * 15  # Gemm
+                + 2 * n * 3 * 2  # Gemm with transA: K is the batch
+                + 2 * (n * 6 * 4 * 4) * (3 * 2 * 2)  # Conv
+                + 2 * (n * 4 * 2 * 2) * (3 * 3 * 3))  # grouped Conv: K = C_in / groups · kh · kw
     assert _roofline().graph_flops(model, feed) == expected
 
 

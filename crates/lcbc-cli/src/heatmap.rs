@@ -10,7 +10,7 @@
 //! Each panel has ticks and axis labels; the image has a title and a colour
 //! bar with its scale.
 
-use crate::plot::{axis_labels, draw_zero_level, Axes, Field, Margins, INK, LEVEL};
+use crate::plot::{axis_labels, clear_outside, draw_zero_level, Axes, Field, Margins, INK, LEVEL};
 use crate::text::{self, Dir};
 use lcbc_sim::render::{Canvas, Rgb};
 use lcbc_sim::sets::{dubins as dsets, pendulum as psets};
@@ -63,6 +63,17 @@ const TITLE_SCALE: usize = 2;
 const BAR: usize = 16;
 /// Gap between the pieces of the layout, pixels.
 const GAP: usize = 8;
+/// Gap between a Dubins panel's title and its plot area, pixels.
+const PANEL_TITLE_GAP: usize = 6;
+/// Label of the colour bar's swatch for NaN and ±inf.
+const NOT_FINITE: &str = "not finite";
+const WHITE: Rgb = Rgb([255, 255, 255]);
+
+/// The titles of the three verify heatmaps: B, and B(next) − α·B(now) under
+/// the world model and under the true dynamics.
+pub const TITLE_B: &str = "B(now)";
+pub const TITLE_MARGIN_MODEL: &str = "B(next) − α·B(now), next state from the world model";
+pub const TITLE_MARGIN_TRUE: &str = "B(next) − α·B(now), true next state";
 
 /// Renders `panels` (each a `span²` plot area with its ticks, labels and,
 /// for a heading, a title) into one RGB8 image: `title` on top, the panels
@@ -96,7 +107,7 @@ pub fn render(
     let label_w = labels
         .iter()
         .map(|(_, l)| text::width(l, TITLE_SCALE))
-        .chain([text::width("NaN", TITLE_SCALE)])
+        .chain([text::width(NOT_FINITE, TITLE_SCALE)])
         .max()
         .unwrap_or(0);
     let bar_w = GAP + BAR + GAP + label_w + GAP;
@@ -108,26 +119,19 @@ pub fn render(
         let at = [(k % cols) * cell_w, head + (k / cols) * cell_h];
         Axes::placed(p.values.x, p.values.y, at, m, span)
     };
-    for (k, p) in panels.iter().enumerate() {
-        paint_cells(&mut buf, w, &place(k, p), &p.values, scale);
+    let areas: Vec<Axes> = panels
+        .iter()
+        .enumerate()
+        .map(|(k, p)| place(k, p))
+        .collect();
+    for (axes, p) in areas.iter().zip(panels) {
+        paint_cells(&mut buf, w, axes, &p.values, scale);
     }
-    let bar_x = cols * cell_w + GAP;
-    let bar_top = head + m.top;
-    paint_bar(&mut buf, w, [bar_x, bar_top], span, scale);
+    // what lies inside the plot areas: the sets, the zero level, the heading
     let mut c = Canvas::new(&mut buf, w, h)?;
-    text::draw(
-        &mut c,
-        GAP as f64,
-        GAP as f64,
-        title,
-        TITLE_SCALE,
-        Dir::Right,
-        INK,
-    );
-    for (k, p) in panels.iter().enumerate() {
-        let axes = place(k, p);
-        outline_sets(&mut c, &axes, env);
-        draw_zero_level(&mut c, &axes, &p.b, LEVEL);
+    for (axes, p) in areas.iter().zip(panels) {
+        outline_sets(&mut c, axes, env);
+        draw_zero_level(&mut c, axes, &p.b, LEVEL);
         if let Some(th) = p.heading {
             let (x0, x1, y1) = (axes.x.0, axes.x.1, axes.y.1);
             let r = 0.08 * (x1 - x0);
@@ -135,9 +139,28 @@ pub fn render(
             let tip = [centre[0] + r * th.cos(), centre[1] + r * th.sin()];
             c.capsule(axes.px(centre), axes.px(tip), 1.5, Rgb([0, 0, 0]));
             c.disc(axes.px(tip), 3.0, Rgb([0, 0, 0]));
-            let label = heading_label(th);
-            let top = axes.origin[1] - (text::height(ts) + 6) as f64;
-            text::draw(&mut c, axes.origin[0], top, &label, ts, Dir::Right, INK);
+        }
+    }
+    // a set larger than a narrow grid's range spills over: clip it away
+    clear_outside(&mut buf, w, &areas, WHITE);
+    let bar_x = cols * cell_w + GAP;
+    let bar_top = head + m.top;
+    paint_bar(&mut buf, w, [bar_x, bar_top], span, scale);
+    let mut c = Canvas::new(&mut buf, w, h)?;
+    let (g, ink) = (GAP as f64, INK);
+    text::draw(&mut c, g, g, title, TITLE_SCALE, Dir::Right, ink);
+    for (axes, p) in areas.iter().zip(panels) {
+        if let Some(th) = p.heading {
+            let top = axes.origin[1] - (text::height(ts) + PANEL_TITLE_GAP) as f64;
+            text::draw(
+                &mut c,
+                axes.origin[0],
+                top,
+                &heading_label(th),
+                ts,
+                Dir::Right,
+                ink,
+            );
         }
         axes.frame(&mut c);
         axes.annotate(&mut c, axis_labels(env), ts);
@@ -151,19 +174,19 @@ pub fn render(
         ([bx1, by1], [bx0, by1]),
         ([bx0, by1], [bx0, by0]),
     ] {
-        c.capsule(a, b, 0.5, INK);
+        c.capsule(a, b, 0.5, ink);
     }
-    let lx = bx1 + GAP as f64;
+    let lx = bx1 + g;
     for (frac, l) in &labels {
         let y = by0 + frac * span as f64;
-        c.capsule([bx1, y], [bx1 + 4.0, y], 0.5, INK);
+        c.capsule([bx1, y], [bx1 + 4.0, y], 0.5, ink);
         let top = (y - th as f64 / 2.0).round();
-        text::draw(&mut c, lx, top, l, TITLE_SCALE, Dir::Right, INK);
+        text::draw(&mut c, lx, top, l, TITLE_SCALE, Dir::Right, ink);
     }
     let sw = by1 + (th + GAP) as f64;
     c.rect([bx0, sw], [bx1, sw + BAR as f64], NAN_GREY);
-    let top = (sw + (BAR - th) as f64 / 2.0).round();
-    text::draw(&mut c, lx, top, "NaN", TITLE_SCALE, Dir::Right, INK);
+    let top = (sw + (BAR as f64 - th as f64) / 2.0).round();
+    text::draw(&mut c, lx, top, NOT_FINITE, TITLE_SCALE, Dir::Right, ink);
     Ok((w, h, buf))
 }
 
@@ -181,9 +204,12 @@ fn bar_labels(scale: f64) -> Vec<(f64, String)> {
         .collect()
 }
 
-/// A Dubins panel's title: its heading in degrees.
+/// A Dubins panel's title: its heading in degrees, to 0.1°.
 fn heading_label(th: f64) -> String {
-    format!("heading {}°", text::value_label(th.to_degrees()))
+    let d = format!("{:.1}", th.to_degrees());
+    let d = d.strip_suffix(".0").unwrap_or(&d);
+    let d = if d == "-0" { "0" } else { d };
+    format!("heading {d}°")
 }
 
 /// Paints the colour bar: `scale` at the top, `-scale` at the bottom.
@@ -266,8 +292,54 @@ mod tests {
         assert_eq!(texts, ["+0.25", "+0.125", "0", "-0.125", "-0.25"]);
         assert_eq!(heading_label(std::f64::consts::FRAC_PI_4), "heading 45°");
         assert_eq!(heading_label(-std::f64::consts::PI), "heading -180°");
-        for t in texts.iter().copied().chain(["NaN", &heading_label(1.0)]) {
+        assert_eq!(
+            heading_label(7.0 * std::f64::consts::PI / 8.0),
+            "heading 157.5°"
+        );
+        assert_eq!(heading_label(-1e-12), "heading 0°");
+        let all = [NOT_FINITE, TITLE_B, TITLE_MARGIN_MODEL, TITLE_MARGIN_TRUE];
+        for t in texts
+            .iter()
+            .copied()
+            .chain(all)
+            .chain([heading_label(1.0).as_str()])
+        {
             assert!(text::drawable(t), "{t}");
+        }
+    }
+
+    #[test]
+    fn sets_larger_than_a_narrow_grid_do_not_spill() {
+        // a narrow grid (a count of 1 gives a range of width 1): the pendulum's
+        // safe box (±π/2 × ±1.5) lies just outside the plot area, in its margins
+        let v = vec![0.5; 4];
+        let f = || Field {
+            values: &v,
+            nx: 2,
+            ny: 2,
+            x: (-1.4, 1.4),
+            y: (-1.4, 1.4),
+        };
+        let env = Env::new(EnvId::Pendulum);
+        let panel = Panel {
+            values: f(),
+            b: f(),
+            heading: None,
+        };
+        let (w, h, buf) = render(&env, &[panel], 100, 1.0, TITLE_B).unwrap();
+        let m = Margins::for_axes((-1.4, 1.4), (-1.4, 1.4), 1, false);
+        let top = GAP + text::height(TITLE_SCALE) + GAP;
+        let red = |x: usize, y: usize| {
+            let o = (y * w + x) * 3;
+            buf[o] > 150 && buf[o + 1] < 90 && buf[o + 2] < 90
+        };
+        // the panel's cell, up to the colour bar: red only inside the plot area
+        for y in 0..h {
+            for x in 0..m.left + 100 + m.right {
+                let inside = (m.left..m.left + 100).contains(&x)
+                    && (top + m.top..top + m.top + 100).contains(&y);
+                assert!(inside || !red(x, y), "red at ({x}, {y})");
+            }
         }
     }
 

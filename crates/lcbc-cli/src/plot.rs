@@ -82,8 +82,9 @@ impl Margins {
         let tick = TICK as usize;
         Margins {
             left: tick + GAP + widest(y) + GAP + h + GAP,
-            top: GAP + if titled { h + GAP } else { 0 },
-            right: GAP.max(widest(x) / 2 + GAP),
+            // half a y tick label can stand above the top tick
+            top: GAP.max(h / 2 + 2) + if titled { h + GAP } else { 0 },
+            right: widest(x) / 2 + GAP,
             bottom: tick + GAP + h + GAP + h + GAP,
         }
     }
@@ -189,6 +190,38 @@ impl Axes {
             Dir::Up,
             INK,
         );
+    }
+}
+
+/// Paints every pixel outside the plot areas of `areas` `colour`: what a
+/// drawing spilled over the margins (a trajectory leaving the plane, a set
+/// larger than a narrow grid's range) goes, and the ticks and labels drawn
+/// next land on a clean ground.
+pub(crate) fn clear_outside(buf: &mut [u8], width: usize, areas: &[Axes], colour: Rgb) {
+    let rects: Vec<[usize; 4]> = areas
+        .iter()
+        .map(|a| {
+            let (x0, y0) = (a.origin[0].floor().max(0.0), a.origin[1].floor().max(0.0));
+            let (x1, y1) = ((a.origin[0] + a.span).ceil(), (a.origin[1] + a.span).ceil());
+            [
+                x0 as usize,
+                y0 as usize,
+                x1.max(0.0) as usize,
+                y1.max(0.0) as usize,
+            ]
+        })
+        .collect();
+    if width == 0 {
+        return;
+    }
+    for (k, px) in buf.chunks_exact_mut(3).enumerate() {
+        let (x, y) = (k % width, k / width);
+        if !rects
+            .iter()
+            .any(|r| x >= r[0] && x < r[2] && y >= r[1] && y < r[3])
+        {
+            px.copy_from_slice(&colour.0);
+        }
     }
 }
 
@@ -335,6 +368,9 @@ pub fn state_plane(
             c.disc(axes.px(*last), 3.5, colour);
         }
     }
+    // a trajectory leaving the plane (|θ̇| > 3.5) does not cross the labels
+    clear_outside(&mut buf, w, std::slice::from_ref(&axes), NEUTRAL);
+    let mut c = Canvas::new(&mut buf, w, h)?;
     axes.frame(&mut c);
     axes.annotate(&mut c, axis_labels(env), TEXT_SCALE);
     Ok((w, h, buf))
@@ -396,9 +432,35 @@ mod tests {
             let dark = |x0: usize, x1: usize, y0: usize, y1: usize| {
                 (y0..y1).any(|y| (x0..x1).any(|x| drawn[(y * w + x) * 3] < 100))
             };
-            assert!(dark(0, m.left - 1, m.top, m.top + PLOT_SIZE));
-            assert!(dark(m.left, m.left + PLOT_SIZE, m.top + PLOT_SIZE + 2, h));
+            // left of the tick marks and below them: the labels' text
+            let t = TICK as usize + 2;
+            assert!(dark(0, m.left - t, m.top, m.top + PLOT_SIZE));
+            assert!(dark(m.left, m.left + PLOT_SIZE, m.top + PLOT_SIZE + t, h));
+            // nothing is cut at the image's edges
+            assert!(!dark(0, w, 0, 1) && !dark(0, w, h - 1, h));
+            assert!(!dark(0, 1, 0, h) && !dark(w - 1, w, 0, h));
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod clip_tests {
+    use super::*;
+
+    #[test]
+    fn a_trajectory_leaving_the_plane_does_not_cross_the_labels() {
+        let env = Env::new(lcbc_sim::EnvId::Pendulum);
+        // θ̇ from 0 down to -6, past the plane's -3.5
+        let states: Vec<f64> = (0..=12).flat_map(|k| [0.5, -0.5 * k as f64]).collect();
+        let (w, h, buf) = state_plane(&env, &[&states], None).unwrap();
+        let (xr, yr) = plane_ranges(&env);
+        let m = Margins::for_axes(xr, yr, TEXT_SCALE, false);
+        let Rgb(blue) = PALETTE[0];
+        let is_line = |x: usize, y: usize| buf[(y * w + x) * 3..(y * w + x) * 3 + 3] == blue;
+        let below = m.top + PLOT_SIZE + 1;
+        assert!((m.top..below).any(|y| (0..w).any(|x| is_line(x, y))));
+        assert!((below..h).all(|y| (0..w).all(|x| !is_line(x, y))));
     }
 }
 

@@ -89,6 +89,8 @@ use std::time::Instant;
 pub const CONFIDENCE: f64 = 0.95;
 /// Largest grid, cells.
 pub const MAX_CELLS: usize = 1 << 24;
+/// Most headings of a Dubins grid: each is one panel of every heatmap.
+pub const MAX_HEADINGS: usize = 64;
 
 /// A grid shape, `N0xN1[xN2]`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -298,6 +300,10 @@ pub fn axes(env: &Env, shape: &[usize]) -> Result<Vec<(&'static str, Vec<f64>)>>
                 (names[1], lin(-th, th, *b)),
             ])
         }
+        (Env::Dubins(_), [_, _, k]) if *k > MAX_HEADINGS => bail!(
+            "the dubins grid has at most {MAX_HEADINGS} headings (one heatmap panel each); got {}",
+            fmt_grid(shape)
+        ),
         (Env::Dubins(p), [a, b, k]) => {
             let h = p.arena_half;
             let heads = (0..*k)
@@ -942,16 +948,16 @@ fn write_outputs(
     let mut files = serde_json::Map::new();
     let margin_scale = heatmap::abs_max(&m_model).max(heatmap::abs_max(&m_true));
     for (name, title, values, scale) in [
-        ("b", "B(now)", &b, heatmap::abs_max(&b)),
+        ("b", heatmap::TITLE_B, &b, heatmap::abs_max(&b)),
         (
             "margin_model",
-            "B(next) − α·B(now), next state from the world model",
+            heatmap::TITLE_MARGIN_MODEL,
             &m_model,
             margin_scale,
         ),
         (
             "margin_true",
-            "B(next) − α·B(now), true next state",
+            heatmap::TITLE_MARGIN_TRUE,
             &m_true,
             margin_scale,
         ),
@@ -1200,6 +1206,10 @@ mod tests {
         assert_eq!(ax[2].1, vec![-PI, -PI / 2.0, 0.0, PI / 2.0]);
         assert!(axes(&env, &[2, 2]).is_err());
         assert!(axes(&Env::new(EnvId::Pendulum), &[2, 2, 2]).is_err());
+        // each heading is a heatmap panel: a huge count is refused, not allocated
+        assert!(axes(&env, &[2, 2, MAX_HEADINGS]).is_ok());
+        let e = axes(&env, &[1, 1, 16_000_000]).unwrap_err().to_string();
+        assert!(e.contains("at most 64 headings"), "{e}");
     }
 
     #[test]

@@ -63,6 +63,12 @@ create_exception!(lcbc, ConfigError, LcbcError, "An invalid Monitor option.");
 /// The one place core errors become Python exceptions.
 fn core_err(e: CoreError) -> PyErr {
     let msg = e.to_string();
+    core_err_with(&e, msg)
+}
+
+/// The exception class of a core error, carrying `msg` (the verify and
+/// simulate functions pass the message with its context chain).
+pub(crate) fn core_err_with(e: &CoreError, msg: String) -> PyErr {
     match e {
         CoreError::Runtime(_) => RuntimeLoadError::new_err(msg),
         CoreError::Bundle(_) => BundleError::new_err(msg),

@@ -7,7 +7,8 @@
 //! `timing` (and `files` with `out`) and `cells`, a dict of per-cell arrays;
 //! `simulate` adds `trajectories`, one dict of arrays per episode. Errors map
 //! in one place ([`cli_err`]): a bad bundle is `lcbc.BundleError`, a missing
-//! ONNX Runtime `lcbc.RuntimeLoadError`, a failing model `lcbc.InferenceError`,
+//! ONNX Runtime `lcbc.RuntimeLoadError`, any other core error the class the
+//! Monitor would raise for it (a failing model `lcbc.InferenceError`, ...),
 //! anything else (bad arguments, a missing shipped bundle, I/O) `ValueError`.
 
 use std::path::PathBuf;
@@ -21,7 +22,7 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use crate::monitor::{BundleError, InferenceError, InputError, RuntimeLoadError};
+use crate::monitor::{core_err_with, BundleError, RuntimeLoadError};
 
 /// The one place CLI errors become Python exceptions.
 fn cli_err(e: lcbc_cli::Error) -> PyErr {
@@ -34,12 +35,7 @@ fn cli_err(e: lcbc_cli::Error) -> PyErr {
             return RuntimeLoadError::new_err(msg);
         }
         if let Some(core) = cause.downcast_ref::<lcbc_core::Error>() {
-            return match core {
-                lcbc_core::Error::Bundle(_) => BundleError::new_err(msg),
-                lcbc_core::Error::Runtime(_) => RuntimeLoadError::new_err(msg),
-                lcbc_core::Error::InvalidInput { .. } => InputError::new_err(msg),
-                _ => InferenceError::new_err(msg),
-            };
+            return core_err_with(core, msg);
         }
     }
     PyValueError::new_err(msg)
