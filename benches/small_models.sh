@@ -48,7 +48,7 @@ build() {
         --set eval.episodes=6 --set eval.steps=10 --set eval.settle_steps=3 \
         --set eval.verify_grid=3,3 --set parity_batch=2 \
         --set dagger.episodes=3 --set dagger.steps=5 --set dagger.train_steps=3 > "$run.safety.log" 2>&1
-    echo "built $run/bundle ($(du -b "$run/bundle/dynamics.onnx" | cut -f1) bytes of dynamics.onnx)"
+    echo "built $run/bundle ($(wc -c < "$run/bundle/dynamics.onnx") bytes of dynamics.onnx)"
 }
 
 build small 32 32 32 1 32
