@@ -10,7 +10,10 @@
 //! Each panel has ticks and axis labels; the image has a title and a colour
 //! bar with its scale.
 
-use crate::plot::{axis_labels, clear_outside, draw_zero_level, Axes, Field, Margins, INK, LEVEL};
+use crate::plot::{
+    axis_labels, clear_outside, draw_zero_level, outline_px, Axes, Field, Margins, INK, LEVEL,
+    NEUTRAL,
+};
 use crate::text::{self, Dir};
 use lcbc_sim::render::{Canvas, Rgb};
 use lcbc_sim::sets::{dubins as dsets, pendulum as psets};
@@ -67,7 +70,6 @@ const GAP: usize = 8;
 const PANEL_TITLE_GAP: usize = 6;
 /// Label of the colour bar's swatch for NaN and ±inf.
 const NOT_FINITE: &str = "not finite";
-const WHITE: Rgb = Rgb([255, 255, 255]);
 
 /// The titles of the three verify heatmaps: B, and B(next) − α·B(now) under
 /// the world model and under the true dynamics.
@@ -142,7 +144,7 @@ pub fn render(
         }
     }
     // a set larger than a narrow grid's range spills over: clip it away
-    clear_outside(&mut buf, w, &areas, WHITE);
+    clear_outside(&mut buf, w, &areas, NEUTRAL);
     let bar_x = cols * cell_w + GAP;
     let bar_top = head + m.top;
     paint_bar(&mut buf, w, [bar_x, bar_top], span, scale);
@@ -168,14 +170,7 @@ pub fn render(
     // the bar's frame, its value labels and the swatch of a non-finite value
     let (bx0, bx1) = (bar_x as f64, (bar_x + BAR) as f64);
     let (by0, by1) = (bar_top as f64, (bar_top + span) as f64);
-    for (a, b) in [
-        ([bx0, by0], [bx1, by0]),
-        ([bx1, by0], [bx1, by1]),
-        ([bx1, by1], [bx0, by1]),
-        ([bx0, by1], [bx0, by0]),
-    ] {
-        c.capsule(a, b, 0.5, ink);
-    }
+    outline_px(&mut c, [bx0, by0], [bx1, by1], 0.5, ink);
     let lx = bx1 + g;
     for (frac, l) in &labels {
         let y = by0 + frac * span as f64;

@@ -33,7 +33,8 @@ const MAX_TICKS: usize = 8;
 
 const U_FILL: Rgb = Rgb([250, 214, 214]);
 const C_FILL: Rgb = Rgb([204, 236, 204]);
-const NEUTRAL: Rgb = Rgb([255, 255, 255]);
+/// The ground of the plots (white).
+pub(crate) const NEUTRAL: Rgb = Rgb([255, 255, 255]);
 const FRAME: Rgb = Rgb([90, 90, 90]);
 const AXIS: Rgb = Rgb([200, 200, 200]);
 const PALETTE: [Rgb; 6] = [
@@ -113,15 +114,7 @@ impl Axes {
     }
     /// The outline of the world rectangle `a`–`b`.
     pub fn outline(&self, c: &mut Canvas, a: [f64; 2], b: [f64; 2], width: f64, colour: Rgb) {
-        let (x0, x1, y0, y1) = (a[0], b[0], a[1], b[1]);
-        for (p, q) in [
-            ([x0, y0], [x1, y0]),
-            ([x1, y0], [x1, y1]),
-            ([x1, y1], [x0, y1]),
-            ([x0, y1], [x0, y0]),
-        ] {
-            c.capsule(self.px(p), self.px(q), width, colour);
-        }
+        outline_px(c, self.px(a), self.px(b), width, colour);
     }
     /// The outline of a world circle.
     pub fn circle(&self, c: &mut Canvas, centre: [f64; 2], r: f64, width: f64, colour: Rgb) {
@@ -190,6 +183,19 @@ impl Axes {
             Dir::Up,
             INK,
         );
+    }
+}
+
+/// The outline of the pixel rectangle with corners `a` and `b`.
+pub(crate) fn outline_px(c: &mut Canvas, a: Px, b: Px, width: f64, colour: Rgb) {
+    let ([x0, y0], [x1, y1]) = (a, b);
+    for (p, q) in [
+        ([x0, y0], [x1, y0]),
+        ([x1, y0], [x1, y1]),
+        ([x1, y1], [x0, y1]),
+        ([x0, y1], [x0, y0]),
+    ] {
+        c.capsule(p, q, width, colour);
     }
 }
 
