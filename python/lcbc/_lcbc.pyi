@@ -120,6 +120,7 @@ class Verdict(_TypedDict):
     b_next: float
     delta: float
     ok: bool
+    epsilon: float
 
 class Decision(_TypedDict):
     step: int
@@ -134,17 +135,29 @@ class Decision(_TypedDict):
     delta: float
     nominal_clipped: bool
     warming_up: bool
+    residual: float
+    residual_alarm: bool
     detail: str
 
 class Monitor:
     """The run-time safety monitor of one bundle.
 
     ``observe`` encodes a frame and keeps the last H latents and applied actions;
-    ``check`` evaluates ``B(next) <= alpha * B(now)`` (NaN is not ok); ``filter``
-    keeps a passing nominal action, else takes the nearest certified candidate of
-    the action grid, else the best-effort argmin (``no_certified_action``); bad
-    inputs, non-finite values, inference errors and missed deadlines give the
+    ``check`` evaluates the robust condition ``B(next) + epsilon <= alpha * B(now)``
+    (NaN is not ok; ``epsilon`` is the keyword's, else the bundle's calibrated
+    margin, 0 without one: the one in force is ``Monitor.epsilon``); ``filter``
+    keeps a passing nominal action (``nominal_ok``), else takes the nearest passing
+    candidate of the action grid (``nominal_unsafe``), else applies the bundle's
+    policy (``backup_policy``, kind ``backup``; its verdict is recorded and it is
+    applied even if its own check fails); bad inputs, non-finite values (the
+    policy's action included), inference errors and missed deadlines give the
     fallback action with a reason. ``filter`` and ``step`` never raise for bad values.
+
+    A decision's ``residual`` is B at this observation minus the B(next) predicted
+    for the action the previous decision applied (positive: the world model was
+    optimistic; NaN when there is none); ``residual_alarm`` is raised while it has
+    exceeded ``epsilon`` on ``residual_alarm_steps`` consecutive observations. Both
+    are recorded only, never used to correct predictions. ``reset`` clears them.
     """
 
     def __init__(
@@ -157,9 +170,13 @@ class Monitor:
         deadline_ms: float | None = None,
         intra_threads: int = 1,
         library: str | _os.PathLike[str] | None = None,
+        epsilon: float | None = None,
+        residual_alarm_steps: int = 3,
     ) -> None: ...
     @property
     def manifest(self) -> dict[str, _Any]: ...
+    @property
+    def epsilon(self) -> float: ...
     @property
     def fallback_action(self) -> _npt.NDArray[_np.float32]: ...
     @property
@@ -197,6 +214,9 @@ def verify(
     threads: int | None = None,
     out: str | _os.PathLike[str] | None = None,
     progress: bool = False,
+    actions: str = "policy",
+    grid_points: int = 21,
+    samples: int = 0,
 ) -> dict[str, _Any]:
     """Check a bundle's barrier certificate over a state grid, as ``lcbc verify``.
 
@@ -213,6 +233,18 @@ def verify(
     ``grid``: counts such as ``(101, 101)`` or a string such as ``"101x101"``
     (default: the env's default grid). ``prev_action`` must lie in the
     bundle's action box.
+
+    ``actions="grid"`` (``--actions grid``) also checks, at every cell, each
+    of the monitor's ``grid_points`` candidate actions (per action dim) with
+    the robust model check and the true condition (``report["candidates"]``:
+    soundness, feasibility, the world model's error); ``cells`` then also holds
+    ``candidates`` ``(K, A)``, ``cand_b_model``, ``cand_b_true`` ``(n, K)``
+    (float32), ``robust_ok`` and ``true_ok`` ``(n, K)`` (bool). ``cells`` always
+    holds ``viable`` (bool). ``samples=N`` (``--samples``, at most 2**20)
+    evaluates N states drawn uniformly from D with ``seed``
+    (``lcbc.sample(env, "D", N, seed)``) like cells: ``report["samples"]`` has
+    their blocks and verdict and ``sample_cells`` (only with samples) their
+    arrays.
     """
 
 def simulate(
@@ -226,8 +258,17 @@ def simulate(
     out: str | _os.PathLike[str] | None = None,
     gif_size: int = 128,
     progress: bool = False,
+    nominal: str | None = None,
+    heading_to_goal: float | None = None,
 ) -> dict[str, _Any]:
     """Closed-loop episodes, as ``lcbc simulate``: the summary (``summary.json``)
     plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``
-    ``(T,)``, ``b`` ``(T+1,)`` (NaN without a bundle), ``overridden`` ``(T,)``
-    and ``reasons`` (list of str)."""
+    ``(T,)``, ``b`` ``(T+1,)`` (NaN without a bundle), ``overridden`` ``(T,)``,
+    ``reasons`` (list of str), ``residual`` ``(T,)`` (NaN where none) and
+    ``residual_alarm`` ``(T,)``.
+
+    ``nominal`` (``--nominal``; only with ``controller="filtered"``, else a
+    ``ValueError``): ``"zero"``, ``"random"``, ``"adversarial"``, ``"reference"``
+    or ``"policy"`` (the default). ``init="crossing"`` (Dubins): starts in C whose
+    straight segment to the goal crosses the obstacle; ``heading_to_goal`` (radians)
+    keeps their headings within that much of the direction to the goal."""

@@ -37,7 +37,9 @@ def test_filtered_reports_overrides_and_b_range():
     assert r["controller"] == "filtered"
     assert s["decisions"] == 75
     assert s["overrides"] == sum(int(t["overridden"].sum()) for t in r["trajectories"])
-    assert s["no_certified_action"] == sum(t["reasons"].count("no_certified_action") for t in r["trajectories"])
+    for key, reason in [("kept", "nominal_ok"), ("overridden", "nominal_unsafe"), ("backup", "backup_policy")]:
+        assert s[key] == sum(t["reasons"].count(reason) for t in r["trajectories"])
+    assert s["kept"] + s["overridden"] + s["backup"] + s["fallbacks"] == s["decisions"]
     allb = np.concatenate([t["b"] for t in r["trajectories"]])
     assert np.isclose(s["b_min"], allb.min()) and np.isclose(s["b_max"], allb.max())
     again = lcbc.simulate("pendulum", episodes=3, steps=25, seed=1, bundle=str(FIX / "analytic"))

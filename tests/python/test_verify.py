@@ -177,3 +177,162 @@ def test_cli_and_console_script_give_the_same_verify_json():
                          capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("error:")
     assert "Traceback" not in bad.stderr and "panicked" not in bad.stderr
+
+
+# --- --actions grid, --samples, coverage and the non-vacuous verdict ---
+
+SHIPPED = ROOT / "models" / "pendulum"
+
+
+def with_epsilon(src: Path, dst: Path, eps: float) -> Path:
+    """A copy of a bundle with a `robust` section (the manifest is not among the hashed files)."""
+    dst.mkdir()
+    for f in src.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    man = json.loads((src / "manifest.json").read_text())
+    man["robust"] = {"epsilon": eps, "delta": 0.05, "n": 100, "calibration": {"by": "test_verify.py"}}
+    (dst / "manifest.json").write_text(json.dumps(man))
+    return dst
+
+
+def action_grid(low: float, high: float, k: int) -> np.ndarray:
+    """filter::grid in one dim: low + (i / (k - 1)) (high - low) in float64, then float32."""
+    return (low + (np.arange(k) / (k - 1)) * (high - low)).astype(np.float32)
+
+
+@pytest.mark.parametrize("name", ["tiny", "analytic-eps", "shipped"])
+def test_candidates_recomputed_independently_give_the_same_soundness_and_feasibility(name, tmp_path):
+    if name == "shipped":
+        if not (SHIPPED / "manifest.json").exists():
+            pytest.skip("no shipped pendulum bundle")
+        bundle = SHIPPED
+    elif name == "analytic-eps":
+        bundle = with_epsilon(FIX / "analytic", tmp_path / "b", 0.2)
+    else:
+        bundle = FIX / name
+    man = json.loads((bundle / "manifest.json").read_text())
+    h, s = man["history"], man["frame_size"]
+    alpha = np.float32(man["alpha"])
+    eps = np.float32(man.get("robust", {}).get("epsilon", 0.0))
+    lo, hi = man["action_box"]["low"][0], man["action_box"]["high"][0]
+    k = 21
+    r = lcbc.verify("pendulum", bundle=str(bundle), grid=[7, 7], threads=1, actions="grid", grid_points=k)
+    c = r["cells"]
+    n = 49
+    cands = action_grid(lo, hi, k)
+    np.testing.assert_array_equal(c["candidates"][:, 0], cands)
+    assert r["actions"]["epsilon"] == pytest.approx(float(eps))
+
+    # independent: histories (numpy), frames (lcbc.render), models (onnxruntime), true step (lcbc.step)
+    ss = sessions(bundle)
+    hist = pendulum_history(c["states"], h)
+    frames = lcbc.render("pendulum", hist.reshape(-1, 2), s)
+    (tok,) = ss["encoder"].run(None, {"frames": frames})
+    tok = tok.reshape(n, h, *tok.shape[1:])
+    p = hist[..., 1:2].astype(np.float32)
+    (b_now,) = ss["barrier"].run(None, {"tokens": tok[:, -1], "proprio": p[:, -1]})
+    b_now = b_now.reshape(-1)
+    rows_tok = np.repeat(tok, k, axis=0)
+    rows_p = np.repeat(p, k, axis=0)
+    rows_a = np.zeros((n * k, h, 1), np.float32)
+    rows_a[:, -1, 0] = np.tile(cands, n)
+    nt, npr = ss["dynamics"].run(None, {"tokens": rows_tok, "actions": rows_a, "proprio": rows_p})
+    (b_model,) = ss["barrier"].run(None, {"tokens": nt, "proprio": npr})
+    b_model = b_model.reshape(n, k)
+    nxt = lcbc.step("pendulum", np.repeat(c["states"], k, axis=0), np.tile(cands, n).astype(np.float64))
+    (zn,) = ss["encoder"].run(None, {"frames": lcbc.render("pendulum", nxt, s)})
+    (b_true,) = ss["barrier"].run(None, {"tokens": zn, "proprio": nxt[:, 1:2].astype(np.float32)})
+    b_true = b_true.reshape(n, k)
+    np.testing.assert_allclose(c["b_now"], b_now, atol=1e-5)
+    np.testing.assert_allclose(c["cand_b_model"], b_model, atol=1e-5)
+    np.testing.assert_allclose(c["cand_b_true"], b_true, atol=1e-5)
+
+    thr = (alpha * b_now)[:, None]
+    robust = (b_model + eps) <= thr
+    true = b_true <= thr
+    # the flags agree wherever the recomputation is not within rounding of the threshold
+    clear_r = np.abs(b_model + eps - thr) > 1e-4
+    clear_t = np.abs(b_true - thr) > 1e-4
+    assert np.array_equal(c["robust_ok"][clear_r], robust[clear_r])
+    assert np.array_equal(c["true_ok"][clear_t], true[clear_t])
+    robust = np.where(clear_r, robust, c["robust_ok"])
+    true = np.where(clear_t, true, c["true_ok"])
+
+    inside = c["b_now"] <= 0
+    rob_in, true_in = robust[inside], true[inside]
+    cb = r["candidates"]
+    assert cb["cells_inside"] == int(inside.sum()) == r["b_now"]["certified_cells"]
+    assert cb["pairs_inside"] == int(inside.sum()) * k
+    assert cb["soundness"]["pairs"] == int(rob_in.sum())
+    assert cb["soundness"]["violation"] == int((rob_in & ~true_in).sum())
+    assert cb["soundness"]["error"] == 0
+    assert cb["feasibility"]["infeasible"] == int((~rob_in.any(axis=1)).sum())
+    assert cb["feasibility"]["cells_with_a_true_passing_candidate"] == int(true_in.any(axis=1).sum())
+    d = (c["cand_b_model"].astype(np.float64) - c["cand_b_true"])[inside].reshape(-1)
+    if d.size:
+        we = cb["world_model_error"]
+        assert we["pairs"] == d.size
+        np.testing.assert_allclose(we["signed"]["mean"], d.mean(), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(we["abs"]["max"], np.abs(d).max(), rtol=0, atol=0)
+        assert we["signed"]["min"] == d.min() and we["signed"]["max"] == d.max()
+    sound = cb["soundness"]["violation"] + cb["soundness"]["error"]
+    assert r["verdict"]["sound_violations_or_errors_inside"] == sound
+    assert r["verdict"]["criteria"]["sound_inside"] == (sound == 0)
+    if sound:
+        assert not r["verdict"]["holds"]
+    # a bound as the report's other rates: one-sided 95 % Clopper-Pearson
+    chk = cb["soundness"]["checked"]
+    if chk and cb["soundness"]["violation"] == 0:
+        assert abs(cb["soundness"]["violation_rate_upper_95"] - (1 - 0.05 ** (1 / chk))) < 1e-12
+
+
+def test_samples_are_seeded_draws_from_d_and_do_not_depend_on_threads_or_batch():
+    tiny = str(FIX / "tiny")
+    kw = dict(grid=[5, 4], actions="grid", grid_points=7, samples=60, seed=4)
+    a = lcbc.verify("pendulum", bundle=tiny, threads=1, batch=3, **kw)
+    b = lcbc.verify("pendulum", bundle=tiny, threads=2, batch=16, **kw)
+    sa, sb = a["sample_cells"], b["sample_cells"]
+    np.testing.assert_array_equal(sa["states"], lcbc.sample("pendulum", "D", 60, seed=4))
+    for key in sa:
+        if isinstance(sa[key], np.ndarray):
+            assert np.array_equal(sa[key], sb[key], equal_nan=sa[key].dtype.kind == "f"), key
+    plain = lambda r: {k: v for k, v in r.items() if k not in ("cells", "sample_cells", "timing")}
+    assert plain(a) == plain(b)
+    smp = a["samples"]
+    assert smp["n"] == 60 and smp["seed"] == 4
+    assert smp["true"]["all"]["cells"] == 60
+    assert smp["b_now"]["certified_cells"] == int((sa["b_now"] <= 0).sum())
+    assert a["verdict"]["criteria"]["samples_hold"] == smp["verdict"]["holds"]
+    assert smp["coverage"]["c_cells"] == int(sa["in_c"].sum())
+    c = lcbc.verify("pendulum", bundle=tiny, **{**kw, "seed": 5})
+    assert not np.array_equal(c["sample_cells"]["states"], sa["states"])
+    assert c["candidates"] == a["candidates"]  # the grid part has no randomness
+    # Dubins samples: the arena x headings
+    d = lcbc.verify("dubins", bundle=str(FIX / "dubins"), grid=[3, 3, 2], samples=30, seed=1)
+    st = d["sample_cells"]["states"]
+    assert st.shape == (30, 3) and lcbc.contains("dubins", "D", st).all()
+    assert d["candidates"] is None and d["samples"]["candidates"] is None
+    assert "sample_cells" not in lcbc.verify("pendulum", bundle=tiny, grid=[3, 3])
+
+
+def test_viability_coverage_and_no_vacuous_pass():
+    r = lcbc.verify("pendulum", bundle=str(FIX / "positive"), grid=[9, 9])
+    assert r["b_now"]["certified_cells"] == 0
+    assert r["verdict"]["holds"] is False and r["verdict"]["exit_code"] == 1
+    assert r["verdict"]["criteria"]["certified_set_nonempty"] is False
+    assert r["coverage"]["share"] == 0.0
+    # on the pendulum every grid cell of C is viable (the PD settles from all of C)
+    c = r["cells"]
+    assert c["viable"][c["in_c"]].all() and not c["viable"][c["in_u"]].any()
+    assert r["coverage"]["non_viable_c_cells"] == 0
+
+
+def test_new_arguments_are_checked():
+    tiny = str(FIX / "tiny")
+    with pytest.raises(ValueError, match="policy or grid"):
+        lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], actions="all")
+    with pytest.raises(ValueError, match="grid_points"):
+        lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], actions="grid", grid_points=0)
+    for bad in (-1, 2**21):
+        with pytest.raises(ValueError, match="samples"):
+            lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], samples=bad)

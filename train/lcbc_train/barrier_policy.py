@@ -668,12 +668,12 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     return metrics
 
 
-def load_safety(run: str | Path) -> tuple[Barrier, Policy, SafetyConfig]:
-    """The trained barrier and policy of ``run`` (safetensors)."""
+def load_safety(run: str | Path, stage: str = "safety") -> tuple[Barrier, Policy, SafetyConfig]:
+    """The trained barrier and policy of ``run`` (safetensors in ``<run>/<stage>``)."""
     from .pretrain_encoder import load_encoder
 
-    bs, meta = load_checkpoint(Path(run) / "safety" / "barrier.safetensors")
-    ps, _ = load_checkpoint(Path(run) / "safety" / "policy.safetensors")
+    bs, meta = load_checkpoint(Path(run) / stage / "barrier.safetensors")
+    ps, _ = load_checkpoint(Path(run) / stage / "policy.safetensors")
     raw = dict(meta["config"])
     # checkpoints written before policy_overshoot existed were trained with the plain sigmoid
     raw.setdefault("policy_overshoot", 0.0)

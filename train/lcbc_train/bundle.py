@@ -71,9 +71,15 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     """Stage ``bundle``: export B and pi, assemble ``<run>/bundle/`` and validate it with lcbc.Monitor."""
     from .pretrain_encoder import load_encoder
 
+    from .config import RunConfig
+    from .evaluate import load_dynamics
+    from .export import export_dynamics
+
     run = Path(run)
     timer = Timer()
-    barrier, policy, cfg = load_safety(run)
+    # the certify stage's B, pi and d when it ran (its robust.json is written last)
+    certified = (run / "certify" / "robust.json").is_file()
+    barrier, policy, cfg = load_safety(run, "certify" if certified else "safety")
     if cfg.threads:  # the run's own thread count: the torch parity outputs depend on it
         torch.set_num_threads(cfg.threads)
     enc = load_encoder(run)
@@ -85,8 +91,18 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    for f in ("encoder.onnx", "dynamics.onnx"):
-        shutil.copyfile(exp / f, out / f)
+    shutil.copyfile(exp / "encoder.onnx", out / "encoder.onnx")
+    wm_parity = read_json(exp / "parity.json")
+    if certified:
+        # d fine-tuned for B-consistency: exported again, parity on the world model's own inputs
+        dyn = load_dynamics(run, run / "certify" / "dynamics.safetensors")
+        feeds = {k: np.asarray(v["data"], dtype=np.float32).reshape(v["shape"])
+                 for k, v in wm_parity["dynamics"]["inputs"].items()}
+        r_dyn = export_dynamics(dyn, out / "dynamics.onnx", RunConfig.from_dict(read_json(exp / "config.json")),
+                                feeds=feeds)
+        wm_parity = {**wm_parity, "dynamics": parity_json({"dynamics": r_dyn})["dynamics"]}
+    else:
+        shutil.copyfile(exp / "dynamics.onnx", out / "dynamics.onnx")
     env = cfg.env
     dims = env_dims(env)
     # Parity inputs: real frames of states in C and U, encoded.
@@ -104,7 +120,6 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
         worst, outs = parity(module, path, feeds, io[1], cfg.atol)
         worst1, _ = parity(module, path, {k: v[:1] for k, v in feeds.items()}, io[1], cfg.atol)
         results[role] = {"max_abs": max(worst, worst1), "inputs": feeds, "outputs": outs}
-    wm_parity = read_json(exp / "parity.json")
     par = parity_json(results)
     par = {**{k: wm_parity[k] for k in ("format_version", "atol", "rtol", "encoder", "dynamics")},
            "barrier": par["barrier"], "policy": par["policy"]}
@@ -116,6 +131,9 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
         m.pop("history", None)
     safety_metrics = read_json(run / "safety" / "metrics.json")
     safety_metrics.pop("history", None)
+    if certified:
+        certify_metrics = read_json(run / "certify" / "metrics.json")
+        robust = read_json(run / "certify" / "robust.json")
     h = int(wm_cfg["dynamics"]["model"]["history"])
     manifest = {
         "format_version": FORMAT_VERSION,
@@ -126,7 +144,7 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
         "proprio_dim": dims["proprio_dim"], "action_dim": dims["action_dim"],
         "action_box": {"low": dims["action_low"], "high": dims["action_high"]},
         "history": h,
-        "alpha": cfg.loss.alpha,
+        "alpha": cfg.certify.alpha if certified else cfg.loss.alpha,
         "models": signatures(enc.frame_size, enc.num_tokens, enc.dim, h, dims["action_dim"], dims["proprio_dim"]),
         "parity": "parity.json",
         "files": {},
@@ -137,6 +155,9 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
                         "bytes": {}},
         },
     }
+    if certified:
+        manifest["training"]["metrics"]["certify"] = certify_metrics
+        manifest["robust"] = robust
     write_json(out / "manifest.json", manifest)
     man = rehash(out)
     man["training"]["metrics"]["bytes"] = {f: (out / f).stat().st_size for f in (*MODEL_FILES, "parity.json")}

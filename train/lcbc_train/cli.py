@@ -102,24 +102,26 @@ if __name__ == "__main__":
 # ---- barrier, policy, bundle, evaluation (stages 4-6; DESIGN §3-§4) ------------------------------
 #
 #     lcbc-train barrier-policy  --env pendulum [--run DIR]   # B and pi on the run's frozen world model
+#     lcbc-train certify         --env pendulum [--run DIR]   # B on true transitions, d for B, epsilon
 #     lcbc-train bundle          --env pendulum [--run DIR]   # <run>/bundle: 4 ONNX, parity.json, manifest.json
 #     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # true-simulator metrics -> manifest
-#     lcbc-train safety          --env pendulum [--run DIR]   # the three in order
+#     lcbc-train safety          --env pendulum [--run DIR]   # the four in order
 #     lcbc-train safety-config   --env dubins [--doc]
 #
 # ``--set field=value`` here overrides the SafetyConfig (lcbc_train/safety_config.py), e.g.
 # ``--set train.max_steps=500 --set loss.w_syn=2``; ``--threads`` and ``--seed`` as above.
 
-SAFETY_COMMANDS = ("barrier-policy", "bundle", "evaluate-bundle", "safety", "safety-config")
+SAFETY_COMMANDS = ("barrier-policy", "certify", "bundle", "evaluate-bundle", "safety", "safety-config")
 
 
 def safety_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lcbc-train", description="barrier, policy, bundle and its evaluation")
     sub = ap.add_subparsers(dest="command", required=True)
     for name, help_ in [("barrier-policy", "stage 4: train B(z, p) and pi(z, p) jointly on the frozen world model"),
+                        ("certify", "stage 4b: B on true transitions, d fine-tuned for B, the margin epsilon"),
                         ("bundle", "stage 5: export B and pi, write <run>/bundle (manifest, parity, 4 ONNX)"),
                         ("evaluate-bundle", "stage 6: closed-loop and classification metrics into the manifest"),
-                        ("safety", "stages 4-6 in order"),
+                        ("safety", "stages 4, 4b, 5, 6 in order (4b when certify.enabled)"),
                         ("safety-config", "print the resolved SafetyConfig (JSON) or, with --doc, every field")]:
         p = sub.add_parser(name, help=help_)
         p.add_argument("--env", choices=ENVS, default="pendulum")
@@ -158,12 +160,22 @@ def safety_main(argv: list[str]) -> int:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    from . import barrier_policy, bundle, evaluate_bundle
-    stages = ("barrier-policy", "bundle", "evaluate-bundle") if args.command == "safety" else (args.command,)
+    from . import barrier_policy, bundle, certify, evaluate_bundle
+    stages = (("barrier-policy", "certify", "bundle", "evaluate-bundle") if args.command == "safety"
+              else (args.command,))
     try:
         for stage in stages:
             if stage == "barrier-policy":
                 barrier_policy.train_barrier_policy(cfg, run, log=log)
+                # a new B and pi invalidate an earlier certify stage of this run
+                stale = run / "certify" / "robust.json"
+                if stale.is_file():
+                    stale.unlink()
+            elif stage == "certify":
+                if cfg.certify.enabled:
+                    certify.certify_run(cfg, run, log=log)
+                elif args.command == "certify":
+                    raise ValueError("certify.enabled is false for this configuration")
             elif stage == "bundle":
                 bundle.write_bundle(run, log=log, name=args.name)
             else:

@@ -88,14 +88,22 @@ def evaluate_model(model: LatentDynamics, eps, horizon: int, n_windows: int,
     return out
 
 
-def load_dynamics(run: str | Path) -> LatentDynamics:
+def load_dynamics(run: str | Path, path: str | Path | None = None) -> LatentDynamics:
+    """The run's trained d (``<run>/dynamics/dynamics.safetensors``, or ``path``)."""
     from .config import DynamicsConfig
-    state, meta = load_checkpoint(Path(run) / "dynamics" / "dynamics.safetensors")
+    state, meta = load_checkpoint(Path(path) if path else Path(run) / "dynamics" / "dynamics.safetensors")
     dims = meta["dims"]
     model = LatentDynamics(DynamicsConfig.from_dict(meta["model"]), dims["num_tokens"], dims["token_dim"],
                            dims["action_dim"], dims["proprio_dim"], dims["action_low"], dims["action_high"])
     model.load_state_dict(state)
     return model.eval()
+
+
+def save_dynamics(run: str | Path, model: LatentDynamics, path: str | Path) -> None:
+    """``model``'s weights at ``path``, with the run's d checkpoint header (config, dims)."""
+    from .runs import save_checkpoint
+    _, meta = load_checkpoint(Path(run) / "dynamics" / "dynamics.safetensors")
+    save_checkpoint(Path(path), model, meta)
 
 
 def evaluate_run(cfg: RunConfig, run: str | Path, log=print) -> dict:

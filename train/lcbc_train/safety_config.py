@@ -261,6 +261,100 @@ class SafetyEvalConfig(_Config):
 
 
 @dataclass
+class CertifyConfig(_Config):
+    """Stage ``certify`` (our addition to the paper, ARCHITECTURE.md "The certificate"):
+    after the paper's joint phase, B is fine-tuned on **true** transitions, then d is
+    fine-tuned for B-consistency, then the run-time margin epsilon is calibrated.
+
+    1. B (pi and d frozen), counterexample-guided rounds: each round draws ``pool`` fresh
+       states uniformly in D, keeps those with B <= ``band`` plus the previous rounds'
+       counterexamples, steps them through the simulator under pi's action (rendered,
+       encoded) and trains ``steps_per_round`` steps on the hinge
+       max(0, B(x') - alpha B(x) + margin) over the pairs with B(x) <= ``band``, with
+       L_barrier on C and U and max(0, B_0 - B) outside C (B may only rise there, so the
+       certified set can only shrink and never grows into U).
+    2. d (B frozen): H-frame windows near {B <= 0} under candidate actions, latent and
+       proprio loss plus ``dyn_w_barrier`` (B(d(h, a)) - B(enc(o')))^2.
+    3. epsilon: split-conformal (1 - ``delta``) quantile of the one-sided residual
+       B_true(next) - B_model(next) over ``calib_windows`` further windows inside
+       {B <= 0}, candidates from the monitor's action grid (seeds disjoint from 1 and 2)."""
+
+    enabled: bool = True
+    """Run the stage (false: the bundle is the paper's, with no robust margin)."""
+    alpha: float = 0.5
+    """The certificate's alpha (the manifest's): B(next) <= alpha B(now). Any alpha in (0, 1)
+    makes {B <= 0} invariant; a smaller one leaves more room for epsilon inside."""
+    margin: float = 0.02
+    """Margin gamma of the true Lie hinge."""
+    rounds: int = 16
+    """Counterexample rounds of step 1 (the learning rate falls geometrically to
+    ``final_lr_factor`` x ``lr`` by the last one)."""
+    final_lr_factor: float = 0.1
+    """Learning rate of the last round of step 1, as a fraction of ``lr``."""
+    pool: int = 40000
+    """Fresh uniform states of D per round."""
+    band: float = 0.05
+    """States with B <= band join the round's pairs (and the hinge's mask)."""
+    keep: int = 4000
+    """Worst counterexamples carried into later rounds."""
+    jitter: int = 4
+    """Jittered copies of each state with B <= band (and each counterexample) per round:
+    Gaussian, ``jitter_scale`` x the spread of those states per state dim. The boundary of
+    {B <= 0} is where the condition is hardest and a uniform pool puts few states there."""
+    jitter_scale: float = 0.1
+    """Standard deviation of the jitter, as a fraction of the near states' spread."""
+    steps_per_round: int = 400
+    """B optimiser steps per round."""
+    batch_size: int = 512
+    """Pairs (and C, U, outside-C samples) per step."""
+    lr: float = 3e-4
+    """Adam learning rate of steps 1 and 2."""
+    w_shrink: float = 10.0
+    """Weight of max(0, B_0 - B) outside C."""
+    w_class: float = 1.0
+    """Weight of L_barrier (C and U, the barrier stage's margins)."""
+    dyn_windows: int = 24000
+    """Training windows of step 2."""
+    dyn_steps: int = 1500
+    """d optimiser steps of step 2 (0: d unchanged)."""
+    dyn_batch: int = 128
+    """Windows per d step."""
+    dyn_w_barrier: float = 100.0
+    """Weight of the B-consistency term."""
+    dyn_band: float = 0.1
+    """Windows whose current state has B <= dyn_band (near and inside the certified set)."""
+    calib_windows: int = 20000
+    """Calibration windows of step 3 (inside {B <= 0})."""
+    delta: float = 0.001
+    """Miscoverage of epsilon."""
+    grid_points: int = 21
+    """The monitor's candidate grid per action dim (calibration candidates)."""
+    check_states: int = 100000
+    """Held-out uniform states of D on which pi's true condition is counted before and
+    after step 1 (metrics only; ``lcbc verify --samples`` is the judge)."""
+    seed: int = 500
+    """Seed of the stage's data: rounds seed + r, windows seed + 100, calibration seed + 200,
+    held-out check seed + 300."""
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.enabled, bool):
+            _fail(f"{path}.enabled", "must be true or false")
+        _check_float(f"{path}.alpha", self.alpha, 0.0, 1.0, lo_open=True)
+        _check_float(f"{path}.delta", self.delta, 0.0, 1.0, lo_open=True)
+        _check_float(f"{path}.final_lr_factor", self.final_lr_factor, 0.0, 1.0, lo_open=True)
+        for name in ("margin", "band", "w_shrink", "w_class", "dyn_w_barrier", "dyn_band"):
+            _check_float(f"{path}.{name}", getattr(self, name), 0.0)
+        _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
+        _check_int(f"{path}.jitter", self.jitter, 0)
+        _check_float(f"{path}.jitter_scale", self.jitter_scale, 0.0)
+        for name in ("rounds", "pool", "keep", "steps_per_round", "batch_size", "dyn_windows", "dyn_batch",
+                     "calib_windows", "grid_points", "check_states"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.dyn_steps", self.dyn_steps, 0)
+        _check_int(f"{path}.seed", self.seed, 0)
+
+
+@dataclass
 class SafetyConfig(_Config):
     """The barrier/policy stage, the bundle and its evaluation."""
 
@@ -288,6 +382,8 @@ class SafetyConfig(_Config):
     """Optimiser and stopping rules."""
     dagger: SafetyDaggerConfig = field(default_factory=SafetyDaggerConfig)
     """The policy's closed-loop imitation rounds after the joint phase (off by default)."""
+    certify: CertifyConfig = field(default_factory=CertifyConfig)
+    """The certificate on true transitions, d for B-consistency, the calibrated margin."""
     eval: SafetyEvalConfig = field(default_factory=SafetyEvalConfig)
     """Closed-loop evaluation written into the manifest."""
     parity_batch: int = 4
@@ -312,7 +408,11 @@ def safety_preset(env: str) -> SafetyConfig:
     return SafetyConfig(env=env, data=SafetyDataConfig(reference_steps=60, random_episodes=400),
                         loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20, shield_stay_in_c=True),
                         train=SafetyTrainConfig(max_steps=2000, policy_lr_factor=1.0),
-                        dagger=SafetyDaggerConfig(rounds=10, final_lr_factor=0.3))
+                        dagger=SafetyDaggerConfig(rounds=10, final_lr_factor=0.3),
+                        # Not yet for Dubins: its small encoder does not resolve the state at the
+                        # scale of one step (ARCHITECTURE.md, "The certificate"), so B cannot be
+                        # fine-tuned to the true one-step condition on it.
+                        certify=CertifyConfig(enabled=False))
 
 
 def apply_safety_overrides(cfg: SafetyConfig, overrides: list[str]) -> SafetyConfig:

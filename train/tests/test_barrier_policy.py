@@ -34,7 +34,12 @@ SAFE_TINY = ["--set", "data.reference_episodes=6", "--set", "data.reference_step
              "--set", "train.barrier_min_steps=5", "--set", "train.barrier_patience=1",
              "--set", "eval.episodes=6", "--set", "eval.steps=10", "--set", "eval.settle_steps=3",
              "--set", "eval.verify_grid=3,3", "--set", "parity_batch=2",
-             "--set", "dagger.episodes=3", "--set", "dagger.steps=5", "--set", "dagger.train_steps=3"]
+             "--set", "dagger.episodes=3", "--set", "dagger.steps=5", "--set", "dagger.train_steps=3",
+             "--set", "certify.rounds=2", "--set", "certify.pool=512", "--set", "certify.keep=16",
+             "--set", "certify.steps_per_round=3", "--set", "certify.batch_size=16", "--set", "certify.jitter=1",
+             "--set", "certify.dyn_windows=64", "--set", "certify.dyn_steps=3", "--set", "certify.dyn_batch=8",
+             "--set", "certify.calib_windows=64", "--set", "certify.delta=0.1", "--set", "certify.band=1.0",
+             "--set", "certify.dyn_band=1.0", "--set", "certify.check_states=256"]
 
 
 @pytest.fixture(scope="module", params=["pendulum", "dubins"])
@@ -70,6 +75,47 @@ def test_stage_outputs(bundle):
         assert m["data"]["approach_pairs"] == 0 and all(h["approach"] == 0 for h in m["history"])
         assert m["dagger"] == []
     assert not list(run.rglob("*.pt")) and not list(run.rglob("*.pkl"))
+
+
+def test_certify_stage_and_robust_manifest(bundle):
+    env, run = bundle
+    man = json.loads((run / "bundle" / "manifest.json").read_text())
+    if env == "dubins":  # off in its preset: the paper's bundle, no margin
+        assert not (run / "certify").exists() and "robust" not in man
+        assert man["alpha"] == safety_preset("dubins").loss.alpha
+        return
+    m = json.loads((run / "certify" / "metrics.json").read_text())
+    assert [r["round"] for r in m["barrier"]["rounds"]] == [1, 2]
+    assert m["dynamics"]["windows"] > 0 and m["dynamics"]["after"]["n"] > 0
+    robust = json.loads((run / "certify" / "robust.json").read_text())
+    assert man["robust"] == robust and man["alpha"] == safety_preset("pendulum").certify.alpha
+    assert robust["epsilon"] >= 0 and robust["delta"] == 0.1 and 0 < robust["n"] <= 64
+    # the bundle's B and d are the certify stage's: its B differs from the barrier stage's
+    from lcbc_train.barrier_policy import load_safety
+    b0, _, _ = load_safety(run, "safety")
+    b1, _, _ = load_safety(run, "certify")
+    assert any(not torch.equal(x, y) for x, y in zip(b0.state_dict().values(), b1.state_dict().values()))
+    sess = ort.InferenceSession(str(run / "bundle" / "barrier.onnx"))
+    par = json.loads((run / "bundle" / "parity.json").read_text())["barrier"]["inputs"]
+    feeds = {k: np.asarray(v["data"], np.float32).reshape(v["shape"]) for k, v in par.items()}
+    with torch.no_grad():
+        want = b1(*(torch.from_numpy(v) for v in feeds.values())).numpy()
+    np.testing.assert_allclose(sess.run(None, feeds)[0], want, atol=1e-5)
+    # and the monitor reads the margin
+    assert lcbc.Monitor(run / "bundle").epsilon == pytest.approx(robust["epsilon"], rel=1e-6)
+
+
+def test_conformal_quantile_and_true_condition():
+    from lcbc_train.certify import action_grid, conformal_quantile, true_condition
+    r = np.arange(1, 100, dtype=np.float64)  # 99 residuals 1..99
+    assert conformal_quantile(r, 0.1) == 90.0  # ceil(100 * 0.9) = 90th smallest
+    assert conformal_quantile(r, 0.01) == 99.0
+    assert conformal_quantile(r, 0.001) == float("inf")  # too few for that delta
+    b0 = torch.tensor([-1.0, -1.0, 0.0, float("nan")])
+    b1 = torch.tensor([-0.5, -0.4, 0.0, -1.0])
+    assert true_condition(b0, b1, 0.5).tolist() == [True, False, True, False]
+    g = action_grid("pendulum", 21)
+    assert g.shape == (21, 1) and g[0, 0] == -6 and g[10, 0] == 0 and g[20, 0] == 6
 
 
 def test_manifest_hashes_and_contract(bundle):

@@ -9,16 +9,29 @@
 //!
 //! Controllers: `reference` (the env's PD / P-on-heading controller on the
 //! true state, no model needed), `learned` (the bundle's policy π(z, p) on
-//! rendered, encoded frames, unfiltered) and `filtered` (the default: π
-//! passed through the [`lcbc_core::Monitor`]'s minimally invasive filter).
+//! rendered, encoded frames, unfiltered) and `filtered` (the default: a
+//! nominal controller passed through the [`lcbc_core::Monitor`]'s filter,
+//! which keeps the nominal when its robust check passes, else takes the
+//! nearest passing candidate, else π). The nominal is `--nominal` ([`Nominal`]):
+//! π itself (`policy`, the default), the box centre, uniform random actions,
+//! an adversary that pushes towards U, or the reference controller; a filter
+//! that keeps any nominal safe is what these runs test.
 //! Rendering and encoding are in the loop: each step renders the true state
 //! at the bundle's frame size and feeds frame and proprioception to the
 //! monitor. With a bundle (always for learned/filtered; optional for
 //! reference, which then only monitors) each step records B(now), and each
-//! episode reports the filter's overrides, its `no_certified_action` and
-//! fallback decisions, min and max B, and the steps inside `{B ≤ 0}` whose
-//! next B violated `B(next) <= α·B(now)`. `--bundle` defaults to the shipped
-//! bundle `models/<env>` (see [`crate::bundles`]).
+//! episode reports the filter's decisions (nominal kept, overridden by the
+//! nearest candidate, π as backup, fallbacks), its residual alarms, the
+//! overrides (steps whose applied action is not the nominal), min and max B,
+//! and the steps inside `{B ≤ 0}` whose next B violated `B(next) <= α·B(now)`.
+//! `--bundle` defaults to the shipped bundle `models/<env>` (see
+//! [`crate::bundles`]).
+//!
+//! Starts: uniform in C, U or D, or (Dubins, `--init crossing`) uniform over
+//! the positions in C whose straight segment to the goal crosses the
+//! obstacle disc ([`lcbc_sim::sets::dubins::sample_crossing`]), headings
+//! uniform or, with `--heading-to-goal TOL`, within ±TOL of the direction to
+//! the goal.
 
 use crate::bundles;
 use crate::output::{ensure_dir, gif_bytes, png_bytes, print_line, write_atomic};
@@ -44,6 +57,68 @@ pub enum ControllerKind {
     Reference,
 }
 
+/// The nominal controller fed to the filter (`--controller filtered` only).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Nominal {
+    /// The centre of the action box.
+    Zero,
+    /// Uniform in the action box; episode `e` draws from the stream
+    /// `(seed XOR "nominal", e)`, apart from the start's, so the starts are
+    /// the same as with any other nominal.
+    Random,
+    /// Full action towards U: pendulum, full torque away from upright (the
+    /// sign of θ, of θ̇ when θ = 0, the upper bound when both are 0); Dubins,
+    /// full turn rate towards the obstacle's centre (0 when heading at it).
+    Adversarial,
+    /// The env's reference controller on the true state.
+    Reference,
+    /// The bundle's policy π(z, p) (the default).
+    Policy,
+}
+
+impl Nominal {
+    /// The name as typed.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Nominal::Zero => "zero",
+            Nominal::Random => "random",
+            Nominal::Adversarial => "adversarial",
+            Nominal::Reference => "reference",
+            Nominal::Policy => "policy",
+        }
+    }
+}
+
+/// Where the starts are drawn from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Start {
+    /// Uniform in a set.
+    Set(SetKind),
+    /// Dubins: in C, with the straight segment to the goal crossing the obstacle.
+    Crossing,
+}
+
+/// Dubins starts whose straight line to the goal crosses the obstacle
+/// ([`lcbc_sim::sets::dubins::sample_crossing`]).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Crossing {
+    /// Headings within ± this many radians of the direction to the goal
+    /// (`[0, π]`); `None`: uniform headings.
+    pub heading_to_goal: Option<f64>,
+}
+
+/// What a run adds to [`Options`] (kept apart so that code building
+/// `Options` keeps compiling); the default is [`simulate`]'s behaviour.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Scenario {
+    /// The nominal fed to the filter; `None` = π. Only with the filtered
+    /// controller (an error otherwise).
+    pub nominal: Option<Nominal>,
+    /// Draw the starts from the crossing set instead of `Options::init`
+    /// (Dubins only).
+    pub crossing: Option<Crossing>,
+}
+
 /// Arguments of `lcbc simulate`.
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
@@ -53,9 +128,19 @@ pub struct SimulateArgs {
     /// Controller closing the loop.
     #[arg(long, value_enum, default_value_t = ControllerKind::Filtered)]
     pub controller: ControllerKind,
-    /// Set the initial states are drawn from: C (safe), U (unsafe) or D (domain).
-    #[arg(long, value_parser = parse_set, default_value = "D")]
-    pub init: SetKind,
+    /// Set the initial states are drawn from: C (safe), U (unsafe), D
+    /// (domain) or, Dubins only, crossing (in C, the straight segment to the
+    /// goal crossing the obstacle).
+    #[arg(long, value_parser = parse_start, default_value = "D")]
+    pub init: Start,
+    /// With `--init crossing`: headings within ±TOL radians of the direction
+    /// to the goal (default: uniform headings).
+    #[arg(long, value_name = "TOL")]
+    pub heading_to_goal: Option<f64>,
+    /// The nominal controller fed to the filter (only with `--controller
+    /// filtered`; default: policy, the bundle's π).
+    #[arg(long, value_enum)]
+    pub nominal: Option<Nominal>,
     /// Number of episodes.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,
@@ -85,8 +170,13 @@ pub fn parse_env(s: &str) -> Result<EnvId, String> {
     s.parse().map_err(|e: lcbc_sim::SimError| e.to_string())
 }
 
-fn parse_set(s: &str) -> Result<SetKind, String> {
-    s.parse().map_err(|e: lcbc_sim::SimError| e.to_string())
+fn parse_start(s: &str) -> Result<Start, String> {
+    if s.eq_ignore_ascii_case("crossing") {
+        return Ok(Start::Crossing);
+    }
+    s.parse()
+        .map(Start::Set)
+        .map_err(|e: lcbc_sim::SimError| format!("{e}, or \"crossing\" (Dubins)"))
 }
 
 /// One closed-loop episode.
@@ -111,8 +201,13 @@ pub struct Episode {
     pub b: Vec<f32>,
     /// Per step `(T,)`: whether the filter changed the nominal action.
     pub overridden: Vec<bool>,
-    /// Per step `(T,)`: the decision's reason (`nominal_ok`, `no_certified_action`, …).
+    /// Per step `(T,)`: the decision's reason (`nominal_ok`, `backup_policy`, …).
     pub reasons: Vec<&'static str>,
+    /// Per step `(T,)`: the monitor's residual at that step's observation
+    /// (NaN when none, and always without the filter).
+    pub residual: Vec<f32>,
+    /// Per step `(T,)`: whether the residual alarm was raised.
+    pub residual_alarm: Vec<bool>,
     /// Steps where the monitor failed and the fallback action was applied.
     pub errors: usize,
 }
@@ -120,6 +215,10 @@ pub struct Episode {
 impl Episode {
     fn count(&self, f: impl Fn(&str) -> bool) -> usize {
         self.reasons.iter().filter(|r| f(r)).count()
+    }
+    /// Steps whose decision had reason `r`.
+    fn count_reason(&self, r: Reason) -> usize {
+        self.count(|s| s == r.as_str())
     }
     /// Steps `t` with B(t) ≤ 0 whose B(t+1) fails `B(t+1) <= α·B(t)` (NaN included).
     fn inside_violations(&self, alpha: f32) -> usize {
@@ -152,20 +251,82 @@ impl Loop {
     }
 }
 
-/// Runs one episode of `controller` (with `lp` in the loop when given).
-fn episode(
-    env: &Env,
+/// What every episode of a run shares.
+struct Plan {
     controller: ControllerKind,
-    mut lp: Option<&mut Loop>,
-    init: SetKind,
+    nominal: Nominal,
+    start: Start,
+    heading_to_goal: Option<f64>,
     steps: usize,
     seed: u64,
-    e: usize,
-) -> Result<Episode> {
+}
+
+/// The random stream of the `random` nominal is `(seed XOR this, episode)`.
+const NOMINAL_STREAM: u64 = 0x6E6F_6D69_6E61_6C00; // "nominal\0"
+
+/// One start of episode `rng`'s stream, appended to `out`.
+fn draw_start(env: &Env, plan: &Plan, rng: &mut Rng, out: &mut Vec<f64>) -> Result<()> {
+    match (plan.start, env) {
+        (Start::Set(kind), _) => env.sample_one(kind, rng, out)?,
+        (Start::Crossing, Env::Dubins(p)) => out.extend_from_slice(
+            &lcbc_sim::sets::dubins::sample_crossing(p, plan.heading_to_goal, rng)?,
+        ),
+        (Start::Crossing, Env::Pendulum(_)) => {
+            anyhow::bail!("--init crossing is for the Dubins car only")
+        }
+    }
+    Ok(())
+}
+
+/// The nominal action at state `s` (`None`: π, computed by the monitor);
+/// `(low, high)` is the bundle's action box.
+fn nominal_action(
+    kind: Nominal,
+    env: &Env,
+    s: &[f64],
+    rng: &mut Rng,
+    (low, high): (f32, f32),
+) -> Option<f32> {
+    let toward = |sign: f64| {
+        if sign > 0.0 {
+            high
+        } else if sign < 0.0 {
+            low
+        } else {
+            0.5 * (low + high)
+        }
+    };
+    match kind {
+        Nominal::Policy => None,
+        Nominal::Zero => Some(0.5 * (low + high)),
+        Nominal::Random => Some(rng.uniform(f64::from(low), f64::from(high)) as f32),
+        Nominal::Reference => Some(env.reference_one(s) as f32),
+        Nominal::Adversarial => Some(match env {
+            // positive torque tips the rod further right (positive θ)
+            Env::Pendulum(_) => {
+                let sign = if s[0] != 0.0 { s[0] } else { s[1] };
+                if sign < 0.0 {
+                    low
+                } else {
+                    high
+                }
+            }
+            Env::Dubins(_) => {
+                let to_centre = libm::atan2(-s[1], -s[0]);
+                toward(lcbc_sim::dynamics::wrap_angle(to_centre - s[2]))
+            }
+        }),
+    }
+}
+
+/// Runs episode `e` of `plan` (with `lp` in the loop when given).
+fn episode(env: &Env, plan: &Plan, mut lp: Option<&mut Loop>, e: usize) -> Result<Episode> {
+    let (controller, steps) = (plan.controller, plan.steps);
     let dim = env.state_dim();
-    let mut rng = Rng::stream(seed, e as u64);
+    let mut rng = Rng::stream(plan.seed, e as u64);
+    let mut nominal_rng = Rng::stream(plan.seed ^ NOMINAL_STREAM, e as u64);
     let mut states = Vec::with_capacity((steps + 1) * dim);
-    env.sample_one(init, &mut rng, &mut states)?;
+    draw_start(env, plan, &mut rng, &mut states)?;
     let mut actions = Vec::with_capacity(steps);
     let mut next = vec![0.0; dim];
     let limit = env.action_limit();
@@ -176,6 +337,7 @@ fn episode(
     let mut goal = at_goal(&states).then_some(0);
     let (mut b, mut overridden, mut reasons, mut errors) =
         (Vec::new(), Vec::new(), Vec::new(), 0usize);
+    let (mut residual, mut residual_alarm) = (Vec::new(), Vec::new());
     if let Some(l) = lp.as_deref_mut() {
         l.monitor.reset();
     }
@@ -219,7 +381,14 @@ fn episode(
             (ControllerKind::Filtered, Some(l)) => {
                 let p = [env.proprio_one(&s) as f32];
                 l.scene.render_into(&s, &mut l.frame)?;
-                let d = l.monitor.step(&l.frame, &p, None);
+                let m = l.monitor.manifest();
+                let bounds = (m.action_low[0], m.action_high[0]);
+                let nominal = nominal_action(plan.nominal, env, &s, &mut nominal_rng, bounds);
+                let d = l
+                    .monitor
+                    .step(&l.frame, &p, nominal.as_ref().map(std::slice::from_ref));
+                residual.push(d.residual);
+                residual_alarm.push(d.residual_alarm);
                 b.push(
                     d.verdict
                         .map(|v| v.b_now)
@@ -234,6 +403,10 @@ fn episode(
             }
             (_, None) => anyhow::bail!("internal error: {controller:?} needs a bundle"),
         };
+        if residual.len() < reasons.len() {
+            residual.push(f32::NAN);
+            residual_alarm.push(false);
+        }
         env.step_batch(&s, &[a], &mut next)?;
         actions.push(a.clamp(-limit, limit));
         states.extend_from_slice(&next);
@@ -265,6 +438,8 @@ fn episode(
         b,
         overridden,
         reasons,
+        residual,
+        residual_alarm,
         errors,
     })
 }
@@ -303,8 +478,44 @@ pub struct Outcome {
     pub episodes: Vec<Episode>,
 }
 
-/// Runs the episodes and writes the files.
+/// Runs the episodes and writes the files (today's defaults for what
+/// [`Scenario`] adds: π as the nominal, starts from `opts.init`).
 pub fn simulate(opts: &Options) -> Result<Outcome> {
+    simulate_with(opts, &Scenario::default())
+}
+
+/// Checks the combination of options; the errors are usage errors.
+fn validate(opts: &Options, sc: &Scenario) -> Result<()> {
+    if let Some(n) = sc.nominal {
+        if opts.controller != ControllerKind::Filtered {
+            anyhow::bail!(
+                "--nominal {} sets the nominal the filter is fed: it needs --controller \
+                 filtered, not {}",
+                n.as_str(),
+                controller_name(opts.controller)
+            );
+        }
+    }
+    if let Some(c) = sc.crossing {
+        if opts.env != EnvId::Dubins {
+            anyhow::bail!("--init crossing is for the Dubins car only (--env dubins)");
+        }
+        if let Some(t) = c.heading_to_goal {
+            if !(t.is_finite() && (0.0..=std::f64::consts::PI).contains(&t)) {
+                anyhow::bail!("--heading-to-goal must be in [0, π] radians, got {t}");
+            }
+        }
+    }
+    Ok(())
+}
+
+fn controller_name(c: ControllerKind) -> String {
+    format!("{c:?}").to_lowercase()
+}
+
+/// Runs the episodes of `opts` under `sc` and writes the files.
+pub fn simulate_with(opts: &Options, sc: &Scenario) -> Result<Outcome> {
+    validate(opts, sc)?;
     let mut env = Env::new(opts.env);
     let needs = opts.controller != ControllerKind::Reference;
     let mut lp = match (&opts.bundle, needs) {
@@ -340,30 +551,34 @@ pub fn simulate(opts: &Options) -> Result<Outcome> {
             .progress_chars("=> "),
     );
     bar.set_prefix("simulate");
+    let plan = Plan {
+        controller: opts.controller,
+        nominal: sc.nominal.unwrap_or(Nominal::Policy),
+        start: match sc.crossing {
+            Some(_) => Start::Crossing,
+            None => Start::Set(opts.init),
+        },
+        heading_to_goal: sc.crossing.and_then(|c| c.heading_to_goal),
+        steps,
+        seed: opts.seed,
+    };
     let mut runs = Vec::with_capacity(episodes);
     for e in 0..episodes {
         let l = lp.as_mut().map(|(l, _, _)| l);
-        runs.push(episode(
-            &env,
-            opts.controller,
-            l,
-            opts.init,
-            steps,
-            opts.seed,
-            e,
-        )?);
+        runs.push(episode(&env, &plan, l, e)?);
         bar.inc(1);
     }
     bar.finish_and_clear();
 
     let info = lp.as_ref().map(|(l, dir, b)| {
         let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
-        (
-            l.monitor.manifest().alpha,
-            json!({"path": dir, "name": b.manifest.name, "files": b.manifest.files}),
-        )
+        Monitored {
+            alpha: l.monitor.manifest().alpha,
+            epsilon: l.monitor.epsilon(),
+            bundle: json!({"path": dir, "name": b.manifest.name, "files": b.manifest.files}),
+        }
     });
-    let mut report = report(opts, &env, &runs, info.as_ref());
+    let mut report = report(opts, &plan, &env, &runs, info.as_ref());
     if let Some(dir) = &opts.out {
         let level = match lp.as_mut() {
             Some((l, _, _)) => Some(b_field(&env, l, &runs)?),
@@ -421,10 +636,26 @@ fn b_field(env: &Env, l: &mut Loop, runs: &[Episode]) -> Result<Level> {
 
 /// Runs `lcbc simulate`.
 pub fn run(args: &SimulateArgs) -> Result<u8> {
+    let (init, crossing) = match args.init {
+        Start::Set(kind) => (kind, None),
+        Start::Crossing => (
+            SetKind::C,
+            Some(Crossing {
+                heading_to_goal: args.heading_to_goal,
+            }),
+        ),
+    };
+    if args.heading_to_goal.is_some() && crossing.is_none() {
+        anyhow::bail!("--heading-to-goal needs --init crossing");
+    }
+    let sc = Scenario {
+        nominal: args.nominal,
+        crossing,
+    };
     let opts = Options {
         env: args.env,
         controller: args.controller,
-        init: args.init,
+        init,
         episodes: args.episodes as usize,
         steps: args.steps as usize,
         seed: args.seed,
@@ -433,7 +664,7 @@ pub fn run(args: &SimulateArgs) -> Result<u8> {
         gif_size: args.gif_size as usize,
         progress: !args.json,
     };
-    let o = simulate(&opts)?;
+    let o = simulate_with(&opts, &sc)?;
     if args.json {
         print_line(&serde_json::to_string(&o.report)?)?;
     } else {
@@ -447,9 +678,48 @@ fn finite_min_max(b: &[f32]) -> (Option<f32>, Option<f32>) {
     (f.clone().reduce(f32::min), f.reduce(f32::max))
 }
 
-fn report(opts: &Options, env: &Env, runs: &[Episode], bundle: Option<&(f32, Value)>) -> Value {
-    let monitored = bundle.is_some();
-    let alpha = bundle.map_or(f32::NAN, |b| b.0);
+/// What a run with a bundle adds to the report.
+struct Monitored {
+    alpha: f32,
+    epsilon: f32,
+    bundle: Value,
+}
+
+/// The names of [`decision_counts`]' counts in the report.
+const COUNT_KEYS: [&str; 6] = [
+    "overrides",
+    "kept",
+    "overridden",
+    "backup",
+    "fallbacks",
+    "residual_alarms",
+];
+
+/// The per-run counts of one episode, in the order of [`COUNT_KEYS`]: the
+/// steps whose applied action is not the nominal; the steps with the nominal
+/// kept, overridden by the nearest candidate, π as backup, the fallback
+/// (these four add up to the steps under the filter); the steps with the
+/// residual alarm raised.
+fn decision_counts(r: &Episode) -> [usize; 6] {
+    [
+        r.overridden.iter().filter(|o| **o).count(),
+        r.count_reason(Reason::NominalOk),
+        r.count_reason(Reason::NominalUnsafe),
+        r.count_reason(Reason::BackupPolicy),
+        r.errors,
+        r.residual_alarm.iter().filter(|a| **a).count(),
+    ]
+}
+
+fn report(
+    opts: &Options,
+    plan: &Plan,
+    env: &Env,
+    runs: &[Episode],
+    mon: Option<&Monitored>,
+) -> Value {
+    let monitored = mon.is_some();
+    let alpha = mon.map_or(f32::NAN, |m| m.alpha);
     let is_dubins = matches!(env, Env::Dubins(_));
     let count = |f: &dyn Fn(&Episode) -> bool| runs.iter().filter(|r| f(r)).count();
     let per_episode: Vec<Value> = runs
@@ -473,10 +743,9 @@ fn report(opts: &Options, env: &Env, runs: &[Episode], bundle: Option<&(f32, Val
                 "goal_step": r.goal,
             });
             if monitored {
-                ep["overrides"] = json!(r.overridden.iter().filter(|o| **o).count());
-                ep["no_certified_action"] =
-                    json!(r.count(|s| s == Reason::NoCertifiedAction.as_str()));
-                ep["fallbacks"] = json!(r.errors);
+                for (k, n) in COUNT_KEYS.iter().zip(decision_counts(r)) {
+                    ep[*k] = json!(n);
+                }
                 ep["b_min"] = json!(b_min);
                 ep["b_max"] = json!(b_max);
                 ep["b_start"] = json!(r.b.first().filter(|v| v.is_finite()));
@@ -497,11 +766,9 @@ fn report(opts: &Options, env: &Env, runs: &[Episode], bundle: Option<&(f32, Val
     }
     if monitored {
         let sum = |f: &dyn Fn(&Episode) -> usize| runs.iter().map(f).sum::<usize>();
-        summary["overrides"] = json!(sum(&|r| r.overridden.iter().filter(|o| **o).count()));
-        summary["no_certified_action"] = json!(sum(
-            &|r| r.count(|s| s == Reason::NoCertifiedAction.as_str())
-        ));
-        summary["fallbacks"] = json!(sum(&|r| r.errors));
+        for (i, k) in COUNT_KEYS.iter().enumerate() {
+            summary[*k] = json!(sum(&|r| decision_counts(r)[i]));
+        }
         summary["decisions"] = json!(sum(&|r| r.reasons.len()));
         let all: Vec<f32> = runs.iter().flat_map(|r| r.b.iter().copied()).collect();
         let (lo, hi) = finite_min_max(&all);
@@ -514,18 +781,29 @@ fn report(opts: &Options, env: &Env, runs: &[Episode], bundle: Option<&(f32, Val
         "lcbc_version": env!("CARGO_PKG_VERSION"),
         "env": env.id().as_str(),
         "params": params_json(env),
-        "controller": format!("{:?}", opts.controller).to_lowercase(),
-        "init": opts.init.as_str(),
+        "controller": controller_name(opts.controller),
+        "nominal": (plan.controller == ControllerKind::Filtered).then_some(plan.nominal.as_str()),
+        "init": match plan.start {
+            Start::Set(kind) => kind.as_str(),
+            Start::Crossing => "crossing",
+        },
+        "heading_to_goal": plan.heading_to_goal,
         "steps": opts.steps,
         "seed": opts.seed,
         "summary": summary,
         "per_episode": per_episode,
     });
-    if let Some((alpha, b)) = bundle {
-        out["bundle"] = b.clone();
-        out["alpha"] = json!(crate::verify::alpha_f64(*alpha));
+    if let Some(m) = mon {
+        out["bundle"] = m.bundle.clone();
+        out["alpha"] = json!(decimal(m.alpha));
+        out["epsilon"] = json!(decimal(m.epsilon));
     }
     out
+}
+
+/// An f32 as the shortest decimal that reads back as it (what a manifest wrote).
+fn decimal(x: f32) -> f64 {
+    x.to_string().parse().unwrap_or(f64::from(x))
 }
 
 /// An env's parameters as JSON.
@@ -549,9 +827,12 @@ fn text_summary(report: &Value) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "lcbc simulate: env={} controller={} init={} episodes={n} steps={} seed={}",
+        "lcbc simulate: env={} controller={}{} init={} episodes={n} steps={} seed={}",
         report["env"].as_str().unwrap_or("?"),
         report["controller"].as_str().unwrap_or("?"),
+        report["nominal"]
+            .as_str()
+            .map_or(String::new(), |s| format!(" nominal={s}")),
         report["init"].as_str().unwrap_or("?"),
         report["steps"],
         report["seed"],
@@ -571,8 +852,9 @@ fn text_summary(report: &Value) -> String {
             format!("  {label:<22} {:>6} / {d} steps\n", v.as_u64().unwrap_or(0))
         };
         if report["controller"] == "filtered" {
-            out.push_str(&dl("filter overrides", &s["overrides"]));
-            out.push_str(&dl("no_certified_action", &s["no_certified_action"]));
+            out.push_str(&dl("nominal kept", &s["kept"]));
+            out.push_str(&dl("overridden (nearest)", &s["overridden"]));
+            out.push_str(&dl("backup (policy)", &s["backup"]));
         } else {
             // the monitor only watches: nothing to override
             let _ = writeln!(
@@ -581,6 +863,9 @@ fn text_summary(report: &Value) -> String {
             );
         }
         out.push_str(&dl("fallbacks", &s["fallbacks"]));
+        if report["controller"] == "filtered" {
+            out.push_str(&dl("residual alarms", &s["residual_alarms"]));
+        }
         out.push_str(&dl(
             "ΔB violations in B<=0",
             &s["delta_b_violations_inside"],

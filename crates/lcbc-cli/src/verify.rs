@@ -34,6 +34,27 @@
 //! action or state, or a failed history). The heatmaps and `cells.csv` show
 //! the *margin* `b_next − α·b_now` (≤ 0 passes).
 //!
+//! With `--actions grid` every cell also checks each candidate `a_k` of the
+//! monitor's action grid ([`lcbc_core::filter::grid`] over the action box,
+//! `--grid-points` per action dim, default 21 as the monitor's
+//! `MonitorConfig::grid_points`), the actions the filter may substitute for
+//! π's:
+//!
+//! 5. **Candidates.** `B_model(next | a_k)` from the world model exactly as in
+//!    3 with `a_k` in the last slot (the cells × K rows go through
+//!    [`lcbc_core::Models::dynamics_barrier_into`], the monitor's own call, in
+//!    chunks of at most [`CANDIDATE_ROWS`] rows), and `B_true(next | a_k)` from
+//!    `step(x_t, a_k)` rendered and encoded exactly as in 4. The *robust model
+//!    check* is the monitor's, [`lcbc_core::filter::robust_condition`]:
+//!    `B_model(next | a_k) + ε <= α·B(now)`, ε from the bundle's `robust`
+//!    section (0 without one); the *true condition* is
+//!    `B_true(next | a_k) <= α·B(now)`, all values finite.
+//!
+//! With `--samples N` (at most [`MAX_SAMPLES`]) the N states drawn uniformly
+//! from D by [`lcbc_sim::Env::sample`] with `--seed` (pendulum `[-π, π) ×
+//! [-3.5, 3.5)`, Dubins arena × `[-π, π)`: between the grid points) are
+//! evaluated exactly like cells, steps 1–5, besides the grid.
+//!
 //! ## Report
 //!
 //! Counts overall and inside the certified set `{B(now) ≤ 0}`; cells leaving
@@ -41,29 +62,58 @@
 //! (`B > 0`); a one-sided 95 % Clopper–Pearson upper bound for every rate
 //! (rates over the cells with finite values; errors are counted apart); the
 //! world model's error `|B_model(next) − B_true(next)|` (mean, p95, max);
-//! bundle path, every file's sha256, grid, seed, α, versions. The seed is
-//! recorded only: the sweep has no randomness.
+//! bundle path, every file's sha256, grid, seed, α, versions. The seed draws
+//! the samples (and is recorded): the grid sweep has no randomness.
+//!
+//! After these: `actions` (the mode, the candidates, ε and where it comes
+//! from); `candidates` (with `--actions grid`, else null), over the
+//! (cell, candidate) pairs inside `{B ≤ 0}`: **soundness** — among the pairs
+//! whose robust model check passes (the actions the filter would certify),
+//! those whose true condition fails (`violation`) or whose true `B(next)` is
+//! not finite (`error`), with the rate over the finite ones and its upper
+//! bound; **feasibility** — the certified cells where no candidate passes the
+//! robust check (there the monitor falls back to π, whose own step the
+//! `true` block judges); the world model's error `B_model − B_true` over all
+//! pairs inside, signed and absolute (mean, p95, p99, max); `coverage` — the
+//! share of C's cells certified, and of C's *viable* cells (those from which
+//! some control keeps the true system out of U, by the conservative test of
+//! [`lcbc_sim::sets::viability`]); `samples` (with `--samples`, else null):
+//! the same blocks and verdict over the samples. In `cells.csv` the columns
+//! `viable`, `candidates_robust_pass`, `candidates_true_pass` and
+//! `sound_violations` (candidates whose robust check passes and whose true
+//! condition fails, errors included; per cell, certified or not) follow the
+//! others with `--actions grid` only; `--out` with `--samples` also writes
+//! `samples.csv`, one row per sample with the same columns.
 //!
 //! **Exit criterion.** The certificate *holds* (exit 0) iff (a) no cell
-//! inside `{B ≤ 0}` violates the condition under the true dynamics or has a
-//! non-finite true `B(next)`, (b) no cell of U is certified (`B ≤ 0`), and
-//! (c) every cell has a finite `B(now)` and a valid history. Otherwise it is
-//! *violated* (exit 1). Model-dynamics violations, leaving under the model and
-//! cells of C outside `{B ≤ 0}` are reported but do not decide the exit code
-//! (the true dynamics are the ground truth; C ⊄ {B ≤ 0} only shrinks the
-//! certified set). Run failures (flags, bundle, runtime, I/O) exit 2.
+//! inside `{B ≤ 0}` violates the condition under the true dynamics with π's
+//! action or has a non-finite true `B(next)`, (b) no cell of U is certified
+//! (`B ≤ 0`), (c) every cell has a finite `B(now)` and a valid history (an
+//! error cell is never a pass), (d) the certified set is not empty (a
+//! barrier that certifies nothing holds nothing: never a vacuous pass), and
+//! (e) with `--actions grid`, no pair inside `{B ≤ 0}` whose robust model
+//! check passes fails the true condition or has a non-finite true `B(next)`
+//! (soundness). With `--samples`, (a)–(e) must hold over the samples as well.
+//! Otherwise it is *violated* (exit 1). Model-dynamics violations, leaving
+//! under the model, infeasible cells and coverage (cells of C outside
+//! `{B ≤ 0}`) are reported but do not decide the exit code (the true
+//! dynamics are the ground truth; C ⊄ {B ≤ 0} only shrinks the certified
+//! set). Run failures (flags, bundle, runtime, I/O) exit 2.
 //!
 //! ## Determinism and speed
 //!
-//! Cells are cut into batches of `--batch`; `--threads` workers each own a
-//! copy of the four ONNX sessions (one intra-op thread each) and pull batches
-//! from a shared counter; frames are rendered in parallel (rayon). Results
-//! are written to their cell's slot and every statistic is computed
-//! afterwards in cell order, so the report does not depend on the thread
-//! count or batch size (the models are batch-invariant, see
-//! [`lcbc_core::models`]). `report.json` holds no timing and is bit-identical
-//! for the same inputs; timing (and the thread and batch settings) only goes
-//! to stdout's JSON (`timing`) and the text summary.
+//! Cells (then samples, as one list) are cut into batches of `--batch`;
+//! `--threads` workers each own a copy of the four ONNX sessions (one
+//! intra-op thread each) and pull batches from a shared counter; frames are
+//! rendered in parallel (rayon). Results, candidates' included, are written
+//! to their cell's slot and every statistic is computed afterwards in cell
+//! order, so the report does not depend on the thread count or batch size
+//! (the models are batch-invariant, see [`lcbc_core::models`]; the samples
+//! are drawn before the sweep from one seeded stream). `report.json` holds no
+//! timing and is bit-identical for the same inputs; timing (and the thread
+//! and batch settings) only goes to stdout's JSON (`timing`) and the text
+//! summary. `--actions grid` costs about K + 1 times the dynamics runs and
+//! K + 1 times the true-next encodes of a plain run.
 
 use crate::bundles;
 use crate::heatmap::{self, Panel};
@@ -91,6 +141,47 @@ pub const CONFIDENCE: f64 = 0.95;
 pub const MAX_CELLS: usize = 1 << 24;
 /// Most headings of a Dubins grid: each is one panel of every heatmap.
 pub const MAX_HEADINGS: usize = 64;
+/// Most `--samples`.
+pub const MAX_SAMPLES: usize = 1 << 20;
+/// Most `--grid-points` (per action dim).
+pub const MAX_GRID_POINTS: usize = 1001;
+/// Most candidates per cell (`grid_points^action_dim`).
+pub const MAX_CANDIDATES: usize = 4096;
+/// Most (cell or sample, candidate) pairs of one run with `--actions grid`.
+pub const MAX_PAIRS: usize = 1 << 26;
+/// Most candidate rows per model call (whole cells; a cell with more
+/// candidates than this runs alone).
+pub const CANDIDATE_ROWS: usize = 256;
+
+/// Which actions `verify` checks at every cell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ActionsMode {
+    /// π's action only.
+    Policy,
+    /// π's action and every candidate of the monitor's action grid.
+    Grid,
+}
+
+impl ActionsMode {
+    /// Name in reports and flags.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ActionsMode::Policy => "policy",
+            ActionsMode::Grid => "grid",
+        }
+    }
+}
+
+impl std::str::FromStr for ActionsMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "policy" => Ok(ActionsMode::Policy),
+            "grid" => Ok(ActionsMode::Grid),
+            _ => Err(format!("unknown actions {s:?}: expected policy or grid")),
+        }
+    }
+}
 
 /// A grid shape, `N0xN1[xN2]`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -122,7 +213,7 @@ pub struct VerifyArgs {
     /// Grid: θ×θ̇ for the pendulum (default 101x101), x×y×headings for Dubins (default 41x41x8).
     #[arg(long)]
     pub grid: Option<GridSpec>,
-    /// Seed, recorded in the report (the sweep itself has no randomness).
+    /// Seed of the --samples draw, recorded in the report (the grid sweep has no randomness).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Constant action assumed before the evaluated state when building histories.
@@ -140,6 +231,15 @@ pub struct VerifyArgs {
     /// Worker threads, each with its own ONNX sessions (default: all cores; does not change results).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=256))]
     pub threads: Option<u32>,
+    /// Actions checked per cell: policy (π's) or grid (also every candidate of the monitor's action grid).
+    #[arg(long, value_enum, default_value_t = ActionsMode::Policy)]
+    pub actions: ActionsMode,
+    /// Candidates per action dim with --actions grid (the monitor's default grid is 21).
+    #[arg(long, default_value_t = 21, value_parser = clap::value_parser!(u32).range(1..=MAX_GRID_POINTS as i64))]
+    pub grid_points: u32,
+    /// Random states drawn uniformly from D with --seed, evaluated like cells besides the grid (0 = none; at most 2^20).
+    #[arg(long, default_value_t = 0)]
+    pub samples: u64,
 }
 
 /// Options of one verify run (the CLI flags, also built by the Python binding).
@@ -163,6 +263,12 @@ pub struct Options {
     pub out: Option<PathBuf>,
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// Which actions each cell checks.
+    pub actions: ActionsMode,
+    /// Candidates per action dim of the `--actions grid` check.
+    pub grid_points: usize,
+    /// Random states from D besides the grid (0 = none).
+    pub samples: usize,
 }
 
 /// Status of one cell under one dynamics.
@@ -239,6 +345,19 @@ pub struct Cells {
     pub status_true: Vec<Status>,
     /// α.
     pub alpha: f32,
+    /// Viable (some control keeps the true system out of U, by the
+    /// conservative test of [`lcbc_sim::sets::viability`]).
+    pub viable: Vec<bool>,
+    /// The ε of the robust model check (the bundle's, 0 without one).
+    pub epsilon: f32,
+    /// Action dimension A.
+    pub action_dim: usize,
+    /// The candidate actions `[K, A]` (empty unless `--actions grid`).
+    pub candidates: Vec<f32>,
+    /// `B_model(next | a_k)` `[n, K]` (NaN where not evaluated).
+    pub cand_b_model: Vec<f32>,
+    /// `B_true(next | a_k)` `[n, K]` (NaN where not evaluated).
+    pub cand_b_true: Vec<f32>,
 }
 
 impl Cells {
@@ -258,6 +377,78 @@ impl Cells {
             .map(|(&b, &n)| f64::from(n) - f64::from(self.alpha) * f64::from(b))
             .collect()
     }
+    /// Candidates per cell K (0 unless `--actions grid`).
+    pub fn n_candidates(&self) -> usize {
+        self.candidates.len() / self.action_dim.max(1)
+    }
+    /// Whether cell `i` is certified: a valid history and a finite `B(now) <= 0`.
+    pub fn certified(&self, i: usize) -> bool {
+        self.history_ok[i] && self.b_now[i].is_finite() && self.b_now[i] <= 0.0
+    }
+    /// Whether candidate `k` of cell `i` passes the robust model check
+    /// (`B_model(next) + ε <= α·B(now)`, all finite, valid history).
+    pub fn robust_ok(&self, i: usize, k: usize) -> bool {
+        let kk = self.n_candidates();
+        self.history_ok[i]
+            && lcbc_core::filter::robust_condition(
+                self.b_now[i],
+                self.cand_b_model[i * kk + k],
+                self.alpha,
+                self.epsilon,
+            )
+    }
+    /// Whether candidate `k` of cell `i` passes the true condition
+    /// (`B_true(next) <= α·B(now)`, both finite, valid history).
+    pub fn true_ok(&self, i: usize, k: usize) -> bool {
+        let kk = self.n_candidates();
+        self.history_ok[i]
+            && lcbc_core::filter::condition(self.b_now[i], self.cand_b_true[i * kk + k], self.alpha)
+    }
+    /// Per cell: (candidates passing the robust check, passing the true
+    /// condition, passing the robust check but not the true condition).
+    pub fn candidate_counts(&self, i: usize) -> (usize, usize, usize) {
+        let (mut r, mut t, mut bad) = (0, 0, 0);
+        for k in 0..self.n_candidates() {
+            let (ro, to) = (self.robust_ok(i, k), self.true_ok(i, k));
+            r += usize::from(ro);
+            t += usize::from(to);
+            bad += usize::from(ro && !to);
+        }
+        (r, t, bad)
+    }
+    /// Splits off the points `at..` into a new `Cells` (same settings).
+    fn split_off(&mut self, at: usize) -> Cells {
+        let (dim, h, k, a) = (
+            self.dim,
+            self.history_len,
+            self.n_candidates(),
+            self.action_dim,
+        );
+        Cells {
+            shape: Vec::new(),
+            dim,
+            history_len: h,
+            states: self.states.split_off(at * dim),
+            history: self.history.split_off(at * h * dim),
+            history_ok: self.history_ok.split_off(at),
+            in_c: self.in_c.split_off(at),
+            in_u: self.in_u.split_off(at),
+            b_now: self.b_now.split_off(at),
+            action: self.action.split_off(at * a),
+            b_next_model: self.b_next_model.split_off(at),
+            b_next_true: self.b_next_true.split_off(at),
+            next_states: self.next_states.split_off(at * dim),
+            status_model: self.status_model.split_off(at),
+            status_true: self.status_true.split_off(at),
+            alpha: self.alpha,
+            viable: self.viable.split_off(at),
+            epsilon: self.epsilon,
+            action_dim: a,
+            candidates: self.candidates.clone(),
+            cand_b_model: self.cand_b_model.split_off(at * k),
+            cand_b_true: self.cand_b_true.split_off(at * k),
+        }
+    }
 }
 
 /// The result of a verify run.
@@ -267,6 +458,8 @@ pub struct Outcome {
     pub report: Value,
     /// Per-cell values.
     pub cells: Cells,
+    /// Per-sample values (`--samples`; `shape` is `[N]`).
+    pub samples: Option<Cells>,
     /// Files written (`--out`).
     pub files: Option<Value>,
     /// Wall times and settings that do not affect results.
@@ -371,6 +564,8 @@ struct BatchOut {
     b_next_model: Vec<f32>,
     b_next_true: Vec<f32>,
     next_states: Vec<f64>,
+    cand_b_model: Vec<f32>,
+    cand_b_true: Vec<f32>,
 }
 
 struct Ctx<'a> {
@@ -380,11 +575,33 @@ struct Ctx<'a> {
     dim: usize,
     prev_action: f64,
     states: &'a [f64],
+    /// Candidate actions `[K, A]` (empty: π only).
+    cands: &'a [f32],
+    /// Action dimension A.
+    a: usize,
+}
+
+/// B at the true next states `next_states` (`[q, dim]`): rendered, encoded
+/// (byte-identical frames once), proprio read from the states.
+fn true_barrier(models: &mut Models, ctx: &Ctx, next_states: &[f64]) -> Result<Vec<f32>> {
+    let q = next_states.len() / ctx.dim;
+    if q == 0 {
+        return Ok(Vec::new());
+    }
+    let frames = ctx.scene.render_frames(next_states)?;
+    let z = models.encode_distinct(&frames, q)?;
+    drop(frames);
+    let p: Vec<f32> = next_states
+        .chunks_exact(ctx.dim)
+        .map(|s| ctx.env.proprio_one(s) as f32)
+        .collect();
+    Ok(models.barrier(&z, &p, q)?)
 }
 
 /// Evaluates cells `start..start + n`.
 fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<BatchOut> {
     let (h, dim, env) = (ctx.h, ctx.dim, ctx.env);
+    let kk = ctx.cands.len() / ctx.a.max(1);
     let mut out = BatchOut {
         start,
         history: vec![f64::NAN; n * h * dim],
@@ -394,6 +611,8 @@ fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<
         b_next_model: vec![f32::NAN; n],
         b_next_true: vec![f32::NAN; n],
         next_states: vec![f64::NAN; n * dim],
+        cand_b_model: vec![f32::NAN; n * kk],
+        cand_b_true: vec![f32::NAN; n * kk],
     };
     // 1. histories; only valid cells go to the models
     let mut ok_cells = Vec::with_capacity(n);
@@ -411,56 +630,115 @@ fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<
     if m == 0 {
         return Ok(out);
     }
-    // 2.-3. B(now), π, B_model(next)
+    // 2.-3. B(now), π, B_model(next): the calls of `Models::evaluate_batch`,
+    // made here so that the history's tokens also serve the candidates
     let frames = ctx.scene.render_frames(&hist_states)?;
     let proprio: Vec<f32> = hist_states
         .chunks_exact(dim)
         .map(|s| env.proprio_one(s) as f32)
         .collect();
-    let past = vec![ctx.prev_action as f32; m * (h - 1)];
-    let ev = models.evaluate_batch(&frames, &proprio, &past, m)?;
+    let tokens = models.encode_distinct(&frames, m * h)?;
     drop(frames);
+    let (a, p, ld) = {
+        let mf = models.manifest();
+        (mf.action_dim, mf.proprio_dim, mf.latent_len())
+    };
+    let mut z_now = Vec::with_capacity(m * ld);
+    let mut p_now = Vec::with_capacity(m * p);
+    for j in 0..m {
+        let last = j * h + h - 1;
+        z_now.extend_from_slice(&tokens[last * ld..(last + 1) * ld]);
+        p_now.extend_from_slice(&proprio[last * p..(last + 1) * p]);
+    }
+    let b_now = models.barrier(&z_now, &p_now, m)?;
+    let action = models.policy(&z_now, &p_now, m)?;
+    drop(z_now);
+    let past = vec![ctx.prev_action as f32; (h - 1) * a];
+    let mut acts = Vec::with_capacity(m * h * a);
+    for j in 0..m {
+        acts.extend_from_slice(&past);
+        acts.extend_from_slice(&action[j * a..(j + 1) * a]);
+    }
+    let (zn, pn) = models.dynamics(&tokens, &acts, &proprio, m)?;
+    let b_next = models.barrier(&zn, &pn, m)?;
+    drop((zn, pn, acts));
     // 4. the true next state
     let mut next_cells = Vec::with_capacity(m);
     let mut next_states = Vec::with_capacity(m * dim);
-    for (k, &i) in ok_cells.iter().enumerate() {
-        out.b_now[i] = ev.b_now[k];
-        out.action[i] = ev.action[k];
-        out.b_next_model[i] = ev.b_next[k];
-        let a = f64::from(ev.action[k]);
-        if !a.is_finite() {
+    for (j, &i) in ok_cells.iter().enumerate() {
+        out.b_now[i] = b_now[j];
+        out.action[i] = action[j * a];
+        out.b_next_model[i] = b_next[j];
+        let u = f64::from(action[j * a]);
+        if !u.is_finite() {
             continue;
         }
         let s = &ctx.states[(start + i) * dim..(start + i + 1) * dim];
-        let nx = history::forward(env, s, a);
+        let nx = history::forward(env, s, u);
         if nx.iter().all(|v| v.is_finite()) {
             out.next_states[i * dim..(i + 1) * dim].copy_from_slice(&nx);
             next_states.extend_from_slice(&nx);
             next_cells.push(i);
         }
     }
-    let q = next_cells.len();
-    if q > 0 {
-        let frames = ctx.scene.render_frames(&next_states)?;
-        let z = models.encode_distinct(&frames, q)?;
-        let p: Vec<f32> = next_states
-            .chunks_exact(dim)
-            .map(|s| env.proprio_one(s) as f32)
-            .collect();
-        let b = models.barrier(&z, &p, q)?;
-        for (k, &i) in next_cells.iter().enumerate() {
-            out.b_next_true[i] = b[k];
+    let b = true_barrier(models, ctx, &next_states)?;
+    for (j, &i) in next_cells.iter().enumerate() {
+        out.b_next_true[i] = b[j];
+    }
+    // 5. the candidates, whole cells per chunk of at most CANDIDATE_ROWS rows
+    if kk == 0 {
+        return Ok(out);
+    }
+    let per_chunk = (CANDIDATE_ROWS / kk).max(1);
+    let tl = h * ld;
+    let mut b_rows = Vec::new();
+    for c0 in (0..m).step_by(per_chunk) {
+        let c1 = (c0 + per_chunk).min(m);
+        let rows = (c1 - c0) * kk;
+        let mut tok_rows = Vec::with_capacity(rows * tl);
+        let mut act_rows = Vec::with_capacity(rows * h * a);
+        let mut pro_rows = Vec::with_capacity(rows * h * p);
+        for j in c0..c1 {
+            for k in 0..kk {
+                tok_rows.extend_from_slice(&tokens[j * tl..(j + 1) * tl]);
+                act_rows.extend_from_slice(&past);
+                act_rows.extend_from_slice(&ctx.cands[k * a..(k + 1) * a]);
+                pro_rows.extend_from_slice(&proprio[j * h * p..(j + 1) * h * p]);
+            }
+        }
+        models.dynamics_barrier_into(&tok_rows, &act_rows, &pro_rows, rows, &mut b_rows)?;
+        drop((tok_rows, act_rows, pro_rows));
+        let mut slots = Vec::with_capacity(rows);
+        let mut nexts = Vec::with_capacity(rows * dim);
+        for (r, j) in (c0..c1)
+            .flat_map(|j| std::iter::repeat_n(j, kk))
+            .enumerate()
+        {
+            let (i, k) = (ok_cells[j], r % kk);
+            out.cand_b_model[i * kk + k] = b_rows[r];
+            let s = &ctx.states[(start + i) * dim..(start + i + 1) * dim];
+            let nx = history::forward(env, s, f64::from(ctx.cands[k * a]));
+            if nx.iter().all(|v| v.is_finite()) {
+                nexts.extend_from_slice(&nx);
+                slots.push(i * kk + k);
+            }
+        }
+        let bt = true_barrier(models, ctx, &nexts)?;
+        for (q, &slot) in slots.iter().enumerate() {
+            out.cand_b_true[slot] = bt[q];
         }
     }
     Ok(out)
 }
 
-/// Runs the sweep (no files): the per-cell values.
+/// Runs the sweep (no files): the per-cell values, with `cands` (`[K, A]`,
+/// empty for π only) checked at every cell.
 fn sweep(
     opts: &Options,
     bundle: &Bundle,
     env: &Env,
     states: &[f64],
+    cands: &[f32],
     bar: &ProgressBar,
 ) -> Result<(Cells, f64)> {
     let mf = &bundle.manifest;
@@ -478,6 +756,8 @@ fn sweep(
         dim,
         prev_action: opts.prev_action,
         states,
+        cands,
+        a: mf.action_dim,
     };
     let next = AtomicUsize::new(0);
     let abort = AtomicBool::new(false);
@@ -533,6 +813,9 @@ fn sweep(
         history_len: h,
         states: states.to_vec(),
         alpha: mf.alpha,
+        epsilon: mf.epsilon(),
+        action_dim: mf.action_dim,
+        candidates: cands.to_vec(),
         ..Cells::default()
     };
     for (b, r) in results
@@ -550,10 +833,13 @@ fn sweep(
         cells.b_next_model.extend(r.b_next_model);
         cells.b_next_true.extend(r.b_next_true);
         cells.next_states.extend(r.next_states);
+        cells.cand_b_model.extend(r.cand_b_model);
+        cells.cand_b_true.extend(r.cand_b_true);
     }
     for s in states.chunks_exact(dim) {
         cells.in_c.push(env.contains(SetKind::C, s));
         cells.in_u.push(env.contains(SetKind::U, s));
+        cells.viable.push(lcbc_sim::sets::viability::viable(env, s));
     }
     let alpha = mf.alpha;
     for i in 0..n {
@@ -672,19 +958,26 @@ fn classification(cells: &Cells, set: &[bool], want_le0: bool) -> Value {
     })
 }
 
-/// Builds the report and the verdict from the cells.
-fn build_report(
-    opts: &Options,
-    bundle: &Bundle,
-    env: &Env,
-    axes: &[(&str, Vec<f64>)],
-    cells: &Cells,
-) -> Result<(Value, bool)> {
-    let mf = &bundle.manifest;
+/// The verdict's numbers over one set of points (grid cells or samples).
+struct Judgement {
+    /// The certified points, in order.
+    inside: Vec<usize>,
+    /// Inside, π's true step violates the condition or is not finite.
+    true_bad_inside: usize,
+    /// Points of U certified.
+    u_certified: usize,
+    /// Points without a finite B(now) or a valid history.
+    invalid_now: usize,
+    /// Pairs inside whose robust check passes and whose true condition
+    /// fails or is not finite (`--actions grid` only).
+    sound_bad_inside: Option<usize>,
+    /// Every criterion holds.
+    holds: bool,
+}
+
+fn judge(cells: &Cells) -> Judgement {
     let n = cells.len();
-    let inside: Vec<usize> = (0..n)
-        .filter(|&i| cells.history_ok[i] && cells.b_now[i].is_finite() && cells.b_now[i] <= 0.0)
-        .collect();
+    let inside: Vec<usize> = (0..n).filter(|&i| cells.certified(i)).collect();
     let true_bad_inside = inside
         .iter()
         .filter(|&&i| cells.status_true[i] != Status::Pass)
@@ -695,16 +988,295 @@ fn build_report(
     let invalid_now = (0..n)
         .filter(|&i| !cells.history_ok[i] || !cells.b_now[i].is_finite())
         .count();
-    let holds = true_bad_inside == 0 && u_certified == 0 && invalid_now == 0;
+    let sound_bad_inside = (cells.n_candidates() > 0)
+        .then(|| inside.iter().map(|&i| cells.candidate_counts(i).2).sum());
+    let holds = true_bad_inside == 0
+        && u_certified == 0
+        && invalid_now == 0
+        && !inside.is_empty()
+        && sound_bad_inside.unwrap_or(0) == 0;
+    Judgement {
+        inside,
+        true_bad_inside,
+        u_certified,
+        invalid_now,
+        sound_bad_inside,
+        holds,
+    }
+}
+
+/// Nearest-rank order statistics of `sorted` (ascending), with the mean.
+fn order_stats(sorted: &[f64], qs: &[(&str, f64)]) -> serde_json::Map<String, Value> {
+    let mut o = serde_json::Map::new();
+    o.insert(
+        "mean".into(),
+        if sorted.is_empty() {
+            Value::Null
+        } else {
+            json!(sorted.iter().sum::<f64>() / sorted.len() as f64)
+        },
+    );
+    for (name, q) in qs {
+        o.insert((*name).into(), json!(percentile_sorted(sorted, *q)));
+    }
+    o.insert("max".into(), json!(sorted.last()));
+    o
+}
+
+/// Soundness, feasibility and the world model's error over the
+/// (point, candidate) pairs inside `{B <= 0}` (module docs).
+fn candidates_block(cells: &Cells, inside: &[usize]) -> Value {
+    let kk = cells.n_candidates();
+    let (mut robust, mut pass, mut viol, mut err) = (0usize, 0usize, 0usize, 0usize);
+    let (mut cells_unsound, mut infeasible, mut true_feasible) = (0usize, 0usize, 0usize);
+    let mut beyond_eps = 0usize;
+    let mut signed = Vec::with_capacity(inside.len() * kk);
+    let eps = f64::from(cells.epsilon);
+    for &i in inside {
+        let (mut any_robust, mut any_true, mut unsound) = (false, false, false);
+        for k in 0..kk {
+            let (bm, bt) = (
+                cells.cand_b_model[i * kk + k],
+                cells.cand_b_true[i * kk + k],
+            );
+            if bm.is_finite() && bt.is_finite() {
+                let d = f64::from(bm) - f64::from(bt);
+                signed.push(d);
+                beyond_eps += usize::from(-d > eps);
+            }
+            let to = cells.true_ok(i, k);
+            any_true |= to;
+            if cells.robust_ok(i, k) {
+                any_robust = true;
+                robust += 1;
+                if to {
+                    pass += 1;
+                } else if bt.is_finite() {
+                    viol += 1;
+                    unsound = true;
+                } else {
+                    err += 1;
+                    unsound = true;
+                }
+            }
+        }
+        infeasible += usize::from(!any_robust);
+        true_feasible += usize::from(any_true);
+        cells_unsound += usize::from(unsound);
+    }
+    let mut abs: Vec<f64> = signed.iter().map(|d| d.abs()).collect();
+    signed.sort_by(f64::total_cmp);
+    abs.sort_by(f64::total_cmp);
+    let mut sg = order_stats(
+        &signed,
+        &[("p01", 0.01), ("p05", 0.05), ("p95", 0.95), ("p99", 0.99)],
+    );
+    sg.insert("min".into(), json!(signed.first()));
+    let ab = order_stats(&abs, &[("p95", 0.95), ("p99", 0.99)]);
+    let n_in = inside.len();
+    json!({
+        "candidates_per_cell": kk,
+        "cells_inside": n_in,
+        "pairs_inside": n_in * kk,
+        "soundness": {
+            "pairs": robust,
+            "pass": pass,
+            "violation": viol,
+            "error": err,
+            "checked": pass + viol,
+            "violation_rate": rate(viol, pass + viol),
+            "violation_rate_upper_95": upper(viol, pass + viol),
+            "cells_with_violation_or_error": cells_unsound,
+            "definition": "pairs inside B<=0 whose robust model check passes; violation: their true condition fails, error: their true B(next) is not finite",
+        },
+        "feasibility": {
+            "cells": n_in,
+            "feasible": n_in - infeasible,
+            "infeasible": infeasible,
+            "infeasible_rate": rate(infeasible, n_in),
+            "infeasible_rate_upper_95": upper(infeasible, n_in),
+            "cells_with_a_true_passing_candidate": true_feasible,
+            "definition": "certified cells where no candidate passes the robust model check (the monitor falls back to pi there)",
+        },
+        "world_model_error": {
+            "pairs": signed.len(),
+            "signed": Value::Object(sg),
+            "abs": Value::Object(ab),
+            "true_exceeds_model_by_more_than_epsilon": beyond_eps,
+            "definition": "B_model(next) - B_true(next) over the pairs inside B<=0 with both finite",
+        },
+    })
+}
+
+/// The share of C (and of C's viable points) certified.
+fn coverage_block(cells: &Cells) -> Value {
+    let n = cells.len();
+    let (mut c, mut c_cert, mut v, mut v_cert) = (0usize, 0usize, 0usize, 0usize);
+    for i in 0..n {
+        if !cells.in_c[i] {
+            continue;
+        }
+        let cert = cells.certified(i);
+        c += 1;
+        c_cert += usize::from(cert);
+        if cells.viable[i] {
+            v += 1;
+            v_cert += usize::from(cert);
+        }
+    }
+    json!({
+        "c_cells": c,
+        "c_certified": c_cert,
+        "share": rate(c_cert, c),
+        "viable_c_cells": v,
+        "viable_c_certified": v_cert,
+        "viable_share": rate(v_cert, v),
+        "non_viable_c_cells": c - v,
+        "viable_cells": cells.viable.iter().filter(|&&x| x).count(),
+        "viability_test": "conservative: lcbc_sim::sets::viability (dubins: a constant turn rate in {-max, 0, +max} whose whole circle or ray misses U, possibly after a reference-controller prefix of at most 200 steps outside U; pendulum: the PD reference settles within 1e-3 of upright in at most 400 steps outside U)",
+    })
+}
+
+/// The verdict's fields over one set of points.
+fn verdict_fields(j: &Judgement, coverage: &Value) -> serde_json::Map<String, Value> {
+    let criteria = json!({
+        "no_true_violation_inside": j.true_bad_inside == 0,
+        "no_u_cell_certified": j.u_certified == 0,
+        "all_cells_evaluated": j.invalid_now == 0,
+        "certified_set_nonempty": !j.inside.is_empty(),
+        "sound_inside": j.sound_bad_inside.map(|k| k == 0),
+    });
+    let mut o = serde_json::Map::new();
+    o.insert("holds".into(), json!(j.holds));
+    o.insert("criteria".into(), criteria);
+    o.insert(
+        "true_violations_or_errors_inside".into(),
+        json!(j.true_bad_inside),
+    );
+    o.insert("u_cells_certified".into(), json!(j.u_certified));
+    o.insert("cells_without_finite_b_now".into(), json!(j.invalid_now));
+    o.insert("certified_set_empty".into(), json!(j.inside.is_empty()));
+    o.insert(
+        "sound_violations_or_errors_inside".into(),
+        json!(j.sound_bad_inside),
+    );
+    o.insert(
+        "coverage".into(),
+        json!({"c": coverage["share"], "viable_c": coverage["viable_share"]}),
+    );
+    o
+}
+
+/// The blocks every set of points reports: B(now), both dynamics, the
+/// classification and the world model's error.
+fn point_blocks(cells: &Cells, inside: &[usize]) -> serde_json::Map<String, Value> {
+    let n = cells.len();
     let finite_b: Vec<f64> = cells
         .b_now
         .iter()
         .filter(|b| b.is_finite())
         .map(|&b| f64::from(b))
         .collect();
+    let mut o = serde_json::Map::new();
+    o.insert(
+        "b_now".into(),
+        json!({
+            "finite": finite_b.len(),
+            "non_finite": n - finite_b.len(),
+            "min": finite_b.iter().copied().reduce(f64::min),
+            "max": finite_b.iter().copied().reduce(f64::max),
+            "certified_cells": inside.len(),
+        }),
+    );
+    o.insert(
+        "model".into(),
+        dynamics_block(cells, &cells.status_model, &cells.b_next_model, inside),
+    );
+    o.insert(
+        "true".into(),
+        dynamics_block(cells, &cells.status_true, &cells.b_next_true, inside),
+    );
+    o.insert(
+        "classification".into(),
+        json!({
+            "c": classification(cells, &cells.in_c, true),
+            "u": classification(cells, &cells.in_u, false),
+        }),
+    );
+    o.insert(
+        "world_model_error".into(),
+        json!({
+            "all": error_stats(cells, 0..n),
+            "inside": error_stats(cells, inside.iter().copied()),
+        }),
+    );
+    o
+}
+
+/// Builds the report and the verdict from the cells (and the samples).
+fn build_report(
+    opts: &Options,
+    bundle: &Bundle,
+    env: &Env,
+    axes: &[(&str, Vec<f64>)],
+    cells: &Cells,
+    samples: Option<&Cells>,
+) -> Result<(Value, bool)> {
+    let mf = &bundle.manifest;
+    let n = cells.len();
+    let j = judge(cells);
+    let sj = samples.map(judge);
+    let holds = j.holds && sj.as_ref().is_none_or(|s| s.holds);
+    let blocks = point_blocks(cells, &j.inside);
     let manifest_bytes = std::fs::read(bundle.dir.join("manifest.json"))
         .with_context(|| format!("cannot read {}", bundle.dir.join("manifest.json").display()))?;
     let bundle_path = std::fs::canonicalize(&bundle.dir).unwrap_or_else(|_| bundle.dir.clone());
+    let grid_mode = opts.actions == ActionsMode::Grid;
+    let coverage = coverage_block(cells);
+    let mut verdict = verdict_fields(&j, &coverage);
+    verdict.insert("holds".into(), json!(holds));
+    verdict.insert("grid_holds".into(), json!(j.holds));
+    verdict.insert(
+        "exit_code".into(),
+        json!(if holds { EXIT_OK } else { EXIT_VIOLATED }),
+    );
+    if let Some(c) = verdict.get_mut("criteria").and_then(Value::as_object_mut) {
+        c.insert("samples_hold".into(), json!(sj.as_ref().map(|s| s.holds)));
+    }
+    let samples_block = match (samples, &sj) {
+        (Some(sc), Some(sj)) => {
+            let cov = coverage_block(sc);
+            let mut o = serde_json::Map::new();
+            o.insert("n".into(), json!(sc.len()));
+            o.insert("seed".into(), json!(opts.seed));
+            o.insert(
+                "method".into(),
+                json!("uniform over D: lcbc_sim Env::sample(D, n, seed), one seeded xoshiro256** stream"),
+            );
+            o.extend(point_blocks(sc, &sj.inside));
+            o.insert(
+                "candidates".into(),
+                if grid_mode {
+                    candidates_block(sc, &sj.inside)
+                } else {
+                    Value::Null
+                },
+            );
+            o.insert("verdict".into(), Value::Object(verdict_fields(sj, &cov)));
+            o.insert("coverage".into(), cov);
+            Value::Object(o)
+        }
+        _ => Value::Null,
+    };
+    let robust = match &mf.robust {
+        Some(r) => json!({
+            "epsilon": alpha_f64(r.epsilon),
+            "delta": r.delta,
+            "n": r.n,
+            "calibration": r.calibration,
+        }),
+        None => Value::Null,
+    };
     let report = json!({
         "command": "verify",
         "lcbc_version": env!("CARGO_PKG_VERSION"),
@@ -740,36 +1312,26 @@ fn build_report(
             "method": "true dynamics integrated backwards under the constant previous action, checked by stepping forward",
             "failed": cells.history_ok.iter().filter(|ok| !**ok).count(),
         },
-        "b_now": {
-            "finite": finite_b.len(),
-            "non_finite": n - finite_b.len(),
-            "min": finite_b.iter().copied().reduce(f64::min),
-            "max": finite_b.iter().copied().reduce(f64::max),
-            "certified_cells": inside.len(),
+        "b_now": blocks["b_now"],
+        "model": blocks["model"],
+        "true": blocks["true"],
+        "classification": blocks["classification"],
+        "world_model_error": blocks["world_model_error"],
+        "verdict": Value::Object(verdict),
+        "actions": {
+            "mode": opts.actions.as_str(),
+            "grid_points": grid_mode.then_some(opts.grid_points),
+            "candidates": cells.n_candidates(),
+            "candidate_actions": cells.candidates.iter().map(|&v| alpha_f64(v)).collect::<Vec<_>>(),
+            "epsilon": alpha_f64(cells.epsilon),
+            "epsilon_source": if mf.robust.is_some() { "the bundle's robust section" } else { "none: the bundle has no robust section, epsilon = 0" },
+            "robust": robust,
+            "robust_condition": "b_model_next + epsilon <= alpha * b_now, all finite (the monitor's check)",
+            "true_condition": "b_true_next <= alpha * b_now, both finite",
         },
-        "model": dynamics_block(cells, &cells.status_model, &cells.b_next_model, &inside),
-        "true": dynamics_block(cells, &cells.status_true, &cells.b_next_true, &inside),
-        "classification": {
-            "c": classification(cells, &cells.in_c, true),
-            "u": classification(cells, &cells.in_u, false),
-        },
-        "world_model_error": {
-            "all": error_stats(cells, 0..n),
-            "inside": error_stats(cells, inside.iter().copied()),
-        },
-        "verdict": {
-            "holds": holds,
-            "exit_code": if holds { EXIT_OK } else { EXIT_VIOLATED },
-            "criteria": {
-                "no_true_violation_inside": true_bad_inside == 0,
-                "no_u_cell_certified": u_certified == 0,
-                "all_cells_evaluated": invalid_now == 0,
-            },
-            "true_violations_or_errors_inside": true_bad_inside,
-            "u_cells_certified": u_certified,
-            "cells_without_finite_b_now": invalid_now,
-            "certified_set_empty": inside.is_empty(),
-        },
+        "candidates": if grid_mode { candidates_block(cells, &j.inside) } else { Value::Null },
+        "coverage": coverage,
+        "samples": samples_block,
     });
     Ok((report, holds))
 }
@@ -810,12 +1372,54 @@ pub fn verify(opts: &Options) -> Result<Outcome> {
             opts.prev_action
         );
     }
+    // the action grid and the samples: every limit is checked before allocating
+    let a_dim = mf.action_dim;
+    let cands = match opts.actions {
+        ActionsMode::Policy => Vec::new(),
+        ActionsMode::Grid => {
+            if !(1..=MAX_GRID_POINTS).contains(&opts.grid_points) {
+                bail!(
+                    "the action grid (--grid-points) has 1 to {MAX_GRID_POINTS} points per action dim, got {}",
+                    opts.grid_points
+                );
+            }
+            let k = u32::try_from(a_dim)
+                .ok()
+                .and_then(|a| opts.grid_points.checked_pow(a))
+                .filter(|&k| k <= MAX_CANDIDATES);
+            let Some(k) = k else {
+                bail!(
+                    "the action grid of {} points per dim over {a_dim} action dims has more than {MAX_CANDIDATES} candidates",
+                    opts.grid_points
+                );
+            };
+            let pairs = n.saturating_add(opts.samples).saturating_mul(k);
+            if pairs > MAX_PAIRS {
+                bail!(
+                    "--actions grid would check {pairs} (point, candidate) pairs ({} cells + {} samples, {k} candidates each); at most {MAX_PAIRS}: use a coarser --grid, fewer --samples or fewer --grid-points",
+                    n,
+                    opts.samples
+                );
+            }
+            lcbc_core::filter::grid(&mf.action_low, &mf.action_high, opts.grid_points)
+        }
+    };
+    if opts.samples > MAX_SAMPLES {
+        bail!(
+            "at most {MAX_SAMPLES} samples (--samples), got {}",
+            opts.samples
+        );
+    }
     if let Some(out) = &opts.out {
         ensure_dir(out)?;
     }
-    let states = grid_states(&axes);
+    let mut states = grid_states(&axes);
+    if opts.samples > 0 {
+        states.extend(env.sample(SetKind::D, opts.samples, opts.seed)?);
+    }
+    let total_points = n + opts.samples;
     let bar = if opts.progress {
-        ProgressBar::new(n as u64)
+        ProgressBar::new(total_points as u64)
     } else {
         ProgressBar::hidden()
     };
@@ -829,13 +1433,25 @@ pub fn verify(opts: &Options) -> Result<Outcome> {
     bar.set_prefix("verify");
     let t_load = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let (mut cells, session_s) = sweep(opts, &bundle, &env, &states, &bar)?;
+    let (mut cells, session_s) = sweep(opts, &bundle, &env, &states, &cands, &bar)?;
+    drop(states);
     bar.finish_and_clear();
+    let mut samples = (opts.samples > 0).then(|| cells.split_off(n));
     cells.shape = shape.clone();
+    if let Some(s) = samples.as_mut() {
+        s.shape = vec![opts.samples];
+    }
     let sweep_s = t1.elapsed().as_secs_f64();
-    let (report, holds) = build_report(opts, &bundle, &env, &axes, &cells)?;
+    let (report, holds) = build_report(opts, &bundle, &env, &axes, &cells, samples.as_ref())?;
     let files = match &opts.out {
-        Some(out) => Some(write_outputs(out, &env, &axes, &cells, &report)?),
+        Some(out) => Some(write_outputs(
+            out,
+            &env,
+            &axes,
+            &cells,
+            samples.as_ref(),
+            &report,
+        )?),
         None => None,
     };
     let total = t0.elapsed().as_secs_f64();
@@ -844,13 +1460,14 @@ pub fn verify(opts: &Options) -> Result<Outcome> {
         "setup_seconds": t_load,
         "sweep_seconds": sweep_s,
         "onnx_session_seconds": session_s,
-        "cells_per_second": n as f64 / sweep_s.max(1e-9),
+        "cells_per_second": total_points as f64 / sweep_s.max(1e-9),
         "threads": opts.threads,
         "batch": opts.batch,
     });
     Ok(Outcome {
         report,
         cells,
+        samples,
         files,
         timing,
         holds,
@@ -866,46 +1483,46 @@ fn f(v: f64) -> String {
     }
 }
 
-fn write_outputs(
-    dir: &Path,
-    env: &Env,
-    axes: &[(&str, Vec<f64>)],
-    cells: &Cells,
-    report: &Value,
-) -> Result<Value> {
+/// The per-point CSV: one row per cell (with its grid index) or per sample
+/// (`shape` = None); the candidate columns only when `cells` has candidates.
+fn points_csv(env: &Env, cells: &Cells, shape: Option<&[usize]>) -> String {
     let dim = cells.dim;
-    let shape: Vec<usize> = axes.iter().map(|a| a.1.len()).collect();
     let m_model = cells.margin(&cells.b_next_model);
     let m_true = cells.margin(&cells.b_next_true);
-
-    // cells.csv
-    let mut csv = String::from("cell,");
-    for k in 0..shape.len() {
+    let with_cands = cells.n_candidates() > 0;
+    let mut csv = String::from(if shape.is_some() { "cell," } else { "sample," });
+    for k in 0..shape.map_or(0, <[usize]>::len) {
         let _ = write!(csv, "i{k},");
     }
     csv.push_str(&env.state_names().join(","));
     csv.push_str(
         ",in_c,in_u,history_ok,b_now,action,b_next_model,b_next_true,margin_model,margin_true,\
-         status_model,status_true,certified,leaves_model,leaves_true\n",
+         status_model,status_true,certified,leaves_model,leaves_true",
     );
+    if with_cands {
+        csv.push_str(",viable,candidates_robust_pass,candidates_true_pass,sound_violations");
+    }
+    csv.push('\n');
     for i in 0..cells.len() {
         let _ = write!(csv, "{i}");
-        let mut rem = i;
-        let mut idx = vec![0; shape.len()];
-        for (k, d) in shape.iter().enumerate().rev() {
-            idx[k] = rem % d;
-            rem /= d;
-        }
-        for v in idx {
-            let _ = write!(csv, ",{v}");
+        if let Some(shape) = shape {
+            let mut rem = i;
+            let mut idx = vec![0; shape.len()];
+            for (k, d) in shape.iter().enumerate().rev() {
+                idx[k] = rem % d;
+                rem /= d;
+            }
+            for v in idx {
+                let _ = write!(csv, ",{v}");
+            }
         }
         for v in &cells.states[i * dim..(i + 1) * dim] {
             let _ = write!(csv, ",{}", f(*v));
         }
         let b = cells.b_now[i];
-        let cert = cells.history_ok[i] && b.is_finite() && b <= 0.0;
+        let cert = cells.certified(i);
         let leaves = |x: f32| cert && x.is_finite() && x > 0.0;
-        let _ = writeln!(
+        let _ = write!(
             csv,
             ",{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             u8::from(cells.in_c[i]),
@@ -923,8 +1540,37 @@ fn write_outputs(
             u8::from(leaves(cells.b_next_model[i])),
             u8::from(leaves(cells.b_next_true[i])),
         );
+        if with_cands {
+            let (r, t, bad) = cells.candidate_counts(i);
+            let _ = write!(csv, ",{},{r},{t},{bad}", u8::from(cells.viable[i]));
+        }
+        csv.push('\n');
     }
-    write_atomic(&dir.join("cells.csv"), csv.as_bytes())?;
+    csv
+}
+
+fn write_outputs(
+    dir: &Path,
+    env: &Env,
+    axes: &[(&str, Vec<f64>)],
+    cells: &Cells,
+    samples: Option<&Cells>,
+    report: &Value,
+) -> Result<Value> {
+    let shape: Vec<usize> = axes.iter().map(|a| a.1.len()).collect();
+    let m_model = cells.margin(&cells.b_next_model);
+    let m_true = cells.margin(&cells.b_next_true);
+
+    write_atomic(
+        &dir.join("cells.csv"),
+        points_csv(env, cells, Some(&shape)).as_bytes(),
+    )?;
+    if let Some(sc) = samples {
+        write_atomic(
+            &dir.join("samples.csv"),
+            points_csv(env, sc, None).as_bytes(),
+        )?;
+    }
 
     // heatmaps
     let b: Vec<f64> = cells.b_now.iter().map(|&v| f64::from(v)).collect();
@@ -995,6 +1641,9 @@ fn write_outputs(
         );
     }
     files.insert("cells_csv".into(), json!(dir.join("cells.csv")));
+    if samples.is_some() {
+        files.insert("samples_csv".into(), json!(dir.join("samples.csv")));
+    }
     files.insert("report_json".into(), json!(dir.join("report.json")));
     // the report last: its presence means the run completed
     let pretty = serde_json::to_string_pretty(report).context("JSON encoding failed")?;
@@ -1023,6 +1672,10 @@ pub fn options(args: &VerifyArgs) -> Options {
         // `--json` is for programs: stdout has the one object, stderr stays
         // quiet unless there is an error (as in `lcbc simulate`)
         progress: !args.json,
+        actions: args.actions,
+        grid_points: args.grid_points as usize,
+        // an impossible count is refused by `verify`, before anything is allocated
+        samples: usize::try_from(args.samples).unwrap_or(usize::MAX),
     }
 }
 
@@ -1044,6 +1697,97 @@ pub fn run(args: &VerifyArgs) -> Result<u8> {
     Ok(code)
 }
 
+/// The failed criteria of a verdict object, each with its count.
+fn failed_criteria(v: &Value) -> Vec<String> {
+    let num = |v: &Value| v.as_u64().unwrap_or(0);
+    let mut why = Vec::new();
+    for (key, what) in [
+        (
+            "true_violations_or_errors_inside",
+            "true-dynamics violations or errors inside B<=0",
+        ),
+        ("u_cells_certified", "cells of U certified (B <= 0)"),
+        (
+            "cells_without_finite_b_now",
+            "cells without a finite B(now) or a valid history",
+        ),
+        (
+            "sound_violations_or_errors_inside",
+            "unsound candidates inside B<=0 (robust model check passes, true condition fails or is not finite)",
+        ),
+    ] {
+        let k = num(&v[key]);
+        if k > 0 {
+            why.push(format!("{k} {what}"));
+        }
+    }
+    if v["certified_set_empty"] == true {
+        why.push("the certified set is empty (no point has B <= 0)".into());
+    }
+    why
+}
+
+/// Text lines of the candidate and coverage blocks of `r` (the report or its samples block).
+fn extra_lines(s: &mut String, r: &Value, what: &str) {
+    let num = |v: &Value| v.as_u64().unwrap_or(0);
+    let pct = |v: &Value| {
+        v.as_f64()
+            .map_or("n/a".to_string(), |x| format!("{:.3} %", 100.0 * x))
+    };
+    let c = &r["candidates"];
+    if !c.is_null() {
+        let so = &c["soundness"];
+        let _ = writeln!(
+            s,
+            "  candidates inside B<=0 ({} per {what}): robust check passes {} of {} pairs; \
+             of these, true condition fails {} and errors {} (rate {}, 95 % upper {})",
+            num(&c["candidates_per_cell"]),
+            num(&so["pairs"]),
+            num(&c["pairs_inside"]),
+            num(&so["violation"]),
+            num(&so["error"]),
+            pct(&so["violation_rate"]),
+            pct(&so["violation_rate_upper_95"]),
+        );
+        let fe = &c["feasibility"];
+        let _ = writeln!(
+            s,
+            "  infeasible (no candidate passes the robust check, the monitor uses pi): {} of {} \
+             (rate {}, 95 % upper {})",
+            num(&fe["infeasible"]),
+            num(&fe["cells"]),
+            pct(&fe["infeasible_rate"]),
+            pct(&fe["infeasible_rate_upper_95"]),
+        );
+        let e = &c["world_model_error"];
+        let _ = writeln!(
+            s,
+            "  candidates' B_model - B_true: mean {} p95 {} p99 {} max {} (min {}); |.|: mean {} p95 {} p99 {} max {}",
+            short(&e["signed"]["mean"]),
+            short(&e["signed"]["p95"]),
+            short(&e["signed"]["p99"]),
+            short(&e["signed"]["max"]),
+            short(&e["signed"]["min"]),
+            short(&e["abs"]["mean"]),
+            short(&e["abs"]["p95"]),
+            short(&e["abs"]["p99"]),
+            short(&e["abs"]["max"]),
+        );
+    }
+    let cv = &r["coverage"];
+    let _ = writeln!(
+        s,
+        "  coverage: C certified {} of {} ({}), viable C certified {} of {} ({}); {} C {what}s not viable",
+        num(&cv["c_certified"]),
+        num(&cv["c_cells"]),
+        pct(&cv["share"]),
+        num(&cv["viable_c_certified"]),
+        num(&cv["viable_c_cells"]),
+        pct(&cv["viable_share"]),
+        num(&cv["non_viable_c_cells"]),
+    );
+}
+
 fn text_summary(o: &Outcome) -> String {
     let r = &o.report;
     let mut s = String::new();
@@ -1054,12 +1798,14 @@ fn text_summary(o: &Outcome) -> String {
     };
     let _ = writeln!(
         s,
-        "lcbc verify: env={} bundle={} grid={} cells={} alpha={}",
+        "lcbc verify: env={} bundle={} grid={} cells={} alpha={} actions={} epsilon={}",
         r["env"].as_str().unwrap_or("?"),
         r["bundle"]["path"].as_str().unwrap_or("?"),
         fmt_grid(&o.cells.shape),
         num(&r["grid"]["cells"]),
         r["alpha"],
+        r["actions"]["mode"].as_str().unwrap_or("?"),
+        r["actions"]["epsilon"],
     );
     let _ = writeln!(
         s,
@@ -1106,6 +1852,26 @@ fn text_summary(o: &Outcome) -> String {
         short(&e["p95"]),
         short(&e["max"])
     );
+    extra_lines(&mut s, r, "cell");
+    let sm = &r["samples"];
+    if !sm.is_null() {
+        let t = &sm["true"]["inside"];
+        let _ = writeln!(
+            s,
+            "  samples: {} from D (seed {}): certified {}; true dynamics inside B<=0: violation {} error {} \
+             of {} (rate {}, 95 % upper {}); U samples certified {}",
+            num(&sm["n"]),
+            num(&sm["seed"]),
+            num(&sm["b_now"]["certified_cells"]),
+            num(&t["violation"]),
+            num(&t["error"]),
+            num(&t["cells"]),
+            pct(&t["violation_rate"]),
+            pct(&t["violation_rate_upper_95"]),
+            num(&sm["verdict"]["u_cells_certified"]),
+        );
+        extra_lines(&mut s, sm, "sample");
+    }
     let t = &o.timing;
     let threads = num(&t["threads"]);
     let _ = writeln!(
@@ -1127,36 +1893,32 @@ fn text_summary(o: &Outcome) -> String {
     }
     let v = &r["verdict"];
     let cells = num(&r["grid"]["cells"]);
+    let samples = if sm.is_null() {
+        String::new()
+    } else {
+        format!(" and {} samples", num(&sm["n"]))
+    };
+    let cov = format!(
+        "coverage: C {}, viable C {}",
+        pct(&v["coverage"]["c"]),
+        pct(&v["coverage"]["viable_c"])
+    );
     if o.holds {
-        let vacuous = if v["certified_set_empty"] == true {
-            " (vacuously: no cell has B <= 0)"
-        } else {
-            ""
-        };
         let _ = writeln!(
             s,
-            "certificate HOLDS{vacuous} at the {cells} grid points \
-             (only these states were checked; a finer --grid checks more)"
+            "certificate HOLDS at the {cells} grid points{samples} \
+             (only these states were checked; a finer --grid checks more); {cov}"
         );
     } else {
-        let mut why = Vec::new();
-        for (key, what) in [
-            (
-                "true_violations_or_errors_inside",
-                "true-dynamics violations or errors inside B<=0",
-            ),
-            ("u_cells_certified", "cells of U certified (B <= 0)"),
-            (
-                "cells_without_finite_b_now",
-                "cells without a finite B(now) or a valid history",
-            ),
-        ] {
-            let k = num(&v[key]);
-            if k > 0 {
-                why.push(format!("{k} {what}"));
-            }
+        let mut why = failed_criteria(v);
+        if !sm.is_null() {
+            why.extend(
+                failed_criteria(&sm["verdict"])
+                    .into_iter()
+                    .map(|w| format!("samples: {}", w.replace("cells", "samples"))),
+            );
         }
-        let _ = writeln!(s, "certificate VIOLATED: {}", why.join("; "));
+        let _ = writeln!(s, "certificate VIOLATED: {}; {cov}", why.join("; "));
     }
     s
 }

@@ -189,7 +189,7 @@ fn analytic_counts_match_hand_rules() {
 }
 
 #[test]
-fn a_positive_barrier_holds_vacuously_and_exits_0() {
+fn a_positive_barrier_certifies_nothing_and_is_violated_not_vacuous() {
     let out = lcbc(&[
         "verify",
         "--env",
@@ -200,12 +200,269 @@ fn a_positive_barrier_holds_vacuously_and_exits_0() {
         "9x9",
     ]);
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(0), "{text}");
-    assert!(text.contains("certificate HOLDS (vacuously"), "{text}");
-    assert!(
-        text.contains("at the 81 grid points (only these states were checked"),
-        "{text}"
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    let last = text.lines().last().unwrap();
+    assert!(last.starts_with("certificate VIOLATED: "), "{text}");
+    assert!(last.contains("the certified set is empty"), "{text}");
+    assert!(last.contains("coverage: C 0.000 %"), "{text}");
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "pendulum",
+        "--bundle",
+        &fixture("positive"),
+        "--grid",
+        "9x9",
+        "--json",
+    ]);
+    let r = stdout_json(&out);
+    assert_eq!(r["verdict"]["holds"], false);
+    assert_eq!(r["verdict"]["certified_set_empty"], true);
+    assert_eq!(r["verdict"]["criteria"]["certified_set_nonempty"], false);
+    // the other criteria pass: only emptiness fails it
+    for k in [
+        "no_true_violation_inside",
+        "no_u_cell_certified",
+        "all_cells_evaluated",
+    ] {
+        assert_eq!(r["verdict"]["criteria"][k], true, "{k}");
+    }
+    assert_eq!(r["coverage"]["c_certified"], 0);
+    assert_eq!(r["coverage"]["share"], 0.0);
+}
+
+/// A copy of a fixture with `robust.epsilon = eps` in its manifest (the
+/// manifest itself is not among the hashed files).
+fn with_epsilon(name: &str, eps: f64, tag: &str) -> PathBuf {
+    let dir = tmpdir(tag);
+    std::fs::create_dir_all(&dir).unwrap();
+    let src = PathBuf::from(fixture(name));
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
+    }
+    let mut m: Value =
+        serde_json::from_slice(&std::fs::read(src.join("manifest.json")).unwrap()).unwrap();
+    m["robust"] = serde_json::json!({
+        "epsilon": eps, "delta": 0.05, "n": 100, "calibration": {"by": "tests/verify.rs"}
+    });
+    std::fs::write(dir.join("manifest.json"), serde_json::to_vec(&m).unwrap()).unwrap();
+    dir
+}
+
+/// The CSV as (header, rows).
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let head = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    (head, rows)
+}
+
+#[test]
+fn analytic_candidates_match_a_hand_computation() {
+    // analytic bundle: model p' = p + 0.1 a, B = p² − 1 (p = θ̇), α = 0.5; the
+    // true step is θ̇' = θ̇ + (g sin θ + a) Δt. Everything is recomputed here in
+    // the f32 arithmetic the graphs use, independently of lcbc_core::filter.
+    let (k, alpha) = (21usize, 0.5f32);
+    let cands: Vec<f32> = (0..k)
+        .map(|i| (-6.0 + 12.0 * i as f64 / (k - 1) as f64) as f32)
+        .collect();
+    let p = lcbc_sim::dynamics::pendulum::PendulumParams::default();
+    let mut soundness = Vec::new();
+    for (eps, bundle) in [
+        (0.0f32, PathBuf::from(fixture("analytic"))),
+        (0.25f32, with_epsilon("analytic", 0.25, "analytic-eps")),
+    ] {
+        let dir = tmpdir(&format!("analytic-cands-{eps}"));
+        let out = lcbc(&[
+            "verify",
+            "--env",
+            "pendulum",
+            "--bundle",
+            bundle.to_str().unwrap(),
+            "--grid",
+            "9x11",
+            "--actions",
+            "grid",
+            "--out",
+            dir.to_str().unwrap(),
+            "--json",
+        ]);
+        assert_eq!(
+            out.status.code(),
+            Some(1),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let r = stdout_json(&out);
+        accounted(&r);
+        assert_eq!(r["actions"]["mode"], "grid");
+        assert_eq!(r["actions"]["candidates"], k);
+        assert_eq!(r["actions"]["epsilon"].as_f64().unwrap() as f32, eps);
+        let (head, rows) = read_csv(&dir.join("cells.csv"));
+        let col = |name: &str| head.iter().position(|h| h == name).unwrap();
+        let (c_th, c_w, c_rp, c_tp, c_sv, c_cert) = (
+            col("theta_rad"),
+            col("theta_dot_rad_s"),
+            col("candidates_robust_pass"),
+            col("candidates_true_pass"),
+            col("sound_violations"),
+            col("certified"),
+        );
+        let (mut pairs, mut robust, mut viol, mut infeasible, mut inside) = (0, 0, 0, 0, 0);
+        for row in &rows {
+            let (th, w): (f64, f64) = (row[c_th].parse().unwrap(), row[c_w].parse().unwrap());
+            let pw = w as f32;
+            let b_now = pw * pw - 1.0;
+            let cert = b_now <= 0.0;
+            assert_eq!(row[c_cert] == "1", cert);
+            let (mut rp, mut tp, mut sv) = (0, 0, 0);
+            for &a in &cands {
+                let pm = pw + a * 0.1f32;
+                let b_model = pm * pm - 1.0;
+                let nx = lcbc_sim::dynamics::pendulum::step(&p, &[th, w], f64::from(a));
+                let pt = nx[1] as f32;
+                let b_true = pt * pt - 1.0;
+                let ro = b_model + eps <= alpha * b_now;
+                let to = b_true <= alpha * b_now;
+                rp += usize::from(ro);
+                tp += usize::from(to);
+                sv += usize::from(ro && !to);
+            }
+            assert_eq!(row[c_rp].parse::<usize>().unwrap(), rp, "{th} {w}");
+            assert_eq!(row[c_tp].parse::<usize>().unwrap(), tp, "{th} {w}");
+            assert_eq!(row[c_sv].parse::<usize>().unwrap(), sv, "{th} {w}");
+            if cert {
+                inside += 1;
+                pairs += k;
+                robust += rp;
+                viol += sv;
+                infeasible += usize::from(rp == 0);
+            }
+        }
+        let c = &r["candidates"];
+        assert_eq!(c["cells_inside"], inside);
+        assert_eq!(c["pairs_inside"], pairs);
+        assert_eq!(c["soundness"]["pairs"], robust);
+        assert_eq!(c["soundness"]["violation"], viol);
+        assert_eq!(c["soundness"]["error"], 0);
+        assert_eq!(c["feasibility"]["infeasible"], infeasible);
+        assert_eq!(r["verdict"]["sound_violations_or_errors_inside"], viol);
+        assert_eq!(r["verdict"]["criteria"]["sound_inside"], viol == 0);
+        // by hand, at (θ, θ̇) = (0, 0) (cell 4·11 + 5): B = −1, the robust check is
+        // (0.1 a)² <= 0.5 − ε (every candidate at ε = 0, |a| <= 5 at ε = 0.25: 17 of
+        // 21) and the true one (0.05 a)² <= 0.5 (all); at (π/2, 0.7) (cell 6·11 + 6)
+        // gravity adds 0.49 to θ̇' that the model ignores: a = −6 passes the robust
+        // check (B_model = −0.99) and fails the true one (B_true = 0.89² − 1 = −0.21 > −0.255)
+        let at = |cell: usize, c: usize| rows[cell][c].parse::<usize>().unwrap();
+        let robust_at_rest = if eps == 0.0 { 21 } else { 17 };
+        assert_eq!(
+            (at(49, c_rp), at(49, c_tp), at(49, c_sv)),
+            (robust_at_rest, 21, 0)
+        );
+        assert!(at(72, c_sv) >= 1);
+        soundness.push((viol, infeasible));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    // the counts are not trivial, and ε trades soundness for feasibility
+    let ((v0, f0), (v1, f1)) = (soundness[0], soundness[1]);
+    assert!(v0 > 0 && v1 < v0 && f1 >= f0, "{soundness:?}");
+    let _ = std::fs::remove_dir_all(tmpdir("analytic-eps"));
+}
+
+#[test]
+fn candidates_and_samples_are_bit_identical_whatever_threads_and_batch() {
+    let bundle = fixture("tiny");
+    let run = |dir: &Path, threads: &str, batch: &str, seed: &str| {
+        let out = lcbc(&[
+            "verify",
+            "--env",
+            "pendulum",
+            "--bundle",
+            &bundle,
+            "--grid",
+            "7x5",
+            "--actions",
+            "grid",
+            "--grid-points",
+            "9",
+            "--samples",
+            "40",
+            "--seed",
+            seed,
+            "--threads",
+            threads,
+            "--batch",
+            batch,
+            "--out",
+            dir.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(
+            matches!(out.status.code(), Some(0 | 1)),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        stdout_json(&out)
+    };
+    let (a, b, c) = (tmpdir("cs-a"), tmpdir("cs-b"), tmpdir("cs-c"));
+    let ra = run(&a, "1", "3", "11");
+    let rb = run(&b, "2", "64", "11");
+    for f in ["report.json", "cells.csv", "samples.csv"] {
+        let (x, y) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+        );
+        assert!(x == y, "{f} differs between runs");
+    }
+    let s = &ra["samples"];
+    assert_eq!(s["n"], 40);
+    assert_eq!(s["seed"], 11);
+    assert_eq!(ra["grid"]["cells"], 35);
+    assert_eq!(ra["candidates"]["candidates_per_cell"], 9);
+    assert!(!s["candidates"].is_null() && !s["verdict"].is_null());
+    let sum = |c: &Value| {
+        c["pass"].as_u64().unwrap()
+            + c["violation"].as_u64().unwrap()
+            + c["error"].as_u64().unwrap()
+    };
+    assert_eq!(sum(&s["true"]["all"]), 40);
+    assert_eq!(
+        sum(&s["true"]["inside"]),
+        s["b_now"]["certified_cells"].as_u64().unwrap()
     );
+    assert_eq!(
+        ra["verdict"]["criteria"]["samples_hold"],
+        s["verdict"]["holds"]
+    );
+    // the samples are the seeded uniform draw from D, between the grid points
+    let want = lcbc_sim::Env::new(lcbc_sim::EnvId::Pendulum)
+        .sample(lcbc_sim::SetKind::D, 40, 11)
+        .unwrap();
+    let (head, rows) = read_csv(&a.join("samples.csv"));
+    assert_eq!(&head[..3], &["sample", "theta_rad", "theta_dot_rad_s"]);
+    let got: Vec<f64> = rows
+        .iter()
+        .flat_map(|r| [r[1].parse::<f64>().unwrap(), r[2].parse::<f64>().unwrap()])
+        .collect();
+    assert_eq!(got, want);
+    // another seed, other states
+    let rc = run(&c, "2", "5", "12");
+    let (_, rows_c) = read_csv(&c.join("samples.csv"));
+    assert_ne!(rows_c[0][1..3], rows[0][1..3]);
+    assert_eq!(rc["grid"], ra["grid"]);
+    assert_eq!(
+        rc["candidates"], ra["candidates"],
+        "the grid part does not depend on the seed"
+    );
+    assert_ne!(rc["samples"], ra["samples"]);
+    let _ = rb;
+    for d in [&a, &b, &c] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }
 
 #[test]
@@ -356,6 +613,19 @@ fn bad_flags_and_bad_bundles_exit_2_with_one_error_line() {
             "at most",
         ),
     ];
+    for (extra, needle) in [
+        (&["--samples", "2000000"][..], "at most 1048576 samples"),
+        (&["--grid-points", "0"][..], "--grid-points"),
+        (&["--actions", "all"][..], "--actions"),
+        (
+            &["--actions", "grid", "--grid", "4000x4000"][..],
+            "(point, candidate) pairs",
+        ),
+    ] {
+        let mut args = vec!["verify", "--env", "pendulum", "--bundle", &tiny];
+        args.extend_from_slice(extra);
+        cases.push((args, needle));
+    }
     for (v, needle) in [("nan", "finite"), ("1000", "action box")] {
         let args = [
             "verify",
@@ -474,7 +744,7 @@ fn simulate_with_a_bundle_in_the_loop() {
     assert_eq!(s["decisions"], 120);
     for k in [
         "overrides",
-        "no_certified_action",
+        "backup",
         "fallbacks",
         "b_min",
         "b_max",

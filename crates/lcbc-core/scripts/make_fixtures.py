@@ -17,7 +17,7 @@ Bundles written:
 * ``dubins``   -- random weights, S=16, T=16 x D=8, H=3, A=P=1, for the Dubins car
                   (turn rate box [-2, 2]); used by lcbc-cli's verify/simulate tests.
 * ``positive`` -- the analytic bundle with ``B = p^2 + 1 > 0`` everywhere: an empty
-                  certified set, so ``lcbc verify`` holds (vacuously) and exits 0.
+                  certified set, which ``lcbc verify`` reports as violated (exit 1).
 * ``variants`` -- single ONNX files for the bad-input catalogue (wrong dtype,
                   wrong output shape, wrong output name, NaN barrier).
 
@@ -455,7 +455,7 @@ def main() -> None:
     }
     write_bundle(os.path.join(root, "dubins"), "dubins", dub, dub_dims, 0.9, 4, 4, env=DUBINS_ENV)
 
-    # positive: B > 0 everywhere (verify holds vacuously)
+    # positive: B > 0 everywhere (an empty certified set: verify says violated)
     positive = dict(analytic, barrier=analytic_barrier(16, 8, one=-1.0))
     write_bundle(os.path.join(root, "positive"), "positive", positive, dims, 0.5, 5, 4)
 

@@ -39,9 +39,19 @@
 //!   },
 //!   "parity": "parity.json",
 //!   "files": {"encoder.onnx": "<sha256 hex>", ..., "parity.json": "<sha256 hex>"},
-//!   "training": {"config": {...}, "metrics": {...}}   // free-form objects
+//!   "training": {"config": {...}, "metrics": {...}},  // free-form objects
+//!   "robust": {"epsilon": 0.004, "delta": 0.01, "n": 4000,   // optional (see below)
+//!              "calibration": {...}}                         // free-form
 //! }
 //! ```
+//!
+//! `robust` (optional) is the calibrated margin of the run-time check
+//! (ARCHITECTURE.md, "The certificate"): the monitor's check is
+//! `B_model(next) + epsilon <= alpha * B(now)`, where `epsilon` is a
+//! split-conformal `(1 - delta)` quantile of `|B_model(next) - B_true(next)|`
+//! over `n` calibration transitions disjoint from training. `epsilon` must be
+//! finite and `>= 0`, `delta` in `(0, 1)`, `n >= 1`. A bundle without it is
+//! checked with `epsilon = 0` (the plain condition), and says so.
 //!
 //! Shapes list integers for fixed dims and strings for dynamic ones (the batch
 //! dim must be dynamic). [`Bundle::open`] checks, before any number is
@@ -202,6 +212,28 @@ pub struct Manifest {
     pub files: BTreeMap<String, String>,
     /// Training config and metrics (free-form).
     pub training: Value,
+    /// The calibrated margin of the run-time check, when the bundle has one.
+    pub robust: Option<Robust>,
+}
+
+/// The calibrated margin of the run-time check (manifest field `robust`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Robust {
+    /// The margin ε added to `B_model(next)`: finite, `>= 0`.
+    pub epsilon: f32,
+    /// Miscoverage δ of the conformal quantile, in `(0, 1)`.
+    pub delta: f64,
+    /// Number of calibration transitions.
+    pub n: u64,
+    /// How the calibration set was drawn (free-form).
+    pub calibration: Value,
+}
+
+impl Manifest {
+    /// The margin of the run-time check: `robust.epsilon`, or 0 without one.
+    pub fn epsilon(&self) -> f32 {
+        self.robust.as_ref().map_or(0.0, |r| r.epsilon)
+    }
 }
 
 impl Manifest {
@@ -315,6 +347,10 @@ impl Manifest {
         let models: [ModelSpec; 4] = models
             .try_into()
             .map_err(|_| f.invalid("models", "expected four models"))?;
+        let robust = match root.get("robust") {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(f.robust(v)?),
+        };
         let m = Manifest {
             format_version: FORMAT_VERSION,
             name,
@@ -333,6 +369,7 @@ impl Manifest {
             parity,
             files,
             training,
+            robust,
         };
         m.check_contract(file)?;
         Ok(m)
@@ -545,6 +582,36 @@ impl Fields<'_> {
             return Err(self.invalid(field, "must be finite"));
         }
         Ok(x as f32)
+    }
+    fn robust(&self, v: &Value) -> Result<Robust, BundleError> {
+        let o = self.object(v, "robust")?;
+        let eps = self
+            .req(o, "robust.epsilon")?
+            .as_f64()
+            .ok_or_else(|| self.invalid("robust.epsilon", "must be a number"))?;
+        // checked in the precision it is used in (f32)
+        if !(eps >= 0.0 && (eps as f32).is_finite()) {
+            return Err(self.invalid("robust.epsilon", "must be finite and >= 0"));
+        }
+        let delta = self
+            .req(o, "robust.delta")?
+            .as_f64()
+            .ok_or_else(|| self.invalid("robust.delta", "must be a number"))?;
+        if !(delta > 0.0 && delta < 1.0) {
+            return Err(self.invalid("robust.delta", "must be in (0, 1)"));
+        }
+        let n = self
+            .req(o, "robust.n")?
+            .as_u64()
+            .filter(|&n| n >= 1)
+            .ok_or_else(|| self.invalid("robust.n", "must be a positive integer"))?;
+        let calibration = o.get("calibration").cloned().unwrap_or(Value::Null);
+        Ok(Robust {
+            epsilon: eps as f32,
+            delta,
+            n,
+            calibration,
+        })
     }
     fn string(&self, o: &Obj, field: &str) -> Result<String, BundleError> {
         self.req(o, field)?

@@ -1,11 +1,15 @@
 //! The safety filter's pure parts: the barrier condition, the candidate grid
 //! over the action box and the minimally invasive choice among candidates.
 //!
-//! The condition is `ok ⇔ b_next <= α·b_now` with both values finite; it is
-//! written so that NaN (and ±Inf) is never ok. Among candidates that pass, the
-//! filter takes the one nearest (Euclidean) to the nominal action, ties to the
-//! lowest index; if none passes it takes the finite argmin of `b_next`
-//! (best effort, flagged `no_certified_action`). All of it is deterministic.
+//! The plain condition is `b_next <= α·b_now` ([`condition`]); the monitor
+//! judges every action with the robust one, `b_next + ε <= α·b_now`
+//! ([`robust_condition`]), where ε is the bundle's calibrated margin for the
+//! world model's error in B (ε = 0 is the plain condition). Both are written
+//! so that NaN (and ±Inf) is never ok. Among candidates that pass, the filter
+//! takes the one nearest (Euclidean) to the nominal action, ties to the lowest
+//! index ([`nearest_passing`]); what it does when none passes is the monitor's
+//! business (it applies the bundle's policy, see [`crate::monitor`]). All of it
+//! is deterministic.
 
 /// The outcome of checking one action.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -16,18 +20,22 @@ pub struct Verdict {
     pub b_next: f32,
     /// `b_next - b_now`.
     pub delta: f32,
-    /// `b_next <= α·b_now`, false on any non-finite value.
+    /// The robust condition `b_next + ε <= α·b_now`, false on any non-finite
+    /// value ([`robust_condition`]).
     pub ok: bool,
+    /// The margin ε the action was judged with.
+    pub epsilon: f32,
 }
 
 impl Verdict {
-    /// The verdict for `b_now`, `b_next` under decay `alpha`.
-    pub fn new(b_now: f32, b_next: f32, alpha: f32) -> Verdict {
+    /// The verdict for `b_now`, `b_next` under decay `alpha` and margin `epsilon`.
+    pub fn new(b_now: f32, b_next: f32, alpha: f32, epsilon: f32) -> Verdict {
         Verdict {
             b_now,
             b_next,
             delta: b_next - b_now,
-            ok: condition(b_now, b_next, alpha),
+            ok: robust_condition(b_now, b_next, alpha, epsilon),
+            epsilon,
         }
     }
 }
@@ -35,6 +43,13 @@ impl Verdict {
 /// `b_next <= α·b_now` with both values finite (NaN is not ok).
 pub fn condition(b_now: f32, b_next: f32, alpha: f32) -> bool {
     b_now.is_finite() && b_next.is_finite() && b_next <= alpha * b_now
+}
+
+/// The robust condition `b_next + ε <= α·b_now` with every value finite: the
+/// world model's `b_next` is trusted only up to the calibrated margin `ε >= 0`
+/// (ε = 0 is [`condition`]).
+pub fn robust_condition(b_now: f32, b_next: f32, alpha: f32, epsilon: f32) -> bool {
+    epsilon.is_finite() && condition(b_now, b_next + epsilon, alpha)
 }
 
 /// A regular grid of `points` values per action dim over `[low, high]`
@@ -76,32 +91,19 @@ pub fn clip(action: &mut [f32], low: &[f32], high: &[f32]) -> bool {
     changed
 }
 
-/// Which candidate the filter takes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Choice {
-    /// A certified candidate (index), nearest to the nominal.
-    Certified(usize),
-    /// No candidate passes; the finite argmin of `b_next` (index).
-    BestEffort(usize),
-    /// No candidate has a finite `b_next`.
-    NoneFinite,
-}
-
-/// Choose among `k = b_next.len()` candidates (`candidates` flat `[k, A]`).
-pub fn choose(
-    nominal: &[f32],
-    candidates: &[f32],
-    b_now: f32,
-    b_next: &[f32],
-    alpha: f32,
-) -> Choice {
+/// The candidate (index into `verdicts`, rows of `candidates`, flat `[k, A]`)
+/// nearest (Euclidean) to `nominal` among those whose verdict is ok, ties to
+/// the lowest index; `None` when none is ok.
+pub fn nearest_passing(nominal: &[f32], candidates: &[f32], verdicts: &[Verdict]) -> Option<usize> {
     let a = nominal.len().max(1);
     let mut best: Option<(f64, usize)> = None;
-    for (i, &bn) in b_next.iter().enumerate() {
-        if !condition(b_now, bn, alpha) {
+    for (i, v) in verdicts.iter().enumerate() {
+        if !v.ok {
             continue;
         }
-        let row = &candidates[i * a..(i + 1) * a];
+        let Some(row) = candidates.get(i * a..(i + 1) * a) else {
+            break;
+        };
         let d: f64 = row
             .iter()
             .zip(nominal)
@@ -114,19 +116,7 @@ pub fn choose(
             best = Some((d, i));
         }
     }
-    if let Some((_, i)) = best {
-        return Choice::Certified(i);
-    }
-    let mut arg: Option<(f32, usize)> = None;
-    for (i, &bn) in b_next.iter().enumerate() {
-        if bn.is_finite() && arg.is_none_or(|(b, _)| bn < b) {
-            arg = Some((bn, i));
-        }
-    }
-    match arg {
-        Some((_, i)) => Choice::BestEffort(i),
-        None => Choice::NoneFinite,
-    }
+    best.map(|(_, i)| i)
 }
 
 #[cfg(test)]
@@ -160,18 +150,38 @@ mod tests {
     }
 
     #[test]
-    fn chooses_nearest_passing_then_argmin() {
+    fn robust_condition_adds_the_margin() {
+        // b_now = -1, alpha 0.5: plain pass iff b_next <= -0.5
+        assert!(robust_condition(-1.0, -0.6, 0.5, 0.0));
+        assert!(robust_condition(-1.0, -0.6, 0.5, 0.1));
+        assert!(!robust_condition(-1.0, -0.6, 0.5, 0.2));
+        assert!(!robust_condition(-1.0, -0.6, 0.5, f32::NAN));
+        assert!(!robust_condition(-1.0, -0.6, 0.5, f32::INFINITY));
+        for (bn, bx) in [(-1.0, -0.6), (-1.0, -0.4), (0.0, 0.0), (1.0, f32::NAN)] {
+            assert_eq!(robust_condition(bn, bx, 0.5, 0.0), condition(bn, bx, 0.5));
+        }
+        let v = Verdict::new(-1.0, -0.6, 0.5, 0.2);
+        assert!(!v.ok && v.epsilon == 0.2 && (v.delta - 0.4).abs() < 1e-6);
+    }
+
+    #[test]
+    fn chooses_nearest_passing() {
         let c = [-2.0, -1.0, 0.0, 1.0, 2.0];
         // b_now = -1, alpha 0.5: pass iff b_next <= -0.5
+        let vs = |bn: &[f32], eps: f32| -> Vec<Verdict> {
+            bn.iter()
+                .map(|&b| Verdict::new(-1.0, b, 0.5, eps))
+                .collect()
+        };
         let bn = [-0.9, -0.6, -0.1, 0.2, -0.7];
-        assert_eq!(choose(&[1.0], &c, -1.0, &bn, 0.5), Choice::Certified(4));
-        assert_eq!(choose(&[-0.4], &c, -1.0, &bn, 0.5), Choice::Certified(1));
+        assert_eq!(nearest_passing(&[1.0], &c, &vs(&bn, 0.0)), Some(4));
+        assert_eq!(nearest_passing(&[-0.4], &c, &vs(&bn, 0.0)), Some(1));
+        // a margin of 0.15 rules out -0.6 (and keeps -0.7 and -0.9)
+        assert_eq!(nearest_passing(&[-0.4], &c, &vs(&bn, 0.15)), Some(0));
+        // equidistant from -2 and -1, both passing: the lower index
+        assert_eq!(nearest_passing(&[-1.5], &c, &vs(&bn, 0.0)), Some(0));
         let bad = [0.3, f32::NAN, 0.1, 0.2, 0.5];
-        assert_eq!(choose(&[0.0], &c, -1.0, &bad, 0.5), Choice::BestEffort(2));
-        assert_eq!(
-            choose(&[0.0], &c, -1.0, &[f32::NAN; 5], 0.5),
-            Choice::NoneFinite
-        );
+        assert_eq!(nearest_passing(&[0.0], &c, &vs(&bad, 0.0)), None);
     }
 
     #[test]

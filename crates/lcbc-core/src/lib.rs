@@ -5,8 +5,9 @@
 //! loads a trained *bundle* (four ONNX models and a manifest, see [`bundle`]),
 //! runs it through ONNX Runtime (`ort`, loaded dynamically from the PyPI
 //! `onnxruntime` wheel, see [`runtime`]), and enforces the certificate at run
-//! time with the [`Monitor`]: history of latents, B, π, d, the ΔB check and the
-//! minimally invasive safety [`filter`] with a fail-safe fallback.
+//! time with the [`Monitor`]: history of latents, B, π, d, the robust ΔB check
+//! and the simplex-style safety [`filter`] (the nominal, else the nearest
+//! passing candidate, else π) with a fail-safe fallback.
 //!
 //! ```no_run
 //! use lcbc_core::Monitor;
@@ -30,7 +31,7 @@ pub mod models;
 pub mod monitor;
 pub mod runtime;
 
-pub use bundle::{Bundle, EnvId, Manifest, ParitySet, Role};
+pub use bundle::{Bundle, EnvId, Manifest, ParitySet, Robust, Role};
 pub use error::{BundleError, Error, Result, RuntimeError};
 pub use filter::Verdict;
 pub use models::{BatchEval, Models};

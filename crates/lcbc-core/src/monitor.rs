@@ -19,25 +19,62 @@
 //! [`WarmUp::Fallback`] the filter returns the fallback action with reason
 //! [`Reason::WarmingUp`] until H observations exist.
 //!
-//! # Decisions
+//! # The check
 //!
-//! [`Monitor::filter`] never fails: it keeps the nominal action if it passes;
-//! otherwise it evaluates the candidate grid in one batched dynamics + barrier
-//! call and takes the passing candidate nearest the nominal; otherwise the
-//! best-effort argmin of B(next) with [`Reason::NoCertifiedAction`]. An
-//! out-of-box nominal is clipped into the box and flagged `nominal_clipped`.
-//! A bad input, an inference error, a non-finite value or a missed deadline
-//! gives the configured fallback action with its [`Reason`]. Every call yields
-//! exactly one action and one [`StepRecord`].
+//! Every check ([`Monitor::check`], [`Monitor::check_many`] and the filter's
+//! own) is the robust condition `B(next) + ε <= α·B(now)`
+//! ([`filter::robust_condition`]), where ε is [`MonitorConfig::epsilon`] or,
+//! when that is `None`, the bundle's calibrated margin for the world model's
+//! error in B ([`Manifest::epsilon`]; 0 for a bundle without a `robust`
+//! section, which is the plain condition). [`Monitor::epsilon`] is the one in
+//! force; each [`Verdict`] carries the ε it was judged with.
+//!
+//! # Decisions (simplex-style)
+//!
+//! [`Monitor::filter`] never fails. It applies the first of:
+//!
+//! 1. the nominal action, if its robust check passes ([`Reason::NominalOk`]);
+//! 2. the candidate of the action grid nearest (Euclidean) the nominal whose
+//!    robust check passes, the grid evaluated in one batched dynamics +
+//!    barrier call ([`Reason::NominalUnsafe`]);
+//! 3. the bundle's policy π at the latest observation
+//!    ([`Reason::BackupPolicy`]): the controller `lcbc verify` certifies under
+//!    the true dynamics. Its verdict is computed and recorded, and it is
+//!    applied even when its robust check fails (then `verdict.ok` is false).
+//!
+//! An out-of-box nominal is clipped into the box and flagged
+//! `nominal_clipped` (π's action is clipped too). A bad input, an inference
+//! error, a non-finite value (π's action included), a missed deadline or, with
+//! [`WarmUp::Fallback`], too short a history gives the configured fallback
+//! action with its [`Reason`]. The [`DecisionKind`] follows from the reason
+//! ([`Reason::kind`]). Every call yields exactly one action and one
+//! [`StepRecord`].
+//!
+//! # Residual
+//!
+//! When an observation arrives and the previous step's decision applied an
+//! action with a computed verdict, the monitor records the residual
+//! `B(observed now) − B(next)` predicted for that action (positive: the world
+//! model was optimistic) in the decision and its record; it is NaN when there
+//! is none (the first observation, after a fallback, after a
+//! [`Monitor::commit`] of an action of the caller's, after
+//! [`Monitor::reset`], after a failed observation). `residual_alarm` is
+//! raised while the residual has exceeded ε on
+//! [`MonitorConfig::residual_alarm_steps`] consecutive observations (an
+//! observation without a residual breaks the run). The residual is recorded
+//! and flagged, never used to correct predictions: a persistent bias of the
+//! world model could be corrected online, but the tail of its error cannot,
+//! so ε stays what the guarantee rests on.
 //!
 //! # Deadline
 //!
 //! [`MonitorConfig::deadline`] is measured from the start of `observe`. It is
-//! checked when `filter` starts, before the candidate batch and at the end; a
-//! step past it returns the fallback action with [`Reason::DeadlineMissed`]
-//! (the work not yet done is skipped). A model run in progress is not
-//! interrupted, so a step can overrun the deadline by the run it is in (for the
-//! shipped bundles, the 21-candidate batch is the longest, a few ms).
+//! checked when `filter` starts, before the candidate batch, before the
+//! backup policy and at the end; a step past it returns the fallback action
+//! with [`Reason::DeadlineMissed`] (the work not yet done is skipped). A model
+//! run in progress is not interrupted, so a step can overrun the deadline by
+//! the run it is in (for the shipped bundles, the 21-candidate batch is the
+//! longest, a few ms).
 //!
 //! # Real-time use
 //!
@@ -51,7 +88,7 @@ use std::time::{Duration, Instant};
 
 use crate::bundle::{Bundle, Manifest};
 use crate::error::{Error, Result};
-use crate::filter::{self, Choice, Verdict};
+use crate::filter::{self, Verdict};
 use crate::models::Models;
 use crate::runtime::{Runtime, SessionOptions};
 
@@ -79,6 +116,12 @@ pub struct MonitorConfig {
     /// Deadline for one step, measured from the start of `observe` (see the
     /// module docs for where it is checked); `None` = no deadline.
     pub deadline: Option<Duration>,
+    /// The margin ε of the robust check `B(next) + ε <= α·B(now)`; `None` =
+    /// the bundle's ([`Manifest::epsilon`]). Must be finite and `>= 0`.
+    pub epsilon: Option<f32>,
+    /// Consecutive observations whose residual exceeds ε that raise
+    /// `residual_alarm` (default 3, `>= 1`).
+    pub residual_alarm_steps: usize,
 }
 
 impl Default for MonitorConfig {
@@ -89,6 +132,8 @@ impl Default for MonitorConfig {
             fallback_action: None,
             warm_up: WarmUp::Pad,
             deadline: None,
+            epsilon: None,
+            residual_alarm_steps: 3,
         }
     }
 }
@@ -96,12 +141,13 @@ impl Default for MonitorConfig {
 /// Why a decision is what it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Reason {
-    /// The nominal action passes the barrier condition; kept.
+    /// The nominal action passes the robust check; kept.
     NominalOk,
-    /// The nominal failed; replaced by the nearest certified candidate.
+    /// The nominal failed; replaced by the nearest candidate that passes.
     NominalUnsafe,
-    /// No candidate passes; best-effort argmin of B(next).
-    NoCertifiedAction,
+    /// Neither the nominal nor any candidate passes; the bundle's policy π
+    /// is applied (whether or not its own check passes).
+    BackupPolicy,
     /// Fallback: fewer than H observations (with [`WarmUp::Fallback`]).
     WarmingUp,
     /// Fallback: no observation yet (or none since [`Monitor::reset`]).
@@ -110,7 +156,7 @@ pub enum Reason {
     InvalidInput,
     /// Fallback: an input (frame, proprio, nominal) was NaN or infinite.
     NonFiniteInput,
-    /// Fallback: a model returned a NaN or infinite value.
+    /// Fallback: a model returned a NaN or infinite value (B now, or π's action).
     NonFiniteOutput,
     /// Fallback: ONNX Runtime failed.
     InferenceError,
@@ -124,7 +170,7 @@ impl Reason {
         match self {
             Reason::NominalOk => "nominal_ok",
             Reason::NominalUnsafe => "nominal_unsafe",
-            Reason::NoCertifiedAction => "no_certified_action",
+            Reason::BackupPolicy => "backup_policy",
             Reason::WarmingUp => "warming_up",
             Reason::NotObserved => "not_observed",
             Reason::InvalidInput => "invalid_input",
@@ -135,12 +181,19 @@ impl Reason {
         }
     }
 
+    /// The kind of decision this reason makes.
+    pub fn kind(self) -> DecisionKind {
+        match self {
+            Reason::NominalOk => DecisionKind::Kept,
+            Reason::NominalUnsafe => DecisionKind::Overridden,
+            Reason::BackupPolicy => DecisionKind::Backup,
+            _ => DecisionKind::Fallback,
+        }
+    }
+
     /// Whether this reason means the fallback action was applied.
     pub fn is_fallback(self) -> bool {
-        !matches!(
-            self,
-            Reason::NominalOk | Reason::NominalUnsafe | Reason::NoCertifiedAction
-        )
+        self.kind() == DecisionKind::Fallback
     }
 
     fn of_error(e: &Error) -> Reason {
@@ -154,15 +207,15 @@ impl Reason {
     }
 }
 
-/// The kind of decision.
+/// The kind of decision (follows from its [`Reason`], see [`Reason::kind`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DecisionKind {
     /// The nominal action was kept.
     Kept,
-    /// The nominal was replaced by a certified candidate.
+    /// The nominal was replaced by the nearest candidate that passes.
     Overridden,
-    /// No candidate passes; best-effort candidate.
-    BestEffort,
+    /// No candidate passes; the bundle's policy π was applied.
+    Backup,
     /// The fallback action.
     Fallback,
 }
@@ -173,13 +226,17 @@ impl DecisionKind {
         match self {
             DecisionKind::Kept => "kept",
             DecisionKind::Overridden => "overridden",
-            DecisionKind::BestEffort => "best_effort",
+            DecisionKind::Backup => "backup",
             DecisionKind::Fallback => "fallback",
         }
     }
 }
 
 /// One step's decision: the action to apply, the verdict behind it and why.
+///
+/// Its `PartialEq` is derived: a decision holding NaN (`residual`, or a
+/// verdict's `b_next`) is not equal to itself; compare records bit-wise or
+/// through `Debug` where that matters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
     /// Step counter (0-based, one per decision).
@@ -187,24 +244,31 @@ pub struct Decision {
     /// The action to apply (always in the box, always finite).
     pub action: Vec<f32>,
     /// Whether `action` is not the (clipped) nominal: for a kept nominal false;
-    /// for a candidate, whether it differs from the nominal; for a fallback
-    /// always true (the fallback replaces whatever the nominal was).
+    /// for a candidate or π's action, whether it differs from the nominal; for
+    /// a fallback always true (the fallback replaces whatever the nominal was).
     pub overridden: bool,
-    /// The verdict of `action`, when one was computed (never for a fallback).
+    /// The verdict of `action`, when one was computed (never for a fallback;
+    /// always for the others, and for π's action `ok` may be false).
     pub verdict: Option<Verdict>,
     /// Why.
     pub reason: Reason,
-    /// The kind of decision.
+    /// The kind of decision (`reason.kind()`).
     pub kind: DecisionKind,
     /// The nominal was outside the box and was clipped.
     pub nominal_clipped: bool,
     /// Fewer than H observations; the history was padded.
     pub warming_up: bool,
+    /// B at the latest observation minus the B(next) predicted for the action
+    /// applied before it (see the module docs); NaN when there is none.
+    pub residual: f32,
+    /// The residual has exceeded ε on `residual_alarm_steps` consecutive
+    /// observations, this one included.
+    pub residual_alarm: bool,
     /// A human-readable detail for fallbacks (the error message), else empty.
     pub detail: String,
 }
 
-/// The per-step record (step, B now, B next, ΔB, decision, reason); NaN where not computed.
+/// The per-step record (step, B now, B next, ΔB, decision, reason, residual); NaN where not computed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepRecord {
     /// Step counter.
@@ -223,6 +287,10 @@ pub struct StepRecord {
     pub nominal_clipped: bool,
     /// Warming up.
     pub warming_up: bool,
+    /// The residual of this observation (NaN when none).
+    pub residual: f32,
+    /// The residual alarm.
+    pub residual_alarm: bool,
 }
 
 impl Decision {
@@ -240,6 +308,8 @@ impl Decision {
             reason: self.reason,
             nominal_clipped: self.nominal_clipped,
             warming_up: self.warming_up,
+            residual: self.residual,
+            residual_alarm: self.residual_alarm,
         }
     }
 }
@@ -281,6 +351,41 @@ pub struct Monitor {
     /// The last single-action verdict for the current observation, keyed by
     /// the action's exact bits (`check(a)` then `filter(a)` evaluates once).
     memo: Option<(Vec<u32>, Verdict)>,
+    /// The margin ε in force.
+    epsilon: f32,
+    /// B(next) predicted for the action the last decision applied, until the
+    /// next observation consumes it.
+    predicted: Option<f32>,
+    /// The residual of the latest observation (NaN when none).
+    residual: f32,
+    /// Consecutive observations whose residual exceeded ε.
+    residual_run: usize,
+}
+
+/// A failed step: the fallback's reason and detail.
+struct Fail {
+    reason: Reason,
+    detail: String,
+}
+
+impl Fail {
+    fn new(reason: Reason, detail: impl Into<String>) -> Fail {
+        Fail {
+            reason,
+            detail: detail.into(),
+        }
+    }
+
+    fn inference(e: &Error) -> Fail {
+        Fail::new(Reason::InferenceError, e.to_string())
+    }
+}
+
+/// The action a decision applies, with its verdict and reason.
+struct Chosen {
+    action: Vec<f32>,
+    verdict: Verdict,
+    reason: Reason,
 }
 
 impl std::fmt::Debug for Monitor {
@@ -305,8 +410,15 @@ fn check_finite(what: &str, x: &[f32]) -> Result<()> {
     }
 }
 
-/// Checks `cfg` against the bundle's manifest; returns the fallback action.
-fn checked_fallback(cfg: &MonitorConfig, m: &Manifest) -> Result<Vec<f32>> {
+/// What [`checked_config`] resolves.
+struct Resolved {
+    fallback: Vec<f32>,
+    epsilon: f32,
+}
+
+/// Checks `cfg` against the bundle's manifest; returns the fallback action
+/// and the margin ε in force.
+fn checked_config(cfg: &MonitorConfig, m: &Manifest) -> Result<Resolved> {
     let fallback = match &cfg.fallback_action {
         None => m
             .action_low
@@ -356,7 +468,23 @@ fn checked_fallback(cfg: &MonitorConfig, m: &Manifest) -> Result<Vec<f32>> {
             reason: "must be in 1..=256".into(),
         });
     }
-    Ok(fallback)
+    let epsilon = match cfg.epsilon {
+        None => m.epsilon(),
+        Some(e) if e.is_finite() && e >= 0.0 => e,
+        Some(e) => {
+            return Err(Error::Config {
+                field: "epsilon",
+                reason: format!("must be finite and >= 0, got {e}"),
+            })
+        }
+    };
+    if cfg.residual_alarm_steps == 0 {
+        return Err(Error::Config {
+            field: "residual_alarm_steps",
+            reason: "must be >= 1".into(),
+        });
+    }
+    Ok(Resolved { fallback, epsilon })
 }
 
 impl Monitor {
@@ -369,7 +497,7 @@ impl Monitor {
     pub fn load_with(bundle: impl AsRef<std::path::Path>, cfg: MonitorConfig) -> Result<Monitor> {
         let b = Bundle::open(bundle)?;
         // a bad config is reported as such, even where ONNX Runtime is missing
-        checked_fallback(&cfg, &b.manifest)?;
+        checked_config(&cfg, &b.manifest)?;
         let rt = Runtime::get()?;
         Self::from_bundle(&rt, &b, cfg)
     }
@@ -377,7 +505,7 @@ impl Monitor {
     /// Build a monitor from an opened bundle and a runtime.
     pub fn from_bundle(runtime: &Runtime, bundle: &Bundle, cfg: MonitorConfig) -> Result<Monitor> {
         let m = &bundle.manifest;
-        let fallback = checked_fallback(&cfg, m)?;
+        let Resolved { fallback, epsilon } = checked_config(&cfg, m)?;
         let candidates = filter::grid(&m.action_low, &m.action_high, cfg.grid_points);
         let models = Models::load(runtime, bundle, &cfg.session)?;
         Ok(Monitor {
@@ -396,6 +524,10 @@ impl Monitor {
             out_b: Vec::new(),
             spare: Vec::new(),
             memo: None,
+            epsilon,
+            predicted: None,
+            residual: f32::NAN,
+            residual_run: 0,
             cfg,
         })
     }
@@ -408,6 +540,22 @@ impl Monitor {
     /// The configuration.
     pub fn config(&self) -> &MonitorConfig {
         &self.cfg
+    }
+
+    /// The margin ε of the robust check in force (the configured one, else
+    /// the bundle's).
+    pub fn epsilon(&self) -> f32 {
+        self.epsilon
+    }
+
+    /// The residual of the latest observation (see the module docs; NaN when none).
+    pub fn residual(&self) -> f32 {
+        self.residual
+    }
+
+    /// Whether the residual alarm is raised at the latest observation.
+    pub fn residual_alarm(&self) -> bool {
+        self.residual_run >= self.cfg.residual_alarm_steps
     }
 
     /// The fallback action.
@@ -430,7 +578,8 @@ impl Monitor {
         self.hist.len()
     }
 
-    /// Forget the history (e.g. at an episode boundary); the step counter continues.
+    /// Forget the history and the residual state (e.g. at an episode
+    /// boundary); the step counter continues.
     pub fn reset(&mut self) {
         while let Some(e) = self.hist.pop_front() {
             self.spare.push(e);
@@ -440,6 +589,9 @@ impl Monitor {
         self.memo = None;
         self.obs_error = None;
         self.t_start = None;
+        self.predicted = None;
+        self.residual = f32::NAN;
+        self.residual_run = 0;
     }
 
     /// Observe a frame (`uint8 [S,S,3]`, row-major RGB) and the proprioception (`[P]`).
@@ -454,7 +606,24 @@ impl Monitor {
             .as_ref()
             .err()
             .map(|e| (Reason::of_error(e), e.to_string()));
+        self.note_residual(r.is_ok());
         r
+    }
+
+    /// Updates the residual and its run for an observation that arrived
+    /// (`observed`: it succeeded and `b_now` is its B).
+    fn note_residual(&mut self, observed: bool) {
+        let predicted = self.predicted.take();
+        self.residual = match predicted {
+            Some(p) if observed => self.b_now - p,
+            _ => f32::NAN,
+        };
+        // NaN never exceeds: it breaks the run
+        self.residual_run = if self.residual > self.epsilon {
+            self.residual_run.saturating_add(1)
+        } else {
+            0
+        };
     }
 
     /// Marks the observation of this step as failed with `e` (the next
@@ -463,6 +632,7 @@ impl Monitor {
         self.t_start = Some(Instant::now());
         self.memo = None;
         self.obs_error = Some((Reason::of_error(&e), e.to_string()));
+        self.note_residual(false);
         e
     }
 
@@ -600,6 +770,8 @@ impl Monitor {
             last.a = Some(action.to_vec());
         }
         self.memo = None;
+        // the caller's action has no verdict of the monitor's: no residual next
+        self.predicted = None;
         Ok(())
     }
 
@@ -671,11 +843,11 @@ impl Monitor {
             return self.eval_one(actions).map(|v| vec![v]);
         }
         self.predict_barrier(actions, k)?;
-        let alpha = self.models.manifest().alpha;
+        let (alpha, eps) = (self.models.manifest().alpha, self.epsilon);
         Ok(self
             .out_b
             .iter()
-            .map(|&b| Verdict::new(self.b_now, b, alpha))
+            .map(|&b| Verdict::new(self.b_now, b, alpha, eps))
             .collect())
     }
 
@@ -699,7 +871,7 @@ impl Monitor {
         }
         self.predict_barrier(action, 1)?;
         let b = self.out_b.first().copied().unwrap_or(f32::NAN);
-        let v = Verdict::new(self.b_now, b, self.models.manifest().alpha);
+        let v = Verdict::new(self.b_now, b, self.models.manifest().alpha, self.epsilon);
         let bits = match self.memo.take() {
             Some((mut bits, _)) => {
                 bits.clear();
@@ -735,173 +907,197 @@ impl Monitor {
         })
     }
 
-    fn fallback_decision(
-        &mut self,
-        reason: Reason,
-        detail: String,
+    /// A decision of `reason` applying `action`, with the step's flags.
+    fn decision(
+        &self,
+        action: Vec<f32>,
         verdict: Option<Verdict>,
+        reason: Reason,
+        overridden: bool,
         clipped: bool,
+        detail: String,
     ) -> Decision {
+        Decision {
+            step: self.step,
+            action,
+            overridden,
+            verdict,
+            reason,
+            kind: reason.kind(),
+            nominal_clipped: clipped,
+            warming_up: self.hist.len() < self.models.manifest().history,
+            residual: self.residual,
+            residual_alarm: self.residual_alarm(),
+            detail,
+        }
+    }
+
+    /// Applies the fallback action (committed; no verdict, so no residual next).
+    fn fallback_decision(&mut self, f: Fail, clipped: bool) -> Decision {
         let action = self.fallback.clone();
         if let Some(last) = self.hist.back_mut() {
             last.a = Some(action.clone());
         }
-        let warming = self.hist.len() < self.models.manifest().history;
-        self.finish(Decision {
-            step: 0,
-            action,
-            overridden: true,
-            verdict,
-            reason,
-            kind: DecisionKind::Fallback,
-            nominal_clipped: clipped,
-            warming_up: warming,
-            detail,
-        })
+        self.predicted = None;
+        let d = self.decision(action, None, f.reason, true, clipped, f.detail);
+        self.finish(d)
     }
 
-    /// `Some(message)` when the step started longer ago than the deadline.
-    fn past_deadline(&self, at: &str) -> Option<String> {
-        let (dl, t0) = (self.cfg.deadline?, self.t_start?);
+    /// `Err` when the step started longer ago than the deadline.
+    fn deadline(&self, at: &str) -> std::result::Result<(), Fail> {
+        let (Some(dl), Some(t0)) = (self.cfg.deadline, self.t_start) else {
+            return Ok(());
+        };
         let el = t0.elapsed();
-        (el > dl).then(|| format!("step took {el:?} > deadline {dl:?} ({at})"))
+        if el > dl {
+            let msg = format!("step took {el:?} > deadline {dl:?} ({at})");
+            return Err(Fail::new(Reason::DeadlineMissed, msg));
+        }
+        Ok(())
     }
 
-    fn finish(&mut self, mut d: Decision) -> Decision {
-        d.step = self.step;
+    fn finish(&mut self, d: Decision) -> Decision {
         self.step += 1;
         self.t_start = None;
         d
     }
 
-    /// Filter a nominal action (see the module docs). Never fails; the chosen
-    /// action is committed as the action applied after the latest observation.
-    /// Call it once per observation: a second call replaces the committed
-    /// action and counts as another step.
+    /// Filter a nominal action (see the module docs for the order). Never
+    /// fails; the chosen action is committed as the action applied after the
+    /// latest observation. Call it once per observation: a second call
+    /// replaces the committed action and counts as another step.
     pub fn filter(&mut self, nominal: &[f32]) -> Decision {
-        if let Some((reason, msg)) = self.obs_error.clone() {
-            return self.fallback_decision(reason, msg, None, false);
+        let mut nom = match self.admit(nominal) {
+            Ok(n) => n,
+            Err(f) => return self.fallback_decision(f, false),
+        };
+        let m = self.models.manifest();
+        let clipped = filter::clip(&mut nom, &m.action_low, &m.action_high);
+        match self.choose(&nom) {
+            Ok(c) => self.apply(c, &nom, clipped),
+            Err(f) => self.fallback_decision(f, clipped),
+        }
+    }
+
+    /// The state and input checks before any choice: an observation exists
+    /// and the nominal has the right size and is finite.
+    fn admit(&self, nominal: &[f32]) -> std::result::Result<Vec<f32>, Fail> {
+        if let Some((reason, msg)) = &self.obs_error {
+            return Err(Fail::new(*reason, msg.clone()));
         }
         if self.hist.is_empty() {
-            return self.fallback_decision(
-                Reason::NotObserved,
-                "no observation yet".into(),
-                None,
-                false,
-            );
+            return Err(Fail::new(Reason::NotObserved, "no observation yet"));
         }
-        let m = self.models.manifest();
-        let (ad, h, alpha) = (m.action_dim, m.history, m.alpha);
+        let ad = self.models.manifest().action_dim;
         if nominal.len() != ad {
             let msg = format!("nominal has {} values, expected {ad}", nominal.len());
-            return self.fallback_decision(Reason::InvalidInput, msg, None, false);
+            return Err(Fail::new(Reason::InvalidInput, msg));
         }
         if nominal.iter().any(|x| !x.is_finite()) {
-            return self.fallback_decision(
+            return Err(Fail::new(
                 Reason::NonFiniteInput,
-                "nominal contains NaN or Inf".into(),
-                None,
-                false,
-            );
+                "nominal contains NaN or Inf",
+            ));
         }
-        let mut nom = nominal.to_vec();
-        let clipped = filter::clip(&mut nom, &m.action_low, &m.action_high);
-        let warming = self.hist.len() < h;
-        if warming && self.cfg.warm_up == WarmUp::Fallback {
+        Ok(nominal.to_vec())
+    }
+
+    /// The choice order on the clipped nominal `nom`: the nominal, the
+    /// nearest passing candidate, π's action.
+    fn choose(&mut self, nom: &[f32]) -> std::result::Result<Chosen, Fail> {
+        let h = self.models.manifest().history;
+        if self.hist.len() < h && self.cfg.warm_up == WarmUp::Fallback {
             let msg = format!("{} of {h} observations", self.hist.len());
-            return self.fallback_decision(Reason::WarmingUp, msg, None, clipped);
+            return Err(Fail::new(Reason::WarmingUp, msg));
         }
         if !self.b_now.is_finite() {
-            return self.fallback_decision(
-                Reason::NonFiniteOutput,
-                format!("B(now) = {}", self.b_now),
-                None,
-                clipped,
-            );
+            let msg = format!("B(now) = {}", self.b_now);
+            return Err(Fail::new(Reason::NonFiniteOutput, msg));
         }
-        if let Some(msg) = self.past_deadline("before the nominal's check") {
-            return self.fallback_decision(Reason::DeadlineMissed, msg, None, clipped);
-        }
-        let mut decision = match self.eval_one(&nom) {
-            Err(e) => {
-                return self.fallback_decision(Reason::InferenceError, e.to_string(), None, clipped)
-            }
-            Ok(v) if v.ok => Decision {
-                step: 0,
-                action: nom,
-                overridden: false,
-                verdict: Some(v),
+        self.deadline("before the nominal's check")?;
+        let v = self.eval_one(nom).map_err(|e| Fail::inference(&e))?;
+        if v.ok {
+            return Ok(Chosen {
+                action: nom.to_vec(),
+                verdict: v,
                 reason: Reason::NominalOk,
-                kind: DecisionKind::Kept,
-                nominal_clipped: clipped,
-                warming_up: warming,
-                detail: String::new(),
-            },
-            Ok(_) => {
-                if let Some(msg) = self.past_deadline("before the candidate batch") {
-                    return self.fallback_decision(Reason::DeadlineMissed, msg, None, clipped);
-                }
-                let cands = std::mem::take(&mut self.candidates);
-                let k = cands.len() / ad.max(1);
-                let res = self.eval(&cands, k);
-                let out = match res {
-                    Err(e) => Err((Reason::InferenceError, e.to_string())),
-                    Ok(vs) => {
-                        let b_next: Vec<f32> = vs.iter().map(|v| v.b_next).collect();
-                        match filter::choose(&nom, &cands, self.b_now, &b_next, alpha) {
-                            Choice::Certified(i) => {
-                                Ok((i, vs[i], Reason::NominalUnsafe, DecisionKind::Overridden))
-                            }
-                            Choice::BestEffort(i) => Ok((
-                                i,
-                                vs[i],
-                                Reason::NoCertifiedAction,
-                                DecisionKind::BestEffort,
-                            )),
-                            Choice::NoneFinite => Err((
-                                Reason::NonFiniteOutput,
-                                "no candidate has a finite B(next)".into(),
-                            )),
-                        }
-                    }
-                };
-                let action_of = |i: usize| cands[i * ad..(i + 1) * ad].to_vec();
-                let r = out.map(|(i, v, r, kd)| (action_of(i), v, r, kd));
-                self.candidates = cands;
-                match r {
-                    Err((reason, msg)) => {
-                        return self.fallback_decision(reason, msg, None, clipped)
-                    }
-                    Ok((action, v, reason, kind)) => Decision {
-                        step: 0,
-                        overridden: action != nom,
-                        action,
-                        verdict: Some(v),
-                        reason,
-                        kind,
-                        nominal_clipped: clipped,
-                        warming_up: warming,
-                        detail: String::new(),
-                    },
-                }
-            }
-        };
-        if let Some(msg) = self.past_deadline("at the end") {
+            });
+        }
+        self.deadline("before the candidate batch")?;
+        if let Some(c) = self.nearest_candidate(nom)? {
+            return Ok(c);
+        }
+        self.deadline("before the backup policy")?;
+        self.backup()
+    }
+
+    /// The candidate nearest `nom` whose robust check passes (one batched call).
+    fn nearest_candidate(&mut self, nom: &[f32]) -> std::result::Result<Option<Chosen>, Fail> {
+        let ad = self.models.manifest().action_dim.max(1);
+        let cands = std::mem::take(&mut self.candidates);
+        let k = cands.len() / ad;
+        let res = self.eval(&cands, k).map(|vs| {
+            filter::nearest_passing(nom, &cands, &vs).map(|i| Chosen {
+                action: cands[i * ad..(i + 1) * ad].to_vec(),
+                verdict: vs[i],
+                reason: Reason::NominalUnsafe,
+            })
+        });
+        self.candidates = cands;
+        res.map_err(|e| Fail::inference(&e))
+    }
+
+    /// π's action at the latest observation (clipped into the box) and its
+    /// verdict; applied whatever the verdict says.
+    fn backup(&mut self) -> std::result::Result<Chosen, Fail> {
+        let mut a = self
+            .policy_action()
+            .map_err(|e| Fail::new(Reason::of_error(&e), e.to_string()))?;
+        if a.iter().any(|x| !x.is_finite()) {
+            return Err(Fail::new(
+                Reason::NonFiniteOutput,
+                format!("the policy's action {a:?} is not finite"),
+            ));
+        }
+        let m = self.models.manifest();
+        filter::clip(&mut a, &m.action_low, &m.action_high);
+        let v = self.eval_one(&a).map_err(|e| Fail::inference(&e))?;
+        Ok(Chosen {
+            action: a,
+            verdict: v,
+            reason: Reason::BackupPolicy,
+        })
+    }
+
+    /// Commits the chosen action (after the last deadline check) and keeps
+    /// its B(next) for the next observation's residual.
+    fn apply(&mut self, c: Chosen, nom: &[f32], clipped: bool) -> Decision {
+        if let Err(mut f) = self.deadline("at the end") {
             // the discarded choice goes into the detail; the record's verdict
             // would describe an action that is not applied
-            let b_next = decision.verdict.map_or(f32::NAN, |v| v.b_next);
-            let msg = format!(
-                "{msg}; discarded: {} action {:?} with B(next) {b_next}",
-                decision.reason.as_str(),
-                decision.action
+            f.detail = format!(
+                "{}; discarded: {} action {:?} with B(next) {}",
+                f.detail,
+                c.reason.as_str(),
+                c.action,
+                c.verdict.b_next
             );
-            return self.fallback_decision(Reason::DeadlineMissed, msg, None, clipped);
+            return self.fallback_decision(f, clipped);
         }
         if let Some(last) = self.hist.back_mut() {
-            last.a = Some(decision.action.clone());
+            last.a = Some(c.action.clone());
         }
-        decision.detail.clear();
-        self.finish(decision)
+        self.predicted = Some(c.verdict.b_next);
+        let overridden = c.action != nom;
+        let d = self.decision(
+            c.action,
+            Some(c.verdict),
+            c.reason,
+            overridden,
+            clipped,
+            String::new(),
+        );
+        self.finish(d)
     }
 
     /// One control step: observe, then filter `nominal` (or the policy action
@@ -915,8 +1111,7 @@ impl Monitor {
             None => match self.policy_action() {
                 Ok(a) => self.filter(&a),
                 Err(e) => {
-                    let r = Reason::of_error(&e);
-                    self.fallback_decision(r, e.to_string(), None, false)
+                    self.fallback_decision(Fail::new(Reason::of_error(&e), e.to_string()), false)
                 }
             },
         }

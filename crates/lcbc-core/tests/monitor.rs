@@ -74,14 +74,28 @@ fn out_of_box_nominal_is_clipped_and_flagged() {
 }
 
 #[test]
-fn no_certified_action_is_best_effort_argmin() {
+fn no_passing_candidate_applies_the_policy() {
     let mut m = analytic(MonitorConfig::default());
     warm(&mut m, 5.0, 3);
+    // B = 24, pass iff B(next) <= 12: p' in [4.4, 5.6] gives B(next) >= 18.36, no candidate passes
     let d = m.filter(&[3.0]);
-    assert_eq!(d.reason, Reason::NoCertifiedAction);
-    assert_eq!(d.kind, DecisionKind::BestEffort);
-    assert_eq!(d.action, vec![-6.0]);
-    assert!(!d.verdict.unwrap().ok);
+    assert_eq!(d.reason, Reason::BackupPolicy);
+    assert_eq!(d.reason.as_str(), "backup_policy");
+    assert_eq!(d.kind, DecisionKind::Backup);
+    assert_eq!(d.kind.as_str(), "backup");
+    assert!(!d.reason.is_fallback());
+    let pi = 12.0 / (1.0 + 5.0f32.exp()) - 6.0;
+    assert!((d.action[0] - pi).abs() < 1e-5, "{:?} vs {pi}", d.action);
+    assert!(d.overridden);
+    // applied although its own check fails; the verdict is recorded
+    let v = d.verdict.unwrap();
+    assert!(!v.ok);
+    let p_next = 5.0 + 0.1 * pi;
+    assert!((v.b_next - (p_next * p_next - 1.0)).abs() < 1e-4, "{v:?}");
+    assert_eq!(d.record().reason, Reason::BackupPolicy);
+    // π's action is the one committed
+    let p = m.predict(&[0.0]).unwrap();
+    assert!((p.proprio[0] - 5.0).abs() < 1e-6);
 }
 
 #[test]
@@ -161,7 +175,9 @@ fn a_generous_deadline_changes_nothing() {
         let f = common::frame(16, u64::from(i));
         let p = [0.1 * f32::from(i) - 1.0];
         let n = [f32::from(i % 7) - 3.0];
-        assert_eq!(a.step(&f, &p, Some(&n)), b.step(&f, &p, Some(&n)));
+        // Debug: a NaN residual is not == itself
+        let (da, db) = (a.step(&f, &p, Some(&n)), b.step(&f, &p, Some(&n)));
+        assert_eq!(format!("{da:?}"), format!("{db:?}"));
     }
 }
 

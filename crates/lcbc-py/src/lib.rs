@@ -7,6 +7,7 @@
 
 mod convert;
 mod monitor;
+mod simulate;
 mod verify;
 
 use lcbc_sim::data::{
@@ -570,6 +571,7 @@ fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     lcbc_core::runtime::register_hints(&monitor::onnxruntime_hint(m.py()));
     monitor::register(m)?;
     verify::register(m)?;
+    simulate::register(m)?;
     m.add_function(wrap_pyfunction!(step, m)?)?;
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(contains, m)?)?;

@@ -142,6 +142,7 @@ fn verdict_dict<'py>(py: Python<'py>, v: &Verdict) -> PyResult<Bound<'py, PyDict
     d.set_item("b_next", v.b_next)?;
     d.set_item("delta", v.delta)?;
     d.set_item("ok", v.ok)?;
+    d.set_item("epsilon", v.epsilon)?;
     Ok(d)
 }
 
@@ -164,6 +165,8 @@ fn decision_dict<'py>(py: Python<'py>, dec: Decision) -> PyResult<Bound<'py, PyD
     d.set_item("delta", r.delta)?;
     d.set_item("nominal_clipped", dec.nominal_clipped)?;
     d.set_item("warming_up", dec.warming_up)?;
+    d.set_item("residual", dec.residual)?;
+    d.set_item("residual_alarm", dec.residual_alarm)?;
     d.set_item("detail", dec.detail)?;
     Ok(d)
 }
@@ -198,9 +201,10 @@ impl Monitor {
 
 #[pymethods]
 impl Monitor {
-    /// Load and check a bundle; sessions are built once here.
+    /// Load and check a bundle; sessions are built once here. `epsilon`: the
+    /// margin of the robust check (None = the bundle's).
     #[new]
-    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None))]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -211,6 +215,8 @@ impl Monitor {
         deadline_ms: Option<f64>,
         intra_threads: usize,
         library: Option<PathBuf>,
+        epsilon: Option<f64>,
+        residual_alarm_steps: usize,
     ) -> PyResult<Self> {
         let warm_up = match warm_up {
             "pad" => WarmUp::Pad,
@@ -243,6 +249,9 @@ impl Monitor {
             fallback_action,
             warm_up,
             deadline,
+            // checked in Rust (finite, >= 0); a value beyond f32 becomes Inf and is refused
+            epsilon: epsilon.map(|e| e as f32),
+            residual_alarm_steps,
         };
         let hints = onnxruntime_hint(py);
         let inner = py
@@ -279,6 +288,12 @@ impl Monitor {
         d.set_item("files", m.files.clone().into_iter().collect::<Vec<_>>())?;
         d.set_item("training", m.training.to_string())?;
         Ok(d)
+    }
+
+    /// The margin ε of the robust check in force (the configured one, else the bundle's).
+    #[getter]
+    fn epsilon(&self) -> f32 {
+        self.inner.epsilon()
     }
 
     /// The fallback action, shape (A,).
@@ -358,7 +373,7 @@ impl Monitor {
         Ok((array(py, &[t, d], p.tokens)?, array(py, &[np_], p.proprio)?))
     }
 
-    /// Verdict of one action: {b_now, b_next, delta, ok}.
+    /// Verdict of one action: {b_now, b_next, delta, ok, epsilon}; `ok` is the robust check.
     fn check<'py>(
         &mut self,
         py: Python<'py>,
@@ -370,7 +385,7 @@ impl Monitor {
         verdict_dict(py, &v)
     }
 
-    /// Verdicts of K actions (K, A) in one batched call: {b_now, b_next (K,), delta (K,), ok (K,)}.
+    /// Verdicts of K actions (K, A) in one batched call: {b_now, b_next (K,), delta (K,), ok (K,), epsilon}.
     fn check_many<'py>(
         &mut self,
         py: Python<'py>,
@@ -400,6 +415,7 @@ impl Monitor {
             array(py, &[k], vs.iter().map(|v| v.delta).collect())?,
         )?;
         d.set_item("ok", array(py, &[k], vs.iter().map(|v| v.ok).collect())?)?;
+        d.set_item("epsilon", self.inner.epsilon())?;
         Ok(d)
     }
 

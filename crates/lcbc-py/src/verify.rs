@@ -1,11 +1,10 @@
-//! `lcbc.verify(...)` and `lcbc.simulate(...)`: the CLI's commands as Python
-//! functions returning the same report as a dict, plus numpy arrays.
+//! `lcbc.verify(...)`: the CLI's command as a Python function returning the
+//! same report as a dict, plus numpy arrays (`simulate.rs` does `lcbc.simulate`).
 //!
-//! A thin layer over [`lcbc_cli::verify::verify`] and
-//! [`lcbc_cli::simulate::simulate`] (run with the GIL released). The report
-//! dict is exactly what `report.json` / `summary.json` hold; `verify` adds
-//! `timing` (and `files` with `out`) and `cells`, a dict of per-cell arrays;
-//! `simulate` adds `trajectories`, one dict of arrays per episode. Errors map
+//! A thin layer over [`lcbc_cli::verify::verify`] (run with the GIL released).
+//! The report dict is exactly what `report.json` holds, plus `timing` (and
+//! `files` with `out`), `cells`, a dict of per-cell arrays, and `sample_cells`
+//! (the same arrays per sample, only with `samples`). Errors map
 //! in one place ([`cli_err`]): a bad bundle is `lcbc.BundleError`, a missing
 //! ONNX Runtime `lcbc.RuntimeLoadError`, any other core error the class the
 //! Monitor would raise for it (a failing model `lcbc.InferenceError`, ...),
@@ -13,19 +12,18 @@
 
 use std::path::PathBuf;
 
-use lcbc_cli::simulate::{self as sim_cli, ControllerKind};
 use lcbc_cli::verify::{self as verify_cli, Cells};
-use lcbc_sim::{EnvId, SetKind};
+use lcbc_sim::EnvId;
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::IntoPyArray;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::PyDict;
 
 use crate::monitor::{core_err_with, BundleError, RuntimeLoadError};
 
-/// The one place CLI errors become Python exceptions.
-fn cli_err(e: lcbc_cli::Error) -> PyErr {
+/// The one place CLI errors become Python exceptions (`verify` and `simulate`).
+pub(crate) fn cli_err(e: lcbc_cli::Error) -> PyErr {
     let msg = format!("{e:#}");
     for cause in e.chain() {
         if cause.downcast_ref::<lcbc_core::BundleError>().is_some() {
@@ -41,7 +39,7 @@ fn cli_err(e: lcbc_cli::Error) -> PyErr {
     PyValueError::new_err(msg)
 }
 
-fn json_to_py<'py>(py: Python<'py>, v: &lcbc_cli::Json) -> PyResult<Bound<'py, PyAny>> {
+pub(crate) fn json_to_py<'py>(py: Python<'py>, v: &lcbc_cli::Json) -> PyResult<Bound<'py, PyAny>> {
     let text = v.to_string();
     py.import("json")?.call_method1("loads", (text,))
 }
@@ -92,6 +90,22 @@ fn cells_dict<'py>(py: Python<'py>, c: &Cells) -> PyResult<Bound<'py, PyDict>> {
     let codes = |s: &[verify_cli::Status]| s.iter().map(|x| x.code()).collect::<Vec<i8>>();
     d.set_item("status_model", arr(py, codes(&c.status_model), &[n])?)?;
     d.set_item("status_true", arr(py, codes(&c.status_true), &[n])?)?;
+    d.set_item("viable", arr(py, c.viable.clone(), &[n])?)?;
+    let k = c.n_candidates();
+    if k > 0 {
+        let a = c.action_dim.max(1);
+        d.set_item("candidates", arr(py, c.candidates.clone(), &[k, a])?)?;
+        d.set_item("cand_b_model", arr(py, c.cand_b_model.clone(), &[n, k])?)?;
+        d.set_item("cand_b_true", arr(py, c.cand_b_true.clone(), &[n, k])?)?;
+        let flags = |f: &dyn Fn(usize, usize) -> bool| -> Vec<bool> {
+            (0..n * k).map(|r| f(r / k, r % k)).collect()
+        };
+        d.set_item(
+            "robust_ok",
+            arr(py, flags(&|i, j| c.robust_ok(i, j)), &[n, k])?,
+        )?;
+        d.set_item("true_ok", arr(py, flags(&|i, j| c.true_ok(i, j)), &[n, k])?)?;
+    }
     Ok(d)
 }
 
@@ -122,10 +136,13 @@ fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 }
 
 /// Checks the barrier certificate of a bundle over a state grid (as `lcbc
-/// verify`); returns the report dict with `timing`, `files` (with `out`) and
-/// `cells` (per-cell numpy arrays; statuses 0 pass, 1 violation, 2 error).
+/// verify`); returns the report dict with `timing`, `files` (with `out`),
+/// `cells` (per-cell numpy arrays; statuses 0 pass, 1 violation, 2 error)
+/// and `sample_cells` (per sample, only with `samples`). `actions` is `"policy"` or
+/// `"grid"`, `grid_points` the candidates per action dim, `samples` the
+/// number of seeded random states from D.
 #[pyfunction]
-#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false))]
+#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0))]
 #[allow(clippy::too_many_arguments)]
 fn verify<'py>(
     py: Python<'py>,
@@ -138,7 +155,29 @@ fn verify<'py>(
     threads: Option<i64>,
     out: Option<PathBuf>,
     progress: bool,
+    actions: &str,
+    grid_points: i64,
+    samples: i64,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let actions: verify_cli::ActionsMode = actions.parse().map_err(PyValueError::new_err)?;
+    let grid_points = usize::try_from(grid_points)
+        .ok()
+        .filter(|&g| (1..=verify_cli::MAX_GRID_POINTS).contains(&g))
+        .ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "grid_points must be in 1..={}, got {grid_points}",
+                verify_cli::MAX_GRID_POINTS
+            ))
+        })?;
+    let samples = usize::try_from(samples)
+        .ok()
+        .filter(|&s| s <= verify_cli::MAX_SAMPLES)
+        .ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "samples must be in 0..={}, got {samples}",
+                verify_cli::MAX_SAMPLES
+            ))
+        })?;
     let grid = match grid {
         None => None,
         Some(g) if g.is_none() => None,
@@ -163,6 +202,9 @@ fn verify<'py>(
         },
         out,
         progress,
+        actions,
+        grid_points,
+        samples,
     };
     let o = py.detach(|| verify_cli::verify(&opts)).map_err(cli_err)?;
     let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;
@@ -171,84 +213,13 @@ fn verify<'py>(
         d.set_item("files", json_to_py(py, f)?)?;
     }
     d.set_item("cells", cells_dict(py, &o.cells)?)?;
-    Ok(d)
-}
-
-/// Runs closed-loop episodes (as `lcbc simulate`); returns the summary dict
-/// with `trajectories`: per episode `states (T+1, dim)`, `actions (T,)`,
-/// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`.
-#[pyfunction]
-#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false))]
-#[allow(clippy::too_many_arguments)]
-fn simulate<'py>(
-    py: Python<'py>,
-    env: &str,
-    controller: &str,
-    init: &str,
-    episodes: i64,
-    steps: i64,
-    seed: u64,
-    bundle: Option<PathBuf>,
-    out: Option<PathBuf>,
-    gif_size: i64,
-    progress: bool,
-) -> PyResult<Bound<'py, PyDict>> {
-    let controller = match controller.to_ascii_lowercase().as_str() {
-        "learned" => ControllerKind::Learned,
-        "filtered" => ControllerKind::Filtered,
-        "reference" => ControllerKind::Reference,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown controller {other:?}: expected learned, filtered or reference"
-            )))
-        }
-    };
-    let init: SetKind = init
-        .parse()
-        .map_err(|e: lcbc_sim::SimError| PyValueError::new_err(e.to_string()))?;
-    let range = |v: i64, name: &str, lo: i64, hi: i64| {
-        if (lo..=hi).contains(&v) {
-            Ok(v as usize)
-        } else {
-            Err(PyValueError::new_err(format!(
-                "{name} must be in {lo}..={hi}"
-            )))
-        }
-    };
-    let opts = sim_cli::Options {
-        env: env_id(env)?,
-        controller,
-        init,
-        episodes: range(episodes, "episodes", 1, 100_000)?,
-        steps: range(steps, "steps", 1, 100_000)?,
-        seed,
-        bundle,
-        out,
-        gif_size: range(gif_size, "gif_size", 16, 1024)?,
-        progress,
-    };
-    let o = py.detach(|| sim_cli::simulate(&opts)).map_err(cli_err)?;
-    let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;
-    let trajs = PyList::empty(py);
-    let dim = lcbc_sim::Env::new(opts.env).state_dim();
-    for ep in &o.episodes {
-        let t = PyDict::new(py);
-        let n = ep.states.len() / dim;
-        t.set_item("states", arr(py, ep.states.clone(), &[n, dim])?)?;
-        t.set_item("actions", arr(py, ep.actions.clone(), &[ep.actions.len()])?)?;
-        t.set_item("b", arr(py, ep.b.clone(), &[ep.b.len()])?)?;
-        t.set_item(
-            "overridden",
-            arr(py, ep.overridden.clone(), &[ep.overridden.len()])?,
-        )?;
-        t.set_item("reasons", ep.reasons.clone())?;
-        trajs.append(t)?;
+    if let Some(s) = &o.samples {
+        d.set_item("sample_cells", cells_dict(py, s)?)?;
     }
-    d.set_item("trajectories", trajs)?;
     Ok(d)
 }
 
-/// Registers `verify` and `simulate`, and the wheel's `lcbc/models` folder as
+/// Registers `verify`, and the wheel's `lcbc/models` folder as
 /// a place to find the shipped bundles.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -263,6 +234,5 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         }
     }
     m.add_function(wrap_pyfunction!(verify, m)?)?;
-    m.add_function(wrap_pyfunction!(simulate, m)?)?;
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! The sets of the certificate: C (initial safe set), U (unsafe set) and D
 //! (the whole domain), per environment, with membership tests and seeded
-//! uniform samplers.
+//! uniform samplers; [`viability`] tests whether a state can be kept out of U.
 //!
 //! Boundary convention: boxes written `[a, b]` are closed, so a state on the
 //! edge of C is in C and a state on the edge of the box removed from X to form
@@ -9,6 +9,7 @@
 
 pub mod dubins;
 pub mod pendulum;
+pub mod viability;
 
 use crate::error::{Result, SimError};
 use std::fmt;

@@ -1,0 +1,140 @@
+//! `lcbc.simulate(...)`: `lcbc simulate` as a Python function, with the
+//! nominal fed to the filter (`nominal=`) and the Dubins crossing starts
+//! (`init="crossing"`, `heading_to_goal=`).
+//!
+//! A thin layer over [`lcbc_cli::simulate::simulate_with`] (run with the GIL
+//! released): the report dict is what `summary.json` holds, plus
+//! `trajectories`, one dict of arrays per episode.
+
+use std::path::PathBuf;
+
+use lcbc_cli::simulate::{self as sim_cli, ControllerKind, Crossing, Nominal, Scenario};
+use lcbc_sim::{EnvId, SetKind};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+use crate::verify::{cli_err, json_to_py};
+
+fn value_err(msg: String) -> PyErr {
+    PyValueError::new_err(msg)
+}
+
+fn parse_controller(name: &str) -> PyResult<ControllerKind> {
+    match name.to_ascii_lowercase().as_str() {
+        "learned" => Ok(ControllerKind::Learned),
+        "filtered" => Ok(ControllerKind::Filtered),
+        "reference" => Ok(ControllerKind::Reference),
+        other => Err(value_err(format!(
+            "unknown controller {other:?}: expected learned, filtered or reference"
+        ))),
+    }
+}
+
+fn parse_nominal(name: &str) -> PyResult<Nominal> {
+    match name.to_ascii_lowercase().as_str() {
+        "zero" => Ok(Nominal::Zero),
+        "random" => Ok(Nominal::Random),
+        "adversarial" => Ok(Nominal::Adversarial),
+        "reference" => Ok(Nominal::Reference),
+        "policy" => Ok(Nominal::Policy),
+        other => Err(value_err(format!(
+            "unknown nominal {other:?}: expected zero, random, adversarial, reference or policy"
+        ))),
+    }
+}
+
+/// Runs closed-loop episodes (as `lcbc simulate`); returns the summary dict
+/// with `trajectories`: per episode `states (T+1, dim)`, `actions (T,)`,
+/// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
+/// `residual (T,)` (NaN where none) and `residual_alarm (T,)`.
+#[pyfunction]
+#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None))]
+#[allow(clippy::too_many_arguments)]
+fn simulate<'py>(
+    py: Python<'py>,
+    env: &str,
+    controller: &str,
+    init: &str,
+    episodes: i64,
+    steps: i64,
+    seed: u64,
+    bundle: Option<PathBuf>,
+    out: Option<PathBuf>,
+    gif_size: i64,
+    progress: bool,
+    nominal: Option<&str>,
+    heading_to_goal: Option<f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let controller = parse_controller(controller)?;
+    let env: EnvId = env
+        .parse()
+        .map_err(|e: lcbc_sim::SimError| value_err(e.to_string()))?;
+    let (init, crossing) = if init.eq_ignore_ascii_case("crossing") {
+        (SetKind::C, Some(Crossing { heading_to_goal }))
+    } else {
+        if heading_to_goal.is_some() {
+            return Err(value_err("heading_to_goal needs init=\"crossing\"".into()));
+        }
+        let kind: SetKind = init
+            .parse()
+            .map_err(|e: lcbc_sim::SimError| value_err(format!("{e}, or \"crossing\" (Dubins)")))?;
+        (kind, None)
+    };
+    let range = |v: i64, name: &str, lo: i64, hi: i64| {
+        if (lo..=hi).contains(&v) {
+            Ok(v as usize)
+        } else {
+            Err(value_err(format!("{name} must be in {lo}..={hi}")))
+        }
+    };
+    let opts = sim_cli::Options {
+        env,
+        controller,
+        init,
+        episodes: range(episodes, "episodes", 1, 100_000)?,
+        steps: range(steps, "steps", 1, 100_000)?,
+        seed,
+        bundle,
+        out,
+        gif_size: range(gif_size, "gif_size", 16, 1024)?,
+        progress,
+    };
+    let sc = Scenario {
+        nominal: nominal.map(parse_nominal).transpose()?,
+        crossing,
+    };
+    let o = py
+        .detach(|| sim_cli::simulate_with(&opts, &sc))
+        .map_err(cli_err)?;
+    let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;
+    let trajs = PyList::empty(py);
+    let dim = lcbc_sim::Env::new(opts.env).state_dim();
+    for ep in &o.episodes {
+        let t = PyDict::new(py);
+        let n = ep.states.len() / dim;
+        let len = ep.actions.len();
+        t.set_item("states", crate::array(py, &[n, dim], ep.states.clone())?)?;
+        t.set_item("actions", crate::array(py, &[len], ep.actions.clone())?)?;
+        t.set_item("b", crate::array(py, &[ep.b.len()], ep.b.clone())?)?;
+        let k = ep.overridden.len();
+        t.set_item("overridden", crate::array(py, &[k], ep.overridden.clone())?)?;
+        t.set_item("reasons", ep.reasons.clone())?;
+        let k = ep.residual.len();
+        t.set_item("residual", crate::array(py, &[k], ep.residual.clone())?)?;
+        let k = ep.residual_alarm.len();
+        t.set_item(
+            "residual_alarm",
+            crate::array(py, &[k], ep.residual_alarm.clone())?,
+        )?;
+        trajs.append(t)?;
+    }
+    d.set_item("trajectories", trajs)?;
+    Ok(d)
+}
+
+/// Registers `simulate`.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    Ok(())
+}

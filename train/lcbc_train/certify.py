@@ -1,0 +1,409 @@
+"""Stage ``certify``: a certificate that holds under the true dynamics (ARCHITECTURE.md,
+"The certificate"). Our addition to the paper, after its joint B/pi phase:
+
+1. :func:`fine_tune_barrier` - B on **true** transitions under pi's action, in
+   counterexample-guided rounds of fresh random states (d and pi frozen); B may only
+   rise outside C, so the certified set {B <= 0} can only shrink, never into U.
+2. :func:`fine_tune_dynamics` - d (B frozen) for B-consistency: latent MSE does not
+   weigh the directions B reads, so d's error *in B* is trained down directly.
+3. :func:`calibrate` - the run-time margin epsilon, a split-conformal quantile of
+   B_true(next) - B_model(next) on windows disjoint from steps 1 and 2, under the
+   monitor's candidate actions, inside {B <= 0}.
+
+The order matters: d is tuned to the final B, epsilon to that d; any change to B
+repeats the chain. The true state labels and steps the training data only; B, pi
+and d still read frames (encoded) and proprio. Configuration:
+:class:`lcbc_train.safety_config.CertifyConfig`.
+
+Outputs ``<run>/certify/{barrier,policy,dynamics}.safetensors``, ``robust.json``
+(the manifest's ``robust`` section), ``config.json``, ``metrics.json``; the bundle
+stage uses them when they exist.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+import lcbc
+
+from .data import encode_frames, env_dims
+from .losses import barrier_loss, latent_consistency_loss, proprio_loss
+from .runs import Timer, environment, save_checkpoint, seed_everything, stage_dir, write_json
+from .safety_config import SafetyConfig
+
+Encode = Callable[[np.ndarray], tuple[torch.Tensor, torch.Tensor]]
+
+
+def make_encoder(env: str, enc: nn.Module) -> Encode:
+    """``states [N, dim]`` -> (tokens ``[N,T,D]``, proprio ``[N,P]``): rendered by lcbc, encoded."""
+    size = enc.frame_size
+
+    def encode(states: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        states = np.asarray(states, dtype=np.float64)
+        tok = encode_frames(enc, lcbc.render(env, states, size), torch.device("cpu"))
+        prop = np.asarray(lcbc.proprio(env, states), dtype=np.float32).reshape(len(states), -1)
+        return tok, torch.from_numpy(prop)
+
+    return encode
+
+
+@torch.no_grad()
+def _apply(module: nn.Module, tok: torch.Tensor, prop: torch.Tensor, batch: int = 4096) -> torch.Tensor:
+    outs = [module(tok[i:i + batch], prop[i:i + batch]) for i in range(0, len(tok), batch)]
+    return torch.cat(outs) if outs else torch.zeros(0, 1)
+
+
+def _actions(a: torch.Tensor) -> np.ndarray:
+    a = a.detach().numpy().astype(np.float64)
+    return a[:, 0] if a.shape[1] == 1 else a
+
+
+def action_grid(env: str, points: int) -> np.ndarray:
+    """The monitor's candidate grid ``[K, A]`` (lcbc-core ``filter::grid``, 1-D boxes)."""
+    dims = env_dims(env)
+    if dims["action_dim"] != 1:
+        raise ValueError(f"the candidate grid here covers 1-D action boxes, {env} has {dims['action_dim']}")
+    lo, hi = dims["action_low"][0], dims["action_high"][0]
+    if points == 1:
+        return np.array([[0.5 * (lo + hi)]])
+    t = np.arange(points, dtype=np.float64) / (points - 1)
+    return np.asarray((lo + t * (hi - lo)).astype(np.float32), dtype=np.float64)[:, None]
+
+
+def true_condition(b_now: torch.Tensor, b_next: torch.Tensor, alpha: float) -> torch.Tensor:
+    """``b_next <= alpha b_now`` with finite values (the verify criterion)."""
+    return torch.isfinite(b_now) & torch.isfinite(b_next) & (b_next <= alpha * b_now)
+
+
+# ---- 1. B on true transitions ------------------------------------------------------------------
+
+
+def policy_pairs(env: str, encode: Encode, policy: nn.Module, states: np.ndarray):
+    """(z, p, z', p') with x' = step(x, pi(z, p)) in the true dynamics."""
+    tok, prop = encode(states)
+    a = _actions(_apply(policy, tok, prop))
+    nxt = lcbc.step(env, states, a)
+    tok1, prop1 = encode(nxt)
+    return tok, prop, tok1, prop1
+
+
+@torch.no_grad()
+def policy_violations(env: str, encode: Encode, barrier: nn.Module, policy: nn.Module, states: np.ndarray,
+                      alpha: float) -> dict:
+    """pi's true condition on ``states``: how many have B <= 0, how many of those violate it."""
+    tok, prop, tok1, prop1 = policy_pairs(env, encode, policy, states)
+    b0 = _apply(barrier, tok, prop).squeeze(-1)
+    b1 = _apply(barrier, tok1, prop1).squeeze(-1)
+    inside = b0 <= 0
+    bad = inside & ~true_condition(b0, b1, alpha)
+    in_c = torch.from_numpy(np.asarray(lcbc.contains(env, "C", states), dtype=bool))
+    in_u = torch.from_numpy(np.asarray(lcbc.contains(env, "U", states), dtype=bool))
+    return {"states": int(len(states)), "certified": int(inside.sum()), "violations": int(bad.sum()),
+            "c_states": int(in_c.sum()), "c_certified": int((in_c & inside).sum()),
+            "u_certified": int((in_u & inside).sum()), "bad_mask": bad.numpy(),
+            "worst_slack": float((alpha * b0 - b1)[inside].min()) if bool(inside.any()) else None,
+            "slack": (alpha * b0 - b1).numpy()}
+
+
+def _pool(env: str, n: int, seed: int) -> np.ndarray:
+    return np.asarray(lcbc.sample(env, "D", n, seed=seed), dtype=np.float64)
+
+
+def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.Module,
+                      log=print) -> dict:
+    """Step 1 (see the module docs). ``barrier`` is trained in place; returns the rounds' records."""
+    cc, lc, env = cfg.certify, cfg.loss, cfg.env
+    b0 = _copy_frozen(barrier)
+    for prm in policy.parameters():
+        prm.requires_grad_(False)
+    # Fixed C, U and outside-C samples for the classification and only-rise terms.
+    sc = lcbc.sample(env, "C", 8000, seed=cc.seed + 1000)
+    su = lcbc.sample(env, "U", 8000, seed=cc.seed + 1001)
+    so = _pool(env, 16000, cc.seed + 1002)
+    so = so[~np.asarray(lcbc.contains(env, "C", so), dtype=bool)]
+    cz, cp = encode(sc)
+    uz, up = encode(su)
+    oz, op = encode(so)
+    ob0 = _apply(b0, oz, op).squeeze(-1)
+    opt = torch.optim.Adam(barrier.parameters(), lr=cc.lr)
+    rng = np.random.default_rng(cc.seed)
+    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=cc.batch_size))  # noqa: E731
+    carried = np.zeros((0, so.shape[1]))
+    buf: list[tuple[torch.Tensor, ...]] = []
+    records, timer = [], Timer()
+    clean = 0
+    for r in range(cc.rounds):
+        for g in opt.param_groups:
+            g["lr"] = cc.lr * cc.final_lr_factor ** (r / max(1, cc.rounds - 1))
+        fresh = _pool(env, cc.pool, cc.seed + r)
+        barrier.eval()
+        ev = policy_violations(env, encode, barrier, policy, fresh, cc.alpha)
+        tok, prop = encode(fresh)
+        near = (_apply(barrier, tok, prop).squeeze(-1) <= cc.band).numpy()
+        # counterexamples of this fresh pool, worst first, join the carried set
+        bad = fresh[ev["bad_mask"]]
+        worst = np.argsort(ev["slack"][ev["bad_mask"]])
+        carried = np.concatenate([bad[worst], carried])[:cc.keep]
+        states = np.concatenate([fresh[near], carried])
+        if cc.jitter and len(states) > 1:
+            sd = cc.jitter_scale * states.std(0, keepdims=True)
+            jit = np.repeat(states, cc.jitter, axis=0)
+            jit = jit + rng.standard_normal(jit.shape) * sd
+            jit = jit[np.asarray(lcbc.contains(env, "D", jit), dtype=bool)]
+            states = np.concatenate([states, jit])
+        pairs = policy_pairs(env, encode, policy, states)
+        buf.append(pairs)
+        buf = buf[-6:]  # the last rounds' pairs (pi is fixed: they stay valid)
+        z0, p0, z1, p1 = (torch.cat([b[i] for b in buf]) for i in range(4))
+        barrier.train()
+        for _ in range(cc.steps_per_round):
+            il, ic, iu, io = pick(len(z0)), pick(len(cz)), pick(len(uz)), pick(len(oz))
+            bn = barrier(z0[il], p0[il]).squeeze(-1)
+            bx = barrier(z1[il], p1[il]).squeeze(-1)
+            mask = (bn.detach() <= cc.band).float()
+            l_lie = (torch.relu(bx - cc.alpha * bn + cc.margin) * mask).sum() / mask.sum().clamp_min(1.0)
+            l_cls = barrier_loss(barrier(cz[ic], cp[ic]).squeeze(-1), barrier(uz[iu], up[iu]).squeeze(-1),
+                                 lc.xi1, lc.xi2, lc.margin_c, lc.margin_u)
+            l_rise = torch.relu(ob0[io] - barrier(oz[io], op[io]).squeeze(-1)).mean()
+            loss = l_lie + cc.w_class * l_cls + cc.w_shrink * l_rise
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(barrier.parameters(), 1.0)
+            opt.step()
+        rec = {"round": r + 1, "fresh": {k: v for k, v in ev.items() if k not in ("bad_mask", "slack")},
+               "pairs": int(len(z0)), "carried": int(len(carried)), "lie": float(l_lie.detach()),
+               "class": float(l_cls.detach()), "rise": float(l_rise.detach()), "seconds": timer()}
+        records.append(rec)
+        f = rec["fresh"]
+        log(f"certify: B round {r + 1}/{cc.rounds}: fresh pool {f['states']}: certified {f['certified']} "
+            f"(C {f['c_certified']}/{f['c_states']}, U {f['u_certified']}), true violations {f['violations']}; "
+            f"pairs {rec['pairs']}; L_lie {rec['lie']:.4f} L_bar {rec['class']:.4f} L_rise {rec['rise']:.4f}  "
+            f"{timer():.0f}s")
+        clean = clean + 1 if f["violations"] == 0 and f["u_certified"] == 0 else 0
+    barrier.eval()
+    return {"rounds": records}
+
+
+def _copy_frozen(module: nn.Module) -> nn.Module:
+    import copy
+    m = copy.deepcopy(module).eval()
+    for prm in m.parameters():
+        prm.requires_grad_(False)
+    return m
+
+
+# ---- 2. d for B-consistency --------------------------------------------------------------------
+
+
+def near_states(env: str, encode: Encode, barrier: nn.Module, n: int, band: float, seed: int,
+                max_draws: int = 200) -> np.ndarray:
+    """``n`` states of D with B <= ``band`` (uniform draws, rejection; bounded)."""
+    out, have = [], 0
+    for k in range(max_draws):
+        x = _pool(env, max(4 * n, 4096), seed * 1000 + k)
+        tok, prop = encode(x)
+        keep = (_apply(barrier, tok, prop).squeeze(-1) <= band).numpy()
+        out.append(x[keep]); have += int(keep.sum())
+        if have >= n:
+            return np.concatenate(out)[:n]
+    raise RuntimeError(f"certify: only {have} of {n} states with B <= {band} in {max_draws} draws")
+
+
+def windows(env: str, encode: Encode, policy: nn.Module, starts: np.ndarray, history: int, seed: int,
+            candidates: np.ndarray | None = None) -> dict:
+    """H-frame windows started at ``starts`` and their true next frames.
+
+    Frames x_0..x_{H-1} come from stepping the true dynamics forwards from the start
+    under one previous action per window (0, uniform in the box, or 0.3 x uniform: a
+    third each), so the history obeys the bundle's contract (slot t holds the action
+    applied at frame t). The last slot's action, the candidate, is uniform in the box,
+    a point of the monitor's grid ``candidates``, or pi's action (a third each)."""
+    rng = np.random.default_rng(seed)
+    n = len(starts)
+    dims = env_dims(env)
+    lo, hi = dims["action_low"][0], dims["action_high"][0]
+    kind = rng.integers(0, 3, size=n)
+    uni = rng.uniform(lo, hi, size=n)
+    prev = np.where(kind == 0, 0.0, np.where(kind == 1, uni, 0.3 * uni))
+    xs = [np.asarray(starts, dtype=np.float64)]
+    for _ in range(history - 1):
+        xs.append(lcbc.step(env, xs[-1], prev))
+    hist = np.stack(xs, axis=1)
+    now = hist[:, -1]
+    tok, prop = encode(hist.reshape(-1, hist.shape[-1]))
+    tok = tok.reshape(n, history, *tok.shape[1:])
+    prop = prop.reshape(n, history, -1)
+    pick = rng.integers(0, 3, size=n)
+    a_uni = rng.uniform(lo, hi, size=n)
+    grid = candidates if candidates is not None else action_grid(env, 21)
+    a_grid = grid[rng.integers(0, len(grid), size=n), 0]
+    a_pi = _actions(_apply(policy, tok[:, -1], prop[:, -1]))
+    cand = np.where(pick == 0, a_uni, np.where(pick == 1, a_grid, a_pi))
+    acts = np.repeat(prev[:, None], history, axis=1)
+    acts[:, -1] = cand
+    nxt = lcbc.step(env, now, cand)
+    tok1, prop1 = encode(nxt)
+    return {"tokens": tok, "proprio": prop, "actions": torch.from_numpy(acts.astype(np.float32)[..., None]),
+            "next_tokens": tok1, "next_proprio": prop1, "states": now, "next_states": nxt}
+
+
+def select(w: dict, keep: np.ndarray) -> dict:
+    """The windows where ``keep``."""
+    t = torch.from_numpy(keep)
+    return {k: (v[t] if isinstance(v, torch.Tensor) else v[keep]) for k, v in w.items()}
+
+
+@torch.no_grad()
+def b_error(barrier: nn.Module, dyn: nn.Module, w: dict, batch: int = 1024) -> torch.Tensor:
+    """B_true(next) - B_model(next) per window (positive: the model is optimistic)."""
+    out = []
+    for i in range(0, len(w["tokens"]), batch):
+        s = slice(i, i + batch)
+        z1, p1 = dyn(w["tokens"][s], w["actions"][s], w["proprio"][s])
+        out.append((barrier(w["next_tokens"][s], w["next_proprio"][s]) - barrier(z1, p1)).squeeze(-1))
+    return torch.cat(out)
+
+
+def error_stats(r: torch.Tensor) -> dict:
+    a = r.abs().numpy()
+    return {"n": int(len(a)), "mean_signed": float(r.mean()), "mean_abs": float(a.mean()),
+            "p50_abs": float(np.quantile(a, 0.5)), "p95_abs": float(np.quantile(a, 0.95)),
+            "p99_abs": float(np.quantile(a, 0.99)), "max_abs": float(a.max()),
+            "optimistic_share": float((r > 0).float().mean())}
+
+
+def fine_tune_dynamics(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.Module,
+                       dyn: nn.Module, log=print) -> dict:
+    """Step 2 (see the module docs). ``dyn`` is trained in place."""
+    cc, env = cfg.certify, cfg.env
+    timer = Timer()
+    for prm in barrier.parameters():
+        prm.requires_grad_(False)
+    now = near_states(env, encode, barrier, cc.dyn_windows, cc.dyn_band, cc.seed + 100)
+    w = windows(env, encode, policy, now, dyn.history, cc.seed + 101)
+    n = len(w["tokens"])
+    n_val = max(1, n // 10)
+    val = {k: v[:n_val] for k, v in w.items()}
+    tr = {k: v[n_val:] for k, v in w.items()}
+    before = error_stats(b_error(barrier, dyn, val))
+    log(f"certify: d before: error in B on {n_val} held-out windows: mean {before['mean_signed']:+.4f}, "
+        f"p99 |.| {before['p99_abs']:.4f}, max {before['max_abs']:.4f}  ({n} windows, {timer():.0f}s)")
+    if cc.dyn_steps == 0:
+        return {"before": before, "after": before, "windows": n}
+    for prm in dyn.parameters():
+        prm.requires_grad_(True)
+    opt = torch.optim.AdamW(dyn.parameters(), lr=cc.lr, weight_decay=0.0)
+    scale = (dyn.token_delta_std ** 2).mean()
+    pscale = dyn.proprio_delta_std
+    rng = np.random.default_rng(cc.seed + 102)
+    m = len(tr["tokens"])
+    dyn.train()
+    for step in range(cc.dyn_steps):
+        i = torch.from_numpy(rng.integers(0, m, size=cc.dyn_batch))
+        z1, p1 = dyn(tr["tokens"][i], tr["actions"][i], tr["proprio"][i])
+        l_lat = latent_consistency_loss(z1, tr["next_tokens"][i], scale)
+        l_prop = proprio_loss(p1, tr["next_proprio"][i], pscale, dyn.cfg.proprio_periodic)
+        with torch.no_grad():
+            b_true = barrier(tr["next_tokens"][i], tr["next_proprio"][i]).squeeze(-1)
+        l_b = ((barrier(z1, p1).squeeze(-1) - b_true) ** 2).mean()
+        loss = l_lat + l_prop + cc.dyn_w_barrier * l_b
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(dyn.parameters(), 1.0)
+        opt.step()
+        if (step + 1) % 250 == 0:
+            log(f"certify: d step {step + 1}/{cc.dyn_steps}: latent {float(l_lat):.4f} proprio {float(l_prop):.4f} "
+                f"B {float(l_b):.2e}  {timer():.0f}s")
+    dyn.eval()
+    for prm in dyn.parameters():
+        prm.requires_grad_(False)
+    after = error_stats(b_error(barrier, dyn, val))
+    log(f"certify: d after: error in B: mean {after['mean_signed']:+.4f}, p99 |.| {after['p99_abs']:.4f}, "
+        f"max {after['max_abs']:.4f}  {timer():.0f}s")
+    return {"before": before, "after": after, "windows": n, "held_out": n_val, "seconds": timer()}
+
+
+# ---- 3. epsilon --------------------------------------------------------------------------------
+
+
+def conformal_quantile(r: np.ndarray, delta: float) -> float:
+    """Split-conformal upper (1 - delta) bound on a new residual: the ceil((n+1)(1-delta))-th
+    smallest of ``r`` (inf when n is too small for that delta)."""
+    r = np.sort(np.asarray(r, dtype=np.float64))
+    k = math.ceil((len(r) + 1) * (1 - delta))
+    return float(r[k - 1]) if k <= len(r) else math.inf
+
+
+def calibrate(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.Module, dyn: nn.Module,
+              log=print) -> dict:
+    """Step 3: the manifest's ``robust`` section (epsilon, delta, n, calibration)."""
+    cc, env = cfg.certify, cfg.env
+    grid = action_grid(env, cc.grid_points)
+    starts = near_states(env, encode, barrier, 2 * cc.calib_windows, cc.dyn_band, cc.seed + 200)
+    w = windows(env, encode, policy, starts, dyn.history, cc.seed + 201, candidates=grid)
+    inside = (_apply(barrier, w["tokens"][:, -1], w["proprio"][:, -1]).squeeze(-1) <= 0).numpy()
+    w = select(w, inside)
+    if len(w["states"]) > cc.calib_windows:
+        w = select(w, np.arange(len(w["states"])) < cc.calib_windows)
+    r = b_error(barrier, dyn, w)
+    eps = max(0.0, conformal_quantile(r.numpy(), cc.delta))
+    if not math.isfinite(eps):
+        raise RuntimeError(f"certify: {len(r)} calibration windows are too few for delta = {cc.delta}")
+    stats = error_stats(r)
+    log(f"certify: epsilon {eps:.4f} (delta {cc.delta}, n {len(r)}); error in B inside {{B <= 0}}: "
+        f"mean {stats['mean_signed']:+.4f}, p99 |.| {stats['p99_abs']:.4f}, max {stats['max_abs']:.4f}")
+    return {"epsilon": eps, "delta": cc.delta, "n": int(len(r)),
+            "calibration": {"method": "split conformal, one-sided: B_true(next) - B_model(next)",
+                            "states": "windows started uniformly in D near {B <= 0} (B <= %g), kept where "
+                                      "B(now) <= 0; seed %d" % (cc.dyn_band, cc.seed + 200),
+                            "history": "true steps under a constant previous action (0, uniform, or 0.3 x uniform)",
+                            "candidates": "a third each: uniform in the box, the monitor's %d-point grid, pi" %
+                                          cc.grid_points,
+                            "error_in_b": stats}}
+
+
+def certify_run(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
+    """Stage ``certify`` on ``run`` (encoder/, dynamics/, safety/): see the module docs."""
+    from .barrier_policy import load_safety
+    from .evaluate import load_dynamics
+    from .pretrain_encoder import load_encoder
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    seed_everything(cfg.seed)
+    out = stage_dir(run, "certify")
+    timer = Timer()
+    enc = load_encoder(run).to("cpu").eval()
+    dyn = load_dynamics(run).to("cpu").eval()
+    barrier, policy, _ = load_safety(run)
+    encode = make_encoder(cfg.env, enc)
+    cc = cfg.certify
+    held = _pool(cfg.env, cc.check_states, cc.seed + 300)
+    before = policy_violations(cfg.env, encode, barrier, policy, held, cc.alpha)
+    b_rec = fine_tune_barrier(cfg, encode, barrier, policy, log=log)
+    after = policy_violations(cfg.env, encode, barrier, policy, held, cc.alpha)
+    strip = lambda d: {k: v for k, v in d.items() if k not in ("bad_mask", "slack")}  # noqa: E731
+    log(f"certify: held-out pool {after['states']}: certified {after['certified']} "
+        f"(C {after['c_certified']}/{after['c_states']}, U {after['u_certified']}), "
+        f"true violations of pi {after['violations']} (before: {before['violations']} of {before['certified']})")
+    d_rec = fine_tune_dynamics(cfg, encode, barrier, policy, dyn, log=log)
+    robust = calibrate(cfg, encode, barrier, policy, dyn, log=log)
+    meta_b = {"config": cfg.to_dict(), "dims": {"num_tokens": enc.num_tokens, "token_dim": enc.dim}}
+    save_checkpoint(out / "barrier.safetensors", barrier, meta_b)
+    save_checkpoint(out / "policy.safetensors", policy, meta_b)
+    from .evaluate import save_dynamics
+    save_dynamics(run, dyn, out / "dynamics.safetensors")
+    metrics = {"alpha": cc.alpha, "barrier": b_rec, "held_out_before": strip(before), "held_out_after": strip(after),
+               "dynamics": d_rec, "robust": robust, "seconds": timer(), "environment": environment()}
+    write_json(out / "robust.json", robust)
+    write_json(out / "config.json", cfg.to_dict())
+    write_json(out / "metrics.json", metrics)
+    log(f"certify: done in {timer():.0f}s -> {out}")
+    return metrics
