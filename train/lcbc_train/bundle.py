@@ -24,7 +24,7 @@ import lcbc
 
 from .barrier_policy import load_safety
 from .data import encode_frames, env_dims
-from .export import export_onnx, parity, parity_json
+from .export import DYNAMICS_IO, export_onnx, parity, parity_json
 from .runs import Timer, read_json, write_json
 
 FORMAT_VERSION = 1
@@ -96,8 +96,8 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     if certified:
         # d fine-tuned for B-consistency: exported again, parity on the world model's own inputs
         dyn = load_dynamics(run, run / "certify" / "dynamics.safetensors")
-        feeds = {k: np.asarray(v["data"], dtype=np.float32).reshape(v["shape"])
-                 for k, v in wm_parity["dynamics"]["inputs"].items()}
+        ins = wm_parity["dynamics"]["inputs"]  # in the graph's input order (the JSON's is sorted)
+        feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
         r_dyn = export_dynamics(dyn, out / "dynamics.onnx", RunConfig.from_dict(read_json(exp / "config.json")),
                                 feeds=feeds)
         wm_parity = {**wm_parity, "dynamics": parity_json({"dynamics": r_dyn})["dynamics"]}

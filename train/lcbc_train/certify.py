@@ -102,10 +102,11 @@ def policy_violations(env: str, encode: Encode, barrier: nn.Module, policy: nn.M
     b1 = _apply(barrier, tok1, prop1).squeeze(-1)
     inside = b0 <= 0
     bad = inside & ~true_condition(b0, b1, alpha)
-    in_c = torch.from_numpy(np.asarray(lcbc.contains(env, "C", states), dtype=bool))
+    in_c = torch.from_numpy(np.asarray(lcbc.contains(env, "C", states), dtype=bool)
+                            & np.asarray(lcbc.viable(env, states), dtype=bool))
     in_u = torch.from_numpy(np.asarray(lcbc.contains(env, "U", states), dtype=bool))
     return {"states": int(len(states)), "certified": int(inside.sum()), "violations": int(bad.sum()),
-            "c_states": int(in_c.sum()), "c_certified": int((in_c & inside).sum()),
+            "c_states": int(in_c.sum()), "c_certified": int((in_c & inside).sum()),  # viable C
             "u_certified": int((in_u & inside).sum()), "bad_mask": bad.numpy(),
             "worst_slack": float((alpha * b0 - b1)[inside].min()) if bool(inside.any()) else None,
             "slack": (alpha * b0 - b1).numpy()}
@@ -122,9 +123,13 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
     b0 = _copy_frozen(barrier)
     for prm in policy.parameters():
         prm.requires_grad_(False)
-    # Fixed C, U and outside-C samples for the classification and only-rise terms.
+    # Fixed C, U and outside-C samples for the classification and only-rise terms. C is
+    # replaced by its viable part (the paper asks that trajectories from the safe set never
+    # enter U); its non-viable states join U's side (B > 0).
     sc = lcbc.sample(env, "C", 8000, seed=cc.seed + 1000)
     su = lcbc.sample(env, "U", 8000, seed=cc.seed + 1001)
+    viable = np.asarray(lcbc.viable(env, sc), dtype=bool)
+    su, sc = np.concatenate([su, sc[~viable]]), sc[viable]
     so = _pool(env, 16000, cc.seed + 1002)
     so = so[~np.asarray(lcbc.contains(env, "C", so), dtype=bool)]
     cz, cp = encode(sc)

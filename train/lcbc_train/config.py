@@ -248,8 +248,16 @@ class PretrainConfig(_Config):
     the car): frames are mostly background, and these pixels carry the state."""
     log_every: int = 100
     """Steps between progress lines and logged losses."""
+    probe_weight: float = 0.0
+    """Weight of the state probe (our departure from a purely self-supervised encoder,
+    0 = off): a linear head (discarded after pretraining) reads the normalised state
+    features (pendulum sin θ, cos θ, θ̇; Dubins x, y, sin θ, cos θ) from the flattened
+    tokens of the whole frame, so that the latent resolves the state at the scale of
+    one step (ARCHITECTURE.md, "The certificate"). The true state labels pretraining
+    frames only; the frozen encoder still reads frames."""
 
     def validate(self, path: str) -> None:
+        _check_float(f"{path}.probe_weight", self.probe_weight, 0.0)
         _check_float(f"{path}.mask_ratio", self.mask_ratio, 0.0, 1.0, hi_open=True)
         _check_int(f"{path}.decoder_dim", self.decoder_dim, 4)
         _check_int(f"{path}.decoder_depth", self.decoder_depth, 1)

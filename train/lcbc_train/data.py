@@ -37,14 +37,66 @@ def _as3(x: np.ndarray) -> np.ndarray:
     return x[..., None] if x.ndim == 2 else x
 
 
-def pretrain_frames(cfg: DataConfig) -> np.ndarray:
-    """All frames of ``cfg``'s random-action episodes, ``uint8 [M,S,S,3]``."""
-    out = []
+def pretrain_frames(cfg: DataConfig, with_states: bool = False):
+    """All frames of ``cfg``'s random-action episodes, ``uint8 [M,S,S,3]`` (and, with
+    ``with_states``, their true states ``[M, dim]``)."""
+    out, states = [], []
     for chunk in lcbc.EpisodeStream(cfg.env, policy="random", episodes=cfg.episodes, steps=cfg.steps,
                                     frame_size=cfg.frame_size, seed=cfg.seed, chunk=cfg.chunk):
         f = chunk["frames"]
         out.append(f.reshape(-1, *f.shape[2:]))
-    return np.concatenate(out)
+        states.append(chunk["states"].reshape(-1, chunk["states"].shape[-1]))
+    frames = np.concatenate(out)
+    return (frames, np.concatenate(states)) if with_states else frames
+
+
+def state_features(env: str, states: np.ndarray) -> np.ndarray:
+    """What a frame shows of the state, as smooth features: pendulum (sin θ, cos θ, θ̇),
+    Dubins (x, y, sin θ, cos θ); ``float32 [M, F]``."""
+    x = np.asarray(states, dtype=np.float64)
+    if env == "pendulum":
+        f = np.stack([np.sin(x[:, 0]), np.cos(x[:, 0]), x[:, 1]], axis=1)
+    else:
+        f = np.stack([x[:, 0], x[:, 1], np.sin(x[:, 2]), np.cos(x[:, 2])], axis=1)
+    return f.astype(np.float32)
+
+
+def linear_probe(train_tokens: np.ndarray, train_states: np.ndarray, test_tokens: np.ndarray,
+                 test_states: np.ndarray, env: str,
+                 ridges: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)) -> dict:
+    """The encoder probe: ridge regression from the flattened tokens to the state
+    features (:func:`state_features`), its ridge chosen on a fifth of the training set,
+    refitted on all of it and scored on the test set; RMSE per state quantity in the
+    state's units (positions in m, angles in rad through atan2, rates in rad/s). Only
+    states in D count (outside it a Dubins frame shows an empty arena)."""
+    keep_a = np.asarray(lcbc.contains(env, "D", np.asarray(train_states, dtype=np.float64)), dtype=bool)
+    keep_b = np.asarray(lcbc.contains(env, "D", np.asarray(test_states, dtype=np.float64)), dtype=bool)
+    train_tokens, train_states = np.asarray(train_tokens)[keep_a], np.asarray(train_states)[keep_a]
+    test_tokens, test_states = np.asarray(test_tokens)[keep_b], np.asarray(test_states)[keep_b]
+    a = np.asarray(train_tokens, dtype=np.float64).reshape(len(train_tokens), -1)
+    b = np.asarray(test_tokens, dtype=np.float64).reshape(len(test_tokens), -1)
+    mu, sd = a.mean(0), a.std(0) + 1e-6
+    a, b = (a - mu) / sd, (b - mu) / sd
+    a = np.hstack([a, np.ones((len(a), 1))])
+    b = np.hstack([b, np.ones((len(b), 1))])
+    y = state_features(env, train_states).astype(np.float64)
+
+    def fit(x, t, lam):
+        return np.linalg.solve(x.T @ x + lam * len(x) * np.eye(x.shape[1]), x.T @ t)
+
+    cut = len(a) * 4 // 5
+    err = [float(((a[cut:] @ fit(a[:cut], y[:cut], lam) - y[cut:]) ** 2).mean()) for lam in ridges]
+    lam = ridges[int(np.argmin(err))]
+    p = b @ fit(a, y, lam)
+    t = np.asarray(test_states, dtype=np.float64)
+    wrap = lambda d: (d + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    rmse = lambda d: float(np.sqrt(np.mean(d ** 2)))  # noqa: E731
+    out = {"ridge": lam, "n_train": int(len(a)), "n_test": int(len(b))}
+    if env == "pendulum":
+        return {**out, "theta_rad": rmse(wrap(np.arctan2(p[:, 0], p[:, 1]) - t[:, 0])),
+                "theta_dot": rmse(p[:, 2] - t[:, 1])}
+    return {**out, "x_m": rmse(p[:, 0] - t[:, 0]), "y_m": rmse(p[:, 1] - t[:, 1]),
+            "theta_rad": rmse(wrap(np.arctan2(p[:, 2], p[:, 3]) - t[:, 2]))}
 
 
 @torch.no_grad()

@@ -154,6 +154,20 @@ def filtered_loop(bundle: Path, starts: np.ndarray, steps: int) -> dict:
             "reached_goal_rate": _rate(g), "overridden_steps": overridden}
 
 
+def filtered_nominals(env: str, bundle: Path, episodes: int, steps: int, seed: int,
+                      nominals: tuple[str, ...] = ("zero", "random", "adversarial", "reference")) -> dict:
+    """The filter protecting nominals it was not trained against (``lcbc.simulate --nominal``),
+    from starts in C: per nominal, episodes that entered U and the decision counts."""
+    out = {"init": "C", "episodes": episodes, "steps": steps, "seed": seed}
+    for nom in nominals:
+        s = lcbc.simulate(env, controller="filtered", nominal=nom, init="C", episodes=episodes, steps=steps,
+                          seed=seed, bundle=str(bundle))["summary"]
+        out[nom] = {k: s[k] for k in ("entered_u", "kept", "overridden", "backup", "fallbacks", "decisions",
+                                      "residual_alarms", "delta_b_violations_inside")}
+        out[nom]["kept_share"] = s["kept"] / max(1, s["decisions"])
+    return out
+
+
 def _rate(x: np.ndarray) -> float:
     return float(np.mean(x)) if len(x) else 0.0
 
@@ -218,6 +232,9 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
             sim_cmp["learned_enters_u_where_reference_does_not"] == 0
         res["closed_loop_lcbc_simulate"] = {"init": "D", "seed": ec.seed, "steps": ec.steps, **sim_cmp}
         log(f"evaluate-bundle: lcbc.simulate {sim_cmp}")
+        if ec.nominal_episodes:
+            res["filtered_nominals"] = filtered_nominals(env, bundle, ec.nominal_episodes, ec.steps, ec.seed)
+            log(f"evaluate-bundle: filtered nominals from C {res['filtered_nominals']}")
     else:
         starts = closed_loop_starts(env, ec.episodes, ec.seed)
         ref = closed_loop(models, starts, ec.steps, "reference")

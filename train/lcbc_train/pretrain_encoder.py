@@ -14,8 +14,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import lcbc
+
 from .config import EncoderConfig, RunConfig
-from .data import pretrain_frames
+from .data import encode_frames, linear_probe, pretrain_frames, state_features
 from .encoder import MaskedAutoencoder, SmallViT, build_encoder, freeze
 from .losses import mae_loss
 from .runs import (Timer, environment, load_checkpoint, lr_at, save_checkpoint, seed_everything,
@@ -43,13 +45,21 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
             log("warning: encoder.dinov2.weights is empty: using RANDOM weights (tests/benchmarks only)")
     else:
         pc = cfg.pretrain
-        frames = pretrain_frames(pc.data)
+        frames, states = pretrain_frames(pc.data, with_states=True)
         n_val = max(1, len(frames) // 10)
         train, val = frames[:-n_val], frames[-n_val:]
+        feats = state_features(pc.data.env, states[:-n_val])
+        feats = torch.from_numpy((feats - feats.mean(0)) / (feats.std(0) + 1e-6)).to(device)
+        # the probe reads frames of states in D only (outside, a Dubins frame shows an empty arena)
+        in_d = torch.from_numpy(np.asarray(lcbc.contains(pc.data.env, "D", states[:-n_val]), dtype=bool)).to(device)
         bg = torch.from_numpy(_background(frames).astype(np.int16))
         enc = SmallViT(cfg.encoder.small)
         mae = MaskedAutoencoder(enc, pc.decoder_dim, pc.decoder_depth).to(device)
-        opt = torch.optim.AdamW(mae.parameters(), lr=pc.lr, weight_decay=pc.weight_decay, betas=(0.9, 0.95))
+        params = list(mae.parameters())
+        if pc.probe_weight > 0:  # created only when used: the torch seed stream stays the one without it
+            probe = torch.nn.Linear(enc.num_tokens * cfg.encoder.small.dim, feats.shape[1]).to(device)
+            params += list(probe.parameters())
+        opt = torch.optim.AdamW(params, lr=pc.lr, weight_decay=pc.weight_decay, betas=(0.9, 0.95))
         rng = np.random.default_rng(cfg.seed)
         gen = torch.Generator(device=device).manual_seed(cfg.seed)
         p = cfg.encoder.small.patch
@@ -69,8 +79,15 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
         for step in range(pc.steps):
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, pc.steps, pc.lr, pc.warmup_steps)
-            batch = train[rng.integers(0, len(train), size=pc.batch_size)]
+            idx = rng.integers(0, len(train), size=pc.batch_size)
+            batch = train[idx]
             loss = loss_on(batch, gen)
+            if pc.probe_weight > 0:
+                z = enc(torch.from_numpy(batch).to(device)).reshape(len(idx), -1)
+                ti = torch.from_numpy(idx)
+                w = in_d[ti].float()[:, None]
+                err = ((probe(z) - feats[ti]) ** 2 * w).sum() / (w.sum() * feats.shape[1]).clamp_min(1.0)
+                loss = loss + pc.probe_weight * err
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -82,7 +99,18 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
             vgen = torch.Generator(device=device).manual_seed(999)
             vals = [float(loss_on(val[i:i + 256], vgen)) for i in range(0, len(val), 256)]
         enc = mae.encoder.to("cpu")
-        metrics = {"kind": "small", "trained": True, "objective": "masked auto-encoding",
+        # the probe: the state read linearly from the frozen tokens, fitted on training
+        # frames and scored on the held-out ones (never the head trained above)
+        k = min(len(train), 4000)
+        with torch.no_grad():
+            probe_metrics = linear_probe(encode_frames(enc, train[-k:], torch.device("cpu")).numpy(),
+                                         states[:-n_val][-k:],
+                                         encode_frames(enc, val, torch.device("cpu")).numpy(),
+                                         states[-n_val:], pc.data.env)
+        log(f"pretrain-encoder: linear probe on held-out frames {probe_metrics}")
+        metrics = {"kind": "small", "trained": True,
+                   "objective": "masked auto-encoding" + (" + state probe" if pc.probe_weight > 0 else ""),
+                   "probe": probe_metrics,
                    "frames": int(len(train)), "held_out_frames": int(n_val),
                    "final_loss": history[-1]["loss"], "held_out_loss": float(np.mean(vals)),
                    "history": history, "seconds": timer(), "environment": environment()}

@@ -245,6 +245,9 @@ class SafetyEvalConfig(_Config):
     """Seed of the initial states."""
     filtered: bool = True
     """Dubins: also run the same starts with lcbc.Monitor's filter in the loop (nominal = pi)."""
+    nominal_episodes: int = 100
+    """Pendulum: episodes from C per nominal (zero, random, adversarial, reference) run
+    through the filter by ``lcbc.simulate`` (0 = skip)."""
     verify_grid: list[int] = field(default_factory=lambda: [21, 21])
     """Grid of the small lcbc.verify run recorded in the metrics (empty: skip)."""
 
@@ -252,6 +255,7 @@ class SafetyEvalConfig(_Config):
         _check_int(f"{path}.episodes", self.episodes, 1)
         _check_int(f"{path}.steps", self.steps, 1)
         _check_int(f"{path}.settle_steps", self.settle_steps, 1)
+        _check_int(f"{path}.nominal_episodes", self.nominal_episodes, 0)
         _check_int(f"{path}.seed", self.seed, 0)
         if not isinstance(self.filtered, bool):
             _fail(f"{path}.filtered", "must be true or false")

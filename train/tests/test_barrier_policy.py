@@ -33,7 +33,7 @@ SAFE_TINY = ["--set", "data.reference_episodes=6", "--set", "data.reference_step
              "--set", "train.max_steps=30", "--set", "train.batch_size=16", "--set", "train.eval_every=5",
              "--set", "train.barrier_min_steps=5", "--set", "train.barrier_patience=1",
              "--set", "eval.episodes=6", "--set", "eval.steps=10", "--set", "eval.settle_steps=3",
-             "--set", "eval.verify_grid=3,3", "--set", "parity_batch=2",
+             "--set", "eval.verify_grid=3,3", "--set", "parity_batch=2", "--set", "eval.nominal_episodes=2",
              "--set", "dagger.episodes=3", "--set", "dagger.steps=5", "--set", "dagger.train_steps=3",
              "--set", "certify.rounds=2", "--set", "certify.pool=512", "--set", "certify.keep=16",
              "--set", "certify.steps_per_round=3", "--set", "certify.batch_size=16", "--set", "certify.jitter=1",
