@@ -5,14 +5,25 @@ arrays for the ``"pendulum"`` and ``"dubins"`` environments, seeded data
 generation, and Gymnasium environments in :mod:`lcbc.envs` (registered as
 ``lcbc/Pendulum-v0`` and ``lcbc/Dubins-v0`` when Gymnasium is installed).
 Bad shapes, dtypes, sizes or names raise ``ValueError`` or ``TypeError``.
+
+The run-time monitor is :class:`Monitor` (its errors are :class:`LcbcError`
+and its subclasses); :func:`simulate` and :func:`verify` are the command
+line's ``simulate`` and ``verify``. A bundle is a folder or the name of a
+shipped bundle (:func:`bundles` lists them).
 """
 
-from __future__ import annotations
-
 from ._lcbc import (
+    BundleError,
+    ConfigError,
     EpisodeStream,
+    InferenceError,
+    InputError,
+    LcbcError,
+    Monitor,
     Renderer,
+    RuntimeLoadError,
     __version__,
+    bundles,
     contains,
     env_info,
     generate,
@@ -20,21 +31,31 @@ from ._lcbc import (
     reference_action,
     render,
     sample,
+    simulate,
     step,
+    verify,
+    viable,
 )
 
-from ._lcbc import BundleError, ConfigError, InferenceError, InputError, LcbcError, Monitor, RuntimeLoadError  # noqa: F401
-from ._lcbc import simulate, verify  # noqa: F401
-
 ENVS = ("pendulum", "dubins")
+"""The environment names."""
 SETS = ("C", "U", "D")
+"""The set names: C (safe), U (unsafe), D (the state domain)."""
 
 __all__ = [
     "ENVS",
     "SETS",
+    "BundleError",
+    "ConfigError",
     "EpisodeStream",
+    "InferenceError",
+    "InputError",
+    "LcbcError",
+    "Monitor",
     "Renderer",
+    "RuntimeLoadError",
     "__version__",
+    "bundles",
     "contains",
     "env_info",
     "generate",
@@ -45,12 +66,13 @@ __all__ = [
     "simulate",
     "step",
     "verify",
+    "viable",
 ]
 
 try:  # Gymnasium is optional: `pip install lcbc[gym]`.
-    from . import envs  # noqa: F401
+    from . import envs
 
     envs.register()
-    __all__.append("envs")
+    __all__ += ["envs"]
 except ImportError:  # pragma: no cover - exercised only without gymnasium
     pass

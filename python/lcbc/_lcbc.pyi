@@ -42,6 +42,10 @@ class Renderer:
 def contains(env: EnvName, set: SetName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.bool_] | bool:
     """Membership (N,) of states in a set, or one bool for one state."""
 
+def viable(env: EnvName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.bool_] | bool:
+    """Whether some control keeps each state out of U for all time (a conservative test:
+    a state called viable is viable), (N,) or one bool."""
+
 def sample(env: EnvName, set: SetName, n: int, seed: int = 0, params: Params | None = None) -> npt.NDArray[np.float64]:
     """n states (n, d) drawn uniformly from a set, seeded."""
 
@@ -88,7 +92,14 @@ class EpisodeStream(Iterator[Episodes]):
     def __len__(self) -> int: ...
 
 def run_cli(argv: list[str]) -> int:
-    """Run the ``lcbc`` command line; returns its exit code."""
+    """Run the ``lcbc`` command line; returns its exit code (non-UTF-8 bytes may be passed as surrogates, as ``sys.argv`` holds them)."""
+
+def bundles() -> dict[str, str]:
+    """The shipped bundles, name -> folder; a name is accepted wherever a bundle is
+    (``Monitor("pendulum")``, ``verify(env, bundle="pendulum")``, ``--bundle pendulum``)."""
+
+def _wrap_states(env: EnvName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.float64]:
+    """States (N, d) or (d,) with the angle wrapped to [-pi, pi), as a step wraps it."""
 
 # --- monitor ---
 import os as _os
@@ -157,7 +168,12 @@ class Monitor:
     for the action the previous decision applied (positive: the world model was
     optimistic; NaN when there is none); ``residual_alarm`` is raised while it has
     exceeded ``epsilon`` on ``residual_alarm_steps`` consecutive observations. Both
-    are recorded only, never used to correct predictions. ``reset`` clears them.
+    are recorded only, never used to correct predictions. ``reset`` clears them
+    and the history; the step counter (``Decision["step"]``) keeps running.
+
+    ``bundle`` is a bundle folder or the name of a shipped bundle (``bundles()``;
+    a path that exists wins); anything else is a ``BundleError`` that lists the
+    shipped bundles.
     """
 
     def __init__(
@@ -217,8 +233,17 @@ def verify(
     actions: str = "policy",
     grid_points: int = 21,
     samples: int = 0,
+    params: dict[str, _Any] | None = None,
+    allow_params_mismatch: bool = False,
 ) -> dict[str, _Any]:
     """Check a bundle's barrier certificate over a state grid, as ``lcbc verify``.
+
+    ``params``: the true system's parameters (default: lcbc-sim's); a parameter
+    the bundle's ``env.params`` records differently raises ``ValueError`` unless
+    ``allow_params_mismatch`` (``params_check`` in the report says what differs).
+
+    ``bundle``: a folder or the name of a shipped bundle (``bundles()``); default:
+    the env's shipped bundle.
 
     Returns the report (the content of ``report.json``) plus ``timing``,
     ``files`` (with ``out``) and ``cells``: per-cell numpy arrays ``index``
@@ -265,7 +290,8 @@ def simulate(
     plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``
     ``(T,)``, ``b`` ``(T+1,)`` (NaN without a bundle), ``overridden`` ``(T,)``,
     ``reasons`` (list of str), ``residual`` ``(T,)`` (NaN where none) and
-    ``residual_alarm`` ``(T,)``.
+    ``residual_alarm`` ``(T,)``. ``bundle``: a folder or the name of a shipped
+    bundle (``bundles()``); default: the env's shipped bundle.
 
     ``nominal`` (``--nominal``; only with ``controller="filtered"``, else a
     ``ValueError``): ``"zero"``, ``"random"``, ``"adversarial"``, ``"reference"``

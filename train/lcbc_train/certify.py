@@ -225,20 +225,23 @@ def windows(env: str, encode: Encode, policy: nn.Module, starts: np.ndarray, his
     """H-frame windows started at ``starts`` and their true next frames.
 
     Frames x_0..x_{H-1} come from stepping the true dynamics forwards from the start
-    under one previous action per window (0, uniform in the box, or 0.3 x uniform: a
-    third each), so the history obeys the bundle's contract (slot t holds the action
-    applied at frame t). The last slot's action, the candidate, is uniform in the box,
+    under the earlier slots' actions (a third each: all 0, one uniform action held, a
+    fresh uniform action per slot), so the history obeys the bundle's contract (slot t
+    holds the action applied at frame t). The last slot's action, the candidate, is uniform in the box,
     a point of the monitor's grid ``candidates``, or pi's action (a third each)."""
     rng = np.random.default_rng(seed)
     n = len(starts)
     dims = env_dims(env)
     lo, hi = dims["action_low"][0], dims["action_high"][0]
     kind = rng.integers(0, 3, size=n)
-    uni = rng.uniform(lo, hi, size=n)
-    prev = np.where(kind == 0, 0.0, np.where(kind == 1, uni, 0.3 * uni))
+    # earlier slots: 0 (verify's default history), one uniform action held, or a fresh
+    # uniform action each slot (as a closed loop under a random nominal makes)
+    held = rng.uniform(lo, hi, size=n)
+    prev = np.stack([np.where(kind == 0, 0.0, np.where(kind == 1, held, rng.uniform(lo, hi, size=n)))
+                     for _ in range(history - 1)], axis=1) if history > 1 else np.zeros((n, 0))
     xs = [np.asarray(starts, dtype=np.float64)]
-    for _ in range(history - 1):
-        xs.append(lcbc.step(env, xs[-1], prev))
+    for j in range(history - 1):
+        xs.append(lcbc.step(env, xs[-1], prev[:, j]))
     hist = np.stack(xs, axis=1)
     now = hist[:, -1]
     tok, prop = encode(hist.reshape(-1, hist.shape[-1]))
@@ -250,8 +253,7 @@ def windows(env: str, encode: Encode, policy: nn.Module, starts: np.ndarray, his
     a_grid = grid[rng.integers(0, len(grid), size=n), 0]
     a_pi = _actions(_apply(policy, tok[:, -1], prop[:, -1]))
     cand = np.where(pick == 0, a_uni, np.where(pick == 1, a_grid, a_pi))
-    acts = np.repeat(prev[:, None], history, axis=1)
-    acts[:, -1] = cand
+    acts = np.concatenate([prev, cand[:, None]], axis=1)
     nxt = lcbc.step(env, now, cand)
     tok1, prop1 = encode(nxt)
     return {"tokens": tok, "proprio": prop, "actions": torch.from_numpy(acts.astype(np.float32)[..., None]),
@@ -367,7 +369,8 @@ def calibrate(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.
             "calibration": {"method": "split conformal, one-sided: B_true(next) - B_model(next)",
                             "states": "windows started uniformly in D near {B <= 0} (B <= %g), kept where "
                                       "B(now) <= 0; seed %d" % (cc.dyn_band, cc.seed + 200),
-                            "history": "true steps under a constant previous action (0, uniform, or 0.3 x uniform)",
+                            "history": "true steps under the earlier slots' actions: all 0, one uniform "
+                                       "action held, or fresh uniform actions (a third each)",
                             "candidates": "a third each: uniform in the box, the monitor's %d-point grid, pi" %
                                           cc.grid_points,
                             "error_in_b": stats}}

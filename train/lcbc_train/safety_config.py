@@ -288,9 +288,9 @@ class CertifyConfig(_Config):
     alpha: float = 0.5
     """The certificate's alpha (the manifest's): B(next) <= alpha B(now). Any alpha in (0, 1)
     makes {B <= 0} invariant; a smaller one leaves more room for epsilon inside."""
-    margin: float = 0.02
+    margin: float = 0.03
     """Margin gamma of the true Lie hinge."""
-    rounds: int = 16
+    rounds: int = 24
     """Counterexample rounds of step 1 (the learning rate falls geometrically to
     ``final_lr_factor`` x ``lr`` by the last one)."""
     final_lr_factor: float = 0.1
@@ -301,7 +301,7 @@ class CertifyConfig(_Config):
     """States with B <= band join the round's pairs (and the hinge's mask)."""
     keep: int = 4000
     """Worst counterexamples carried into later rounds."""
-    jitter: int = 4
+    jitter: int = 6
     """Jittered copies of each state with B <= band (and each counterexample) per round:
     Gaussian, ``jitter_scale`` x the spread of those states per state dim. The boundary of
     {B <= 0} is where the condition is hardest and a uniform pool puts few states there."""

@@ -1,29 +1,46 @@
-//! Finding and opening model bundles for the CLI.
+//! Finding and opening model bundles: shipped bundles by name, bundle folders.
 //!
-//! `--bundle DIR` wins. Without it, the shipped bundle `models/<env>` (a
-//! folder holding `manifest.json`) is looked for, in order, in:
+//! A bundle argument (`--bundle X`, `bundle=X` from Python, `lcbc.Monitor(X)`)
+//! is resolved by [`locate`]: a path that exists wins (`./pendulum` or any
+//! path with a separator is always a path); otherwise a bare name (`pendulum`)
+//! is the shipped bundle of that name; otherwise the error ([`UnknownBundle`])
+//! lists the shipped bundles. Without a bundle, the shipped bundle named after
+//! the env (`models/<env>`) is used ([`resolve`]).
 //!
-//! 1. `$LCBC_MODELS/<env>` when `LCBC_MODELS` is set (and nowhere else then),
+//! Shipped bundles are the folders `<root>/<name>/` holding `manifest.json`,
+//! for these roots in order (the first root holding a name wins; [`roots`]):
+//!
+//! 1. `$LCBC_MODELS` when `LCBC_MODELS` is set (and nowhere else then),
 //! 2. folders registered with [`add_search_dir`] (the Python wheel registers
 //!    its package's `lcbc/models`),
-//! 3. `models/<env>` in the folder of the running executable and each of its
+//! 3. `models/` in the folder of the running executable and each of its
 //!    ancestors (a source checkout's `target/<profile>/lcbc` finds the repo's
 //!    `models/`),
-//! 4. `models/<env>` in the current directory and each of its ancestors.
+//! 4. `models/` in the current directory and each of its ancestors.
 //!
-//! When none exists the error lists where it looked and how to fix it. The
-//! bundle's env must be the `--env` asked for, and its recorded env
-//! parameters (`env.params`) define the simulated env.
+//! [`shipped`] lists them (`lcbc bundles`, `lcbc.bundles()`); [`find`] looks
+//! one up by name. A Rust program that depends on `lcbc-core` only can call
+//! `lcbc_cli::bundles::find("pendulum")` (add `lcbc-cli` as a dependency) or
+//! pass the folder itself (`models/pendulum` in a checkout,
+//! `python -c 'import lcbc; print(lcbc.bundles()["pendulum"])'` for the
+//! wheel's copy).
+//!
+//! The bundle's env must be the `--env` asked for ([`open`]), and its recorded
+//! env parameters (`env.params`) define the simulated env ([`env_of`]).
 
 use anyhow::{bail, Context, Result};
+use clap::Args;
 use lcbc_core::Bundle;
 use lcbc_sim::{Env, EnvId};
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Component, Path, PathBuf};
 use std::sync::Mutex;
 
 static SEARCH_DIRS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
 
-/// Adds a folder that holds shipped bundles as `<dir>/<env>/manifest.json`.
+/// Adds a folder that holds shipped bundles as `<dir>/<name>/manifest.json`
+/// (searched after `$LCBC_MODELS` and before the `models/` folders).
 pub fn add_search_dir(dir: PathBuf) {
     let mut g = SEARCH_DIRS.lock().unwrap_or_else(|e| e.into_inner());
     if !g.contains(&dir) {
@@ -31,20 +48,18 @@ pub fn add_search_dir(dir: PathBuf) {
     }
 }
 
-fn candidates(env: EnvId) -> Vec<PathBuf> {
-    let name = env.as_str();
+/// The folders searched for shipped bundles, in order (see the module docs).
+pub fn roots() -> Vec<PathBuf> {
     if let Some(root) = std::env::var_os("LCBC_MODELS").filter(|v| !v.is_empty()) {
-        return vec![PathBuf::from(root).join(name)];
+        return vec![PathBuf::from(root)];
     }
     let mut out: Vec<PathBuf> = SEARCH_DIRS
         .lock()
         .unwrap_or_else(|e| e.into_inner())
-        .iter()
-        .map(|d| d.join(name))
-        .collect();
+        .clone();
     let mut push_ancestors = |start: &Path| {
         for dir in start.ancestors() {
-            let c = dir.join("models").join(name);
+            let c = dir.join("models");
             if !out.contains(&c) {
                 out.push(c);
             }
@@ -61,33 +76,197 @@ fn candidates(env: EnvId) -> Vec<PathBuf> {
     out
 }
 
-/// The bundle folder to use for `env`: `explicit`, else the shipped one.
+fn is_bundle_dir(dir: &Path) -> bool {
+    dir.join("manifest.json").is_file()
+}
+
+/// The shipped bundle called `name` (a folder `<root>/<name>` holding
+/// `manifest.json` in the first root that has one), if any.
+pub fn find(name: &str) -> Option<PathBuf> {
+    if !is_bare_name(Path::new(name)) {
+        return None;
+    }
+    roots()
+        .into_iter()
+        .map(|r| r.join(name))
+        .find(|c| is_bundle_dir(c))
+}
+
+/// Every shipped bundle: name → folder (for each name, the first root's).
+pub fn shipped() -> BTreeMap<String, PathBuf> {
+    let mut out = BTreeMap::new();
+    for root in roots() {
+        let Ok(rd) = std::fs::read_dir(&root) else {
+            continue;
+        };
+        let mut here: Vec<(String, PathBuf)> = rd
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                let name = e.file_name().into_string().ok()?;
+                let path = root.join(&name);
+                is_bundle_dir(&path).then_some((name, path))
+            })
+            .collect();
+        here.sort();
+        for (name, path) in here {
+            out.entry(name).or_insert(path);
+        }
+    }
+    out
+}
+
+/// A path of one plain component (`pendulum`, not `./pendulum` or `a/b`).
+fn is_bare_name(p: &Path) -> bool {
+    let mut c = p.components();
+    matches!((c.next(), c.next()), (Some(Component::Normal(_)), None))
+}
+
+/// A bundle argument that is neither an existing path nor a shipped bundle's name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownBundle {
+    /// The argument as given.
+    pub spec: PathBuf,
+    /// The shipped bundles there are (name → folder).
+    pub shipped: BTreeMap<String, PathBuf>,
+    /// Where shipped bundles were looked for (the first few roots).
+    pub searched: Vec<PathBuf>,
+}
+
+impl std::fmt::Display for UnknownBundle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let spec = self.spec.display();
+        if is_bare_name(&self.spec) {
+            write!(
+                f,
+                "no bundle `{spec}`: it is neither a folder nor the name of a shipped bundle"
+            )?;
+        } else {
+            write!(f, "bundle folder `{spec}` does not exist")?;
+        }
+        if self.shipped.is_empty() {
+            let shown: Vec<String> = self
+                .searched
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect();
+            write!(
+                f,
+                "; no shipped bundles were found either (looked in {}); pass a bundle folder or \
+                 set LCBC_MODELS to a folder holding <name>/manifest.json",
+                if shown.is_empty() {
+                    "nothing".to_string()
+                } else {
+                    shown.join(", ")
+                }
+            )
+        } else {
+            let list: Vec<String> = self
+                .shipped
+                .iter()
+                .map(|(n, p)| format!("{n} ({})", p.display()))
+                .collect();
+            write!(
+                f,
+                "; pass a bundle folder or the name of a shipped bundle: {}",
+                list.join(", ")
+            )
+        }
+    }
+}
+
+impl std::error::Error for UnknownBundle {}
+
+/// The bundle folder an argument names: the path itself when it exists, else
+/// the shipped bundle of that name (a bare name only), else [`UnknownBundle`].
+pub fn locate(spec: &Path) -> Result<PathBuf, UnknownBundle> {
+    if spec.exists() {
+        return Ok(spec.to_path_buf());
+    }
+    if let Some(s) = spec.to_str() {
+        if let Some(found) = find(s) {
+            return Ok(found);
+        }
+    }
+    Err(UnknownBundle {
+        spec: spec.to_path_buf(),
+        shipped: shipped(),
+        searched: roots().into_iter().take(6).collect(),
+    })
+}
+
+/// The bundle folder to use for `env`: `explicit` as [`locate`] resolves it,
+/// else the shipped bundle named after the env.
 pub fn resolve(explicit: Option<&Path>, env: EnvId) -> Result<PathBuf> {
     if let Some(p) = explicit {
-        return Ok(p.to_path_buf());
+        return Ok(locate(p)?);
     }
-    let cands = candidates(env);
-    if let Some(found) = cands.iter().find(|c| c.join("manifest.json").is_file()) {
-        return Ok(found.clone());
+    let name = env.as_str();
+    if let Some(found) = find(name) {
+        return Ok(found);
     }
-    let shown: Vec<String> = cands
+    let roots = roots();
+    let shown: Vec<String> = roots
         .iter()
         .take(6)
-        .map(|c| c.display().to_string())
+        .map(|c| c.join(name).display().to_string())
         .collect();
     bail!(
         "no bundle given (--bundle DIR, or bundle= from Python) and the shipped bundle \
-         models/{} was not found (looked in {}{}); pass a bundle or set LCBC_MODELS to a \
-         folder holding {}/manifest.json",
-        env.as_str(),
+         models/{name} was not found (looked in {}{}); pass a bundle or set LCBC_MODELS to a \
+         folder holding {name}/manifest.json",
         shown.join(", "),
-        if cands.len() > shown.len() {
+        if roots.len() > shown.len() {
             ", …"
         } else {
             ""
         },
-        env.as_str()
     )
+}
+
+/// Arguments of `lcbc bundles`.
+#[derive(Debug, Args)]
+pub struct BundlesArgs {
+    /// Print one JSON object (name → folder) on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `lcbc bundles`: lists the shipped bundles (name, folder), one a line.
+/// Output that cannot be written (a closed pipe) is an error, never a panic.
+pub fn run(args: &BundlesArgs) -> Result<u8> {
+    let all = shipped();
+    let text = if args.json {
+        let obj: serde_json::Map<String, serde_json::Value> = all
+            .iter()
+            .map(|(n, p)| (n.clone(), serde_json::Value::from(p.display().to_string())))
+            .collect();
+        serde_json::Value::Object(obj).to_string()
+    } else if all.is_empty() {
+        let shown: Vec<String> = roots()
+            .iter()
+            .take(6)
+            .map(|p| p.display().to_string())
+            .collect();
+        let _ = writeln!(
+            std::io::stderr(),
+            "no shipped bundles found (looked in {}); set LCBC_MODELS to a folder holding \
+             <name>/manifest.json",
+            shown.join(", ")
+        );
+        return Ok(crate::EXIT_OK);
+    } else {
+        let width = all.keys().map(String::len).max().unwrap_or(0);
+        let lines: Vec<String> = all
+            .iter()
+            .map(|(name, path)| format!("{name:<width$}  {}", path.display()))
+            .collect();
+        lines.join("\n")
+    };
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{text}")
+        .and_then(|()| out.flush())
+        .context("cannot write to stdout")?;
+    Ok(crate::EXIT_OK)
 }
 
 /// Opens (and hash-checks) the bundle at `dir` and checks it is for `env`.
@@ -169,17 +348,79 @@ pub fn env_of(bundle: &Bundle, id: EnvId) -> Result<Env> {
 mod tests {
     use super::*;
 
+    /// A root registered with [`add_search_dir`] holding one bundle-like folder `name`.
+    fn registered_root(tag: &str, name: &str) -> PathBuf {
+        let root = std::env::temp_dir().join(format!("lcbc-bundles-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(root.join(name)).unwrap();
+        std::fs::write(root.join(name).join("manifest.json"), b"{}").unwrap();
+        add_search_dir(root.clone());
+        root
+    }
+
     #[test]
-    fn explicit_bundle_wins_and_missing_is_a_clear_error() {
-        let p = Path::new("/some/where");
-        assert_eq!(resolve(Some(p), EnvId::Dubins).unwrap(), p);
-        // (a shipped bundle may exist later; only check the message when none does)
+    fn a_name_resolves_to_the_shipped_bundle_and_is_listed() {
+        if std::env::var_os("LCBC_MODELS").is_some() {
+            return; // LCBC_MODELS replaces every other root
+        }
+        let root = registered_root("name", "lcbc-test-named");
+        let want = root.join("lcbc-test-named");
+        assert_eq!(locate(Path::new("lcbc-test-named")).unwrap(), want);
+        assert_eq!(find("lcbc-test-named").unwrap(), want);
+        assert_eq!(shipped().get("lcbc-test-named"), Some(&want));
+        // a path with a separator is a path, never a name
+        let e = locate(Path::new("no/such/dir/lcbc-test-named")).unwrap_err();
+        assert!(e.to_string().contains("does not exist"), "{e}");
+        assert!(find("./lcbc-test-named").is_none());
+    }
+
+    #[test]
+    fn an_existing_path_wins_over_a_name() {
+        // `src` exists in the crate folder (cargo runs tests there); a shipped
+        // bundle of the same name must not shadow it
+        let _root = registered_root("wins", "src");
+        if Path::new("src").exists() {
+            assert_eq!(locate(Path::new("src")).unwrap(), Path::new("src"));
+        }
+        let abs = std::env::temp_dir();
+        assert_eq!(locate(&abs).unwrap(), abs);
+        assert_eq!(resolve(Some(&abs), EnvId::Dubins).unwrap(), abs);
+    }
+
+    #[test]
+    fn an_unknown_name_lists_the_shipped_bundles() {
+        if std::env::var_os("LCBC_MODELS").is_some() {
+            return;
+        }
+        let _root = registered_root("unknown", "lcbc-test-listed");
+        let e = locate(Path::new("no-such-bundle-name")).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("neither a folder nor the name of a shipped bundle"),
+            "{msg}"
+        );
+        assert!(msg.contains("lcbc-test-listed"), "{msg}");
+        // through resolve it stays a typed cause of the error chain
+        let e = resolve(Some(Path::new("no-such-bundle-name")), EnvId::Pendulum).unwrap_err();
+        assert!(e.downcast_ref::<UnknownBundle>().is_some(), "{e:#}");
+    }
+
+    #[test]
+    fn no_shipped_bundle_for_the_env_is_a_clear_error() {
+        // (a shipped bundle may exist; only check the message when none does)
         if let Err(e) = resolve(None, EnvId::Dubins) {
             let msg = format!("{e:#}");
             assert!(
                 msg.contains("models/dubins") && msg.contains("--bundle"),
                 "{msg}"
             );
+        }
+    }
+
+    #[test]
+    fn bare_names() {
+        assert!(is_bare_name(Path::new("pendulum")));
+        for p in ["./pendulum", "models/pendulum", "/pendulum", "..", ""] {
+            assert!(!is_bare_name(Path::new(p)), "{p}");
         }
     }
 }

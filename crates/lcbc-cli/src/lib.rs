@@ -6,8 +6,9 @@
 //!
 //! Modules: [`simulate`] (closed loops), [`verify`] (grid certificate
 //! checks, with [`history`] for histories consistent with the true dynamics
-//! and [`stats`] for Clopper–Pearson bounds), [`bundles`] (finding the
-//! shipped bundle), and private plotting and output helpers.
+//! and [`stats`] for Clopper–Pearson bounds), [`bundles`] (bundle arguments:
+//! folders and the shipped bundles by name; `lcbc bundles` lists them), and
+//! private plotting and output helpers.
 //!
 //! Exit codes: 0 success, 1 a safety property failed (used by `verify`),
 //! 2 usage error or failure. Errors are printed as one `error: …` line on
@@ -33,6 +34,7 @@ pub type Error = anyhow::Error;
 /// The JSON value type of reports.
 pub type Json = serde_json::Value;
 use std::ffi::OsString;
+use std::io::Write as _;
 
 /// lcbc: learned control barrier certificates in the latent space of a world
 /// model — simulate, verify and enforce them.
@@ -52,6 +54,9 @@ enum Command {
     /// action, and the ΔB condition under the world model and the true
     /// dynamics; exit 0 when it holds, 1 when violated, 2 on error.
     Verify(verify::VerifyArgs),
+    /// List the shipped bundles (name and folder): each name can be passed
+    /// as `--bundle NAME`, `bundle="NAME"` or `lcbc.Monitor("NAME")`.
+    Bundles(bundles::BundlesArgs),
 }
 
 /// Exit code of a successful run.
@@ -68,6 +73,12 @@ where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
+    // a closed stdout or stderr: nothing can be reported there, and a file
+    // this run opens could take its descriptor and receive the output
+    if let Some(which) = closed_std_stream() {
+        let _ = writeln!(std::io::stderr(), "error: {which} is closed");
+        return EXIT_ERROR;
+    }
     let cli = match Cli::try_parse_from(args) {
         Ok(cli) => cli,
         Err(e) => {
@@ -80,16 +91,33 @@ where
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(&args),
         Command::Verify(args) => verify::run(&args),
+        Command::Bundles(args) => bundles::run(&args),
     };
     // The wheel calls this from Python, where Rust's exit-time flush never runs.
     let _ = std::io::Write::flush(&mut std::io::stdout());
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // not eprintln!, which panics when stderr is a broken pipe
+            let _ = writeln!(std::io::stderr(), "error: {e:#}");
             EXIT_ERROR
         }
     }
+}
+
+/// `Some("stdout")` / `Some("stderr")` when that descriptor is not open.
+fn closed_std_stream() -> Option<&'static str> {
+    #[cfg(unix)]
+    {
+        use std::os::fd::AsFd;
+        if std::io::stdout().as_fd().try_clone_to_owned().is_err() {
+            return Some("stdout");
+        }
+        if std::io::stderr().as_fd().try_clone_to_owned().is_err() {
+            return Some("stderr");
+        }
+    }
+    None
 }
 
 /// A JSON number for a text summary, to 6 significant digits (the JSON

@@ -24,8 +24,8 @@
 //! nearest candidate, π as backup, fallbacks), its residual alarms, the
 //! overrides (steps whose applied action is not the nominal), min and max B,
 //! and the steps inside `{B ≤ 0}` whose next B violated `B(next) <= α·B(now)`.
-//! `--bundle` defaults to the shipped bundle `models/<env>` (see
-//! [`crate::bundles`]).
+//! `--bundle` takes a folder or a shipped bundle's name and defaults to the
+//! shipped bundle `models/<env>` (see [`crate::bundles`]).
 //!
 //! Starts: uniform in C, U or D, or (Dubins, `--init crossing`) uniform over
 //! the positions in C whose straight segment to the goal crosses the
@@ -34,7 +34,10 @@
 //! the goal.
 
 use crate::bundles;
-use crate::output::{ensure_dir, gif_bytes, png_bytes, print_line, write_atomic};
+use crate::output::{
+    ensure_dir, gif_bytes, png_bytes, print_line, remove_report, remove_stale_temporaries,
+    write_atomic,
+};
 use crate::{plot, short, EXIT_OK};
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
@@ -156,8 +159,9 @@ pub struct SimulateArgs {
     /// Print one JSON object on stdout instead of the text summary.
     #[arg(long)]
     pub json: bool,
-    /// Model bundle directory (default: the shipped bundle `models/<env>` for
-    /// learned and filtered; with reference, only B is monitored).
+    /// Model bundle: a folder, or the name of a shipped bundle (`lcbc
+    /// bundles`; a path that exists wins). Default: the shipped bundle
+    /// `models/<env>` for learned and filtered; with reference, only B is monitored.
     #[arg(long)]
     pub bundle: Option<PathBuf>,
     /// Side of the GIF's frames, pixels (16..=1024).
@@ -484,8 +488,25 @@ pub fn simulate(opts: &Options) -> Result<Outcome> {
     simulate_with(opts, &Scenario::default())
 }
 
+/// Most steps of one run, `episodes × steps` (the trajectories are kept
+/// for the report, the CSV and the plot): checked before any is run.
+pub const MAX_TOTAL_STEPS: usize = 1 << 22;
+
+/// Most frames of `episode0.gif`: the first this many states of episode 0
+/// (the GIF is encoded one frame at a time, never all held in memory).
+pub const MAX_GIF_FRAMES: usize = 1001;
+
 /// Checks the combination of options; the errors are usage errors.
 fn validate(opts: &Options, sc: &Scenario) -> Result<()> {
+    match opts.episodes.checked_mul(opts.steps) {
+        Some(t) if t <= MAX_TOTAL_STEPS && opts.episodes >= 1 && opts.steps >= 1 => {}
+        _ => anyhow::bail!(
+            "--episodes {} × --steps {} is more than {MAX_TOTAL_STEPS} steps in one run \
+             (each needs at least 1); run fewer or shorter episodes",
+            opts.episodes,
+            opts.steps
+        ),
+    }
     if let Some(n) = sc.nominal {
         if opts.controller != ControllerKind::Filtered {
             anyhow::bail!(
@@ -896,6 +917,18 @@ fn write_outputs(
     level: Option<&Level>,
 ) -> Result<Value> {
     ensure_dir(dir)?;
+    // the old summary goes before any new file replaces one it describes;
+    // the new one is written last (see `output`)
+    remove_stale_temporaries(
+        dir,
+        &[
+            "summary.json",
+            "trajectories.csv",
+            "trajectories.png",
+            "episode0.gif",
+        ],
+    );
+    remove_report(dir, "summary.json")?;
     let dim = env.state_dim();
 
     let mut csv = String::from("episode,step,");
@@ -952,19 +985,20 @@ fn write_outputs(
     if let Some(first) = runs.first() {
         let size = opts.gif_size;
         let scene = env.scene(size)?;
-        let frames = first
+        let states: Vec<&[f64]> = first
             .states
             .chunks_exact(dim)
-            .map(|s| {
-                let mut f = vec![0u8; lcbc_sim::render::frame_len(size)];
-                scene.render_into(s, &mut f).map(|()| f)
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+            .take(MAX_GIF_FRAMES)
+            .collect();
         let dt = match env {
             Env::Pendulum(p) => p.dt,
             Env::Dubins(p) => p.dt,
         };
-        let gif = gif_bytes(size as u32, &frames, (dt * 1000.0).round() as u32)?;
+        let delay = (dt * 1000.0).round().clamp(0.0, 65_535.0) as u32;
+        let gif = gif_bytes(size as u32, states.len(), delay, |i, f| {
+            f.resize(lcbc_sim::render::frame_len(size), 0);
+            Ok(scene.render_into(states[i], f)?)
+        })?;
         write_atomic(&dir.join("episode0.gif"), &gif)?;
     }
     Ok(json!({

@@ -9,6 +9,27 @@
 //! with the first axis slowest: `c = (i0·n1 + i1)·n2 + i2`. The state
 //! evaluated for a cell is exactly its grid point.
 //!
+//! ## The true system
+//!
+//! The true dynamics (histories, true next states, C, U and viability) are
+//! the environment's declared parameters: lcbc-sim's defaults, or the JSON
+//! object `--params` gives (`params=` from Python; keys as in the report's
+//! `params`). The bundle's `env.params` only record what it was trained
+//! with (no hash covers them): every parameter they record is compared with
+//! the true one, and a mismatch is refused (exit 2, naming each parameter)
+//! unless `--allow-params-mismatch`; the report's `params_check` says where
+//! the true parameters came from, what the bundle recorded and what differs.
+//!
+//! ## Limits
+//!
+//! Every size is checked before anything is allocated for it: the grid
+//! (each count >= 1, at most [`MAX_CELLS`] cells, counted without
+//! overflow, and [`MAX_HEADINGS`] Dubins headings), `--samples`
+//! ([`MAX_SAMPLES`]), `--grid-points` ([`MAX_GRID_POINTS`],
+//! [`MAX_CANDIDATES`] candidates, [`MAX_PAIRS`] pairs), `--batch` (65536)
+//! and `--threads` (256); the bundle's own sizes are bounded by
+//! [`lcbc_core::bundle`]'s limits.
+//!
 //! ## Per cell
 //!
 //! 1. **History.** `x_{t-H+1..t}` by integrating the true dynamics backwards
@@ -88,8 +109,11 @@
 //! **Exit criterion.** The certificate *holds* (exit 0) iff (a) no cell
 //! inside `{B ≤ 0}` violates the condition under the true dynamics with π's
 //! action or has a non-finite true `B(next)`, (b) no cell of U is certified
-//! (`B ≤ 0`), (c) every cell has a finite `B(now)` and a valid history (an
-//! error cell is never a pass), (d) the certified set is not empty (a
+//! (`B ≤ 0`), (c) every cell is evaluated: a valid history and finite
+//! `B(now)`, π's action, `B_model(next)`, `B_true(next)` and (with
+//! `--actions grid`) candidate values (an error cell is never a pass: a
+//! world model that returns NaN fails the verdict; `verdict.error_cells`
+//! counts them by kind), (d) the certified set is not empty (a
 //! barrier that certifies nothing holds nothing: never a vacuous pass), and
 //! (e) with `--actions grid`, no pair inside `{B ≤ 0}` whose robust model
 //! check passes fails the true condition or has a non-finite true `B(next)`
@@ -118,7 +142,10 @@
 use crate::bundles;
 use crate::heatmap::{self, Panel};
 use crate::history;
-use crate::output::{ensure_dir, png_bytes, print_line, write_atomic};
+use crate::output::{
+    ensure_dir, png_bytes, print_line, remove_report, remove_stale, remove_stale_temporaries,
+    write_atomic,
+};
 use crate::plot::Field;
 use crate::stats::{clopper_pearson_upper, percentile_sorted};
 use crate::{short, EXIT_OK, EXIT_VIOLATED};
@@ -134,6 +161,16 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
+
+/// The files `verify --out` writes.
+const OUTPUT_FILES: [&str; 6] = [
+    "report.json",
+    "cells.csv",
+    "samples.csv",
+    "b.png",
+    "margin_model.png",
+    "margin_true.png",
+];
 
 /// Confidence of the one-sided upper bounds.
 pub const CONFIDENCE: f64 = 0.95;
@@ -240,6 +277,12 @@ pub struct VerifyArgs {
     /// Random states drawn uniformly from D with --seed, evaluated like cells besides the grid (0 = none; at most 2^20).
     #[arg(long, default_value_t = 0)]
     pub samples: u64,
+    /// The true system's parameters as a JSON object overriding the env's defaults, e.g. '{"dt": 0.05}' (keys as in the report's "params"); default: lcbc-sim's defaults.
+    #[arg(long, value_name = "JSON")]
+    pub params: Option<String>,
+    /// Verify even when the true system's parameters differ from the bundle's training parameters (env.params); the difference is reported.
+    #[arg(long)]
+    pub allow_params_mismatch: bool,
 }
 
 /// Options of one verify run (the CLI flags, also built by the Python binding).
@@ -269,6 +312,12 @@ pub struct Options {
     pub grid_points: usize,
     /// Random states from D besides the grid (0 = none).
     pub samples: usize,
+    /// The true system's parameters, a JSON object overriding the env's
+    /// defaults (`None`: lcbc-sim's defaults); see [`true_env`].
+    pub params: Option<String>,
+    /// Verify even when the true system's parameters differ from the
+    /// bundle's `env.params` (the difference is reported either way).
+    pub allow_params_mismatch: bool,
 }
 
 /// Status of one cell under one dynamics.
@@ -533,6 +582,174 @@ pub fn default_grid(env: EnvId) -> Vec<usize> {
         EnvId::Pendulum => vec![101, 101],
         EnvId::Dubins => vec![41, 41, 8],
     }
+}
+
+/// The number of cells of a grid of `shape`, refused (before anything is
+/// allocated for it) when a count is 0, the product overflows, it exceeds
+/// [`MAX_CELLS`] or the headings exceed [`MAX_HEADINGS`].
+pub fn grid_cells(shape: &[usize]) -> Result<usize> {
+    if shape.contains(&0) {
+        bail!(
+            "the grid {} has a count of 0; every count must be >= 1",
+            fmt_grid(shape)
+        );
+    }
+    let n = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+    match n {
+        Some(n) if n <= MAX_CELLS => {}
+        _ => bail!(
+            "the grid {} has {} cells; at most {MAX_CELLS}",
+            fmt_grid(shape),
+            n.map_or_else(|| "more than 2^64".to_string(), |n| n.to_string())
+        ),
+    }
+    if let [_, _, k] = shape {
+        if *k > MAX_HEADINGS {
+            bail!(
+                "the dubins grid has at most {MAX_HEADINGS} headings (one heatmap panel each); got {}",
+                fmt_grid(shape)
+            );
+        }
+    }
+    Ok(n.unwrap_or(0))
+}
+
+/// Where the true system's parameters came from.
+const DEFAULT_PARAMS: &str = "lcbc-sim defaults";
+/// The true system's parameters were given (`--params` / `params=`).
+const GIVEN_PARAMS: &str = "--params";
+
+/// The true system verify checks against: `id`'s lcbc-sim defaults,
+/// overridden by `params` (a JSON object keyed as [`crate::simulate::params_json`]
+/// writes them, e.g. `{"dt": 0.05}`), validated. Returns the env and where
+/// its parameters came from. The bundle's `env.params` are never used for
+/// the truth: no hash covers them, and the true system is the user's to state.
+pub fn true_env(id: EnvId, params: Option<&str>) -> Result<(Env, &'static str)> {
+    let mut env = Env::new(id);
+    let Some(text) = params else {
+        return Ok((env, DEFAULT_PARAMS));
+    };
+    let v: Value = serde_json::from_str(text)
+        .map_err(|e| anyhow!("the true system's parameters (--params) are not JSON: {e}"))?;
+    let Some(obj) = v.as_object() else {
+        bail!(
+            "the true system's parameters (--params) must be a JSON object, e.g. {{\"dt\": 0.05}}"
+        );
+    };
+    let known = crate::simulate::params_json(&env);
+    for (k, val) in obj {
+        let field: Option<&mut f64> = match (&mut env, k.as_str()) {
+            (Env::Pendulum(p), "mass") => Some(&mut p.mass),
+            (Env::Pendulum(p), "length") => Some(&mut p.length),
+            (Env::Pendulum(p), "gravity") => Some(&mut p.gravity),
+            (Env::Pendulum(p), "dt") => Some(&mut p.dt),
+            (Env::Pendulum(p), "max_torque") => Some(&mut p.max_torque),
+            (Env::Dubins(p), "speed") => Some(&mut p.speed),
+            (Env::Dubins(p), "dt") => Some(&mut p.dt),
+            (Env::Dubins(p), "max_turn_rate") => Some(&mut p.max_turn_rate),
+            (Env::Dubins(p), "arena_half") => Some(&mut p.arena_half),
+            (Env::Dubins(p), "obstacle_radius") => Some(&mut p.obstacle_radius),
+            (Env::Dubins(p), "goal_radius") => Some(&mut p.goal_radius),
+            (Env::Dubins(p), "goal") => {
+                match val
+                    .as_array()
+                    .map(|a| a.iter().map(Value::as_f64).collect::<Vec<_>>())
+                {
+                    Some(g) if g.len() == 2 && g.iter().all(Option::is_some) => {
+                        p.goal = [g[0].unwrap_or(0.0), g[1].unwrap_or(0.0)];
+                    }
+                    _ => bail!("the true system's parameter goal (--params) must be [x, y]"),
+                }
+                None
+            }
+            _ => {
+                let names: Vec<&String> = known
+                    .as_object()
+                    .map(|o| o.keys().collect())
+                    .unwrap_or_default();
+                bail!(
+                    "unknown {} parameter {k:?} in --params; expected one of {names:?}",
+                    id.as_str()
+                )
+            }
+        };
+        if let Some(f) = field {
+            *f = val.as_f64().ok_or_else(|| {
+                anyhow!("the true system's parameter {k} (--params) must be a number, got {val}")
+            })?;
+        }
+    }
+    env.validate()
+        .context("the true system's parameters (--params)")?;
+    Ok((env, GIVEN_PARAMS))
+}
+
+/// The canonical name of a parameter key a manifest may use (its short forms m/l/g/v).
+fn canonical_param(env: &Env, key: &str) -> String {
+    match (env, key) {
+        (Env::Pendulum(_), "m") => "mass".into(),
+        (Env::Pendulum(_), "l") => "length".into(),
+        (Env::Pendulum(_), "g") => "gravity".into(),
+        (Env::Dubins(_), "v") => "speed".into(),
+        _ => key.to_string(),
+    }
+}
+
+/// Compares the true system's parameters with the bundle's `env.params` (the
+/// parameters it was trained with, as recorded): every parameter the bundle
+/// records must equal the true one (a key the env does not have is a
+/// mismatch too). A mismatch is an error unless `allow`; the returned block
+/// goes into the report as `params_check` either way.
+fn check_params(env: &Env, source: &str, bundle: &Bundle, allow: bool) -> Result<Value> {
+    let truth = crate::simulate::params_json(env);
+    let recorded = &bundle.manifest.env_params;
+    let mut mismatches = Vec::new();
+    if let Some(obj) = recorded.as_object() {
+        for (k, v) in obj {
+            let key = canonical_param(env, k);
+            let t = &truth[&key];
+            let same = match (t, v) {
+                (Value::Null, _) => false,
+                (Value::Array(a), Value::Array(b)) => {
+                    a.len() == b.len()
+                        && a.iter()
+                            .zip(b)
+                            .all(|(x, y)| x.as_f64().is_some() && x.as_f64() == y.as_f64())
+                }
+                _ => t.as_f64().is_some() && t.as_f64() == v.as_f64(),
+            };
+            if !same {
+                mismatches.push(json!({"key": k, "true": t, "bundle": v}));
+            }
+        }
+    }
+    let matches = mismatches.is_empty();
+    if !matches && !allow {
+        let what: Vec<String> = mismatches
+            .iter()
+            .map(|m| {
+                format!(
+                    "{} = {} (true) vs {} (bundle)",
+                    m["key"].as_str().unwrap_or("?"),
+                    m["true"],
+                    m["bundle"]
+                )
+            })
+            .collect();
+        bail!(
+            "the true system's parameters ({source}) differ from the bundle's training parameters (env.params in {}): {}; state the true system with --params (params= from Python) or pass --allow-params-mismatch (allow_params_mismatch=True) to verify against it anyway",
+            bundle.dir.join("manifest.json").display(),
+            what.join(", ")
+        );
+    }
+    Ok(json!({
+        "source": source,
+        "true": truth,
+        "bundle": recorded,
+        "matches": matches,
+        "mismatches": mismatches,
+        "mismatch_allowed": allow,
+    }))
 }
 
 /// The grid states, cell order (first axis slowest), flat `[n, dim]`.
@@ -968,6 +1185,9 @@ struct Judgement {
     u_certified: usize,
     /// Points without a finite B(now) or a valid history.
     invalid_now: usize,
+    /// Error points: any value of the point not finite or not evaluated
+    /// (history, B(now), B_model(next), B_true(next), a candidate's values).
+    errors: ErrorCells,
     /// Pairs inside whose robust check passes and whose true condition
     /// fails or is not finite (`--actions grid` only).
     sound_bad_inside: Option<usize>,
@@ -975,8 +1195,66 @@ struct Judgement {
     holds: bool,
 }
 
+/// The error points of a set, by what failed (a point may count in several).
+#[derive(Debug, Default, Clone, Copy)]
+struct ErrorCells {
+    /// Points with any error.
+    total: usize,
+    /// The history failed its check.
+    history: usize,
+    /// B(now) not finite.
+    b_now: usize,
+    /// π's action not finite.
+    action: usize,
+    /// B_model(next) not finite.
+    model_next: usize,
+    /// B_true(next) not finite.
+    true_next: usize,
+    /// Some candidate's B_model(next) or B_true(next) not finite.
+    candidates: usize,
+}
+
+impl ErrorCells {
+    fn of(cells: &Cells) -> ErrorCells {
+        let kk = cells.n_candidates();
+        let mut e = ErrorCells::default();
+        for i in 0..cells.len() {
+            let h = !cells.history_ok[i];
+            let b = !cells.b_now[i].is_finite();
+            let a = !cells.action[i].is_finite();
+            let m = !cells.b_next_model[i].is_finite();
+            let t = !cells.b_next_true[i].is_finite();
+            let c = (0..kk).any(|k| {
+                !(cells.cand_b_model[i * kk + k].is_finite()
+                    && cells.cand_b_true[i * kk + k].is_finite())
+            });
+            e.history += usize::from(h);
+            e.b_now += usize::from(b);
+            e.action += usize::from(a);
+            e.model_next += usize::from(m);
+            e.true_next += usize::from(t);
+            e.candidates += usize::from(c);
+            e.total += usize::from(h || b || a || m || t || c);
+        }
+        e
+    }
+
+    fn json(&self) -> Value {
+        json!({
+            "total": self.total,
+            "history": self.history,
+            "b_now": self.b_now,
+            "action": self.action,
+            "model_next": self.model_next,
+            "true_next": self.true_next,
+            "candidates": self.candidates,
+        })
+    }
+}
+
 fn judge(cells: &Cells) -> Judgement {
     let n = cells.len();
+    let errors = ErrorCells::of(cells);
     let inside: Vec<usize> = (0..n).filter(|&i| cells.certified(i)).collect();
     let true_bad_inside = inside
         .iter()
@@ -990,9 +1268,12 @@ fn judge(cells: &Cells) -> Judgement {
         .count();
     let sound_bad_inside = (cells.n_candidates() > 0)
         .then(|| inside.iter().map(|&i| cells.candidate_counts(i).2).sum());
+    // (c) every point evaluated: an error anywhere in a point (under the
+    // model too: a world model that returns NaN is not a pass) fails it
     let holds = true_bad_inside == 0
         && u_certified == 0
         && invalid_now == 0
+        && errors.total == 0
         && !inside.is_empty()
         && sound_bad_inside.unwrap_or(0) == 0;
     Judgement {
@@ -1000,6 +1281,7 @@ fn judge(cells: &Cells) -> Judgement {
         true_bad_inside,
         u_certified,
         invalid_now,
+        errors,
         sound_bad_inside,
         holds,
     }
@@ -1142,7 +1424,7 @@ fn verdict_fields(j: &Judgement, coverage: &Value) -> serde_json::Map<String, Va
     let criteria = json!({
         "no_true_violation_inside": j.true_bad_inside == 0,
         "no_u_cell_certified": j.u_certified == 0,
-        "all_cells_evaluated": j.invalid_now == 0,
+        "all_cells_evaluated": j.invalid_now == 0 && j.errors.total == 0,
         "certified_set_nonempty": !j.inside.is_empty(),
         "sound_inside": j.sound_bad_inside.map(|k| k == 0),
     });
@@ -1155,6 +1437,8 @@ fn verdict_fields(j: &Judgement, coverage: &Value) -> serde_json::Map<String, Va
     );
     o.insert("u_cells_certified".into(), json!(j.u_certified));
     o.insert("cells_without_finite_b_now".into(), json!(j.invalid_now));
+    o.insert("error_cells".into(), json!(j.errors.total));
+    o.insert("error_cells_by_kind".into(), j.errors.json());
     o.insert("certified_set_empty".into(), json!(j.inside.is_empty()));
     o.insert(
         "sound_violations_or_errors_inside".into(),
@@ -1344,24 +1628,24 @@ pub fn alpha_f64(alpha: f32) -> f64 {
 /// Runs a whole verify: sweep, report, files.
 pub fn verify(opts: &Options) -> Result<Outcome> {
     let t0 = Instant::now();
-    let dir = bundles::resolve(opts.bundle.as_deref(), opts.env)?;
-    let bundle = bundles::open(&dir, opts.env)?;
-    let env = bundles::env_of(&bundle, opts.env)?;
+    // every size the caller controls is checked before anything is allocated
+    // (or any bundle read): the grid first, as counts
     let shape = opts.grid.clone().unwrap_or_else(|| default_grid(opts.env));
-    let axes = axes(&env, &shape)?;
-    let n: usize = shape
-        .iter()
-        .try_fold(1usize, |a, &d| a.checked_mul(d))
-        .unwrap_or(usize::MAX);
-    if n > MAX_CELLS {
-        bail!(
-            "the grid {} has {n} cells; at most {MAX_CELLS}",
-            fmt_grid(&shape)
-        );
-    }
+    let n = grid_cells(&shape)?;
     if opts.threads == 0 || opts.batch == 0 {
         bail!("threads and batch (--threads, --batch) must be at least 1");
     }
+    if opts.samples > MAX_SAMPLES {
+        bail!(
+            "at most {MAX_SAMPLES} samples (--samples), got {}",
+            opts.samples
+        );
+    }
+    let (env, params_source) = true_env(opts.env, opts.params.as_deref())?;
+    let dir = bundles::resolve(opts.bundle.as_deref(), opts.env)?;
+    let bundle = bundles::open(&dir, opts.env)?;
+    let params_check = check_params(&env, params_source, &bundle, opts.allow_params_mismatch)?;
+    let axes = axes(&env, &shape)?;
     let mf = &bundle.manifest;
     let (lo, hi) = (f64::from(mf.action_low[0]), f64::from(mf.action_high[0]));
     if !opts.prev_action.is_finite() || opts.prev_action < lo || opts.prev_action > hi {
@@ -1404,12 +1688,6 @@ pub fn verify(opts: &Options) -> Result<Outcome> {
             lcbc_core::filter::grid(&mf.action_low, &mf.action_high, opts.grid_points)
         }
     };
-    if opts.samples > MAX_SAMPLES {
-        bail!(
-            "at most {MAX_SAMPLES} samples (--samples), got {}",
-            opts.samples
-        );
-    }
     if let Some(out) = &opts.out {
         ensure_dir(out)?;
     }
@@ -1442,7 +1720,8 @@ pub fn verify(opts: &Options) -> Result<Outcome> {
         s.shape = vec![opts.samples];
     }
     let sweep_s = t1.elapsed().as_secs_f64();
-    let (report, holds) = build_report(opts, &bundle, &env, &axes, &cells, samples.as_ref())?;
+    let (mut report, holds) = build_report(opts, &bundle, &env, &axes, &cells, samples.as_ref())?;
+    report["params_check"] = params_check;
     let files = match &opts.out {
         Some(out) => Some(write_outputs(
             out,
@@ -1561,6 +1840,13 @@ fn write_outputs(
     let m_model = cells.margin(&cells.b_next_model);
     let m_true = cells.margin(&cells.b_next_true);
 
+    // the old report goes before any new file replaces one it describes
+    // (and stale files of earlier runs with it); the new one comes last
+    remove_stale_temporaries(dir, &OUTPUT_FILES);
+    remove_report(dir, "report.json")?;
+    if samples.is_none() {
+        remove_stale(dir, "samples.csv")?;
+    }
     write_atomic(
         &dir.join("cells.csv"),
         points_csv(env, cells, Some(&shape)).as_bytes(),
@@ -1676,6 +1962,8 @@ pub fn options(args: &VerifyArgs) -> Options {
         grid_points: args.grid_points as usize,
         // an impossible count is refused by `verify`, before anything is allocated
         samples: usize::try_from(args.samples).unwrap_or(usize::MAX),
+        params: args.params.clone(),
+        allow_params_mismatch: args.allow_params_mismatch,
     }
 }
 
@@ -1708,8 +1996,8 @@ fn failed_criteria(v: &Value) -> Vec<String> {
         ),
         ("u_cells_certified", "cells of U certified (B <= 0)"),
         (
-            "cells_without_finite_b_now",
-            "cells without a finite B(now) or a valid history",
+            "error_cells",
+            "cells with an error (a failed history or a non-finite B(now), action, B_model(next), B_true(next) or candidate value; never a pass)",
         ),
         (
             "sound_violations_or_errors_inside",

@@ -284,3 +284,100 @@ fn help_and_version_exit_0() {
         String::from_utf8_lossy(&lcbc(&["simulate", "--help"]).stdout).contains("--controller")
     );
 }
+
+#[test]
+fn bundles_lists_the_shipped_bundles_by_name() {
+    // the binary in target/<profile>/ finds the checkout's models/ (the
+    // executable's ancestors), unless LCBC_MODELS says otherwise
+    let out = Command::new(env!("CARGO_BIN_EXE_lcbc"))
+        .args(["bundles", "--json"])
+        .env_remove("LCBC_MODELS")
+        .output()
+        .unwrap();
+    let listed = json(&out);
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    for name in ["pendulum", "dubins"] {
+        if !root.join(name).join("manifest.json").is_file() {
+            continue; // a shipped bundle being rebuilt
+        }
+        let path = PathBuf::from(listed[name].as_str().unwrap());
+        assert!(path.join("manifest.json").is_file(), "{listed}");
+    }
+    let text = lcbc(&["bundles"]);
+    assert!(text.status.success());
+    let text = String::from_utf8_lossy(&text.stdout);
+    for name in listed.as_object().unwrap().keys() {
+        assert!(text.lines().any(|l| l.starts_with(name.as_str())), "{text}");
+    }
+    // LCBC_MODELS replaces every other place
+    let dir = tmpdir("models-root");
+    std::fs::create_dir_all(dir.join("mine")).unwrap();
+    std::fs::copy(
+        root.join("../crates/lcbc-core/tests/fixtures/tiny/manifest.json"),
+        dir.join("mine/manifest.json"),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_lcbc"))
+        .args(["bundles", "--json"])
+        .env("LCBC_MODELS", &dir)
+        .output()
+        .unwrap();
+    let only = json(&out);
+    assert_eq!(only.as_object().unwrap().len(), 1, "{only}");
+    assert!(only["mine"].as_str().unwrap().ends_with("mine"), "{only}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bundle_name_that_is_neither_a_folder_nor_shipped_lists_the_shipped_ones() {
+    for cmd in ["simulate", "verify"] {
+        let out = Command::new(env!("CARGO_BIN_EXE_lcbc"))
+            .args([cmd, "--env", "pendulum", "--bundle", "no-such-bundle"])
+            .env_remove("LCBC_MODELS")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {err}");
+        assert!(
+            err.contains("no bundle `no-such-bundle`")
+                && err.contains("neither a folder nor the name of a shipped bundle"),
+            "{cmd}: {err}"
+        );
+        let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models");
+        if models.join("pendulum/manifest.json").is_file() {
+            assert!(err.contains("pendulum ("), "{cmd}: {err}");
+        }
+        assert!(out.stdout.is_empty());
+    }
+}
+
+#[test]
+fn simulate_takes_a_shipped_bundle_by_name() {
+    let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    if !models.join("pendulum/manifest.json").is_file() {
+        return; // being rebuilt
+    }
+    let run = |bundle: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_lcbc"))
+            .args([
+                "simulate",
+                "--env",
+                "pendulum",
+                "--episodes",
+                "1",
+                "--steps",
+                "5",
+                "--json",
+                "--bundle",
+                bundle,
+            ])
+            .env_remove("LCBC_MODELS")
+            .output()
+            .unwrap();
+        json(&out)
+    };
+    let by_name = run("pendulum");
+    let by_path = run(models.join("pendulum").to_str().unwrap());
+    assert_eq!(by_name["summary"], by_path["summary"]);
+    assert_eq!(by_name["bundle"]["name"], by_path["bundle"]["name"]);
+}

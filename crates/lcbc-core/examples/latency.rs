@@ -178,11 +178,7 @@ fn main() {
         "bundle": bundle,
         "library": rt.library().display().to_string(),
         "intra_threads": threads,
-        "single_row_exact": {
-            "dynamics": mon.models_mut().single_row_exact(lcbc_core::Role::Dynamics),
-            "barrier": mon.models_mut().single_row_exact(lcbc_core::Role::Barrier),
-            "policy": mon.models_mut().single_row_exact(lcbc_core::Role::Policy),
-        },
+        "chunk_rows": lcbc_core::models::CHUNK_ROWS,
         "zero": kept,
         "mixed": mixed,
     });

@@ -19,7 +19,8 @@ Bundles written:
 * ``positive`` -- the analytic bundle with ``B = p^2 + 1 > 0`` everywhere: an empty
                   certified set, which ``lcbc verify`` reports as violated (exit 1).
 * ``variants`` -- single ONNX files for the bad-input catalogue (wrong dtype,
-                  wrong output shape, wrong output name, NaN barrier).
+                  wrong output shape, wrong output name, NaN barrier, NaN
+                  dynamics).
 
 Everything is seeded and deterministic: running the script twice gives the same
 bytes (the test suite checks the committed files against their manifests).
@@ -149,16 +150,19 @@ def dynamics(rng, t: int, d: int, h: int, a: int, p: int) -> bytes:
     )
 
 
-def analytic_dynamics(t: int, d: int, h: int, a: int, p: int) -> bytes:
-    """z' = z_last, p' = p_last + 0.1 * a_last (A = P = 1)."""
+def analytic_dynamics(t: int, d: int, h: int, a: int, p: int, nan: bool = False) -> bytes:
+    """z' = z_last, p' = p_last + 0.1 * a_last (A = P = 1); with ``nan``, p' is NaN."""
     nodes = [
         helper.make_node("Gather", ["tokens", "last"], ["next_tokens"], axis=1),
         helper.make_node("Gather", ["proprio", "last"], ["p_last"], axis=1),
         helper.make_node("Gather", ["actions", "last"], ["a_last"], axis=1),
         helper.make_node("Mul", ["a_last", "k"], ["da"]),
-        helper.make_node("Add", ["p_last", "da"], ["next_proprio"]),
+        helper.make_node("Add", ["p_last", "da"], ["p_next" if nan else "next_proprio"]),
     ]
     inits = [_init("last", np.array(h - 1, dtype=np.int64)), _init("k", np.array(0.1, dtype=np.float32))]
+    if nan:
+        nodes.append(helper.make_node("Add", ["p_next", "nanc"], ["next_proprio"]))
+        inits.append(_init("nanc", np.array(np.nan, dtype=np.float32)))
     return _model(
         nodes,
         [
@@ -438,6 +442,8 @@ def main() -> None:
         "barrier_nan.onnx": head(rng, 16, 8, 1, 1, "barrier", nan=True),
         "policy_wrong_name.onnx": head(rng, 16, 8, 1, 1, "policy", low=low, high=high, out_name="act"),
         "encoder_wrong_size.onnx": encoder(rng, 32, 4, 8),
+        # a world model that predicts NaN everywhere (the analytic bundle's dynamics)
+        "dynamics_nan.onnx": analytic_dynamics(16, 8, 3, 1, 1, nan=True),
     }
     for k, v in variants.items():
         with open(os.path.join(vdir, k), "wb") as f:

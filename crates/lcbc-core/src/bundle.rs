@@ -54,7 +54,26 @@
 //! checked with `epsilon = 0` (the plain condition), and says so.
 //!
 //! Shapes list integers for fixed dims and strings for dynamic ones (the batch
-//! dim must be dynamic). [`Bundle::open`] checks, before any number is
+//! dim must be dynamic).
+//!
+//! # Limits
+//!
+//! Every size a manifest controls is bounded before anything is allocated
+//! for it: `frame_size` in `16..=`[`MAX_FRAME_SIZE`], `history` in
+//! `1..=`[`MAX_HISTORY`], `proprio_dim` and `action_dim` in
+//! `1..=`[`MAX_VECTOR_DIM`], `tokens.count · tokens.dim <=`
+//! [`MAX_LATENT_LEN`] and `history · tokens.count · tokens.dim <=`
+//! [`MAX_DYNAMICS_ROW`] (one dynamics row), at most [`MAX_FILES`] entries in
+//! `files`. Every number is checked in the precision it is used in:
+//! `action_box` and `alpha` are used as f32, so a value finite in f64 but not
+//! in f32 (`1e39`) is refused, and so is a box whose width `high - low` or
+//! sum `low + high` (the centre) overflows f32.
+//!
+//! Files are read only when they are regular files (after symlinks): a FIFO,
+//! a device (`/dev/zero`) or a folder is refused before it is read (a FIFO is
+//! opened non-blocking, so swapping one in after the check cannot hang the
+//! read either), and no more than [`MAX_MANIFEST_BYTES`] (the manifest) or
+//! [`MAX_FILE_BYTES`] (every other file) are read. [`Bundle::open`] checks, before any number is
 //! computed: the schema and version, that every file the manifest names is
 //! listed in `files` with a matching sha256, and that the declared signatures
 //! agree with the declared dims; [`crate::Models::load`] then checks each ONNX
@@ -72,6 +91,23 @@ use crate::error::{BundleError, Result};
 
 /// The manifest format version this build reads.
 pub const FORMAT_VERSION: u32 = 1;
+
+/// Largest `frame_size` (the renderer's largest frame), pixels.
+pub const MAX_FRAME_SIZE: usize = 4096;
+/// Largest `history`.
+pub const MAX_HISTORY: usize = 64;
+/// Largest `proprio_dim` and `action_dim`.
+pub const MAX_VECTOR_DIM: usize = 64;
+/// Largest latent, `tokens.count · tokens.dim` floats.
+pub const MAX_LATENT_LEN: usize = 1 << 20;
+/// Largest dynamics row, `history · tokens.count · tokens.dim` floats.
+pub const MAX_DYNAMICS_ROW: usize = 1 << 22;
+/// Most entries of `files`.
+pub const MAX_FILES: usize = 64;
+/// Largest `manifest.json`, bytes.
+pub const MAX_MANIFEST_BYTES: u64 = 16 << 20;
+/// Largest model or parity file (or any other file `files` lists), bytes.
+pub const MAX_FILE_BYTES: u64 = 1 << 30;
 
 /// The environment a bundle was trained for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -290,27 +326,69 @@ impl Manifest {
             return Err(f.invalid("env.params", "must be an object"));
         }
         let frame_size = f.positive(root, "frame_size")?;
-        if frame_size < 16 {
-            return Err(f.invalid("frame_size", "must be >= 16"));
+        if !(16..=MAX_FRAME_SIZE).contains(&frame_size) {
+            return Err(f.invalid("frame_size", &format!("must be in 16..={MAX_FRAME_SIZE}")));
         }
         let tokens = f.object(f.req(root, "tokens")?, "tokens")?;
         let token_count = f.positive(tokens, "tokens.count")?;
         let token_dim = f.positive(tokens, "tokens.dim")?;
+        let latent = token_count.saturating_mul(token_dim);
+        if latent > MAX_LATENT_LEN {
+            return Err(f.invalid(
+                "tokens",
+                &format!("count * dim is {latent}, at most {MAX_LATENT_LEN}"),
+            ));
+        }
         let proprio_dim = f.positive(root, "proprio_dim")?;
         let action_dim = f.positive(root, "action_dim")?;
+        for (field, v) in [("proprio_dim", proprio_dim), ("action_dim", action_dim)] {
+            if v > MAX_VECTOR_DIM {
+                return Err(f.invalid(field, &format!("must be in 1..={MAX_VECTOR_DIM}")));
+            }
+        }
         let bx = f.object(f.req(root, "action_box")?, "action_box")?;
         let action_low = f.floats(bx, "action_box.low", action_dim)?;
         let action_high = f.floats(bx, "action_box.high", action_dim)?;
         if action_low.iter().zip(&action_high).any(|(l, h)| l >= h) {
             return Err(f.invalid("action_box", "every low must be < high"));
         }
+        // the monitor computes the centre (the fallback) and the candidate
+        // grid, low + (high - low)·t, in f32: both must stay finite
+        if action_low
+            .iter()
+            .zip(&action_high)
+            .any(|(l, h)| !(h - l).is_finite() || !(l + h).is_finite())
+        {
+            return Err(f.invalid(
+                "action_box",
+                "high - low and low + high must be finite in float32",
+            ));
+        }
         let history = f.positive(root, "history")?;
+        if history > MAX_HISTORY {
+            return Err(f.invalid("history", &format!("must be in 1..={MAX_HISTORY}")));
+        }
+        let row = history.saturating_mul(latent);
+        if row > MAX_DYNAMICS_ROW {
+            return Err(f.invalid(
+                "history",
+                &format!(
+                    "history * tokens.count * tokens.dim is {row}, at most {MAX_DYNAMICS_ROW}"
+                ),
+            ));
+        }
         let alpha = f.float(root, "alpha")?;
         if !(alpha > 0.0 && alpha <= 1.0) {
             return Err(f.invalid("alpha", "must be in (0, 1]"));
         }
         let parity = f.string(root, "parity")?;
         let files_v = f.object(f.req(root, "files")?, "files")?;
+        if files_v.len() > MAX_FILES {
+            return Err(f.invalid(
+                "files",
+                &format!("lists {} files, at most {MAX_FILES}", files_v.len()),
+            ));
+        }
         let mut files = BTreeMap::new();
         for (k, h) in files_v {
             let field = format!("files.{k}");
@@ -578,10 +656,12 @@ impl Fields<'_> {
             .req(o, field)?
             .as_f64()
             .ok_or_else(|| self.invalid(field, "must be a number"))?;
-        if !x.is_finite() {
-            return Err(self.invalid(field, "must be finite"));
+        // checked in the precision it is used in (f32): 1e39 is finite in f64 only
+        let y = x as f32;
+        if !x.is_finite() || !y.is_finite() {
+            return Err(self.invalid(field, "must be finite in float32"));
         }
-        Ok(x as f32)
+        Ok(y)
     }
     fn robust(&self, v: &Value) -> Result<Robust, BundleError> {
         let o = self.object(v, "robust")?;
@@ -630,10 +710,11 @@ impl Fields<'_> {
                 &format!("must have {n} values (action_dim), has {}", a.len()),
             ));
         }
+        // checked in the precision they are used in (f32): 1e39 is finite in f64 only
         a.iter()
-            .map(|x| match x.as_f64() {
-                Some(v) if v.is_finite() => Ok(v as f32),
-                _ => Err(self.invalid(field, "must hold finite numbers")),
+            .map(|x| match x.as_f64().map(|v| v as f32) {
+                Some(v) if v.is_finite() => Ok(v),
+                _ => Err(self.invalid(field, "must hold numbers finite in float32")),
             })
             .collect()
     }
@@ -726,27 +807,32 @@ pub struct Bundle {
 
 impl Bundle {
     /// Open `dir`: parse and check the manifest, read every file it lists and check its sha256.
+    ///
+    /// Only regular files are read, each up to its limit (module docs,
+    /// "Limits"); the model and parity bytes are kept, the other listed files
+    /// are only hashed.
     pub fn open(dir: impl AsRef<Path>) -> Result<Bundle, BundleError> {
         let dir = dir.as_ref().to_path_buf();
         if !dir.is_dir() {
             return Err(BundleError::NotAFolder { path: dir });
         }
         let mpath = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&mpath).map_err(|e| BundleError::MissingFile {
+        let bytes = read_regular(&mpath, MAX_MANIFEST_BYTES)?;
+        let text = String::from_utf8(bytes).map_err(|e| BundleError::Json {
             file: mpath.clone(),
-            message: e.to_string(),
+            message: format!("not UTF-8: {e}"),
         })?;
         if text.trim().is_empty() {
             return Err(BundleError::EmptyFile { file: mpath });
         }
         let manifest = Manifest::parse(&text, &mpath)?;
+        let keep = |name: &str| {
+            name == manifest.parity.as_str() || manifest.models.iter().any(|m| m.file == name)
+        };
         let mut blobs: BTreeMap<String, Vec<u8>> = BTreeMap::new();
         for (name, expected) in &manifest.files {
             let path = dir.join(name);
-            let bytes = std::fs::read(&path).map_err(|e| BundleError::MissingFile {
-                file: path.clone(),
-                message: e.to_string(),
-            })?;
+            let bytes = read_regular(&path, MAX_FILE_BYTES)?;
             if bytes.is_empty() {
                 return Err(BundleError::EmptyFile { file: path });
             }
@@ -759,7 +845,9 @@ impl Bundle {
                     actual,
                 });
             }
-            blobs.insert(name.clone(), bytes);
+            if keep(name) {
+                blobs.insert(name.clone(), bytes);
+            }
         }
         let take = |name: &str| blobs.get(name).cloned().unwrap_or_default();
         let model_bytes = [
@@ -769,6 +857,7 @@ impl Bundle {
             take(&manifest.models[3].file),
         ];
         let parity_bytes = take(&manifest.parity);
+        drop(blobs);
         Ok(Bundle {
             dir,
             manifest,
@@ -792,6 +881,72 @@ impl Bundle {
         let file = self.dir.join(&self.manifest.parity);
         ParitySet::parse(&self.parity_bytes, &file)
     }
+}
+
+/// `O_NONBLOCK`: opening a FIFO must not wait for a writer.
+#[cfg(any(target_os = "linux", target_os = "android"))]
+const O_NONBLOCK: i32 = 0o4000;
+#[cfg(any(target_os = "macos", target_os = "ios", target_os = "freebsd"))]
+const O_NONBLOCK: i32 = 0x0004;
+#[cfg(not(any(
+    target_os = "linux",
+    target_os = "android",
+    target_os = "macos",
+    target_os = "ios",
+    target_os = "freebsd"
+)))]
+const O_NONBLOCK: i32 = 0;
+
+/// Reads `path` if it is a regular file (symlinks followed) of at most
+/// `limit` bytes. Anything else (a FIFO, a device such as `/dev/zero`, a
+/// folder) is refused before it is read; the check is repeated on the open
+/// handle, which is opened non-blocking, so a file swapped in between
+/// cannot hang or flood the read.
+pub fn read_regular(path: &Path, limit: u64) -> Result<Vec<u8>, BundleError> {
+    use std::io::Read;
+    let missing = |e: std::io::Error| BundleError::MissingFile {
+        file: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let check = |md: &std::fs::Metadata| -> Result<(), BundleError> {
+        if !md.is_file() {
+            return Err(BundleError::NotARegularFile {
+                file: path.to_path_buf(),
+            });
+        }
+        if md.len() > limit {
+            return Err(BundleError::TooLarge {
+                file: path.to_path_buf(),
+                size: md.len(),
+                limit,
+            });
+        }
+        Ok(())
+    };
+    check(&std::fs::metadata(path).map_err(missing)?)?;
+    let mut opts = std::fs::OpenOptions::new();
+    opts.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        opts.custom_flags(O_NONBLOCK);
+    }
+    let file = opts.open(path).map_err(missing)?;
+    let md = file.metadata().map_err(missing)?;
+    check(&md)?;
+    let mut bytes = Vec::new();
+    // `limit + 1`: a file that grew past the limit since its metadata is refused, not cut
+    file.take(limit.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(missing)?;
+    if bytes.len() as u64 > limit {
+        return Err(BundleError::TooLarge {
+            file: path.to_path_buf(),
+            size: bytes.len() as u64,
+            limit,
+        });
+    }
+    Ok(bytes)
 }
 
 /// Lower-case hex sha256 of `bytes`.
@@ -857,7 +1012,10 @@ pub struct ParitySet {
 }
 
 impl ParitySet {
-    fn parse(bytes: &[u8], file: &Path) -> Result<ParitySet, BundleError> {
+    /// Parse and check a parity set (`file` names it in errors): every
+    /// tensor's shape must hold exactly its data (the product is computed
+    /// without overflow) and its dtype must be known.
+    pub fn parse(bytes: &[u8], file: &Path) -> Result<ParitySet, BundleError> {
         let p: ParitySet = serde_json::from_slice(bytes).map_err(|e| BundleError::Parity {
             file: file.to_path_buf(),
             field: "<document>".into(),
@@ -870,8 +1028,8 @@ impl ParitySet {
             ("policy", &p.policy),
         ] {
             for (name, t) in case.inputs.iter().chain(case.outputs.iter()) {
-                let n: usize = t.shape.iter().product();
-                if n != t.data.len() || !(t.dtype == "uint8" || t.dtype == "float32") {
+                let n = t.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+                if n != Some(t.data.len()) || !(t.dtype == "uint8" || t.dtype == "float32") {
                     return Err(BundleError::Parity {
                         file: file.to_path_buf(),
                         field: format!("{role}.{name}"),

@@ -78,11 +78,20 @@ impl Error {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum RuntimeError {
-    /// `ORT_DYLIB_PATH` names a file that does not exist.
-    #[error("ORT_DYLIB_PATH is set to `{path}`, which does not exist; point it at libonnxruntime (e.g. .../site-packages/onnxruntime/capi/libonnxruntime.so.1.31.1) or unset it to use the installed `onnxruntime` Python package")]
+    /// `ORT_DYLIB_PATH` names a path that does not exist.
+    #[error("ORT_DYLIB_PATH is set to `{path}`, which does not exist; point it at libonnxruntime or the folder holding it (e.g. .../site-packages/onnxruntime/capi) or unset it to use the installed `onnxruntime` Python package")]
     EnvPathMissing {
         /// The value of `ORT_DYLIB_PATH`.
         path: PathBuf,
+    },
+    /// `ORT_DYLIB_PATH` (`env_var`) or an explicit library path names a folder
+    /// that holds no ONNX Runtime library (nor does its `capi/` subfolder).
+    #[error("{} `{path}`, a folder that holds no ONNX Runtime library (libonnxruntime.so*, libonnxruntime*.dylib or onnxruntime.dll), nor does its capi/ folder; point it at the library or at the folder holding it (e.g. .../site-packages/onnxruntime/capi)", dir_subject(.env_var))]
+    NoLibraryInDir {
+        /// The folder.
+        path: PathBuf,
+        /// Whether the folder came from `ORT_DYLIB_PATH` (else from an explicit path).
+        env_var: bool,
     },
     /// A library path given explicitly does not exist.
     #[error("ONNX Runtime library `{path}` does not exist")]
@@ -117,6 +126,15 @@ pub enum RuntimeError {
     Environment(String),
 }
 
+/// The start of [`RuntimeError::NoLibraryInDir`]'s message.
+fn dir_subject(env_var: &bool) -> &'static str {
+    if *env_var {
+        "ORT_DYLIB_PATH is set to"
+    } else {
+        "the ONNX Runtime library path is"
+    }
+}
+
 /// A bundle failed its checks. Every variant names the file and the field.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -140,6 +158,23 @@ pub enum BundleError {
     EmptyFile {
         /// The file.
         file: PathBuf,
+    },
+    /// A file is not a regular file (after symlinks): a FIFO, a device, a
+    /// folder. It is refused without being read.
+    #[error("bundle file `{file}` is not a regular file (a FIFO, device or folder is never read)")]
+    NotARegularFile {
+        /// The file.
+        file: PathBuf,
+    },
+    /// A file is larger than its limit (see [`crate::bundle`], "Limits").
+    #[error("bundle file `{file}` has {size} bytes, more than the limit of {limit}")]
+    TooLarge {
+        /// The file.
+        file: PathBuf,
+        /// Its size (or the bytes read before the limit was passed).
+        size: u64,
+        /// The limit.
+        limit: u64,
     },
     /// A JSON file does not parse.
     #[error("`{file}` is not valid JSON: {message}")]

@@ -6,57 +6,54 @@
 //! against the manifest before anything runs. Every call takes a batch of `n`
 //! rows, checks buffer lengths, and checks the output sizes it gets back; it is
 //! what the [`crate::Monitor`] uses per step and what `verify` uses to sweep a
-//! grid in one call per model.
+//! grid.
 //!
-//! Batch invariance: results are bit-identical whatever the batch size. A
-//! model whose graph multiplies an `[N, K]` matrix can take ONNX Runtime's
-//! one-row GEMV kernel at `N = 1`, which rounds differently from its GEMM. At
-//! load, each of the dynamics, barrier and policy is probed: [`PROBE_ROWS`]
-//! deterministic rows are run as one batch and one row at a time, and if every
-//! single-row output equals its batch row to the bit the model runs single
-//! rows as they are; otherwise (the models of the test fixtures) a single row
-//! runs as two identical rows, which takes the GEMM path. Which models pass
-//! is a property of the graph and ONNX Runtime's kernels, so it is measured,
-//! not assumed (the shipped pendulum dynamics, barrier and policy pass; the
-//! shipped Dubins dynamics does not and runs doubled). The encoder works on
-//! `N·T >= 2` token rows and runs as is.
+//! # Binding by name
+//!
+//! Every input is fed, and every output read, by its contract name
+//! (`tokens`, `actions`, `proprio`, ... see [`crate::bundle`]), never by its
+//! position in the manifest or in the graph: a manifest that lists the
+//! dynamics inputs as `[tokens, proprio, actions]` gets the same results as
+//! one in contract order. The names are checked at load: the manifest's
+//! declared names are exactly the contract's ([`Manifest::parse`]) and the
+//! graph's are exactly the manifest's ([`Models::load`]).
+//!
+//! # Batch invariance
+//!
+//! Results are bit-identical whatever the batch size, by construction: every
+//! session run has exactly [`CHUNK_ROWS`] rows. A call of `n` rows runs
+//! `ceil(n / CHUNK_ROWS)` times, the last chunk padded to the full size by
+//! repeating its last row (the padding's outputs are dropped). A row's result
+//! therefore comes from the same graph at the same shape whatever `n` is, so
+//! ONNX Runtime picks the same kernels (its MLAS library has, for instance, a
+//! one-row GEMV path whose rounding differs from its GEMM) and the same
+//! thread partition. What is left is that the models compute each row on its
+//! own, which the contract requires (no op mixes rows) and which the tests
+//! check to the bit: every position in a chunk, and batch sizes 1 to 64, for
+//! each model, `Monitor::check`, `check_many` and `filter`, and `verify
+//! --batch`. The encoder is chunked the same way.
+//!
+//! The cost is that a single row pays for [`CHUNK_ROWS`] rows; for the
+//! shipped models one chunk costs about as much as two single-row runs.
 
 use std::time::Instant;
 
-use ort::session::Session;
+use ort::session::{Session, SessionInputValue};
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
 use crate::bundle::{fmt_shape, Bundle, DType, Dim, Manifest, Role, TensorSpec};
 use crate::error::{BundleError, Error, Result};
 use crate::runtime::{Runtime, SessionOptions};
 
+/// Rows of every session run (see the module docs, "Batch invariance").
+pub const CHUNK_ROWS: usize = 4;
+
 struct Model {
     session: Session,
-    inputs: Vec<String>,
-    outputs: Vec<String>,
-    /// One row gives the same bits as that row in a batch (see the module docs).
-    single_row_exact: bool,
-}
-
-/// Rows of the load-time batch-invariance probe.
-pub const PROBE_ROWS: usize = 4;
-
-/// Deterministic probe values in `[lo, hi)` (a fixed LCG; no randomness).
-fn probe_values(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
-    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
-    (0..n)
-        .map(|_| {
-            x = x
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let u = (x >> 40) as f32 / (1u64 << 24) as f32;
-            lo + (hi - lo) * u
-        })
-        .collect()
-}
-
-fn same_bits(a: &[f32], b: &[f32]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    /// The contract's input names, in contract order.
+    inputs: Vec<&'static str>,
+    /// The contract's output names, in contract order.
+    outputs: Vec<&'static str>,
 }
 
 /// The loaded models of one bundle.
@@ -67,6 +64,7 @@ pub struct Models {
     barrier: Model,
     policy: Model,
     runtime: Runtime,
+    pad_frames: Vec<u8>,
     pad: [Vec<f32>; 3],
     session_time: std::time::Duration,
     session_runs: u64,
@@ -167,39 +165,56 @@ impl Model {
                 message: e.to_string(),
             })?;
         let base = format!("models.{}", role.as_str());
-        let inputs = check_outlets(
+        check_outlets(
             &file,
             &format!("{base}.inputs"),
             session.inputs(),
             &spec.inputs,
         )?;
-        let outputs = check_outlets(
+        check_outlets(
             &file,
             &format!("{base}.outputs"),
             session.outputs(),
             &spec.outputs,
         )?;
+        // bound by the contract's names (module docs): the manifest lists
+        // exactly these names (checked when it was parsed), in any order
+        let (ins, outs) = bundle.manifest.expected(role);
+        let inputs: Vec<&'static str> = ins.iter().map(|x| x.0).collect();
+        let outputs: Vec<&'static str> = outs.iter().map(|x| x.0).collect();
+        for (kind, names, declared) in [
+            ("inputs", &inputs, &spec.inputs),
+            ("outputs", &outputs, &spec.outputs),
+        ] {
+            let mut a: Vec<&str> = names.clone();
+            let mut b: Vec<&str> = declared.iter().map(|t| t.name.as_str()).collect();
+            a.sort_unstable();
+            b.sort_unstable();
+            if a != b {
+                return Err(BundleError::Signature {
+                    file,
+                    field: format!("{base}.{kind}"),
+                    reason: format!("names {b:?}, the contract requires {a:?}"),
+                }
+                .into());
+            }
+        }
         Ok(Model {
             session,
             inputs,
             outputs,
-            single_row_exact: false,
         })
     }
 }
 
-/// `src` twice, in `buf`: single-row calls run as two identical rows so that
-/// they take the same GEMM kernels as batched calls (ONNX Runtime's MLAS has a
-/// separate GEMV path for one row whose rounding differs), which makes results
-/// bit-identical across batch sizes.
-fn dup<'b>(buf: &'b mut Vec<f32>, src: &[f32]) -> &'b [f32] {
-    buf.clear();
-    buf.extend_from_slice(src);
-    buf.extend_from_slice(src);
-    buf
+/// `n · per_row`, or an input error when it overflows.
+fn rows_len(what: &str, n: usize, per_row: usize) -> Result<usize> {
+    n.checked_mul(per_row)
+        .ok_or_else(|| Error::input(what, format!("{n} rows of {per_row} values overflow")))
 }
 
-fn need(what: &str, got: usize, want: usize) -> Result<()> {
+fn need(what: &str, got: usize, n: usize, per_row: usize) -> Result<()> {
+    let want = rows_len(what, n, per_row)?;
     if got != want {
         return Err(Error::input(
             what,
@@ -216,19 +231,49 @@ fn ort_err(model: &'static str) -> impl Fn(ort::Error) -> Error {
     }
 }
 
-/// Copy output `idx` of `outs` into `dst` (resized), checking the element count.
-fn take(
+/// Rows `c..c + r` of `data` (rows of `len` values), padded to
+/// [`CHUNK_ROWS`] rows by repeating the last one (in `pad`) when `r` is short.
+fn chunk<'b, T: Copy>(
+    data: &'b [T],
+    len: usize,
+    c: usize,
+    r: usize,
+    pad: &'b mut Vec<T>,
+) -> &'b [T] {
+    let rows = &data[c * len..(c + r) * len];
+    if r == CHUNK_ROWS {
+        return rows;
+    }
+    pad.clear();
+    pad.extend_from_slice(rows);
+    let last = &rows[(r - 1) * len..];
+    for _ in r..CHUNK_ROWS {
+        pad.extend_from_slice(last);
+    }
+    pad
+}
+
+/// `[CHUNK_ROWS, dims...]`.
+fn chunk_shape(dims: &[usize]) -> Vec<usize> {
+    let mut s = Vec::with_capacity(dims.len() + 1);
+    s.push(CHUNK_ROWS);
+    s.extend_from_slice(dims);
+    s
+}
+
+/// Output `name` of a chunk run (`CHUNK_ROWS` rows of `per_row` values).
+fn output<'o>(
     model: &'static str,
     name: &str,
-    outs: &ort::session::SessionOutputs<'_>,
-    expected: usize,
-    dst: &mut Vec<f32>,
-) -> Result<()> {
+    outs: &'o ort::session::SessionOutputs<'_>,
+    per_row: usize,
+) -> Result<&'o [f32]> {
     let v = outs.get(name).ok_or_else(|| Error::Inference {
         model,
         message: format!("output `{name}` missing"),
     })?;
     let (_, data) = v.try_extract_tensor::<f32>().map_err(ort_err(model))?;
+    let expected = CHUNK_ROWS * per_row;
     if data.len() != expected {
         return Err(Error::OutputShape {
             model,
@@ -237,119 +282,62 @@ fn take(
             got: data.len(),
         });
     }
-    dst.clear();
-    dst.extend_from_slice(data);
-    Ok(())
+    Ok(data)
+}
+
+/// One f32 input of a chunk run: its rows and the dims of one row.
+struct In<'a> {
+    data: &'a [f32],
+    dims: Vec<usize>,
+}
+
+impl In<'_> {
+    fn len(&self) -> usize {
+        self.dims.iter().product()
+    }
+}
+
+/// Runs `m` on rows `c..c + r` of `ins` (bound to the contract's input
+/// names, in order), padded to [`CHUNK_ROWS`] rows.
+#[allow(clippy::too_many_arguments)]
+fn run_chunk<'s>(
+    session: &'s mut Session,
+    names: &[&'static str],
+    name: &'static str,
+    ins: &[In<'_>],
+    c: usize,
+    r: usize,
+    pads: &mut [Vec<f32>; 3],
+    time: &mut std::time::Duration,
+) -> Result<ort::session::SessionOutputs<'s>> {
+    let e = ort_err(name);
+    let mut values: Vec<(&'static str, SessionInputValue<'_>)> = Vec::with_capacity(ins.len());
+    for ((x, pad), key) in ins.iter().zip(pads.iter_mut()).zip(names) {
+        let rows = chunk(x.data, x.len(), c, r, pad);
+        let t = TensorRef::from_array_view((chunk_shape(&x.dims), rows)).map_err(&e)?;
+        values.push((*key, t.into()));
+    }
+    let t0 = Instant::now();
+    let outs = session.run(values).map_err(&e)?;
+    *time += t0.elapsed();
+    Ok(outs)
 }
 
 impl Models {
     /// Build the four sessions and check their signatures against the manifest.
     pub fn load(runtime: &Runtime, bundle: &Bundle, opts: &SessionOptions) -> Result<Models> {
-        let mut m = Models {
+        Ok(Models {
             manifest: bundle.manifest.clone(),
             encoder: Model::load(runtime, bundle, Role::Encoder, opts)?,
             dynamics: Model::load(runtime, bundle, Role::Dynamics, opts)?,
             barrier: Model::load(runtime, bundle, Role::Barrier, opts)?,
             policy: Model::load(runtime, bundle, Role::Policy, opts)?,
             runtime: runtime.clone(),
+            pad_frames: Vec::new(),
             pad: [Vec::new(), Vec::new(), Vec::new()],
             session_time: std::time::Duration::ZERO,
             session_runs: 0,
-        };
-        m.probe_single_rows();
-        Ok(m)
-    }
-
-    /// The load-time batch-invariance probe (module docs). A probe that fails
-    /// to run leaves the model on the two-row path; the error shows up again
-    /// on the first real call.
-    fn probe_single_rows(&mut self) {
-        let mf = &self.manifest;
-        let (h, ld, a, p, r) = (
-            mf.history,
-            mf.latent_len(),
-            mf.action_dim,
-            mf.proprio_dim,
-            PROBE_ROWS,
-        );
-        let tokens = probe_values(r * h * ld, 1, -2.0, 2.0);
-        let mut actions = probe_values(r * h * a, 2, 0.0, 1.0);
-        for (i, x) in actions.iter_mut().enumerate() {
-            let (lo, hi) = (mf.action_low[i % a], mf.action_high[i % a]);
-            *x = lo + (hi - lo) * *x;
-        }
-        let proprio = probe_values(r * h * p, 3, -2.0, 2.0);
-        // each model on its own: the flags start false, so every batch below
-        // runs as is and every single row as two rows until decided
-        let rows = |buf: &[f32], width: usize, i: usize| buf[i * width..(i + 1) * width].to_vec();
-        let run_dyn = |m: &mut Models, n: usize, z: &[f32], ac: &[f32], pr: &[f32]| {
-            let (mut zn, mut pn) = (Vec::new(), Vec::new());
-            m.run_dynamics(z, ac, pr, n, false, &mut zn, &mut pn)
-                .map(|_| (zn, pn))
-        };
-        let dyn_ok = (|| -> Result<bool> {
-            let (zb, pb) = run_dyn(self, r, &tokens, &actions, &proprio)?;
-            for i in 0..r {
-                let (z1, p1) = run_dyn(
-                    self,
-                    1,
-                    &rows(&tokens, h * ld, i),
-                    &rows(&actions, h * a, i),
-                    &rows(&proprio, h * p, i),
-                )?;
-                if !same_bits(&z1, &zb[i * ld..(i + 1) * ld])
-                    || !same_bits(&p1, &pb[i * p..(i + 1) * p])
-                {
-                    return Ok(false);
-                }
-            }
-            Ok(true)
-        })()
-        .unwrap_or(false);
-        let z_now = &tokens[..r * ld];
-        let p_now = &proprio[..r * p];
-        let head_ok = |m: &mut Models, role: Role, width: usize| -> bool {
-            (|| -> Result<bool> {
-                let mut ob = Vec::new();
-                m.run_head(role, z_now, p_now, r, width, false, &mut ob)?;
-                for i in 0..r {
-                    let mut o1 = Vec::new();
-                    m.run_head(
-                        role,
-                        &rows(z_now, ld, i),
-                        &rows(p_now, p, i),
-                        1,
-                        width,
-                        false,
-                        &mut o1,
-                    )?;
-                    if !same_bits(&o1, &ob[i * width..(i + 1) * width]) {
-                        return Ok(false);
-                    }
-                }
-                Ok(true)
-            })()
-            .unwrap_or(false)
-        };
-        let bar_ok = head_ok(self, Role::Barrier, 1);
-        let pol_ok = head_ok(self, Role::Policy, a);
-        self.dynamics.single_row_exact = dyn_ok;
-        self.barrier.single_row_exact = bar_ok;
-        self.policy.single_row_exact = pol_ok;
-        // the probe is not part of the caller's session time
-        self.session_time = std::time::Duration::ZERO;
-        self.session_runs = 0;
-    }
-
-    /// Whether `role` runs single rows as they are (true) or as two identical
-    /// rows (false), as decided by the load-time probe (module docs).
-    pub fn single_row_exact(&self, role: Role) -> bool {
-        match role {
-            Role::Encoder => true,
-            Role::Dynamics => self.dynamics.single_row_exact,
-            Role::Barrier => self.barrier.single_row_exact,
-            Role::Policy => self.policy.single_row_exact,
-        }
+        })
     }
 
     /// Total wall time spent inside ONNX Runtime `Session::run` calls, and their
@@ -366,23 +354,23 @@ impl Models {
     /// Encode `n` frames (`uint8 [n,S,S,3]`) into tokens (`[n,T,D]`), written to `out`.
     pub fn encode_into(&mut self, frames: &[u8], n: usize, out: &mut Vec<f32>) -> Result<()> {
         let s = self.manifest.frame_size;
-        need("frames", frames.len(), n * s * s * 3)?;
+        let (flen, ld) = (self.manifest.frame_len(), self.manifest.latent_len());
+        need("frames", frames.len(), n, flen)?;
+        out.clear();
         let m = &mut self.encoder;
-        let t = TensorRef::from_array_view(([n, s, s, 3], frames)).map_err(ort_err("encoder"))?;
-        let t0 = Instant::now();
-        let outs = m
-            .session
-            .run(ort::inputs![m.inputs[0].as_str() => t])
-            .map_err(ort_err("encoder"))?;
-        self.session_time += t0.elapsed();
-        self.session_runs += 1;
-        take(
-            "encoder",
-            &m.outputs[0],
-            &outs,
-            n * self.manifest.latent_len(),
-            out,
-        )
+        let e = ort_err("encoder");
+        for c in (0..n).step_by(CHUNK_ROWS) {
+            let r = CHUNK_ROWS.min(n - c);
+            let x = chunk(frames, flen, c, r, &mut self.pad_frames);
+            let t = TensorRef::from_array_view(([CHUNK_ROWS, s, s, 3], x)).map_err(&e)?;
+            let t0 = Instant::now();
+            let outs = m.session.run(ort::inputs![m.inputs[0] => t]).map_err(&e)?;
+            self.session_time += t0.elapsed();
+            self.session_runs += 1;
+            let z = output("encoder", m.outputs[0], &outs, ld)?;
+            out.extend_from_slice(&z[..r * ld]);
+        }
+        Ok(())
     }
 
     /// Encode `n` frames; returns `[n,T,D]` row-major.
@@ -396,11 +384,13 @@ impl Models {
     /// distinct frame: byte-identical frames (found by hash, confirmed byte
     /// by byte) share one encoding. The encoder is batch-invariant (module
     /// docs), so the tokens are the same bits as encoding every frame.
+    /// `n` is at most what `frames` holds, so the bookkeeping is bounded by
+    /// the caller's own buffer.
     pub fn encode_distinct(&mut self, frames: &[u8], n: usize) -> Result<Vec<f32>> {
         use std::collections::HashMap;
         use std::hash::{Hash, Hasher};
         let flen = self.manifest.frame_len();
-        need("frames", frames.len(), n * flen)?;
+        need("frames", frames.len(), n, flen)?;
         let frame = |i: usize| &frames[i * flen..(i + 1) * flen];
         // representative of each frame, and the distinct frames in first-seen order
         let mut first: HashMap<u64, Vec<usize>> = HashMap::with_capacity(n);
@@ -446,60 +436,44 @@ impl Models {
         next_tokens: &mut Vec<f32>,
         next_proprio: &mut Vec<f32>,
     ) -> Result<()> {
-        let pad = !self.dynamics.single_row_exact;
-        self.run_dynamics(tokens, actions, proprio, n, pad, next_tokens, next_proprio)
-    }
-
-    /// [`Models::dynamics_into`], a single row doubled iff `pad_single`.
-    #[allow(clippy::too_many_arguments)]
-    fn run_dynamics(
-        &mut self,
-        tokens: &[f32],
-        actions: &[f32],
-        proprio: &[f32],
-        n: usize,
-        pad_single: bool,
-        next_tokens: &mut Vec<f32>,
-        next_proprio: &mut Vec<f32>,
-    ) -> Result<()> {
-        let (h, t, d, a, p) = self.dynamics_dims(tokens, actions, proprio, n)?;
-        let (tokens, actions, proprio, nr) = if n == 1 && pad_single {
-            let [x, y, z] = &mut self.pad;
-            (dup(x, tokens), dup(y, actions), dup(z, proprio), 2)
-        } else {
-            (tokens, actions, proprio, n)
-        };
-        let m = &mut self.dynamics;
-        let e = ort_err("dynamics");
-        let tt = TensorRef::from_array_view(([nr, h, t, d], tokens)).map_err(&e)?;
-        let ta = TensorRef::from_array_view(([nr, h, a], actions)).map_err(&e)?;
-        let tp = TensorRef::from_array_view(([nr, h, p], proprio)).map_err(&e)?;
-        let t0 = Instant::now();
-        let outs = m
-            .session
-            .run(ort::inputs![
-                m.inputs[0].as_str() => tt,
-                m.inputs[1].as_str() => ta,
-                m.inputs[2].as_str() => tp,
-            ])
-            .map_err(&e)?;
-        self.session_time += t0.elapsed();
-        self.session_runs += 1;
-        take("dynamics", &m.outputs[0], &outs, nr * t * d, next_tokens)?;
-        take("dynamics", &m.outputs[1], &outs, nr * p, next_proprio)?;
-        next_tokens.truncate(n * t * d);
-        next_proprio.truncate(n * p);
+        let ins = self.dynamics_inputs(tokens, actions, proprio, n)?;
+        let (ld, p) = (self.manifest.latent_len(), self.manifest.proprio_dim);
+        next_tokens.clear();
+        next_proprio.clear();
+        let Model {
+            session,
+            inputs,
+            outputs,
+        } = &mut self.dynamics;
+        for c in (0..n).step_by(CHUNK_ROWS) {
+            let r = CHUNK_ROWS.min(n - c);
+            let outs = run_chunk(
+                session,
+                inputs,
+                "dynamics",
+                &ins,
+                c,
+                r,
+                &mut self.pad,
+                &mut self.session_time,
+            )?;
+            self.session_runs += 1;
+            let zn = output("dynamics", outputs[0], &outs, ld)?;
+            let pn = output("dynamics", outputs[1], &outs, p)?;
+            next_tokens.extend_from_slice(&zn[..r * ld]);
+            next_proprio.extend_from_slice(&pn[..r * p]);
+        }
         Ok(())
     }
 
-    /// `(H, T, D, A, P)` after checking the dynamics inputs hold `n` rows.
-    fn dynamics_dims(
+    /// The dynamics inputs of `n` rows, checked for length.
+    fn dynamics_inputs<'a>(
         &self,
-        tokens: &[f32],
-        actions: &[f32],
-        proprio: &[f32],
+        tokens: &'a [f32],
+        actions: &'a [f32],
+        proprio: &'a [f32],
         n: usize,
-    ) -> Result<(usize, usize, usize, usize, usize)> {
+    ) -> Result<[In<'a>; 3]> {
         let mf = &self.manifest;
         let (h, t, d, a, p) = (
             mf.history,
@@ -508,101 +482,24 @@ impl Models {
             mf.action_dim,
             mf.proprio_dim,
         );
-        need("tokens", tokens.len(), n * h * t * d)?;
-        need("actions", actions.len(), n * h * a)?;
-        need("proprio", proprio.len(), n * h * p)?;
-        Ok((h, t, d, a, p))
-    }
-
-    /// B at the dynamics' prediction for `n` rows (`[n]` into `out`), in one
-    /// dynamics run and one barrier run, feeding the dynamics outputs to the
-    /// barrier without a copy (the monitor's hot path). A single row runs as
-    /// two identical rows unless both models passed the probe (module docs).
-    pub fn dynamics_barrier_into(
-        &mut self,
-        tokens: &[f32],
-        actions: &[f32],
-        proprio: &[f32],
-        n: usize,
-        out: &mut Vec<f32>,
-    ) -> Result<()> {
-        if n == 1 && !(self.dynamics.single_row_exact && self.barrier.single_row_exact) {
-            self.dynamics_dims(tokens, actions, proprio, n)?;
-            let mut pad = std::mem::take(&mut self.pad);
-            let [x, y, z] = &mut pad;
-            let r = self.fused_dynamics_barrier(
-                dup(x, tokens),
-                dup(y, actions),
-                dup(z, proprio),
-                2,
-                out,
-            );
-            self.pad = pad;
-            r?;
-            out.truncate(1);
-            return Ok(());
+        let ins = [
+            In {
+                data: tokens,
+                dims: vec![h, t, d],
+            },
+            In {
+                data: actions,
+                dims: vec![h, a],
+            },
+            In {
+                data: proprio,
+                dims: vec![h, p],
+            },
+        ];
+        for (name, x) in ["tokens", "actions", "proprio"].iter().zip(&ins) {
+            need(name, x.data.len(), n, x.len())?;
         }
-        self.fused_dynamics_barrier(tokens, actions, proprio, n, out)
-    }
-
-    fn fused_dynamics_barrier(
-        &mut self,
-        tokens: &[f32],
-        actions: &[f32],
-        proprio: &[f32],
-        n: usize,
-        out: &mut Vec<f32>,
-    ) -> Result<()> {
-        let (h, t, d, a, p) = self.dynamics_dims(tokens, actions, proprio, n)?;
-        let e = ort_err("dynamics");
-        let tt = TensorRef::from_array_view(([n, h, t, d], tokens)).map_err(&e)?;
-        let ta = TensorRef::from_array_view(([n, h, a], actions)).map_err(&e)?;
-        let tp = TensorRef::from_array_view(([n, h, p], proprio)).map_err(&e)?;
-        let dm = &mut self.dynamics;
-        let t0 = Instant::now();
-        let outs = dm
-            .session
-            .run(ort::inputs![
-                dm.inputs[0].as_str() => tt,
-                dm.inputs[1].as_str() => ta,
-                dm.inputs[2].as_str() => tp,
-            ])
-            .map_err(&e)?;
-        self.session_time += t0.elapsed();
-        self.session_runs += 1;
-        let get = |name: &str, len: usize| -> Result<&[f32]> {
-            let v = outs.get(name).ok_or_else(|| Error::Inference {
-                model: "dynamics",
-                message: format!("output `{name}` missing"),
-            })?;
-            let (_, data) = v.try_extract_tensor::<f32>().map_err(ort_err("dynamics"))?;
-            if data.len() != len {
-                return Err(Error::OutputShape {
-                    model: "dynamics",
-                    output: name.to_string(),
-                    expected: len,
-                    got: data.len(),
-                });
-            }
-            Ok(data)
-        };
-        let zn = get(&dm.outputs[0], n * t * d)?;
-        let pn = get(&dm.outputs[1], n * p)?;
-        let eb = ort_err("barrier");
-        let bt = TensorRef::from_array_view(([n, t, d], zn)).map_err(&eb)?;
-        let bp = TensorRef::from_array_view(([n, p], pn)).map_err(&eb)?;
-        let bm = &mut self.barrier;
-        let t1 = Instant::now();
-        let bouts = bm
-            .session
-            .run(ort::inputs![
-                bm.inputs[0].as_str() => bt,
-                bm.inputs[1].as_str() => bp,
-            ])
-            .map_err(&eb)?;
-        self.session_time += t1.elapsed();
-        self.session_runs += 1;
-        take("barrier", &bm.outputs[0], &bouts, n, out)
+        Ok(ins)
     }
 
     /// One step of the latent dynamics; returns (`next_tokens`, `next_proprio`).
@@ -618,6 +515,61 @@ impl Models {
         Ok((a, b))
     }
 
+    /// B at the dynamics' prediction for `n` rows (`[n]` into `out`): per
+    /// chunk one dynamics run and one barrier run, the dynamics outputs fed
+    /// to the barrier without a copy (the monitor's hot path).
+    pub fn dynamics_barrier_into(
+        &mut self,
+        tokens: &[f32],
+        actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
+        let ins = self.dynamics_inputs(tokens, actions, proprio, n)?;
+        let (t, d, p) = (
+            self.manifest.token_count,
+            self.manifest.token_dim,
+            self.manifest.proprio_dim,
+        );
+        out.clear();
+        let Model {
+            session,
+            inputs,
+            outputs,
+        } = &mut self.dynamics;
+        let bm = &mut self.barrier;
+        let eb = ort_err("barrier");
+        for c in (0..n).step_by(CHUNK_ROWS) {
+            let r = CHUNK_ROWS.min(n - c);
+            let outs = run_chunk(
+                session,
+                inputs,
+                "dynamics",
+                &ins,
+                c,
+                r,
+                &mut self.pad,
+                &mut self.session_time,
+            )?;
+            self.session_runs += 1;
+            let zn = output("dynamics", outputs[0], &outs, t * d)?;
+            let pn = output("dynamics", outputs[1], &outs, p)?;
+            let bt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&eb)?;
+            let bp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&eb)?;
+            let t1 = Instant::now();
+            let bouts = bm
+                .session
+                .run(ort::inputs![bm.inputs[0] => bt, bm.inputs[1] => bp])
+                .map_err(&eb)?;
+            self.session_time += t1.elapsed();
+            self.session_runs += 1;
+            let b = output("barrier", bm.outputs[0], &bouts, 1)?;
+            out.extend_from_slice(&b[..r]);
+        }
+        Ok(())
+    }
+
     fn head_into(
         &mut self,
         role: Role,
@@ -627,51 +579,47 @@ impl Models {
         width: usize,
         out: &mut Vec<f32>,
     ) -> Result<()> {
-        let pad = !self.single_row_exact(role);
-        self.run_head(role, tokens, proprio, n, width, pad, out)
-    }
-
-    /// [`Models::head_into`], a single row doubled iff `pad_single`.
-    #[allow(clippy::too_many_arguments)]
-    fn run_head(
-        &mut self,
-        role: Role,
-        tokens: &[f32],
-        proprio: &[f32],
-        n: usize,
-        width: usize,
-        pad_single: bool,
-        out: &mut Vec<f32>,
-    ) -> Result<()> {
         let mf = &self.manifest;
         let (t, d, p) = (mf.token_count, mf.token_dim, mf.proprio_dim);
-        need("tokens", tokens.len(), n * t * d)?;
-        need("proprio", proprio.len(), n * p)?;
-        let (tokens, proprio, nr) = if n == 1 && pad_single {
-            let [x, y, _] = &mut self.pad;
-            (dup(x, tokens), dup(y, proprio), 2)
-        } else {
-            (tokens, proprio, n)
-        };
+        let ins = [
+            In {
+                data: tokens,
+                dims: vec![t, d],
+            },
+            In {
+                data: proprio,
+                dims: vec![p],
+            },
+        ];
+        for (name, x) in ["tokens", "proprio"].iter().zip(&ins) {
+            need(name, x.data.len(), n, x.len())?;
+        }
         let (name, m) = match role {
             Role::Barrier => ("barrier", &mut self.barrier),
             _ => ("policy", &mut self.policy),
         };
-        let e = ort_err(name);
-        let tt = TensorRef::from_array_view(([nr, t, d], tokens)).map_err(&e)?;
-        let tp = TensorRef::from_array_view(([nr, p], proprio)).map_err(&e)?;
-        let t0 = Instant::now();
-        let outs = m
-            .session
-            .run(ort::inputs![
-                m.inputs[0].as_str() => tt,
-                m.inputs[1].as_str() => tp,
-            ])
-            .map_err(&e)?;
-        self.session_time += t0.elapsed();
-        self.session_runs += 1;
-        take(name, &m.outputs[0], &outs, nr * width, out)?;
-        out.truncate(n * width);
+        let Model {
+            session,
+            inputs,
+            outputs,
+        } = m;
+        out.clear();
+        for c in (0..n).step_by(CHUNK_ROWS) {
+            let r = CHUNK_ROWS.min(n - c);
+            let outs = run_chunk(
+                session,
+                inputs,
+                name,
+                &ins,
+                c,
+                r,
+                &mut self.pad,
+                &mut self.session_time,
+            )?;
+            self.session_runs += 1;
+            let o = output(name, outputs[0], &outs, width)?;
+            out.extend_from_slice(&o[..r * width]);
+        }
         Ok(())
     }
 
@@ -726,9 +674,9 @@ impl Models {
     ) -> Result<BatchEval> {
         let mf = &self.manifest;
         let (h, a, p, ld) = (mf.history, mf.action_dim, mf.proprio_dim, mf.latent_len());
-        need("frames", frames.len(), n * h * mf.frame_len())?;
-        need("proprio", proprio.len(), n * h * p)?;
-        need("past_actions", past_actions.len(), n * (h - 1) * a)?;
+        need("frames", frames.len(), n, h * mf.frame_len())?;
+        need("proprio", proprio.len(), n, h * p)?;
+        need("past_actions", past_actions.len(), n, (h - 1) * a)?;
         let tokens = self.encode_distinct(frames, n * h)?;
         let mut z_now = Vec::with_capacity(n * ld);
         let mut p_now = Vec::with_capacity(n * p);

@@ -89,8 +89,15 @@ use std::time::{Duration, Instant};
 use crate::bundle::{Bundle, Manifest};
 use crate::error::{Error, Result};
 use crate::filter::{self, Verdict};
-use crate::models::Models;
+use crate::models::{Models, CHUNK_ROWS};
 use crate::runtime::{Runtime, SessionOptions};
+
+/// Most actions of one [`Monitor::check_many`] call (the most candidates
+/// [`MonitorConfig::grid_points`] may give, too).
+pub const MAX_CHECK_ACTIONS: usize = 100_000;
+
+/// Floats of history copies one batched check builds at a time (64 MiB).
+const GROUP_FLOATS: usize = 1 << 24;
 
 /// What to do with fewer than H observations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -450,10 +457,12 @@ fn checked_config(cfg: &MonitorConfig, m: &Manifest) -> Result<Resolved> {
             f.clone()
         }
     };
-    if cfg.grid_points == 0 || cfg.grid_points.saturating_pow(m.action_dim as u32) > 100_000 {
+    if cfg.grid_points == 0
+        || cfg.grid_points.saturating_pow(m.action_dim as u32) > MAX_CHECK_ACTIONS
+    {
         return Err(Error::Config {
             field: "grid_points",
-            reason: "must be >= 1 with grid_points^action_dim <= 100000".into(),
+            reason: format!("must be >= 1 with grid_points^action_dim <= {MAX_CHECK_ACTIONS}"),
         });
     }
     if cfg.session.intra_threads == 0 || cfg.session.intra_threads > 256 {
@@ -821,20 +830,31 @@ impl Monitor {
         }
     }
 
-    /// Verdicts of `k` actions (flat `[k, A]`) in one batched dynamics + barrier call.
+    /// Verdicts of `k` actions (flat `[k, A]`), batched (see [`Monitor::check`]
+    /// for why a verdict is the same bits whatever the batch). `k` is at most
+    /// [`MAX_CHECK_ACTIONS`], checked before anything is allocated; `k = 0`
+    /// gives no verdicts. The history is copied for at most a bounded group
+    /// of actions at a time, so memory does not grow with `k` beyond the
+    /// verdicts.
     pub fn check_many(&mut self, actions: &[f32], k: usize) -> Result<Vec<Verdict>> {
         self.require_observation()?;
         let ad = self.models.manifest().action_dim;
-        if actions.len() != k * ad || k == 0 {
+        if k > MAX_CHECK_ACTIONS {
             return Err(Error::input(
                 "actions",
-                format!(
-                    "has {} values, expected k*{ad} with k = {k} >= 1",
-                    actions.len()
-                ),
+                format!("{k} actions in one call, at most {MAX_CHECK_ACTIONS}"),
+            ));
+        }
+        if Some(actions.len()) != k.checked_mul(ad) {
+            return Err(Error::input(
+                "actions",
+                format!("has {} values, expected k*{ad} with k = {k}", actions.len()),
             ));
         }
         check_finite("actions", actions)?;
+        if k == 0 {
+            return Ok(Vec::new());
+        }
         self.eval(actions, k)
     }
 
@@ -852,16 +872,45 @@ impl Monitor {
     }
 
     /// B at the world model's prediction for each of `k` candidate actions,
-    /// into `out_b` (one batched dynamics + barrier call).
+    /// into `out_b`: batched dynamics + barrier calls over groups of a
+    /// multiple of [`CHUNK_ROWS`] actions (so every row sits where one call
+    /// would put it) whose copies of the history stay within a fixed budget.
     fn predict_barrier(&mut self, actions: &[f32], k: usize) -> Result<()> {
-        self.build_batch(actions, k);
-        self.models
-            .dynamics_barrier_into(&self.buf_z, &self.buf_a, &self.buf_p, k, &mut self.out_b)
+        let m = self.models.manifest();
+        let ad = m.action_dim;
+        let row = (m.history * m.latent_len()).max(1);
+        let group = ((GROUP_FLOATS / row) / CHUNK_ROWS).max(1) * CHUNK_ROWS;
+        if k <= group {
+            self.build_batch(actions, k);
+            return self.models.dynamics_barrier_into(
+                &self.buf_z,
+                &self.buf_a,
+                &self.buf_p,
+                k,
+                &mut self.out_b,
+            );
+        }
+        let mut all = Vec::with_capacity(k);
+        for g in (0..k).step_by(group) {
+            let r = group.min(k - g);
+            self.build_batch(&actions[g * ad..(g + r) * ad], r);
+            self.models.dynamics_barrier_into(
+                &self.buf_z,
+                &self.buf_a,
+                &self.buf_p,
+                r,
+                &mut self.out_b,
+            )?;
+            all.extend_from_slice(&self.out_b);
+        }
+        self.out_b = all;
+        Ok(())
     }
 
     /// The verdict of one action, memoised for the current observation by
-    /// the action's exact bits (a padded single row or not, see `models`, the
-    /// value is the one a batch would give, so reuse changes nothing).
+    /// the action's exact bits (every model run has the same shape, see
+    /// [`crate::models`], so the value is the one a batch would give and
+    /// reuse changes nothing).
     fn eval_one(&mut self, action: &[f32]) -> Result<Verdict> {
         if let Some((bits, v)) = &self.memo {
             if bits.len() == action.len() && bits.iter().zip(action).all(|(b, a)| *b == a.to_bits())
@@ -885,6 +934,11 @@ impl Monitor {
     }
 
     /// The verdict of one action.
+    ///
+    /// Batch invariant: it is the same bits as the action's verdict in any
+    /// [`Monitor::check_many`] call and as the verdict [`Monitor::filter`]
+    /// records when it applies the action (every model run has
+    /// [`CHUNK_ROWS`] rows, see [`crate::models`]).
     pub fn check(&mut self, action: &[f32]) -> Result<Verdict> {
         // the caller's own input first, then the monitor's state
         self.check_action("action", action)?;

@@ -3,7 +3,10 @@
 //! lcbc uses `ort` with `load-dynamic`: the shared library is the one shipped in
 //! the PyPI `onnxruntime` wheel. [`find_library`] looks, in order, at
 //!
-//! 1. `ORT_DYLIB_PATH` (if set and non-empty it must exist; no further search),
+//! 1. `ORT_DYLIB_PATH` (if set and non-empty, no further search): the library
+//!    file, or a folder holding it (the folder itself, then its `capi/`, so
+//!    both `.../onnxruntime/capi` and the `onnxruntime` package folder work);
+//!    a path that does not exist, or a folder without the library, is an error,
 //! 2. the installed `onnxruntime` Python package: first the folders given as
 //!    hints ([`Runtime::get_with_hints`], [`register_hints`]; from Python, the
 //!    package the running interpreter would import), then by asking
@@ -113,24 +116,32 @@ impl Runtime {
         Ok(rt)
     }
 
-    /// The process-wide runtime, loading exactly `path` (error if another library is already loaded).
+    /// The process-wide runtime, loading exactly `path`: the library file, or
+    /// a folder holding it (the folder, then its `capi/`). Error if another
+    /// library is already loaded.
     pub fn from_path(path: &Path) -> Result<Runtime, RuntimeError> {
         let mut guard = RUNTIME.lock().unwrap_or_else(|e| e.into_inner());
+        let lib = if path.is_dir() {
+            library_in_folder(path).ok_or_else(|| RuntimeError::NoLibraryInDir {
+                path: path.to_path_buf(),
+                env_var: false,
+            })?
+        } else {
+            path.to_path_buf()
+        };
         if let Some(rt) = guard.as_ref() {
-            if same_file(&rt.library, path) {
+            if same_file(&rt.library, &lib) {
                 return Ok(rt.clone());
             }
             return Err(RuntimeError::AlreadyLoaded {
                 loaded: rt.library.clone(),
-                requested: path.to_path_buf(),
+                requested: lib,
             });
         }
-        if !path.is_file() {
-            return Err(RuntimeError::PathMissing {
-                path: path.to_path_buf(),
-            });
+        if !lib.is_file() {
+            return Err(RuntimeError::PathMissing { path: lib });
         }
-        let rt = load(path)?;
+        let rt = load(&lib)?;
         *guard = Some(rt.clone());
         Ok(rt)
     }
@@ -251,11 +262,16 @@ pub fn find_library() -> Result<PathBuf, RuntimeError> {
 /// Find the ONNX Runtime shared library following `search`.
 pub fn find_library_with(search: &Search) -> Result<PathBuf, RuntimeError> {
     if let Some(p) = &search.env_path {
-        return if p.is_file() {
-            Ok(p.clone())
-        } else {
-            Err(RuntimeError::EnvPathMissing { path: p.clone() })
-        };
+        if p.is_file() {
+            return Ok(p.clone());
+        }
+        if p.is_dir() {
+            return library_in_folder(p).ok_or_else(|| RuntimeError::NoLibraryInDir {
+                path: p.clone(),
+                env_var: true,
+            });
+        }
+        return Err(RuntimeError::EnvPathMissing { path: p.clone() });
     }
     let mut searched = Vec::new();
     for h in &search.hints {
@@ -334,6 +350,12 @@ fn python_package_dir(python: &Path) -> Option<PathBuf> {
     p.is_dir().then_some(p)
 }
 
+/// The library in `dir` or, failing that, in `dir/capi` (the `onnxruntime`
+/// package folder): what a folder in `ORT_DYLIB_PATH` or [`Runtime::from_path`] names.
+fn library_in_folder(dir: &Path) -> Option<PathBuf> {
+    library_in(dir).or_else(|| library_in(&dir.join("capi")))
+}
+
 /// The ONNX Runtime library inside `dir`, if any (the versioned name is preferred).
 fn library_in(dir: &Path) -> Option<PathBuf> {
     let rd = std::fs::read_dir(dir).ok()?;
@@ -372,6 +394,52 @@ mod tests {
         let e = find_library_with(&s).unwrap_err();
         assert!(matches!(e, RuntimeError::EnvPathMissing { .. }));
         assert!(e.to_string().contains("ORT_DYLIB_PATH"));
+    }
+
+    #[test]
+    fn env_path_folder_is_searched_or_is_a_typed_error() {
+        let dir = std::env::temp_dir().join(format!("lcbc-envdir-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("capi")).unwrap();
+        let s = Search {
+            env_path: Some(dir.clone()),
+            ..Default::default()
+        };
+        // a folder without the library: says so, not "does not exist"
+        let e = find_library_with(&s).unwrap_err();
+        assert!(
+            matches!(e, RuntimeError::NoLibraryInDir { env_var: true, .. }),
+            "{e}"
+        );
+        let msg = e.to_string();
+        assert!(
+            msg.contains("ORT_DYLIB_PATH") && msg.contains("holds no"),
+            "{msg}"
+        );
+        assert!(!msg.contains("does not exist"), "{msg}");
+        // the package folder (library in capi/) and the capi folder itself
+        std::fs::write(dir.join("capi").join("libonnxruntime.so.1.31.1"), b"x").unwrap();
+        assert!(find_library_with(&s)
+            .unwrap()
+            .ends_with("capi/libonnxruntime.so.1.31.1"));
+        let s = Search {
+            env_path: Some(dir.join("capi")),
+            ..Default::default()
+        };
+        assert!(find_library_with(&s)
+            .unwrap()
+            .ends_with("capi/libonnxruntime.so.1.31.1"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_wheel_declares_a_runtime_this_build_accepts() {
+        // pyproject.toml's `onnxruntime>=1.M` must be a version `ort` loads
+        // (it refuses a library whose minor version is below ort::MINOR_VERSION)
+        let py =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../pyproject.toml"))
+                .unwrap();
+        let want = format!("\"onnxruntime>={}.{},<2\"", 1, ort::MINOR_VERSION);
+        assert!(py.contains(&want), "pyproject.toml must list {want}");
     }
 
     #[test]

@@ -341,14 +341,19 @@ fn shipped_bundle_single_rows_equal_batch_rows() {
 }
 
 #[test]
-fn probe_keeps_two_rows_for_gemv_models() {
-    // the tiny fixture's heads multiply [N, K] matrices: one row takes the GEMV
-    // kernel, so the probe must keep the two-row path (batch invariance holds either way,
-    // see deterministic_across_batch_sizes)
+fn every_session_run_has_the_chunk_size() {
+    // batch invariance by construction: a call of n rows makes ceil(n / CHUNK_ROWS)
+    // runs of CHUNK_ROWS rows each (models.rs), whatever n is
     let b = Bundle::open(common::fixture("tiny")).unwrap();
-    let m = Models::load(&common::runtime(), &b, &SessionOptions::default()).unwrap();
-    assert!(m.single_row_exact(lcbc_core::Role::Encoder));
-    // (onnxruntime 1.31.1: its one-row GEMV rounds these MLPs differently)
-    assert!(!m.single_row_exact(lcbc_core::Role::Barrier));
-    assert_eq!(m.session_time().1, 0, "the probe is not counted");
+    let mut m = Models::load(&common::runtime(), &b, &SessionOptions::default()).unwrap();
+    assert_eq!(m.session_time().1, 0, "loading runs nothing");
+    let c = lcbc_core::models::CHUNK_ROWS;
+    let z = vec![0.25f32; 16 * 8];
+    for n in [1, c, c + 1, 3 * c] {
+        let before = m.session_time().1;
+        let zs = z.repeat(n);
+        let out = m.barrier(&zs, &vec![0.1; n], n).unwrap();
+        assert_eq!(out.len(), n);
+        assert_eq!(m.session_time().1 - before, n.div_ceil(c) as u64, "n = {n}");
+    }
 }

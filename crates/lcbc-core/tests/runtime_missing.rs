@@ -46,9 +46,24 @@ fn missing_or_bad_library_is_a_typed_error() {
         "{e}"
     );
     assert!(e.to_string().contains("onnxruntime==1.31.1"), "{e}");
-    // 4. unset: discovery finds the installed package, and loading works afterwards
+    // 4. a folder without the library: "holds no", not "does not exist"
+    let empty = std::env::temp_dir().join(format!("lcbc-empty-{}", std::process::id()));
+    std::fs::create_dir_all(&empty).unwrap();
+    std::env::set_var("ORT_DYLIB_PATH", &empty);
+    let e = Monitor::load(common::fixture("tiny")).unwrap_err();
+    assert!(
+        matches!(&e, Error::Runtime(RuntimeError::NoLibraryInDir { .. })),
+        "{e}"
+    );
+    assert!(!e.to_string().contains("does not exist"), "{e}");
+    let _ = std::fs::remove_dir(&empty);
+    // 5. unset: discovery finds the installed package; then ORT_DYLIB_PATH set
+    // to the folder holding that library (the README's one line) loads it
     std::env::remove_var("ORT_DYLIB_PATH");
+    let lib = lcbc_core::runtime::find_library().unwrap();
+    std::env::set_var("ORT_DYLIB_PATH", lib.parent().unwrap());
     let mut m = Monitor::load(common::fixture("tiny")).unwrap();
+    std::env::remove_var("ORT_DYLIB_PATH");
     m.observe(&common::frame(16, 0), &[0.0]).unwrap();
     assert!(m.barrier().unwrap().is_finite());
     let _ = std::fs::remove_file(junk);

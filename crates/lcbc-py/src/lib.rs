@@ -294,6 +294,32 @@ fn contains<'py>(
     array(py, &[s.n], out)
 }
 
+/// Whether some control keeps each state out of U for all time under the true
+/// dynamics, by the conservative test of `lcbc_sim::sets::viability` (a state
+/// called viable is viable): bool `(N,)` (or one bool).
+#[pyfunction]
+#[pyo3(signature = (env, states, params=None))]
+fn viable<'py>(
+    py: Python<'py>,
+    env: &str,
+    states: &Bound<'py, PyAny>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let s = states_input(&env, states)?;
+    let d = env.state_dim();
+    let out: Vec<bool> = py.detach(|| {
+        s.data
+            .chunks(d)
+            .map(|x| lcbc_sim::sets::viability::viable(&env, x))
+            .collect()
+    });
+    if s.single {
+        return Ok(pyo3::types::PyBool::new(py, out[0]).to_owned().into_any());
+    }
+    array(py, &[s.n], out)
+}
+
 /// `n` states drawn uniformly from set "C", "U" or "D", seeded: `(n, d)`.
 #[pyfunction]
 #[pyo3(signature = (env, set, n, seed=0, params=None))]
@@ -309,7 +335,36 @@ fn sample<'py>(
     let kind = parse_set(set)?;
     let n = to_count(n, "n", 0)?;
     let seed = to_seed(seed)?;
-    let out = py.detach(|| env.sample(kind, n, seed)).map_err(sim_err)?;
+    if n > lcbc_sim::data::MAX_STATES {
+        // the count limit first (ValueError), as `Env::sample` words it
+        return Err(sim_err(env.sample(kind, n, seed).err().unwrap_or(
+            SimError::InvalidCount {
+                name: "n",
+                value: n,
+                reason: "at most 2^28 states per call",
+            },
+        )));
+    }
+    // the buffer is reserved fallibly: too little memory is a MemoryError,
+    // not an abort; then the draw `Env::sample` makes, state by state
+    let len = n.saturating_mul(env.state_dim());
+    let mut out: Vec<f64> = Vec::new();
+    out.try_reserve_exact(len).map_err(|_| {
+        pyo3::exceptions::PyMemoryError::new_err(format!(
+            "cannot allocate {n} states ({} MiB)",
+            len.saturating_mul(8) >> 20
+        ))
+    })?;
+    let out = py
+        .detach(|| -> Result<Vec<f64>, SimError> {
+            env.validate()?;
+            let mut rng = lcbc_sim::rng::Rng::new(seed);
+            for _ in 0..n {
+                env.sample_one(kind, &mut rng, &mut out)?;
+            }
+            Ok(out)
+        })
+        .map_err(sim_err)?;
     array(py, &[n, env.state_dim()], out)
 }
 
@@ -555,10 +610,44 @@ impl EpisodeStream {
     }
 }
 
-/// Runs the `lcbc` command line with `argv` (argv[0] is the program name)
-/// and returns its exit code.
+/// The shipped bundles: name → folder (each name can be passed wherever a
+/// bundle is taken: `Monitor("pendulum")`, `verify(env, bundle="pendulum")`).
 #[pyfunction]
-fn run_cli(py: Python<'_>, argv: Vec<String>) -> u8 {
+fn bundles(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let d = PyDict::new(py);
+    for (name, path) in lcbc_cli::bundles::shipped() {
+        d.set_item(name, path.display().to_string())?;
+    }
+    Ok(d)
+}
+
+/// States `(N, d)` (or one state `(d,)`) with the angle wrapped to [-π, π),
+/// as a step wraps it (the Gymnasium envs' `reset(options={"state": ...})`).
+#[pyfunction]
+#[pyo3(name = "_wrap_states", signature = (env, states, params=None))]
+fn wrap_states<'py>(
+    py: Python<'py>,
+    env: &str,
+    states: &Bound<'py, PyAny>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let mut s = states_input(&env, states)?;
+    env.wrap_states(&mut s.data).map_err(sim_err)?;
+    let shape = if s.single {
+        vec![env.state_dim()]
+    } else {
+        vec![s.n, env.state_dim()]
+    };
+    array(py, &shape, s.data)
+}
+
+/// Runs the `lcbc` command line with `argv` (argv[0] is the program name)
+/// and returns its exit code. Arguments are OS strings: a `str` holding
+/// undecodable bytes as surrogates (what `sys.argv` holds for non-UTF-8
+/// arguments) is passed as those bytes, so clap reports it (exit 2).
+#[pyfunction]
+fn run_cli(py: Python<'_>, argv: Vec<std::ffi::OsString>) -> u8 {
     py.detach(|| lcbc_cli::run(argv))
 }
 
@@ -575,12 +664,15 @@ fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(step, m)?)?;
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(contains, m)?)?;
+    m.add_function(wrap_pyfunction!(viable, m)?)?;
     m.add_function(wrap_pyfunction!(sample, m)?)?;
     m.add_function(wrap_pyfunction!(reference_action, m)?)?;
     m.add_function(wrap_pyfunction!(proprio, m)?)?;
     m.add_function(wrap_pyfunction!(env_info, m)?)?;
     m.add_function(wrap_pyfunction!(generate, m)?)?;
     m.add_function(wrap_pyfunction!(run_cli, m)?)?;
+    m.add_function(wrap_pyfunction!(bundles, m)?)?;
+    m.add_function(wrap_pyfunction!(wrap_states, m)?)?;
     m.add_class::<EpisodeStream>()?;
     m.add_class::<Renderer>()?;
     Ok(())

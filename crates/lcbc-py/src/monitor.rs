@@ -15,11 +15,12 @@
 //! Decisions are plain dicts; every rule lives in Rust.
 
 use std::path::PathBuf;
+use std::sync::Mutex;
 use std::time::Duration;
 
 use lcbc_core::{
-    Decision, Error as CoreError, Monitor as CoreMonitor, MonitorConfig, Runtime, SessionOptions,
-    Verdict, WarmUp,
+    Decision, Error as CoreError, Manifest, Monitor as CoreMonitor, MonitorConfig, Runtime,
+    SessionOptions, Verdict, WarmUp,
 };
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArray};
@@ -59,6 +60,9 @@ create_exception!(
     "ONNX Runtime failed while running a model."
 );
 create_exception!(lcbc, ConfigError, LcbcError, "An invalid Monitor option.");
+
+/// The longest `deadline_ms` (one day).
+const MAX_DEADLINE: Duration = Duration::from_secs(86_400);
 
 /// The one place core errors become Python exceptions.
 fn core_err(e: CoreError) -> PyErr {
@@ -187,22 +191,45 @@ pub(crate) fn onnxruntime_hint(py: Python<'_>) -> Vec<PathBuf> {
 }
 
 /// The run-time safety monitor of one bundle (see lcbc-core's `Monitor`).
+///
+/// One monitor may be called from several Python threads: calls are
+/// serialised (each waits, with the GIL released, for the one before it), so
+/// a call never fails because another is running. Interleaving the steps of
+/// several control loops on one monitor still mixes their histories: give
+/// each loop its own monitor.
 #[pyclass(module = "lcbc")]
 pub struct Monitor {
-    inner: CoreMonitor,
+    inner: Mutex<CoreMonitor>,
+    /// The bundle's manifest (fixed at load; read without the lock).
+    manifest: Manifest,
+    /// The margin in force, the fallback action and the candidates (fixed at load).
+    epsilon: f32,
+    fallback: Vec<f32>,
+    candidates: Vec<f32>,
 }
 
 impl Monitor {
     fn frame_shape(&self) -> [usize; 3] {
-        let s = self.inner.manifest().frame_size;
+        let s = self.manifest.frame_size;
         [s, s, 3]
+    }
+
+    /// Runs `f` on the core monitor with the GIL released, one call at a
+    /// time (the lock is only taken and held without the GIL, so two
+    /// threads cannot deadlock on it and the GIL).
+    fn with<R: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut CoreMonitor) -> R + Send) -> R {
+        py.detach(|| {
+            let mut g = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+            f(&mut g)
+        })
     }
 }
 
 #[pymethods]
 impl Monitor {
-    /// Load and check a bundle; sessions are built once here. `epsilon`: the
-    /// margin of the robust check (None = the bundle's).
+    /// Load and check a bundle (a folder, or the name of a shipped bundle:
+    /// `lcbc.bundles()`; a path that exists wins); sessions are built once
+    /// here. `epsilon`: the margin of the robust check (None = the bundle's).
     #[new]
     #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3))]
     #[allow(clippy::too_many_arguments)]
@@ -227,14 +254,19 @@ impl Monitor {
                 )))
             }
         };
+        // a positive number of milliseconds a Duration can hold (1e23 ms cannot:
+        // refused with ConfigError, never a panic)
         let deadline = match deadline_ms {
             None => None,
-            Some(ms) if ms.is_finite() && ms > 0.0 => Some(Duration::from_secs_f64(ms / 1000.0)),
-            Some(ms) => {
-                return Err(ConfigError::new_err(format!(
-                    "deadline_ms must be a positive number, got {ms}"
-                )))
-            }
+            Some(ms) => match Duration::try_from_secs_f64(ms / 1000.0) {
+                Ok(d) if ms > 0.0 && d <= MAX_DEADLINE => Some(d),
+                _ => {
+                    return Err(ConfigError::new_err(format!(
+                        "deadline_ms must be a positive number of milliseconds, at most {} (one day), got {ms}",
+                        MAX_DEADLINE.as_millis()
+                    )))
+                }
+            },
         };
         let fallback_action = match fallback_action {
             None => None,
@@ -253,6 +285,9 @@ impl Monitor {
             epsilon: epsilon.map(|e| e as f32),
             residual_alarm_steps,
         };
+        // a folder, or a shipped bundle's name, resolved as the CLI resolves `--bundle`
+        let bundle =
+            lcbc_cli::bundles::locate(&bundle).map_err(|e| BundleError::new_err(e.to_string()))?;
         let hints = onnxruntime_hint(py);
         let inner = py
             .detach(move || -> Result<CoreMonitor, CoreError> {
@@ -264,13 +299,19 @@ impl Monitor {
                 CoreMonitor::from_bundle(&rt, &b, cfg)
             })
             .map_err(core_err)?;
-        Ok(Monitor { inner })
+        Ok(Monitor {
+            manifest: inner.manifest().clone(),
+            epsilon: inner.epsilon(),
+            fallback: inner.fallback_action().to_vec(),
+            candidates: inner.candidates().to_vec(),
+            inner: Mutex::new(inner),
+        })
     }
 
     /// The bundle's key facts as a dict (env, dims, action box, H, alpha, files, training).
     #[getter]
     fn manifest<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let m = self.inner.manifest();
+        let m = &self.manifest;
         let d = PyDict::new(py);
         d.set_item("format_version", m.format_version)?;
         d.set_item("name", m.name.clone())?;
@@ -293,38 +334,39 @@ impl Monitor {
     /// The margin ε of the robust check in force (the configured one, else the bundle's).
     #[getter]
     fn epsilon(&self) -> f32 {
-        self.inner.epsilon()
+        self.epsilon
     }
 
     /// The fallback action, shape (A,).
     #[getter]
     fn fallback_action<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let f = self.inner.fallback_action().to_vec();
+        let f = self.fallback.clone();
         array(py, &[f.len()], f)
     }
 
     /// The candidate grid, shape (K, A).
     #[getter]
     fn candidates<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let c = self.inner.candidates().to_vec();
-        let a = self.inner.manifest().action_dim;
+        let c = self.candidates.clone();
+        let a = self.manifest.action_dim;
         array(py, &[c.len() / a.max(1), a], c)
     }
 
     /// Number of observations held (at most H).
     #[getter]
-    fn observations(&self) -> usize {
-        self.inner.observations()
+    fn observations(&self, py: Python<'_>) -> usize {
+        self.with(py, |m| m.observations())
     }
 
-    /// Forget the history (episode boundary).
-    fn reset(&mut self) {
-        self.inner.reset();
+    /// Forget the history and the residual state (episode boundary); the step
+    /// counter keeps running.
+    fn reset(&self, py: Python<'_>) {
+        self.with(py, |m| m.reset());
     }
 
     /// Observe one frame (S, S, 3) — uint8, or floats holding whole numbers in [0, 255] — and proprio (P,).
     fn observe(
-        &mut self,
+        &self,
         py: Python<'_>,
         frame: &Bound<'_, PyAny>,
         proprio: &Bound<'_, PyAny>,
@@ -332,67 +374,63 @@ impl Monitor {
         let (f, fs) = frames_input(frame, "frame")?;
         let (p, _) = f32_input(proprio, "proprio")?;
         let want = self.frame_shape();
-        let inner = &mut self.inner;
         if fs != want {
             // the core records the refused observation (the next filter falls back)
-            let e =
-                inner.reject_observation("frame", format!("expected shape {want:?}, got {fs:?}"));
+            let e = self.with(py, |m| {
+                m.reject_observation("frame", format!("expected shape {want:?}, got {fs:?}"))
+            });
             return Err(core_err(e));
         }
-        py.detach(|| match &f {
-            Frames::U8(b) => inner.observe(b, &p),
-            Frames::F32(x) => inner.observe_f32(x, &p),
+        self.with(py, |m| match &f {
+            Frames::U8(b) => m.observe(b, &p),
+            Frames::F32(x) => m.observe_f32(x, &p),
         })
         .map_err(core_err)
     }
 
     /// B(z_t, p_t) of the latest observation.
-    fn barrier(&self) -> PyResult<f32> {
-        self.inner.barrier().map_err(core_err)
+    fn barrier(&self, py: Python<'_>) -> PyResult<f32> {
+        self.with(py, |m| m.barrier()).map_err(core_err)
     }
 
     /// π(z_t, p_t), shape (A,).
-    fn policy_action<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let inner = &mut self.inner;
-        let a = py.detach(|| inner.policy_action()).map_err(core_err)?;
+    fn policy_action<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let a = self.with(py, |m| m.policy_action()).map_err(core_err)?;
         array(py, &[a.len()], a)
     }
 
     /// The world model's prediction for `action`: (tokens (T, D), proprio (P,)).
     fn predict<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         action: &Bound<'py, PyAny>,
     ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
         let (a, _) = f32_input(action, "action")?;
-        let m = self.inner.manifest();
-        let (t, d) = (m.token_count, m.token_dim);
-        let inner = &mut self.inner;
-        let p = py.detach(|| inner.predict(&a)).map_err(core_err)?;
+        let (t, d) = (self.manifest.token_count, self.manifest.token_dim);
+        let p = self.with(py, |m| m.predict(&a)).map_err(core_err)?;
         let np_ = p.proprio.len();
         Ok((array(py, &[t, d], p.tokens)?, array(py, &[np_], p.proprio)?))
     }
 
     /// Verdict of one action: {b_now, b_next, delta, ok, epsilon}; `ok` is the robust check.
     fn check<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         action: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let (a, _) = f32_input(action, "action")?;
-        let inner = &mut self.inner;
-        let v = py.detach(|| inner.check(&a)).map_err(core_err)?;
+        let v = self.with(py, |m| m.check(&a)).map_err(core_err)?;
         verdict_dict(py, &v)
     }
 
     /// Verdicts of K actions (K, A) in one batched call: {b_now, b_next (K,), delta (K,), ok (K,), epsilon}.
     fn check_many<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         actions: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let (a, shape) = f32_input(actions, "actions")?;
-        let ad = self.inner.manifest().action_dim;
+        let ad = self.manifest.action_dim;
         let k = match shape.as_slice() {
             [k, x] if *x == ad => *k,
             [k] if ad == 1 => *k,
@@ -402,10 +440,15 @@ impl Monitor {
                 )))
             }
         };
-        let inner = &mut self.inner;
-        let vs = py.detach(|| inner.check_many(&a, k)).map_err(core_err)?;
+        let (vs, b) = self
+            .with(py, |m| m.check_many(&a, k).map(|vs| (vs, m.barrier())))
+            .map_err(core_err)?;
         let d = PyDict::new(py);
-        d.set_item("b_now", vs.first().map_or(f32::NAN, |v| v.b_now))?;
+        let b_now = match vs.first() {
+            Some(v) => v.b_now,
+            None => b.unwrap_or(f32::NAN),
+        };
+        d.set_item("b_now", b_now)?;
         d.set_item(
             "b_next",
             array(py, &[k], vs.iter().map(|v| v.b_next).collect())?,
@@ -415,51 +458,48 @@ impl Monitor {
             array(py, &[k], vs.iter().map(|v| v.delta).collect())?,
         )?;
         d.set_item("ok", array(py, &[k], vs.iter().map(|v| v.ok).collect())?)?;
-        d.set_item("epsilon", self.inner.epsilon())?;
+        d.set_item("epsilon", self.epsilon)?;
         Ok(d)
     }
 
     /// Record the action applied after the latest observation.
-    fn commit(&mut self, action: &Bound<'_, PyAny>) -> PyResult<()> {
+    fn commit(&self, py: Python<'_>, action: &Bound<'_, PyAny>) -> PyResult<()> {
         let (a, _) = f32_input(action, "action")?;
-        self.inner.commit(&a).map_err(core_err)
+        self.with(py, |m| m.commit(&a)).map_err(core_err)
     }
 
     /// Filter a nominal action; never raises for bad values (falls back with a reason).
     fn filter<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         nominal: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let a = f32_input(nominal, "nominal")
             .map(|x| x.0)
             .unwrap_or_default();
-        let inner = &mut self.inner;
-        let d = py.detach(|| inner.filter(&a));
+        let d = self.with(py, |m| m.filter(&a));
         decision_dict(py, d)
     }
 
     /// One step: observe, then filter `nominal` (the policy action when None). Never raises for bad values.
     #[pyo3(signature = (frame, proprio, nominal=None))]
     fn step<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         frame: &Bound<'py, PyAny>,
         proprio: &Bound<'py, PyAny>,
         nominal: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         if self.observe(py, frame, proprio).is_err() {
-            let inner = &mut self.inner;
-            let d = py.detach(|| inner.filter(&[]));
+            let d = self.with(py, |m| m.filter(&[]));
             return decision_dict(py, d);
         }
         match nominal {
             Some(n) => self.filter(py, n),
             None => {
-                let inner = &mut self.inner;
-                let d = py.detach(|| match inner.policy_action() {
-                    Ok(a) if a.iter().all(|x| x.is_finite()) => inner.filter(&a),
-                    _ => inner.filter(&[f32::NAN]),
+                let d = self.with(py, |m| match m.policy_action() {
+                    Ok(a) if a.iter().all(|x| x.is_finite()) => m.filter(&a),
+                    _ => m.filter(&[f32::NAN]),
                 });
                 decision_dict(py, d)
             }
@@ -468,7 +508,7 @@ impl Monitor {
 
     /// Encode frames (N, S, S, 3) uint8 -> tokens (N, T, D), one call.
     fn encode<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         frames: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
@@ -485,23 +525,23 @@ impl Monitor {
                 )))
             }
         };
-        let m = self.inner.manifest();
-        let (t, d) = (m.token_count, m.token_dim);
-        let models = self.inner.models_mut();
-        let z = py.detach(|| models.encode(&f, n)).map_err(core_err)?;
+        let (t, d) = (self.manifest.token_count, self.manifest.token_dim);
+        let z = self
+            .with(py, |m| m.models_mut().encode(&f, n))
+            .map_err(core_err)?;
         array(py, &[n, t, d], z)
     }
 
     /// Latent dynamics for N rows: tokens (N, H, T, D), actions (N, H, A), proprio (N, H, P)
     /// -> (next_tokens (N, T, D), next_proprio (N, P)).
     fn dynamics<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         tokens: &Bound<'py, PyAny>,
         actions: &Bound<'py, PyAny>,
         proprio: &Bound<'py, PyAny>,
     ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-        let m = self.inner.manifest();
+        let m = &self.manifest;
         let (h, t, d, a, p) = (
             m.history,
             m.token_count,
@@ -516,42 +556,43 @@ impl Monitor {
         expect_shape("actions", &as_, &[n, h, a])?;
         let (pr, ps) = f32_input(proprio, "proprio")?;
         expect_shape("proprio", &ps, &[n, h, p])?;
-        let models = self.inner.models_mut();
-        let (zn, pn) = py
-            .detach(|| models.dynamics(&z, &ac, &pr, n))
+        let (zn, pn) = self
+            .with(py, |m| m.models_mut().dynamics(&z, &ac, &pr, n))
             .map_err(core_err)?;
         Ok((array(py, &[n, t, d], zn)?, array(py, &[n, p], pn)?))
     }
 
     /// Barrier values for N rows: tokens (N, T, D), proprio (N, P) -> (N,).
     fn barrier_batch<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         tokens: &Bound<'py, PyAny>,
         proprio: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let (z, p, n) = self.head_inputs(tokens, proprio)?;
-        let models = self.inner.models_mut();
-        let b = py.detach(|| models.barrier(&z, &p, n)).map_err(core_err)?;
+        let b = self
+            .with(py, |m| m.models_mut().barrier(&z, &p, n))
+            .map_err(core_err)?;
         array(py, &[n], b)
     }
 
     /// Policy actions for N rows: tokens (N, T, D), proprio (N, P) -> (N, A).
     fn policy_batch<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         tokens: &Bound<'py, PyAny>,
         proprio: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let (z, p, n) = self.head_inputs(tokens, proprio)?;
-        let a = self.inner.manifest().action_dim;
-        let models = self.inner.models_mut();
-        let out = py.detach(|| models.policy(&z, &p, n)).map_err(core_err)?;
+        let a = self.manifest.action_dim;
+        let out = self
+            .with(py, |m| m.models_mut().policy(&z, &p, n))
+            .map_err(core_err)?;
         array(py, &[n, a], out)
     }
 
     fn __repr__(&self) -> String {
-        let m = self.inner.manifest();
+        let m = &self.manifest;
         format!(
             "Monitor(env={:?}, frame_size={}, tokens=({}, {}), history={}, alpha={})",
             m.env.as_str(),
@@ -570,7 +611,7 @@ impl Monitor {
         tokens: &Bound<'_, PyAny>,
         proprio: &Bound<'_, PyAny>,
     ) -> PyResult<(Vec<f32>, Vec<f32>, usize)> {
-        let m = self.inner.manifest();
+        let m = &self.manifest;
         let (t, d, p) = (m.token_count, m.token_dim, m.proprio_dim);
         let (z, zs) = f32_input(tokens, "tokens")?;
         let n = zs.first().copied().unwrap_or(0);

@@ -5,7 +5,8 @@
 //! The report dict is exactly what `report.json` holds, plus `timing` (and
 //! `files` with `out`), `cells`, a dict of per-cell arrays, and `sample_cells`
 //! (the same arrays per sample, only with `samples`). Errors map
-//! in one place ([`cli_err`]): a bad bundle is `lcbc.BundleError`, a missing
+//! in one place ([`cli_err`]): a bad bundle (or a bundle argument that is
+//! neither a folder nor a shipped bundle's name) is `lcbc.BundleError`, a missing
 //! ONNX Runtime `lcbc.RuntimeLoadError`, any other core error the class the
 //! Monitor would raise for it (a failing model `lcbc.InferenceError`, ...),
 //! anything else (bad arguments, a missing shipped bundle, I/O) `ValueError`.
@@ -26,7 +27,11 @@ use crate::monitor::{core_err_with, BundleError, RuntimeLoadError};
 pub(crate) fn cli_err(e: lcbc_cli::Error) -> PyErr {
     let msg = format!("{e:#}");
     for cause in e.chain() {
-        if cause.downcast_ref::<lcbc_core::BundleError>().is_some() {
+        if cause.downcast_ref::<lcbc_core::BundleError>().is_some()
+            || cause
+                .downcast_ref::<lcbc_cli::bundles::UnknownBundle>()
+                .is_some()
+        {
             return BundleError::new_err(msg);
         }
         if cause.downcast_ref::<lcbc_core::RuntimeError>().is_some() {
@@ -140,9 +145,11 @@ fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 /// `cells` (per-cell numpy arrays; statuses 0 pass, 1 violation, 2 error)
 /// and `sample_cells` (per sample, only with `samples`). `actions` is `"policy"` or
 /// `"grid"`, `grid_points` the candidates per action dim, `samples` the
-/// number of seeded random states from D.
+/// number of seeded random states from D. `params` (a dict) states the true
+/// system's parameters (default: lcbc-sim's); a mismatch with the bundle's
+/// `env.params` raises `ValueError` unless `allow_params_mismatch`.
 #[pyfunction]
-#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0))]
+#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0, params=None, allow_params_mismatch=false))]
 #[allow(clippy::too_many_arguments)]
 fn verify<'py>(
     py: Python<'py>,
@@ -158,7 +165,29 @@ fn verify<'py>(
     actions: &str,
     grid_points: i64,
     samples: i64,
+    params: Option<&Bound<'py, PyAny>>,
+    allow_params_mismatch: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
+    // the true system's parameters: a dict (or its JSON text), checked in Rust
+    let params = match params {
+        None => None,
+        Some(p) if p.is_none() => None,
+        Some(p) => match p.extract::<String>() {
+            Ok(text) => Some(text),
+            Err(_) => {
+                if !p.is_instance_of::<PyDict>() {
+                    return Err(PyTypeError::new_err(
+                        "params must be a dict of the true system's parameters, e.g. {\"dt\": 0.05}",
+                    ));
+                }
+                Some(
+                    py.import("json")?
+                        .call_method1("dumps", (p,))?
+                        .extract::<String>()?,
+                )
+            }
+        },
+    };
     let actions: verify_cli::ActionsMode = actions.parse().map_err(PyValueError::new_err)?;
     let grid_points = usize::try_from(grid_points)
         .ok()
@@ -205,6 +234,8 @@ fn verify<'py>(
         actions,
         grid_points,
         samples,
+        params,
+        allow_params_mismatch,
     };
     let o = py.detach(|| verify_cli::verify(&opts)).map_err(cli_err)?;
     let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;

@@ -267,6 +267,26 @@ impl Env {
         }
     }
 
+    /// Index of the angle θ in a state (wrapped to `[-π, π)` by every step):
+    /// 0 for the pendulum, 2 for Dubins.
+    pub fn angle_index(&self) -> usize {
+        match self {
+            Env::Pendulum(_) => 0,
+            Env::Dubins(_) => 2,
+        }
+    }
+
+    /// Wraps the angle of each state of a flat `(N, state_dim)` array to
+    /// `[-π, π)` in place, as a step would (other components unchanged).
+    pub fn wrap_states(&self, states: &mut [f64]) -> Result<()> {
+        self.check_states(states)?;
+        let (d, k) = (self.state_dim(), self.angle_index());
+        for s in states.chunks_exact_mut(d) {
+            s[k] = crate::dynamics::wrap_angle(s[k]);
+        }
+        Ok(())
+    }
+
     /// A scene that renders this env's frames at `size`.
     pub fn scene(&self, size: usize) -> Result<Scene> {
         Ok(match self {
@@ -414,6 +434,24 @@ impl Scene {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wrap_states_wraps_the_angle_only() {
+        let pi = std::f64::consts::PI;
+        let mut s = [pi, 7.0, -pi - 0.5, -9.0];
+        Env::new(EnvId::Pendulum).wrap_states(&mut s).unwrap();
+        assert_eq!(s[0], -pi);
+        assert_eq!(s[1], 7.0);
+        assert!((s[2] - (pi - 0.5)).abs() < 1e-12 && s[3] == -9.0);
+        let mut d = [5.0, -5.0, 3.0 * pi];
+        Env::new(EnvId::Dubins).wrap_states(&mut d).unwrap();
+        assert_eq!(&d[..2], &[5.0, -5.0]);
+        assert!((-pi..pi).contains(&d[2]));
+        assert!(Env::new(EnvId::Dubins).wrap_states(&mut [0.0; 2]).is_err());
+        assert!(Env::new(EnvId::Pendulum)
+            .wrap_states(&mut [f64::NAN, 0.0])
+            .is_err());
+    }
 
     #[test]
     fn parses_env_names() {
