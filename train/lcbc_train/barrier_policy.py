@@ -11,7 +11,7 @@ barrier stops at its own convergence; the policy goes on until its own
 
 Data (encoded once, cached in memory): reference-policy and random-action
 trajectories from D (``lcbc.generate``; history windows of H frames for L_syn
-follow the DESIGN contract: action slot t is the action applied at frame t, the
+follow the bundle contract: action slot t is the action applied at frame t, the
 last slot is the candidate) and uniform samples of C, U, D (``lcbc.sample`` +
 ``lcbc.render``), plus held-out samples of C and U for the classification metrics.
 The world model's own open-loop predictions (from true histories, under recorded

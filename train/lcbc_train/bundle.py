@@ -1,4 +1,4 @@
-"""Stage 5: the bundle of DESIGN §4 / docs/bundle.md.
+"""Stage 5: the bundle of docs/bundle.md.
 
 ``<run>/bundle/``: ``encoder.onnx`` and ``dynamics.onnx`` (copied from
 ``<run>/export/``), ``barrier.onnx`` and ``policy.onnx`` (exported here with the

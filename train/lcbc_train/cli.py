@@ -99,7 +99,7 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-# ---- barrier, policy, bundle, evaluation (stages 4-6; DESIGN §3-§4) ------------------------------
+# ---- barrier, policy, bundle, evaluation (stages 4-6; ARCHITECTURE.md) ------------------------------
 #
 #     lcbc-train barrier-policy  --env pendulum [--run DIR]   # B and pi on the run's frozen world model
 #     lcbc-train certify         --env pendulum [--run DIR]   # B on true transitions, d for B, epsilon

@@ -73,6 +73,8 @@ def linear_probe(train_tokens: np.ndarray, train_states: np.ndarray, test_tokens
     keep_b = np.asarray(lcbc.contains(env, "D", np.asarray(test_states, dtype=np.float64)), dtype=bool)
     train_tokens, train_states = np.asarray(train_tokens)[keep_a], np.asarray(train_states)[keep_a]
     test_tokens, test_states = np.asarray(test_tokens)[keep_b], np.asarray(test_states)[keep_b]
+    if len(train_tokens) < 10 or len(test_tokens) < 1:
+        return {"n_train": int(len(train_tokens)), "n_test": int(len(test_tokens)), "skipped": "too few states in D"}
     a = np.asarray(train_tokens, dtype=np.float64).reshape(len(train_tokens), -1)
     b = np.asarray(test_tokens, dtype=np.float64).reshape(len(test_tokens), -1)
     mu, sd = a.mean(0), a.std(0) + 1e-6

@@ -82,7 +82,7 @@ def world_model_loss(model: LatentDynamics, tokens: torch.Tensor, actions: torch
     return total, {k: float(v.detach()) for k, v in parts.items()}
 
 
-# ---- barrier and policy (paper §III-B/§III-C; DESIGN §3) ------------------------------------------
+# ---- barrier and policy (paper §III-B/§III-C) ------------------------------------------
 #
 # * :func:`barrier_loss` - L_barrier: xi1 * max(0, B) on C + xi2 * max(0, -B) on U (with optional margins).
 # * :func:`lie_loss` - L_lie with alpha on consecutive trajectory frames, by the later frame's label.

@@ -97,9 +97,9 @@ def test_certify_stage_and_robust_manifest(bundle):
     assert any(not torch.equal(x, y) for x, y in zip(b0.state_dict().values(), b1.state_dict().values()))
     sess = ort.InferenceSession(str(run / "bundle" / "barrier.onnx"))
     par = json.loads((run / "bundle" / "parity.json").read_text())["barrier"]["inputs"]
-    feeds = {k: np.asarray(v["data"], np.float32).reshape(v["shape"]) for k, v in par.items()}
+    feeds = {k: np.asarray(par[k]["data"], np.float32).reshape(par[k]["shape"]) for k in ("tokens", "proprio")}
     with torch.no_grad():
-        want = b1(*(torch.from_numpy(v) for v in feeds.values())).numpy()
+        want = b1(torch.from_numpy(feeds["tokens"]), torch.from_numpy(feeds["proprio"])).numpy()
     np.testing.assert_allclose(sess.run(None, feeds)[0], want, atol=1e-5)
     # and the monitor reads the margin
     assert lcbc.Monitor(run / "bundle").epsilon == pytest.approx(robust["epsilon"], rel=1e-6)

@@ -296,3 +296,17 @@ def test_dynamo_exporter_also_passes(tiny_run: Path, tmp_path: Path):
     assert r["max_abs"] <= 1e-4
     assert [i.name for i in session(tmp_path / "dynamics.onnx").get_inputs()] == ["tokens", "actions", "proprio"]
     assert not list(tmp_path.glob("*.data"))
+
+
+def test_linear_probe_reads_a_linear_code_and_not_noise():
+    import lcbc
+    from lcbc_train.data import linear_probe, state_features
+    rng = np.random.default_rng(0)
+    s_tr, s_te = lcbc.sample("dubins", "D", 600, seed=1), lcbc.sample("dubins", "D", 200, seed=2)
+    mix = rng.standard_normal((4, 32))
+    code = lambda s: (state_features("dubins", s) @ mix).reshape(len(s), 2, 16)  # noqa: E731
+    good = linear_probe(code(s_tr), s_tr, code(s_te), s_te, "dubins")
+    assert good["x_m"] < 0.01 and good["y_m"] < 0.01 and good["theta_rad"] < 0.01
+    noise = lambda s: rng.standard_normal((len(s), 2, 16))  # noqa: E731
+    bad = linear_probe(noise(s_tr), s_tr, noise(s_te), s_te, "dubins")
+    assert bad["x_m"] > 0.5 * s_te[:, 0].std()

@@ -1,5 +1,5 @@
-//! The run-time monitor (DESIGN §5): history, B, π, d, the ΔB check, the
-//! minimally invasive filter and the fail-safe.
+//! The run-time monitor: history, B, π, d, the robust ΔB check, the Simplex
+//! switch and the fail-safe (ARCHITECTURE.md, "Data flow", "The certificate").
 //!
 //! # History
 //!

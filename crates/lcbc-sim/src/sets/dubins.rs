@@ -1,4 +1,4 @@
-//! Dubins-car sets (DESIGN §2, paper §B), over the arena `[-a, a]²` (a = 1.5
+//! Dubins-car sets (ARCHITECTURE.md, paper §B), over the arena `[-a, a]²` (a = 1.5
 //! by default) × headings `[-π, π]`:
 //!
 //! * C = arena \ [-0.9, 0.9]² (any heading)

@@ -1,4 +1,4 @@
-//! Pendulum sets (DESIGN §2, paper eq. 16), over X = [-π, π] × [-3.5, 3.5]:
+//! Pendulum sets (ARCHITECTURE.md, paper eq. 16), over X = [-π, π] × [-3.5, 3.5]:
 //!
 //! * C = [-π/12, π/12] × [-0.25, 0.25]
 //! * U = X \ ([-π/2, π/2] × [-1.5, 1.5])
