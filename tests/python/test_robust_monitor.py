@@ -80,7 +80,7 @@ def test_backup_policy(tmp_path):
 
 def test_residual_fields():
     mon = lcbc.Monitor(FIX / "analytic", epsilon=0.05, residual_alarm_steps=2)
-    mon.observe(FRAME, [0.5])
+    at(mon, 0.5)  # a full history: while it is padded the filter applies pi
     d = mon.filter([1.0])  # predicts B = 0.6^2 - 1
     assert math.isnan(d["residual"]) and d["residual_alarm"] is False
     mon.observe(FRAME, [0.7])  # B = -0.51: 0.13 above the prediction

@@ -559,6 +559,10 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     torch.use_deterministic_algorithms(True, warn_only=True)
     seed_everything(cfg.seed)
     out = stage_dir(run, "safety")
+    # a new B and pi invalidate an earlier certify stage of this run (the bundle uses it when it exists)
+    stale = Path(run) / "certify" / "robust.json"
+    if stale.is_file():
+        stale.unlink()
     timer = Timer()
     enc = load_encoder(run).to("cpu")
     dyn = load_dynamics(run).to("cpu")

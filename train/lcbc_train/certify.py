@@ -2,8 +2,9 @@
 "The certificate"). Our addition to the paper, after its joint B/pi phase:
 
 1. :func:`fine_tune_barrier` - B on **true** transitions under pi's action, in
-   counterexample-guided rounds of fresh random states (d and pi frozen); B may only
-   rise outside C, so the certified set {B <= 0} can only shrink, never into U.
+   counterexample-guided rounds of fresh random states (d and pi frozen); a falling B
+   outside C is penalised, so the certified set {B <= 0} shrinks rather than grows
+   into U (a penalty, not a constraint: ``lcbc verify`` checks U).
 2. :func:`fine_tune_dynamics` - d (B frozen) for B-consistency: latent MSE does not
    weigh the directions B reads, so d's error *in B* is trained down directly.
 3. :func:`calibrate` - the run-time margin epsilon, a split-conformal quantile of
@@ -142,7 +143,6 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
     carried = np.zeros((0, so.shape[1]))
     buf: list[tuple[torch.Tensor, ...]] = []
     records, timer = [], Timer()
-    clean = 0
     for r in range(cc.rounds):
         for g in opt.param_groups:
             g["lr"] = cc.lr * cc.final_lr_factor ** (r / max(1, cc.rounds - 1))
@@ -190,7 +190,6 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
             f"(C {f['c_certified']}/{f['c_states']}, U {f['u_certified']}), true violations {f['violations']}; "
             f"pairs {rec['pairs']}; L_lie {rec['lie']:.4f} L_bar {rec['class']:.4f} L_rise {rec['rise']:.4f}  "
             f"{timer():.0f}s")
-        clean = clean + 1 if f["violations"] == 0 and f["u_certified"] == 0 else 0
     barrier.eval()
     return {"rounds": records}
 
@@ -359,9 +358,13 @@ def calibrate(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.
     if len(w["states"]) > cc.calib_windows:
         w = select(w, np.arange(len(w["states"])) < cc.calib_windows)
     r = b_error(barrier, dyn, w)
-    eps = max(0.0, conformal_quantile(r.numpy(), cc.delta))
-    if not math.isfinite(eps):
+    if not bool(torch.isfinite(r).all()):
+        raise RuntimeError(f"certify: {int((~torch.isfinite(r)).sum())} of {len(r)} calibration residuals are not "
+                           "finite (B or d returns NaN/Inf): no margin can be calibrated")
+    q = conformal_quantile(r.numpy(), cc.delta)
+    if not math.isfinite(q):
         raise RuntimeError(f"certify: {len(r)} calibration windows are too few for delta = {cc.delta}")
+    eps = max(0.0, q)
     stats = error_stats(r)
     log(f"certify: epsilon {eps:.4f} (delta {cc.delta}, n {len(r)}); error in B inside {{B <= 0}}: "
         f"mean {stats['mean_signed']:+.4f}, p99 |.| {stats['p99_abs']:.4f}, max {stats['max_abs']:.4f}")

@@ -167,10 +167,6 @@ def safety_main(argv: list[str]) -> int:
         for stage in stages:
             if stage == "barrier-policy":
                 barrier_policy.train_barrier_policy(cfg, run, log=log)
-                # a new B and pi invalidate an earlier certify stage of this run
-                stale = run / "certify" / "robust.json"
-                if stale.is_file():
-                    stale.unlink()
             elif stage == "certify":
                 if cfg.certify.enabled:
                     certify.certify_run(cfg, run, log=log)

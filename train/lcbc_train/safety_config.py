@@ -275,8 +275,8 @@ class CertifyConfig(_Config):
        counterexamples, steps them through the simulator under pi's action (rendered,
        encoded) and trains ``steps_per_round`` steps on the hinge
        max(0, B(x') - alpha B(x) + margin) over the pairs with B(x) <= ``band``, with
-       L_barrier on C and U and max(0, B_0 - B) outside C (B may only rise there, so the
-       certified set can only shrink and never grows into U).
+       L_barrier on C and U and max(0, B_0 - B) outside C (a falling B is penalised there, so
+       the certified set shrinks rather than grows into U).
     2. d (B frozen): H-frame windows near {B <= 0} under candidate actions, latent and
        proprio loss plus ``dyn_w_barrier`` (B(d(h, a)) - B(enc(o')))^2.
     3. epsilon: split-conformal (1 - ``delta``) quantile of the one-sided residual
@@ -344,7 +344,7 @@ class CertifyConfig(_Config):
         if not isinstance(self.enabled, bool):
             _fail(f"{path}.enabled", "must be true or false")
         _check_float(f"{path}.alpha", self.alpha, 0.0, 1.0, lo_open=True)
-        _check_float(f"{path}.delta", self.delta, 0.0, 1.0, lo_open=True)
+        _check_float(f"{path}.delta", self.delta, 0.0, 1.0, lo_open=True, hi_open=True)
         _check_float(f"{path}.final_lr_factor", self.final_lr_factor, 0.0, 1.0, lo_open=True)
         for name in ("margin", "band", "w_shrink", "w_class", "dyn_w_barrier", "dyn_band"):
             _check_float(f"{path}.{name}", getattr(self, name), 0.0)

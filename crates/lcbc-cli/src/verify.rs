@@ -868,8 +868,15 @@ fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<
         p_now.extend_from_slice(&proprio[last * p..(last + 1) * p]);
     }
     let b_now = models.barrier(&z_now, &p_now, m)?;
-    let action = models.policy(&z_now, &p_now, m)?;
+    let mut action = models.policy(&z_now, &p_now, m)?;
     drop(z_now);
+    // π's action as the monitor applies it: clipped into the box (NaN stays NaN)
+    {
+        let mf = models.manifest();
+        for row in action.chunks_exact_mut(a) {
+            lcbc_core::filter::clip(row, &mf.action_low, &mf.action_high);
+        }
+    }
     let past = vec![ctx.prev_action as f32; (h - 1) * a];
     let mut acts = Vec::with_capacity(m * h * a);
     for j in 0..m {

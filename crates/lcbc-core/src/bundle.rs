@@ -48,8 +48,10 @@
 //! `robust` (optional) is the calibrated margin of the run-time check
 //! (ARCHITECTURE.md, "The certificate"): the monitor's check is
 //! `B_model(next) + epsilon <= alpha * B(now)`, where `epsilon` is a
-//! split-conformal `(1 - delta)` quantile of `|B_model(next) - B_true(next)|`
-//! over `n` calibration transitions disjoint from training. `epsilon` must be
+//! split-conformal `(1 - delta)` quantile of the one-sided residual
+//! `B_true(next) - B_model(next)` (only an optimistic model makes a robust pass
+//! wrong) over `n` calibration transitions disjoint from training, read into f32
+//! rounded up. `epsilon` must be
 //! finite and `>= 0`, `delta` in `(0, 1)`, `n >= 1`. A bundle without it is
 //! checked with `epsilon = 0` (the plain condition), and says so.
 //!
@@ -686,8 +688,16 @@ impl Fields<'_> {
             .filter(|&n| n >= 1)
             .ok_or_else(|| self.invalid("robust.n", "must be a positive integer"))?;
         let calibration = o.get("calibration").cloned().unwrap_or(Value::Null);
+        // rounded up, never down: a margin below the calibrated one would be optimistic
+        let mut e32 = eps as f32;
+        if f64::from(e32) < eps {
+            e32 = f32::from_bits(e32.to_bits() + 1);
+        }
+        if !e32.is_finite() {
+            return Err(self.invalid("robust.epsilon", "must be finite and >= 0"));
+        }
         Ok(Robust {
-            epsilon: eps as f32,
+            epsilon: e32,
             delta,
             n,
             calibration,

@@ -15,7 +15,11 @@
 //!
 //! With [`WarmUp::Pad`] (default) the missing older slots repeat the oldest
 //! entry (its latent, proprio and action; the candidate if the oldest entry is
-//! the current one) and every decision is flagged `warming_up`. With
+//! the current one) for [`Monitor::check`] and [`Monitor::check_many`], and
+//! every decision is flagged `warming_up`; the filter itself applies π's action
+//! ([`Reason::BackupPolicy`]) until H observations exist: a padded history is
+//! outside what ε was calibrated on and what `lcbc verify` checks, while π's
+//! certificate reads only the latest observation. With
 //! [`WarmUp::Fallback`] the filter returns the fallback action with reason
 //! [`Reason::WarmingUp`] until H observations exist.
 //!
@@ -1067,6 +1071,12 @@ impl Monitor {
         if !self.b_now.is_finite() {
             let msg = format!("B(now) = {}", self.b_now);
             return Err(Fail::new(Reason::NonFiniteOutput, msg));
+        }
+        if self.hist.len() < h {
+            // a padded history is outside what epsilon was calibrated on and what
+            // verify checks; pi's certificate reads only (z_t, p_t)
+            self.deadline("before the backup policy")?;
+            return self.backup();
         }
         self.deadline("before the nominal's check")?;
         let v = self.eval_one(nom).map_err(|e| Fail::inference(&e))?;

@@ -119,7 +119,13 @@ fn warm_up_pads_and_flags() {
         m.observe(&f, &[0.5]).unwrap();
         let d = m.filter(&[1.0]);
         assert_eq!(d.warming_up, i < 2, "step {i}");
-        assert_eq!(d.reason, Reason::NominalOk);
+        // while the history is padded the filter applies pi (its certificate reads
+        // only the latest observation); the nominal's check waits for H observations
+        let want = if i < 2 { Reason::BackupPolicy } else { Reason::NominalOk };
+        assert_eq!(d.reason, want, "step {i}");
+        if i < 2 {
+            assert_eq!(d.action, m.policy_action().unwrap());
+        }
         assert_eq!(d.step, i as u64);
     }
 }

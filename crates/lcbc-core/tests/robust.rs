@@ -94,7 +94,9 @@ fn manifest_epsilon_large_falls_back_to_the_policy() {
     at(&mut m, 0.5);
     let cands = m.candidates().to_vec();
     let vs = m.check_many(&cands, cands.len()).unwrap();
-    assert!(vs.iter().all(|v| !v.ok && v.epsilon == 0.7));
+    // the manifest's 0.7 read into f32 rounded up (never below the calibrated margin)
+    assert!(f64::from(m.epsilon()) >= 0.7 && m.epsilon() - 0.7 < 1e-6);
+    assert!(vs.iter().all(|v| !v.ok && v.epsilon == m.epsilon()));
     let d = m.filter(&[1.0]);
     assert_eq!(d.reason, Reason::BackupPolicy);
     assert_eq!(d.kind, DecisionKind::Backup);
@@ -104,7 +106,7 @@ fn manifest_epsilon_large_falls_back_to_the_policy() {
     let pn = 0.5 + 0.1 * pi(0.5);
     assert!((v.b_next - (pn * pn - 1.0)).abs() < 1e-5, "{v:?}");
     assert!(!v.ok, "applied although its robust check fails");
-    assert_eq!(v.epsilon, 0.7);
+    assert_eq!(v.epsilon, m.epsilon());
     // π as the nominal: the backup is the nominal itself, not an override
     let mut m = monitor_at(&dir, MonitorConfig::default());
     at(&mut m, 0.5);
@@ -247,7 +249,7 @@ fn residual_and_alarm_on_a_hand_built_sequence() {
     let obs = |m: &mut Monitor, p: f32| m.observe(&f, &[p]).unwrap();
     let close = |a: f32, b: f32| (a - b).abs() < 1e-5;
 
-    obs(&mut m, 0.5);
+    at(&mut m, 0.5); // a full history (the filter applies pi while it is padded)
     let d = m.filter(&[1.0]); // kept; predicts p' = 0.6, B = -0.64
     assert_eq!(d.reason, Reason::NominalOk);
     assert!(
@@ -308,6 +310,11 @@ fn residual_and_alarm_on_a_hand_built_sequence() {
     assert!(m.residual().is_nan() && !m.residual_alarm());
     obs(&mut m, 0.8);
     assert!(m.residual().is_nan(), "reset forgets the prediction");
+    for _ in 0..2 {
+        // a full history again (the filter applies pi while it is padded)
+        m.commit(&[0.0]).unwrap();
+        obs(&mut m, 0.8);
+    }
     let d = m.filter(&[0.0]);
     obs(&mut m, 0.9); // 0.17 > ε: run 1 only (the reset broke the run)
     assert!(close(m.residual(), 0.17) && !m.residual_alarm(), "{d:?}");
@@ -324,7 +331,7 @@ fn an_alarm_after_one_step_with_residual_alarm_steps_1() {
     };
     let mut m = monitor_at(&robust_bundle(0.1), cfg);
     let f = common::frame(16, 3);
-    m.observe(&f, &[0.5]).unwrap();
+    at(&mut m, 0.5);
     m.filter(&[0.0]); // predicts B = -0.75
     m.observe(&f, &[0.6]).unwrap(); // 0.11 > 0.1
     let d = m.filter(&[0.0]);

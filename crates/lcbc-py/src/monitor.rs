@@ -371,8 +371,24 @@ impl Monitor {
         frame: &Bound<'_, PyAny>,
         proprio: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
-        let (f, fs) = frames_input(frame, "frame")?;
-        let (p, _) = f32_input(proprio, "proprio")?;
+        // a refused input is recorded in the core (the next filter falls back), so a
+        // filter after a failed observe never judges the previous observation
+        let (f, fs) = match frames_input(frame, "frame") {
+            Ok(x) => x,
+            Err(e) => {
+                let msg = e.to_string();
+                self.with(py, |m| m.reject_observation("frame", msg));
+                return Err(e);
+            }
+        };
+        let (p, _) = match f32_input(proprio, "proprio") {
+            Ok(x) => x,
+            Err(e) => {
+                let msg = e.to_string();
+                self.with(py, |m| m.reject_observation("proprio", msg));
+                return Err(e);
+            }
+        };
         let want = self.frame_shape();
         if fs != want {
             // the core records the refused observation (the next filter falls back)
