@@ -1172,12 +1172,26 @@ impl Monitor {
         }
         match nominal {
             Some(n) => self.filter(n),
-            None => match self.policy_action() {
-                Ok(a) => self.filter(&a),
-                Err(e) => {
-                    self.fallback_decision(Fail::new(Reason::of_error(&e), e.to_string()), false)
-                }
-            },
+            None => self.filter_policy(),
+        }
+    }
+
+    /// Filter π's own action at the latest observation (what [`Monitor::step`]
+    /// does without a nominal). Never fails: π failing is the fallback with
+    /// its reason, a non-finite π action `non_finite_output`.
+    pub fn filter_policy(&mut self) -> Decision {
+        match self.policy_action() {
+            Ok(a) if a.iter().all(|x| x.is_finite()) => self.filter(&a),
+            Ok(a) => self.fallback_decision(
+                Fail::new(
+                    Reason::NonFiniteOutput,
+                    format!("the policy's action {a:?} is not finite"),
+                ),
+                false,
+            ),
+            Err(e) => {
+                self.fallback_decision(Fail::new(Reason::of_error(&e), e.to_string()), false)
+            }
         }
     }
 }

@@ -235,6 +235,10 @@ fn policy_that_returns_nan_gives_the_fallback() {
     assert_eq!(d.kind, DecisionKind::Fallback);
     assert_eq!(d.action, vec![0.25]);
     assert!(d.verdict.is_none() && d.detail.contains("policy"));
+    // the step without a nominal (pi's own action) says the same, not non_finite_input
+    let d = m.step(&common::frame(16, 1), &[0.5], None);
+    assert_eq!(d.reason, Reason::NonFiniteOutput, "{}", d.detail);
+    assert_eq!(d.action, vec![0.25]);
 }
 
 #[test]

@@ -513,10 +513,7 @@ impl Monitor {
         match nominal {
             Some(n) => self.filter(py, n),
             None => {
-                let d = self.with(py, |m| match m.policy_action() {
-                    Ok(a) if a.iter().all(|x| x.is_finite()) => m.filter(&a),
-                    _ => m.filter(&[f32::NAN]),
-                });
+                let d = self.with(py, |m| m.filter_policy());
                 decision_dict(py, d)
             }
         }
