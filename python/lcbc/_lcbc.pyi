@@ -285,6 +285,8 @@ def simulate(
     progress: bool = False,
     nominal: str | None = None,
     heading_to_goal: float | None = None,
+    params: Params | None = None,
+    allow_params_mismatch: bool = False,
 ) -> dict[str, _Any]:
     """Closed-loop episodes, as ``lcbc simulate``: the summary (``summary.json``)
     plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``
@@ -297,4 +299,6 @@ def simulate(
     ``ValueError``): ``"zero"``, ``"random"``, ``"adversarial"``, ``"reference"``
     or ``"policy"`` (the default). ``init="crossing"`` (Dubins): starts in C whose
     straight segment to the goal crosses the obstacle; ``heading_to_goal`` (radians)
-    keeps their headings within that much of the direction to the goal."""
+    keeps their headings within that much of the direction to the goal. The true
+    system is lcbc-sim's, or ``params``; a bundle trained with other parameters
+    raises ``ValueError`` unless ``allow_params_mismatch`` (as ``verify``)."""

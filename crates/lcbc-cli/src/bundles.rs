@@ -25,13 +25,15 @@
 //! `python -c 'import lcbc; print(lcbc.bundles()["pendulum"])'` for the
 //! wheel's copy).
 //!
-//! The bundle's env must be the `--env` asked for ([`open`]), and its recorded
-//! env parameters (`env.params`) define the simulated env ([`env_of`]).
+//! The bundle's env must be the `--env` asked for ([`open`]). Its recorded env
+//! parameters (`env.params`) never define the true system: verify and simulate
+//! take lcbc-sim's defaults or `--params` and refuse a mismatch
+//! (`crate::verify::true_env`).
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use lcbc_core::Bundle;
-use lcbc_sim::{Env, EnvId};
+use lcbc_sim::EnvId;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Component, Path, PathBuf};
@@ -291,56 +293,6 @@ pub fn open(dir: &Path, env: EnvId) -> Result<Bundle> {
         );
     }
     Ok(b)
-}
-
-/// The env with the parameters the bundle recorded (`env.params`, keys as in
-/// the env's Rust names or their short forms m/l/g/v), validated.
-pub fn env_of(bundle: &Bundle, id: EnvId) -> Result<Env> {
-    let mut env = Env::new(id);
-    let params = bundle.manifest.env_params.as_object();
-    let num = |k: &str| params.and_then(|p| p.get(k)).and_then(|v| v.as_f64());
-    match &mut env {
-        Env::Pendulum(p) => {
-            for (keys, field) in [
-                (&["mass", "m"][..], &mut p.mass),
-                (&["length", "l"][..], &mut p.length),
-                (&["gravity", "g"][..], &mut p.gravity),
-                (&["dt"][..], &mut p.dt),
-                (&["max_torque"][..], &mut p.max_torque),
-            ] {
-                if let Some(v) = keys.iter().find_map(|k| num(k)) {
-                    *field = v;
-                }
-            }
-        }
-        Env::Dubins(p) => {
-            for (keys, field) in [
-                (&["speed", "v"][..], &mut p.speed),
-                (&["dt"][..], &mut p.dt),
-                (&["max_turn_rate"][..], &mut p.max_turn_rate),
-                (&["arena_half"][..], &mut p.arena_half),
-                (&["obstacle_radius"][..], &mut p.obstacle_radius),
-                (&["goal_radius"][..], &mut p.goal_radius),
-            ] {
-                if let Some(v) = keys.iter().find_map(|k| num(k)) {
-                    *field = v;
-                }
-            }
-            if let Some(g) = params
-                .and_then(|p| p.get("goal"))
-                .and_then(|g| g.as_array())
-            {
-                if let [Some(x), Some(y)] =
-                    [g.first(), g.get(1)].map(|v| v.and_then(|v| v.as_f64()))
-                {
-                    p.goal = [x, y];
-                }
-            }
-        }
-    }
-    env.validate()
-        .with_context(|| format!("bundle {}: env.params", bundle.dir.display()))?;
-    Ok(env)
 }
 
 #[cfg(test)]

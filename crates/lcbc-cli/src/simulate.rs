@@ -112,7 +112,7 @@ pub struct Crossing {
 
 /// What a run adds to [`Options`] (kept apart so that code building
 /// `Options` keeps compiling); the default is [`simulate`]'s behaviour.
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Debug, PartialEq, Default)]
 pub struct Scenario {
     /// The nominal fed to the filter; `None` = π. Only with the filtered
     /// controller (an error otherwise).
@@ -120,6 +120,12 @@ pub struct Scenario {
     /// Draw the starts from the crossing set instead of `Options::init`
     /// (Dubins only).
     pub crossing: Option<Crossing>,
+    /// The true system's parameters as a JSON object (`--params`, as verify's);
+    /// `None` = lcbc-sim's defaults. Never the bundle's `env.params`.
+    pub params: Option<String>,
+    /// Simulate even when the bundle's recorded training parameters differ
+    /// from the true ones (`--allow-params-mismatch`).
+    pub allow_params_mismatch: bool,
 }
 
 /// Arguments of `lcbc simulate`.
@@ -167,6 +173,13 @@ pub struct SimulateArgs {
     /// Side of the GIF's frames, pixels (16..=1024).
     #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(16..=1024))]
     pub gif_size: u32,
+    /// The true system's parameters, a JSON object such as '{"dt": 0.05}'
+    /// (default: lcbc-sim's); a bundle trained with others is refused.
+    #[arg(long, value_name = "JSON")]
+    pub params: Option<String>,
+    /// Simulate even when the bundle's training parameters differ from the true ones.
+    #[arg(long)]
+    pub allow_params_mismatch: bool,
 }
 
 /// Parses an env name for clap.
@@ -537,14 +550,21 @@ fn controller_name(c: ControllerKind) -> String {
 /// Runs the episodes of `opts` under `sc` and writes the files.
 pub fn simulate_with(opts: &Options, sc: &Scenario) -> Result<Outcome> {
     validate(opts, sc)?;
-    let mut env = Env::new(opts.env);
+    // the true system is the user's to state, as in verify: no hash covers a bundle's env.params
+    let (env, params_source) = crate::verify::true_env(opts.env, sc.params.as_deref())?;
+    let mut params_check = None;
     let needs = opts.controller != ControllerKind::Reference;
     let mut lp = match (&opts.bundle, needs) {
         (None, false) => None,
         (explicit, _) => {
             let dir = bundles::resolve(explicit.as_deref(), opts.env)?;
             let bundle = bundles::open(&dir, opts.env)?;
-            env = bundles::env_of(&bundle, opts.env)?;
+            params_check = Some(crate::verify::check_params(
+                &env,
+                params_source,
+                &bundle,
+                sc.allow_params_mismatch,
+            )?);
             let rt = Runtime::get().context("cannot load ONNX Runtime")?;
             let monitor = Monitor::from_bundle(&rt, &bundle, MonitorConfig::default())
                 .with_context(|| format!("cannot use bundle {}", dir.display()))?;
@@ -600,6 +620,9 @@ pub fn simulate_with(opts: &Options, sc: &Scenario) -> Result<Outcome> {
         }
     });
     let mut report = report(opts, &plan, &env, &runs, info.as_ref());
+    if let Some(c) = params_check {
+        report["params_check"] = c;
+    }
     if let Some(dir) = &opts.out {
         let level = match lp.as_mut() {
             Some((l, _, _)) => Some(b_field(&env, l, &runs)?),
@@ -672,6 +695,8 @@ pub fn run(args: &SimulateArgs) -> Result<u8> {
     let sc = Scenario {
         nominal: args.nominal,
         crossing,
+        params: args.params.clone(),
+        allow_params_mismatch: args.allow_params_mismatch,
     };
     let opts = Options {
         env: args.env,

@@ -700,7 +700,7 @@ fn canonical_param(env: &Env, key: &str) -> String {
 /// records must equal the true one (a key the env does not have is a
 /// mismatch too). A mismatch is an error unless `allow`; the returned block
 /// goes into the report as `params_check` either way.
-fn check_params(env: &Env, source: &str, bundle: &Bundle, allow: bool) -> Result<Value> {
+pub(crate) fn check_params(env: &Env, source: &str, bundle: &Bundle, allow: bool) -> Result<Value> {
     let truth = crate::simulate::params_json(env);
     let recorded = &bundle.manifest.env_params;
     let mut mismatches = Vec::new();

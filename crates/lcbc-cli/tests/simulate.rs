@@ -268,3 +268,40 @@ fn crossing_flags_are_checked() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("Dubins"), "{err}");
 }
+
+#[test]
+fn the_true_system_is_not_the_bundles_env_params() {
+    // a copy of the shipped bundle whose manifest records another dt (no hash
+    // covers env.params): simulate steps lcbc-sim's system and refuses the
+    // mismatch unless told otherwise, as verify does
+    let dir = tmpdir("params");
+    std::fs::create_dir_all(&dir).unwrap();
+    let src = PathBuf::from(shipped("pendulum"));
+    for e in std::fs::read_dir(&src).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, dir.join(p.file_name().unwrap())).unwrap();
+    }
+    let man = dir.join("manifest.json");
+    let mut m: Value = serde_json::from_str(&std::fs::read_to_string(&man).unwrap()).unwrap();
+    m["env"]["params"]["dt"] = serde_json::json!(0.02);
+    std::fs::write(&man, serde_json::to_string(&m).unwrap()).unwrap();
+    let d = dir.to_string_lossy().into_owned();
+    let base = ["simulate", "--env", "pendulum", "--bundle", &d, "--episodes", "1", "--steps", "5", "--json"];
+    let out = lcbc(&base);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("dt") && err.contains("--allow-params-mismatch"), "{err}");
+    let mut args = base.to_vec();
+    args.push("--allow-params-mismatch");
+    let r = json(&lcbc(&args));
+    assert_eq!(r["params"]["dt"], 0.05, "the true system: lcbc-sim's defaults");
+    assert_eq!(r["params_check"]["matches"], false);
+    assert_eq!(r["params_check"]["mismatches"][0]["key"], "dt");
+    // stating the true system as the bundle's makes them match
+    let mut args = base.to_vec();
+    args.extend(["--params", r#"{"dt": 0.02}"#]);
+    let r = json(&lcbc(&args));
+    assert_eq!(r["params"]["dt"], 0.02);
+    assert_eq!(r["params_check"]["matches"], true);
+    let _ = std::fs::remove_dir_all(&dir);
+}

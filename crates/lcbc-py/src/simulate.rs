@@ -14,7 +14,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use crate::verify::{cli_err, json_to_py};
+use crate::verify::{cli_err, json_to_py, params_text};
 
 fn value_err(msg: String) -> PyErr {
     PyValueError::new_err(msg)
@@ -49,7 +49,7 @@ fn parse_nominal(name: &str) -> PyResult<Nominal> {
 /// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
 /// `residual (T,)` (NaN where none) and `residual_alarm (T,)`.
 #[pyfunction]
-#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None))]
+#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, params=None, allow_params_mismatch=false))]
 #[allow(clippy::too_many_arguments)]
 fn simulate<'py>(
     py: Python<'py>,
@@ -65,6 +65,8 @@ fn simulate<'py>(
     progress: bool,
     nominal: Option<&str>,
     heading_to_goal: Option<f64>,
+    params: Option<&Bound<'py, PyAny>>,
+    allow_params_mismatch: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let controller = parse_controller(controller)?;
     let env: EnvId = env
@@ -103,6 +105,8 @@ fn simulate<'py>(
     let sc = Scenario {
         nominal: nominal.map(parse_nominal).transpose()?,
         crossing,
+        params: params_text(py, params)?,
+        allow_params_mismatch,
     };
     let o = py
         .detach(|| sim_cli::simulate_with(&opts, &sc))

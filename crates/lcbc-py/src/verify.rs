@@ -44,6 +44,30 @@ pub(crate) fn cli_err(e: lcbc_cli::Error) -> PyErr {
     PyValueError::new_err(msg)
 }
 
+/// The true system's parameters, a dict (or its JSON text), as JSON text for
+/// the CLI's checks (`verify` and `simulate`).
+pub(crate) fn params_text(py: Python<'_>, params: Option<&Bound<'_, PyAny>>) -> PyResult<Option<String>> {
+    Ok(match params {
+        None => None,
+        Some(p) if p.is_none() => None,
+        Some(p) => match p.extract::<String>() {
+            Ok(text) => Some(text),
+            Err(_) => {
+                if !p.is_instance_of::<PyDict>() {
+                    return Err(PyTypeError::new_err(
+                        "params must be a dict of the true system's parameters, e.g. {\"dt\": 0.05}",
+                    ));
+                }
+                Some(
+                    py.import("json")?
+                        .call_method1("dumps", (p,))?
+                        .extract::<String>()?,
+                )
+            }
+        },
+    })
+}
+
 pub(crate) fn json_to_py<'py>(py: Python<'py>, v: &lcbc_cli::Json) -> PyResult<Bound<'py, PyAny>> {
     let text = v.to_string();
     py.import("json")?.call_method1("loads", (text,))
@@ -168,26 +192,7 @@ fn verify<'py>(
     params: Option<&Bound<'py, PyAny>>,
     allow_params_mismatch: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    // the true system's parameters: a dict (or its JSON text), checked in Rust
-    let params = match params {
-        None => None,
-        Some(p) if p.is_none() => None,
-        Some(p) => match p.extract::<String>() {
-            Ok(text) => Some(text),
-            Err(_) => {
-                if !p.is_instance_of::<PyDict>() {
-                    return Err(PyTypeError::new_err(
-                        "params must be a dict of the true system's parameters, e.g. {\"dt\": 0.05}",
-                    ));
-                }
-                Some(
-                    py.import("json")?
-                        .call_method1("dumps", (p,))?
-                        .extract::<String>()?,
-                )
-            }
-        },
-    };
+    let params = params_text(py, params)?;
     let actions: verify_cli::ActionsMode = actions.parse().map_err(PyValueError::new_err)?;
     let grid_points = usize::try_from(grid_points)
         .ok()
