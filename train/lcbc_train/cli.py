@@ -172,6 +172,9 @@ def safety_main(argv: list[str]) -> int:
                     certify.certify_run(cfg, run, log=log)
                 elif args.command == "certify":
                     raise ValueError("certify.enabled is false for this configuration")
+                else:
+                    log("certify: off (certify.enabled = false): the bundle gets the paper's B, pi and d, "
+                        "and no robust margin")
             elif stage == "bundle":
                 bundle.write_bundle(run, log=log, name=args.name)
             else:
