@@ -286,15 +286,32 @@ fn the_true_system_is_not_the_bundles_env_params() {
     m["env"]["params"]["dt"] = serde_json::json!(0.02);
     std::fs::write(&man, serde_json::to_string(&m).unwrap()).unwrap();
     let d = dir.to_string_lossy().into_owned();
-    let base = ["simulate", "--env", "pendulum", "--bundle", &d, "--episodes", "1", "--steps", "5", "--json"];
+    let base = [
+        "simulate",
+        "--env",
+        "pendulum",
+        "--bundle",
+        &d,
+        "--episodes",
+        "1",
+        "--steps",
+        "5",
+        "--json",
+    ];
     let out = lcbc(&base);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("dt") && err.contains("--allow-params-mismatch"), "{err}");
+    assert!(
+        err.contains("dt") && err.contains("--allow-params-mismatch"),
+        "{err}"
+    );
     let mut args = base.to_vec();
     args.push("--allow-params-mismatch");
     let r = json(&lcbc(&args));
-    assert_eq!(r["params"]["dt"], 0.05, "the true system: lcbc-sim's defaults");
+    assert_eq!(
+        r["params"]["dt"], 0.05,
+        "the true system: lcbc-sim's defaults"
+    );
     assert_eq!(r["params_check"]["matches"], false);
     assert_eq!(r["params_check"]["mismatches"][0]["key"], "dt");
     // stating the true system as the bundle's makes them match

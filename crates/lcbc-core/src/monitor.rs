@@ -1189,9 +1189,7 @@ impl Monitor {
                 ),
                 false,
             ),
-            Err(e) => {
-                self.fallback_decision(Fail::new(Reason::of_error(&e), e.to_string()), false)
-            }
+            Err(e) => self.fallback_decision(Fail::new(Reason::of_error(&e), e.to_string()), false),
         }
     }
 }

@@ -121,7 +121,11 @@ fn warm_up_pads_and_flags() {
         assert_eq!(d.warming_up, i < 2, "step {i}");
         // while the history is padded the filter applies pi (its certificate reads
         // only the latest observation); the nominal's check waits for H observations
-        let want = if i < 2 { Reason::BackupPolicy } else { Reason::NominalOk };
+        let want = if i < 2 {
+            Reason::BackupPolicy
+        } else {
+            Reason::NominalOk
+        };
         assert_eq!(d.reason, want, "step {i}");
         if i < 2 {
             assert_eq!(d.action, m.policy_action().unwrap());

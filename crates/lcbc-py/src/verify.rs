@@ -46,7 +46,10 @@ pub(crate) fn cli_err(e: lcbc_cli::Error) -> PyErr {
 
 /// The true system's parameters, a dict (or its JSON text), as JSON text for
 /// the CLI's checks (`verify` and `simulate`).
-pub(crate) fn params_text(py: Python<'_>, params: Option<&Bound<'_, PyAny>>) -> PyResult<Option<String>> {
+pub(crate) fn params_text(
+    py: Python<'_>,
+    params: Option<&Bound<'_, PyAny>>,
+) -> PyResult<Option<String>> {
     Ok(match params {
         None => None,
         Some(p) if p.is_none() => None,
