@@ -1,4 +1,4 @@
-"""The hardening catalogue of the Python face (issue 16): each test fails on
+"""The hardening catalogue of the Python face: each test fails on
 the code before its fix. A deadline that does not fit a Duration (p1), the
 console script's arguments and streams (p2, p3), sizes checked before
 allocating (p4, p5, p6), the true system's parameters (p7) and empty batches

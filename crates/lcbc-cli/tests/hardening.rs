@@ -1,4 +1,4 @@
-//! The hardening catalogue of the command line (issue 16): one test per
+//! The hardening catalogue of the command line: one test per
 //! defect class, each failing on the code before its fix. An error cell is
 //! never a pass (v1), results do not depend on `--batch` (v2), every size
 //! is checked before allocating (v3), the true system is the user's to
@@ -13,21 +13,8 @@ use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-fn lcbc<S: AsRef<OsStr>>(args: &[S]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lcbc"))
-        .args(args)
-        .env_remove("LCBC_MODELS")
-        .output()
-        .unwrap()
-}
-
-fn fixture(name: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../lcbc-core/tests/fixtures")
-        .join(name)
-        .to_string_lossy()
-        .into_owned()
-}
+mod common;
+use common::{fixture, lcbc};
 
 fn shipped(env: &str) -> Option<String> {
     let d = Path::new(env!("CARGO_MANIFEST_DIR"))

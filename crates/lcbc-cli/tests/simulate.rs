@@ -5,20 +5,15 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use lcbc_sim::dynamics::{dubins::DubinsParams, wrap_angle};
 use lcbc_sim::sets::dubins::crosses_obstacle;
 use lcbc_sim::{Env, EnvId, SetKind};
 use serde_json::Value;
 
-fn lcbc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lcbc"))
-        .args(args)
-        .env_remove("LCBC_MODELS")
-        .output()
-        .unwrap()
-}
+mod common;
+use common::lcbc;
 
 fn json(out: &Output) -> Value {
     assert_eq!(

@@ -7,21 +7,8 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn lcbc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lcbc"))
-        .args(args)
-        .env_remove("LCBC_MODELS")
-        .output()
-        .unwrap()
-}
-
-fn fixture(name: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../lcbc-core/tests/fixtures")
-        .join(name)
-        .to_string_lossy()
-        .into_owned()
-}
+mod common;
+use common::{fixture, lcbc};
 
 fn tmpdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("lcbc-verify-test-{}-{name}", std::process::id()));

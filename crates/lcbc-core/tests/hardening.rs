@@ -1,4 +1,4 @@
-//! The hardening catalogue of lcbc-core (issue 16): one test per defect
+//! The hardening catalogue of lcbc-core: one test per defect
 //! class, each failing on the code before its fix. Classes: inputs and
 //! outputs bound by name (h1), numbers checked in the precision they are
 //! used in (h2), sizes bounded before allocation (h3), only regular files

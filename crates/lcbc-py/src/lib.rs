@@ -288,10 +288,7 @@ fn contains<'py>(
     let mut out = vec![false; s.n];
     env.contains_batch(kind, &s.data, &mut out)
         .map_err(sim_err)?;
-    if s.single {
-        return Ok(pyo3::types::PyBool::new(py, out[0]).to_owned().into_any());
-    }
-    array(py, &[s.n], out)
+    per_state_bool(py, &s, out)
 }
 
 /// Whether some control keeps each state out of U for all time under the true
@@ -314,10 +311,7 @@ fn viable<'py>(
             .map(|x| lcbc_sim::sets::viability::viable(&env, x))
             .collect()
     });
-    if s.single {
-        return Ok(pyo3::types::PyBool::new(py, out[0]).to_owned().into_any());
-    }
-    array(py, &[s.n], out)
+    per_state_bool(py, &s, out)
 }
 
 /// `n` states drawn uniformly from set "C", "U" or "D", seeded: `(n, d)`.
@@ -369,6 +363,14 @@ fn sample<'py>(
 }
 
 /// One value per state: a float for one state, else an `(N,)` array.
+/// `out` as one bool for a single state, else a bool array `(N,)`.
+fn per_state_bool<'py>(py: Python<'py>, s: &States, out: Vec<bool>) -> PyResult<Bound<'py, PyAny>> {
+    match (s.single, out.first()) {
+        (true, Some(&v)) => Ok(pyo3::types::PyBool::new(py, v).to_owned().into_any()),
+        _ => array(py, &[s.n], out),
+    }
+}
+
 fn per_state<'py>(py: Python<'py>, s: &States, out: Vec<f64>) -> PyResult<Bound<'py, PyAny>> {
     match (s.single, out.first()) {
         (true, Some(&v)) => Ok(pyo3::types::PyFloat::new(py, v).into_any()),
