@@ -94,6 +94,10 @@ class EpisodeStream(Iterator[Episodes]):
 def run_cli(argv: list[str]) -> int:
     """Run the ``lcbc`` command line; returns its exit code (non-UTF-8 bytes may be passed as surrogates, as ``sys.argv`` holds them)."""
 
+def onnx_runtime_log() -> list[str]:
+    """The latest lines ONNX Runtime logged in this process (warnings and above,
+    oldest first, at most 64); lcbc never prints them to stderr."""
+
 def bundles() -> dict[str, str]:
     """The shipped bundles, name -> folder; a name is accepted wherever a bundle is
     (``Monitor("pendulum")``, ``verify(env, bundle="pendulum")``, ``--bundle pendulum``)."""

@@ -163,3 +163,38 @@ def test_p9_one_monitor_from_several_threads_never_raises():
     for t in threads:
         t.join()
     assert not errors, errors
+
+
+def test_p10_onnx_runtime_log_lines_stay_off_stderr(tmp_path):
+    # before: a policy failing inside an ONNX Runtime kernel printed ONNX
+    # Runtime's coloured "[E:onnxruntime:...]" lines on the caller's stderr
+    import hashlib
+    import json
+    import shutil
+
+    bundle = tmp_path / "kernel-error"
+    shutil.copytree(TINY, bundle)
+    bad = (FIXTURES / "variants" / "policy_kernel_error.onnx").read_bytes()
+    (bundle / "policy.onnx").write_bytes(bad)
+    m = json.loads((bundle / "manifest.json").read_text())
+    m["files"]["policy.onnx"] = hashlib.sha256(bad).hexdigest()
+    (bundle / "manifest.json").write_text(json.dumps(m))
+    script = textwrap.dedent(
+        f"""
+        import numpy as np, lcbc
+        m = lcbc.Monitor({str(bundle)!r})
+        for _ in range(4):
+            d = m.step(np.zeros((16, 16, 3), np.uint8), [0.0])
+        assert d["reason"] == "inference_error", d
+        assert any("Gather" in l for l in lcbc.onnx_runtime_log()), lcbc.onnx_runtime_log()
+        print("ok")
+        """
+    )
+    for ort_log in (None, "verbose"):
+        env = {k: v for k, v in os.environ.items() if k != "ORT_LOG"}
+        if ort_log:
+            env["ORT_LOG"] = ort_log
+        r = _run([sys.executable, "-c", script], env=env)
+        assert r.returncode == 0, r.stderr.decode()
+        assert r.stdout.decode().strip() == "ok"
+        assert r.stderr == b"", r.stderr.decode()

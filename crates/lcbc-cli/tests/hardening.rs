@@ -593,3 +593,32 @@ fn v10_the_gif_holds_at_most_its_frame_limit() {
     assert_eq!(dec.into_frames().count(), 1001);
     let _ = std::fs::remove_dir_all(&out_dir);
 }
+
+// ---- v11: ONNX Runtime's own log never reaches stderr ----
+
+/// A policy that fails inside an ONNX Runtime kernel: ONNX Runtime's default
+/// logger printed two coloured `[E:onnxruntime:…]` lines to stderr before
+/// lcbc's own error line, also (and more of them) with `ORT_LOG=verbose`.
+/// The only stderr line is lcbc's, and it carries ONNX Runtime's message.
+#[test]
+fn v11_onnx_runtime_log_lines_stay_off_stderr() {
+    let bad = PathBuf::from(fixture("variants")).join("policy_kernel_error.onnx");
+    let dir = bundle_copy("tiny", "kernel-error", Some(("policy.onnx", bad)), |_| {});
+    for ort_log in [None, Some("verbose"), Some("warning")] {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_lcbc"));
+        cmd.args(["verify", "--env", "pendulum", "--grid", "5x5", "--bundle"])
+            .arg(&dir)
+            .env_remove("LCBC_MODELS");
+        match ort_log {
+            Some(v) => cmd.env("ORT_LOG", v),
+            None => cmd.env_remove("ORT_LOG"),
+        };
+        let out = cmd.output().unwrap();
+        let err = error_line(&out);
+        assert_eq!(err.lines().count(), 1, "ORT_LOG={ort_log:?}: {err}");
+        assert!(!err.contains("onnxruntime:"), "{err}");
+        assert!(err.contains("inference failed in `policy`"), "{err}");
+        assert!(err.contains("indices element out of data bounds"), "{err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -376,6 +376,19 @@ def manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1, env=None
     }
 
 
+def kernel_error_policy(t: int, d: int, p: int, a: int) -> bytes:
+    """``action = Gather(proprio, [5], axis=1)``: shapes check, the index does not."""
+    nodes = [helper.make_node("Gather", ["proprio", "idx"], ["action"], axis=1)]
+    inits = [_init("idx", np.array([5], dtype=np.int64))]
+    return _model(
+        nodes,
+        [_vi("tokens", F32, ["N", t, d]), _vi("proprio", F32, ["N", p])],
+        [_vi("action", F32, ["N", a])],
+        inits,
+        "policy_kernel_error",
+    )
+
+
 def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, seed: int, n_parity: int,
                  env=None) -> None:
     os.makedirs(out, exist_ok=True)
@@ -444,6 +457,9 @@ def main() -> None:
         "encoder_wrong_size.onnx": encoder(rng, 32, 4, 8),
         # a world model that predicts NaN everywhere (the analytic bundle's dynamics)
         "dynamics_nan.onnx": analytic_dynamics(16, 8, 3, 1, 1, nan=True),
+        # a policy that passes every contract check and fails inside an ONNX
+        # Runtime kernel when run (ONNX Runtime logs such failures itself)
+        "policy_kernel_error.onnx": kernel_error_policy(16, 8, 1, 1),
     }
     for k, v in variants.items():
         with open(os.path.join(vdir, k), "wb") as f:

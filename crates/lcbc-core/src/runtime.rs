@@ -20,11 +20,18 @@
 //! is not cached, so fixing the environment and retrying works. Nothing here
 //! panics: `ort`'s own environment-variable path (which panics on failure) is
 //! never used; sessions are only built after [`ort::init_from`] succeeded.
+//!
+//! ONNX Runtime's own log never reaches the process's stderr (a caller's output
+//! is theirs; every failure already comes back as a typed error carrying ONNX
+//! Runtime's message). Its messages of level warning and above are kept in a
+//! bounded in-process buffer instead, read with [`onnx_runtime_log`]; the
+//! `ORT_LOG` variable does not change that.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use ort::environment::Environment;
+use ort::logging::LogLevel;
 use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 use ort::session::Session;
 
@@ -191,11 +198,15 @@ fn load(path: &Path) -> Result<Runtime, RuntimeError> {
             path: abs.clone(),
             message: e.to_string(),
         })?;
-        builder
+        let env = builder
             .with_name("lcbc")
             .with_telemetry(false)
+            .with_logger(std::sync::Arc::new(capture_log))
             .build()
-            .map_err(|e| RuntimeError::Environment(e.to_string()))
+            .map_err(|e| RuntimeError::Environment(e.to_string()))?;
+        // a custom logger starts at verbose: only warnings and above are formatted
+        env.set_log_level(LogLevel::Warning);
+        Ok(env)
     });
     match res {
         Ok(Ok(env)) => Ok(Runtime { env, library: abs }),
@@ -205,6 +216,48 @@ fn load(path: &Path) -> Result<Runtime, RuntimeError> {
             message: "the ONNX Runtime loader panicked".into(),
         }),
     }
+}
+
+/// How many of ONNX Runtime's log lines [`onnx_runtime_log`] keeps (the latest).
+pub const LOG_CAPACITY: usize = 64;
+/// The longest log line kept, in bytes (longer ones are cut at a char boundary).
+const LOG_LINE_BYTES: usize = 1024;
+
+static LOG: Mutex<std::collections::VecDeque<String>> = Mutex::new(std::collections::VecDeque::new());
+
+/// ONNX Runtime's logger callback: keep the line, print nothing.
+fn capture_log(level: LogLevel, _category: &str, _id: &str, location: &str, message: &str) {
+    if matches!(level, LogLevel::Verbose | LogLevel::Info) {
+        return;
+    }
+    let tag = match level {
+        LogLevel::Warning => "warning",
+        LogLevel::Error => "error",
+        _ => "fatal",
+    };
+    let mut line = format!("{tag} [{location}] {message}");
+    if line.len() > LOG_LINE_BYTES {
+        let mut cut = LOG_LINE_BYTES;
+        while !line.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        line.truncate(cut);
+    }
+    let mut log = LOG.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if log.len() == LOG_CAPACITY {
+        log.pop_front();
+    }
+    log.push_back(line);
+}
+
+/// The latest [`LOG_CAPACITY`] lines ONNX Runtime logged in this process
+/// (warnings and above, oldest first), for diagnostics: lcbc never prints them.
+pub fn onnx_runtime_log() -> Vec<String> {
+    LOG.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .iter()
+        .cloned()
+        .collect()
 }
 
 /// Where [`find_library_with`] looks; [`Search::from_process`] fills it from the environment.

@@ -673,3 +673,38 @@ mod props {
         }
     }
 }
+
+// ---- h9: ONNX Runtime's own log is captured, not printed ----
+
+/// A policy that fails inside an ONNX Runtime kernel: the failure comes back
+/// as a typed inference error carrying ONNX Runtime's message, and ONNX
+/// Runtime's own log line is kept in the process's log buffer (the CLI test
+/// `v11_onnx_runtime_log_lines_stay_off_stderr` checks that none reaches stderr).
+#[test]
+fn h9_onnx_runtime_log_lines_are_captured() {
+    let dir = common::scratch("tiny");
+    std::fs::copy(
+        common::variant("policy_kernel_error.onnx"),
+        dir.join("policy.onnx"),
+    )
+    .unwrap();
+    common::rehash(&dir);
+    let b = Bundle::open(&dir).unwrap();
+    let mut m = Monitor::from_bundle(&common::runtime(), &b, MonitorConfig::default()).unwrap();
+    for step in 0..3u64 {
+        m.observe(&common::frame(16, step), &[0.1]).unwrap();
+    }
+    let e = m.policy_action().unwrap_err();
+    assert!(
+        matches!(e, Error::Inference { .. }) && e.to_string().contains("out of data bounds"),
+        "{e}"
+    );
+    let log = lcbc_core::onnx_runtime_log();
+    assert!(
+        log.iter()
+            .any(|l| l.starts_with("error ") && l.contains("Gather")),
+        "{log:?}"
+    );
+    assert!(log.len() <= lcbc_core::runtime::LOG_CAPACITY);
+    let _ = std::fs::remove_dir_all(&dir);
+}

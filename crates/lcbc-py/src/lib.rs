@@ -653,6 +653,14 @@ fn run_cli(py: Python<'_>, argv: Vec<std::ffi::OsString>) -> u8 {
     py.detach(|| lcbc_cli::run(argv))
 }
 
+/// The latest lines ONNX Runtime logged in this process (warnings and above,
+/// oldest first, at most 64). lcbc never prints them: every failure also comes
+/// back as an `LcbcError` carrying ONNX Runtime's message.
+#[pyfunction]
+fn onnx_runtime_log() -> Vec<String> {
+    lcbc_core::onnx_runtime_log()
+}
+
 /// The `lcbc._lcbc` module.
 #[pymodule]
 fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -673,6 +681,7 @@ fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(env_info, m)?)?;
     m.add_function(wrap_pyfunction!(generate, m)?)?;
     m.add_function(wrap_pyfunction!(run_cli, m)?)?;
+    m.add_function(wrap_pyfunction!(onnx_runtime_log, m)?)?;
     m.add_function(wrap_pyfunction!(bundles, m)?)?;
     m.add_function(wrap_pyfunction!(wrap_states, m)?)?;
     m.add_class::<EpisodeStream>()?;
