@@ -4,35 +4,26 @@
 //! command and returns the process exit code; the `lcbc` binary and the
 //! Python wheel's `lcbc` console script both call it, so they behave the same.
 //!
-//! Modules: [`simulate`] (closed loops), [`verify`] (grid certificate
-//! checks, with [`history`] for histories consistent with the true dynamics
-//! and [`stats`] for Clopper–Pearson bounds), [`bundles`] (bundle arguments:
-//! folders and the shipped bundles by name; `lcbc bundles` lists them), and
-//! private plotting and output helpers.
+//! This crate is the thin layer: the flags (clap), the progress bar
+//! (indicatif) and the text summaries. The work is lcbc-eval's (the engine:
+//! closed loops, the certificate check, bundle resolution) and the files are
+//! lcbc-report's. Modules: [`simulate`], [`verify`] and [`bundles`] (`lcbc
+//! bundles` lists the shipped bundles).
 //!
 //! Exit codes: 0 success, 1 a safety property failed (used by `verify`),
 //! 2 usage error or failure. Errors are printed as one `error: …` line on
 //! stderr, never as a panic; `--json` prints exactly one JSON object on stdout.
 
 pub mod bundles;
-mod heatmap;
-pub mod history;
 mod output;
-mod plot;
+mod progress;
 pub mod simulate;
-pub mod stats;
-mod text;
 pub mod verify;
 
 use clap::{Parser, Subcommand};
 
-/// The error type of the library functions (`verify::verify`,
-/// `simulate::simulate`): an error chain whose causes include the typed
-/// `lcbc_core` / `lcbc_sim` errors.
-pub type Error = anyhow::Error;
-
-/// The JSON value type of reports.
-pub type Json = serde_json::Value;
+pub use lcbc_eval::bundles::Search;
+pub use lcbc_eval::{EXIT_ERROR, EXIT_OK, EXIT_VIOLATED};
 use std::ffi::OsString;
 use std::io::Write as _;
 
@@ -59,16 +50,19 @@ enum Command {
     Bundles(bundles::BundlesArgs),
 }
 
-/// Exit code of a successful run.
-pub const EXIT_OK: u8 = 0;
-/// Exit code when a checked safety property fails.
-pub const EXIT_VIOLATED: u8 = 1;
-/// Exit code of a usage error or any failure.
-pub const EXIT_ERROR: u8 = 2;
-
 /// Parses `args` (the first is the program name), runs the command and
 /// returns its exit code. Never panics on user input.
 pub fn run<I, T>(args: I) -> u8
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    run_with(args, &Search::new())
+}
+
+/// [`run`], looking up shipped bundles by name with `search` (the Python
+/// wheel's console script adds the wheel's `lcbc/models`).
+pub fn run_with<I, T>(args: I, search: &Search) -> u8
 where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
@@ -89,9 +83,9 @@ where
         }
     };
     let result = match cli.command {
-        Command::Simulate(args) => simulate::run(&args),
-        Command::Verify(args) => verify::run(&args),
-        Command::Bundles(args) => bundles::run(&args),
+        Command::Simulate(args) => simulate::run(&args, search),
+        Command::Verify(args) => verify::run(&args, search),
+        Command::Bundles(args) => bundles::run(&args, search),
     };
     // The wheel calls this from Python, where Rust's exit-time flush never runs.
     let _ = std::io::Write::flush(&mut std::io::stdout());

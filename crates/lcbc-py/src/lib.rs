@@ -6,6 +6,7 @@
 //! here only to turn them into clear messages; every rule lives in Rust.
 
 mod convert;
+mod progress;
 mod monitor;
 mod simulate;
 mod verify;
@@ -617,7 +618,7 @@ impl EpisodeStream {
 #[pyfunction]
 fn bundles(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     let d = PyDict::new(py);
-    for (name, path) in lcbc_cli::bundles::shipped() {
+    for (name, path) in search().shipped() {
         d.set_item(name, path.display().to_string())?;
     }
     Ok(d)
@@ -648,9 +649,31 @@ fn wrap_states<'py>(
 /// and returns its exit code. Arguments are OS strings: a `str` holding
 /// undecodable bytes as surrogates (what `sys.argv` holds for non-UTF-8
 /// arguments) is passed as those bytes, so clap reports it (exit 2).
+#[cfg(feature = "console")]
 #[pyfunction]
 fn run_cli(py: Python<'_>, argv: Vec<std::ffi::OsString>) -> u8 {
-    py.detach(|| lcbc_cli::run(argv))
+    let search = search();
+    py.detach(|| lcbc_cli::run_with(argv, &search))
+}
+
+static SEARCH: std::sync::Mutex<Vec<std::path::PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// Adds a folder of shipped bundles to every later lookup of this process
+/// (the wheel's `lcbc/models`, at import).
+fn add_search_dir(dir: std::path::PathBuf) {
+    let mut g = SEARCH.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if !g.contains(&dir) {
+        g.push(dir);
+    }
+}
+
+/// Where this process looks up shipped bundles by name.
+fn search() -> lcbc_eval::bundles::Search {
+    SEARCH
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .iter()
+        .fold(lcbc_eval::bundles::Search::new(), |s, d| s.with_dir(d.clone()))
 }
 
 /// The latest lines ONNX Runtime logged in this process (warnings and above,
@@ -680,6 +703,7 @@ fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(proprio, m)?)?;
     m.add_function(wrap_pyfunction!(env_info, m)?)?;
     m.add_function(wrap_pyfunction!(generate, m)?)?;
+    #[cfg(feature = "console")]
     m.add_function(wrap_pyfunction!(run_cli, m)?)?;
     m.add_function(wrap_pyfunction!(onnx_runtime_log, m)?)?;
     m.add_function(wrap_pyfunction!(bundles, m)?)?;

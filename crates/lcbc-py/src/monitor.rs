@@ -287,7 +287,7 @@ impl Monitor {
         };
         // a folder, or a shipped bundle's name, resolved as the CLI resolves `--bundle`
         let bundle =
-            lcbc_cli::bundles::locate(&bundle).map_err(|e| BundleError::new_err(e.to_string()))?;
+            crate::search().locate(&bundle).map_err(|e| BundleError::new_err(e.to_string()))?;
         let hints = onnxruntime_hint(py);
         let inner = py
             .detach(move || -> Result<CoreMonitor, CoreError> {

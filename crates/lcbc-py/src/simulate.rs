@@ -2,13 +2,13 @@
 //! nominal fed to the filter (`nominal=`) and the Dubins crossing starts
 //! (`init="crossing"`, `heading_to_goal=`).
 //!
-//! A thin layer over [`lcbc_cli::simulate::simulate_with`] (run with the GIL
+//! A thin layer over [`lcbc_report::simulate::run`] (run with the GIL
 //! released): the report dict is what `summary.json` holds, plus
 //! `trajectories`, one dict of arrays per episode.
 
 use std::path::PathBuf;
 
-use lcbc_cli::simulate::{self as sim_cli, ControllerKind, Crossing, Nominal, Scenario};
+use lcbc_eval::simulate::{self as sim_cli, ControllerKind, Crossing, Nominal, Scenario};
 use lcbc_sim::{EnvId, SetKind};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -100,7 +100,7 @@ fn simulate<'py>(
         bundle,
         out,
         gif_size: range(gif_size, "gif_size", 16, 1024)?,
-        progress,
+        search: crate::search(),
     };
     let sc = Scenario {
         nominal: nominal.map(parse_nominal).transpose()?,
@@ -109,7 +109,7 @@ fn simulate<'py>(
         allow_params_mismatch,
     };
     let o = py
-        .detach(|| sim_cli::simulate_with(&opts, &sc))
+        .detach(|| lcbc_report::simulate::run(&opts, &sc, &crate::progress::Stderr::new(progress)))
         .map_err(cli_err)?;
     let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;
     let trajs = PyList::empty(py);

@@ -1,7 +1,8 @@
 //! `lcbc.verify(...)`: the CLI's command as a Python function returning the
 //! same report as a dict, plus numpy arrays (`simulate.rs` does `lcbc.simulate`).
 //!
-//! A thin layer over [`lcbc_cli::verify::verify`] (run with the GIL released).
+//! A thin layer over [`lcbc_report::verify::run`] (lcbc-eval's verify and the
+//! files of `out`, run with the GIL released).
 //! The report dict is exactly what `report.json` holds, plus `timing` (and
 //! `files` with `out`), `cells`, a dict of per-cell arrays, and `sample_cells`
 //! (the same arrays per sample, only with `samples`). Errors map
@@ -13,7 +14,7 @@
 
 use std::path::PathBuf;
 
-use lcbc_cli::verify::{self as verify_cli, Cells};
+use lcbc_eval::verify::{self as verify_cli, Cells};
 use lcbc_sim::EnvId;
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::IntoPyArray;
@@ -23,13 +24,13 @@ use pyo3::types::PyDict;
 
 use crate::monitor::{core_err_with, BundleError, RuntimeLoadError};
 
-/// The one place CLI errors become Python exceptions (`verify` and `simulate`).
-pub(crate) fn cli_err(e: lcbc_cli::Error) -> PyErr {
+/// The one place engine errors become Python exceptions (`verify` and `simulate`).
+pub(crate) fn cli_err(e: lcbc_eval::Error) -> PyErr {
     let msg = format!("{e:#}");
     for cause in e.chain() {
         if cause.downcast_ref::<lcbc_core::BundleError>().is_some()
             || cause
-                .downcast_ref::<lcbc_cli::bundles::UnknownBundle>()
+                .downcast_ref::<lcbc_eval::bundles::UnknownBundle>()
                 .is_some()
         {
             return BundleError::new_err(msg);
@@ -71,7 +72,7 @@ pub(crate) fn params_text(
     })
 }
 
-pub(crate) fn json_to_py<'py>(py: Python<'py>, v: &lcbc_cli::Json) -> PyResult<Bound<'py, PyAny>> {
+pub(crate) fn json_to_py<'py>(py: Python<'py>, v: &lcbc_eval::Json) -> PyResult<Bound<'py, PyAny>> {
     let text = v.to_string();
     py.import("json")?.call_method1("loads", (text,))
 }
@@ -238,14 +239,16 @@ fn verify<'py>(
             None => verify_cli::default_threads(),
         },
         out,
-        progress,
+        search: crate::search(),
         actions,
         grid_points,
         samples,
         params,
         allow_params_mismatch,
     };
-    let o = py.detach(|| verify_cli::verify(&opts)).map_err(cli_err)?;
+    let o = py
+        .detach(|| lcbc_report::verify::run(&opts, &crate::progress::Stderr::new(progress)))
+        .map_err(cli_err)?;
     let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;
     d.set_item("timing", json_to_py(py, &o.timing)?)?;
     if let Some(f) = &o.files {
@@ -268,7 +271,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     {
         if let Ok(file) = pkg.getattr("__file__").and_then(|f| f.extract::<PathBuf>()) {
             if let Some(dir) = file.parent() {
-                lcbc_cli::bundles::add_search_dir(dir.join("models"));
+                crate::add_search_dir(dir.join("models"));
             }
         }
     }

@@ -71,10 +71,11 @@ const PANEL_TITLE_GAP: usize = 6;
 /// Label of the colour bar's swatch for NaN and ±inf.
 const NOT_FINITE: &str = "not finite";
 
-/// The titles of the three verify heatmaps: B, and B(next) − α·B(now) under
-/// the world model and under the true dynamics.
+/// Title of the heatmap of B.
 pub const TITLE_B: &str = "B(now)";
+/// Title of the heatmap of B(next) − α·B(now) under the world model.
 pub const TITLE_MARGIN_MODEL: &str = "B(next) − α·B(now), next state from the world model";
+/// Title of the heatmap of B(next) − α·B(now) under the true dynamics.
 pub const TITLE_MARGIN_TRUE: &str = "B(next) − α·B(now), true next state";
 
 /// Renders `panels` (each a `span²` plot area with its ticks, labels and,

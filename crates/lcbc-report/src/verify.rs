@@ -1,0 +1,220 @@
+//! The files of `verify --out`: `cells.csv` (and `samples.csv` with
+//! `--samples`), the heatmaps and `report.json`, written last.
+
+use crate::heatmap::{self, Panel};
+use crate::image::png_bytes;
+use crate::plot::Field;
+use anyhow::{Context, Result};
+use lcbc_eval::files::{remove_report, remove_stale, remove_stale_temporaries, write_atomic};
+use lcbc_eval::progress::Progress;
+use lcbc_eval::verify::{verify, Cells, Options, Outcome};
+use lcbc_sim::Env;
+use serde_json::{json, Value};
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+/// Runs verify ([`lcbc_eval::verify::verify`]) and writes the files of
+/// `opts.out` ([`write`]), recording them in `files`.
+pub fn run(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
+    let mut o = verify(opts, progress)?;
+    if let Some(out) = &opts.out {
+        let t = Instant::now();
+        o.files = Some(write(out, &o)?);
+        if let Some(s) = o.timing.get_mut("seconds") {
+            *s = json!(s.as_f64().unwrap_or(0.0) + t.elapsed().as_secs_f64());
+        }
+    }
+    Ok(o)
+}
+
+/// The files `verify --out` writes.
+const OUTPUT_FILES: [&str; 6] = [
+    "report.json",
+    "cells.csv",
+    "samples.csv",
+    "b.png",
+    "margin_model.png",
+    "margin_true.png",
+];
+
+/// One CSV float: shortest round-trip form, `NaN` for NaN.
+fn f(v: f64) -> String {
+    if v.is_nan() {
+        "NaN".into()
+    } else {
+        format!("{v:?}")
+    }
+}
+
+/// The per-point CSV: one row per cell (with its grid index) or per sample
+/// (`shape` = None); the candidate columns only when `cells` has candidates.
+fn points_csv(env: &Env, cells: &Cells, shape: Option<&[usize]>) -> String {
+    let dim = cells.dim;
+    let m_model = cells.margin(&cells.b_next_model);
+    let m_true = cells.margin(&cells.b_next_true);
+    let with_cands = cells.n_candidates() > 0;
+    let mut csv = String::from(if shape.is_some() { "cell," } else { "sample," });
+    for k in 0..shape.map_or(0, <[usize]>::len) {
+        let _ = write!(csv, "i{k},");
+    }
+    csv.push_str(&env.state_names().join(","));
+    csv.push_str(
+        ",in_c,in_u,history_ok,b_now,action,b_next_model,b_next_true,margin_model,margin_true,\
+         status_model,status_true,certified,leaves_model,leaves_true",
+    );
+    if with_cands {
+        csv.push_str(",viable,candidates_robust_pass,candidates_true_pass,sound_violations");
+    }
+    csv.push('\n');
+    for i in 0..cells.len() {
+        let _ = write!(csv, "{i}");
+        if let Some(shape) = shape {
+            let mut rem = i;
+            let mut idx = vec![0; shape.len()];
+            for (k, d) in shape.iter().enumerate().rev() {
+                idx[k] = rem % d;
+                rem /= d;
+            }
+            for v in idx {
+                let _ = write!(csv, ",{v}");
+            }
+        }
+        for v in &cells.states[i * dim..(i + 1) * dim] {
+            let _ = write!(csv, ",{}", f(*v));
+        }
+        let b = cells.b_now[i];
+        let cert = cells.certified(i);
+        let leaves = |x: f32| cert && x.is_finite() && x > 0.0;
+        let _ = write!(
+            csv,
+            ",{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            u8::from(cells.in_c[i]),
+            u8::from(cells.in_u[i]),
+            u8::from(cells.history_ok[i]),
+            f(f64::from(b)),
+            f(f64::from(cells.action[i])),
+            f(f64::from(cells.b_next_model[i])),
+            f(f64::from(cells.b_next_true[i])),
+            f(m_model[i]),
+            f(m_true[i]),
+            cells.status_model[i].as_str(),
+            cells.status_true[i].as_str(),
+            u8::from(cert),
+            u8::from(leaves(cells.b_next_model[i])),
+            u8::from(leaves(cells.b_next_true[i])),
+        );
+        if with_cands {
+            let (r, t, bad) = cells.candidate_counts(i);
+            let _ = write!(csv, ",{},{r},{t},{bad}", u8::from(cells.viable[i]));
+        }
+        csv.push('\n');
+    }
+    csv
+}
+
+/// Writes the files of `o` into `dir` (which exists): the old report is
+/// removed first, `report.json` written last; returns the files as JSON.
+pub fn write(dir: &Path, o: &Outcome) -> Result<Value> {
+    let (env, axes, cells, samples, report) =
+        (&o.env, &o.axes, &o.cells, o.samples.as_ref(), &o.report);
+    let shape: Vec<usize> = axes.iter().map(|a| a.1.len()).collect();
+    let m_model = cells.margin(&cells.b_next_model);
+    let m_true = cells.margin(&cells.b_next_true);
+
+    // the old report goes before any new file replaces one it describes
+    // (and stale files of earlier runs with it); the new one comes last
+    remove_stale_temporaries(dir, &OUTPUT_FILES);
+    remove_report(dir, "report.json")?;
+    if samples.is_none() {
+        remove_stale(dir, "samples.csv")?;
+    }
+    write_atomic(
+        &dir.join("cells.csv"),
+        points_csv(env, cells, Some(&shape)).as_bytes(),
+    )?;
+    if let Some(sc) = samples {
+        write_atomic(
+            &dir.join("samples.csv"),
+            points_csv(env, sc, None).as_bytes(),
+        )?;
+    }
+
+    // heatmaps
+    let b: Vec<f64> = cells.b_now.iter().map(|&v| f64::from(v)).collect();
+    let (nx, ny) = (shape[0], shape[1]);
+    let heads = shape.get(2).copied().unwrap_or(1);
+    let range = |k: usize| {
+        let v = &axes[k].1;
+        let (lo, hi) = (v[0], v[v.len() - 1]);
+        if hi > lo {
+            (lo, hi)
+        } else {
+            (lo - 0.5, lo + 0.5)
+        }
+    };
+    // per heading, the (x, y) plane with x slowest
+    let plane = |values: &[f64], k: usize| -> Vec<f64> {
+        (0..nx * ny).map(|c| values[c * heads + k]).collect()
+    };
+    // side of each panel's plot area, pixels
+    let side = if heads > 1 { 296 } else { 592 };
+    let mut files = serde_json::Map::new();
+    let margin_scale = heatmap::abs_max(&m_model).max(heatmap::abs_max(&m_true));
+    for (name, title, values, scale) in [
+        ("b", heatmap::TITLE_B, &b, heatmap::abs_max(&b)),
+        (
+            "margin_model",
+            heatmap::TITLE_MARGIN_MODEL,
+            &m_model,
+            margin_scale,
+        ),
+        (
+            "margin_true",
+            heatmap::TITLE_MARGIN_TRUE,
+            &m_true,
+            margin_scale,
+        ),
+    ] {
+        let planes: Vec<(Vec<f64>, Vec<f64>)> = (0..heads)
+            .map(|k| (plane(values, k), plane(&b, k)))
+            .collect();
+        let panels: Vec<Panel> = planes
+            .iter()
+            .enumerate()
+            .map(|(k, (v, bb))| Panel {
+                values: Field {
+                    values: v,
+                    nx,
+                    ny,
+                    x: range(0),
+                    y: range(1),
+                },
+                b: Field {
+                    values: bb,
+                    nx,
+                    ny,
+                    x: range(0),
+                    y: range(1),
+                },
+                heading: (heads > 1 || matches!(env, Env::Dubins(_))).then(|| axes[2].1[k]),
+            })
+            .collect();
+        let (w, h, rgb) = heatmap::render(env, &panels, side, scale, title)?;
+        let file = format!("{name}.png");
+        write_atomic(&dir.join(&file), &png_bytes(w as u32, h as u32, rgb)?)?;
+        files.insert(
+            format!("{name}_png"),
+            json!({"path": dir.join(&file), "colour_scale_abs_max": scale}),
+        );
+    }
+    files.insert("cells_csv".into(), json!(dir.join("cells.csv")));
+    if samples.is_some() {
+        files.insert("samples_csv".into(), json!(dir.join("samples.csv")));
+    }
+    files.insert("report_json".into(), json!(dir.join("report.json")));
+    // the report last: its presence means the run completed
+    let pretty = serde_json::to_string_pretty(report).context("JSON encoding failed")?;
+    write_atomic(&dir.join("report.json"), pretty.as_bytes())?;
+    Ok(Value::Object(files))
+}
