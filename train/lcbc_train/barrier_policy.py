@@ -50,6 +50,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -57,8 +58,7 @@ from torch import nn
 
 import lcbc
 
-from .data import encode_frames, env_dims
-from .evaluate_bundle import at_goal, closed_loop_starts
+from .data import at_goal, closed_loop_starts, encode_frames, env_dims
 from .losses import approach_loss, barrier_loss, lie_loss, policy_loss, synthesis_loss
 from .runs import Timer, environment, load_checkpoint, save_checkpoint, seed_everything, stage_dir, write_json
 from .safety_config import MLPConfig, SafetyConfig
@@ -139,38 +139,100 @@ def _as_col(x: np.ndarray, lead: int) -> np.ndarray:
     return x[..., None] if x.ndim == lead else x
 
 
+class Latents(NamedTuple):
+    """Encoded states: tokens ``[N,T,D]`` and proprio ``[N,P]``."""
+
+    tokens: torch.Tensor
+    proprio: torch.Tensor
+
+
+class Targets(NamedTuple):
+    """Encoded states and L_pi's target action ``[N,A]`` at each."""
+
+    tokens: torch.Tensor
+    proprio: torch.Tensor
+    action: torch.Tensor
+
+
+class Pairs(NamedTuple):
+    """Pairs of encoded states (L_approach: B must rise from ``now`` to ``next``)."""
+
+    now: Latents
+    next: Latents
+
+
+class LiePairs(NamedTuple):
+    """Consecutive trajectory frames (L_lie), with the C / U labels ``[N]`` of the later one."""
+
+    now: Latents
+    next: Latents
+    next_c: torch.Tensor
+    next_u: torch.Tensor
+
+
+class Windows(NamedTuple):
+    """L_syn's H-frame windows: tokens ``[N,H,T,D]``, actions ``[N,H,A]`` (the last slot is the
+    candidate), proprio ``[N,H,P]``, and L_pi's target at the last frame ``[N,A]``."""
+
+    tokens: torch.Tensor
+    actions: torch.Tensor
+    proprio: torch.Tensor
+    reference: torch.Tensor
+
+
+class Trajectories(NamedTuple):
+    """Encoded episodes of one policy: tokens ``[E,L,T,D]``, actions ``[E,L-1,A]``, proprio
+    ``[E,L,P]``; true states ``[E,L,dim]`` and the masks ``in_c``, ``in_u``, ``in_d`` ``[E,L]`` (numpy)."""
+
+    tokens: torch.Tensor
+    actions: torch.Tensor
+    proprio: torch.Tensor
+    states: np.ndarray
+    in_c: np.ndarray
+    in_u: np.ndarray
+    in_d: np.ndarray
+
+
+def _cat(parts: list):
+    """Field-wise ``torch.cat`` of records of one type (NamedTuples of tensors, nested)."""
+    if isinstance(parts[0], torch.Tensor):
+        return torch.cat(parts)
+    return type(parts[0])(*(_cat(list(f)) for f in zip(*parts)))
+
+
+def _rows(record, i: torch.Tensor):
+    """Rows ``i`` of every tensor of ``record``."""
+    if isinstance(record, torch.Tensor):
+        return record[i]
+    return type(record)(*(_rows(f, i) for f in record))
+
+
 @dataclass
 class SafetyData:
     """Everything the stage trains and scores on, as tensors (tokens float32)."""
 
-    c_tokens: torch.Tensor
-    c_proprio: torch.Tensor
-    u_tokens: torch.Tensor
-    u_proprio: torch.Tensor
-    pair_now: tuple[torch.Tensor, torch.Tensor]
-    pair_next: tuple[torch.Tensor, torch.Tensor]
-    pair_next_c: torch.Tensor
-    pair_next_u: torch.Tensor
-    approach_now: tuple[torch.Tensor, torch.Tensor]
-    approach_next: tuple[torch.Tensor, torch.Tensor]
-    win_tokens: torch.Tensor
-    win_actions: torch.Tensor
-    win_proprio: torch.Tensor
-    win_reference: torch.Tensor
-    d_tokens: torch.Tensor
-    d_proprio: torch.Tensor
-    d_reference: torch.Tensor
-    held_c: tuple[torch.Tensor, torch.Tensor]
-    held_u: tuple[torch.Tensor, torch.Tensor]
+    c: Latents
+    """C: uniform samples, trajectory frames in C and d's predictions of states in C (L_barrier)."""
+    u: Latents
+    """U, the same way."""
+    lie: LiePairs
+    approach: Pairs
+    """L_approach's pairs (empty when it is off)."""
+    windows: Windows
+    d: Targets
+    """Uniform samples of D with their L_pi targets."""
+    held_c: Latents
+    held_u: Latents
     held_pred: dict | None
+    """Held-out open-loop predictions (:func:`predicted_sets`), or None."""
     counts: dict
 
 
-def _encode_samples(env: str, states: np.ndarray, enc: nn.Module, size: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _encode_samples(env: str, states: np.ndarray, enc: nn.Module, size: int) -> Latents:
     frames = lcbc.render(env, states, size)
     tok = encode_frames(enc, frames, torch.device("cpu"))
     prop = torch.from_numpy(_as_col(lcbc.proprio(env, states), 1))
-    return tok, prop
+    return Latents(tok, prop)
 
 
 @torch.no_grad()
@@ -302,21 +364,14 @@ def _reference_targets(cfg: SafetyConfig, states: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(_as_col(a, 1))
 
 
-def _cat_pairs(zs: list, ps: list, like_z: torch.Tensor, like_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Concatenated tokens and proprio, or empty tensors shaped like ``like_*`` (L_approach off)."""
-    if not zs:
-        return like_z[:0], like_p[:0]
-    return torch.cat(zs), torch.cat(ps)
-
-
 def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> SafetyData:
     """Render and encode C, U, D (trajectories and samples) and the held-out sets once, and
     the world model's labelled predictions (``SafetyDataConfig.predicted_*``)."""
-    env, dc = cfg.env, cfg.data
-    history = dyn.history
+    env, dc, lc = cfg.env, cfg.data, cfg.loss
+    h = dyn.history
     size = enc.frame_size
     timer = Timer()
-    trajs = []
+    trajs: list[Trajectories] = []
     for policy, eps, steps, seed in (("reference", dc.reference_episodes, dc.reference_steps, dc.seed),
                                      ("random", dc.random_episodes, dc.random_steps, dc.seed + 1)):
         if eps == 0:
@@ -324,86 +379,79 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         ep = lcbc.generate(env, policy=policy, episodes=eps, steps=steps, frame_size=size, seed=seed, init="D")
         f = ep["frames"]
         tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), torch.device("cpu"))
-        trajs.append({"tokens": tok.reshape(f.shape[0], f.shape[1], *tok.shape[1:]),
-                      "actions": torch.from_numpy(_as_col(ep["actions"], 2)),
-                      "proprio": torch.from_numpy(_as_col(ep["proprio"], 2)),
-                      "states": ep["states"], "in_c": ep["in_c"], "in_u": ep["in_u"], "in_d": ep["in_d"]})
-    # Lie pairs (consecutive frames, both in D) and L_syn windows (H frames in D).
-    pn_z, pn_p, px_z, px_p, pc, pu = [], [], [], [], [], []
-    use_escape = cfg.loss.w_approach > 0 and cfg.loss.escape_steps > 0
+        trajs.append(Trajectories(tok.reshape(f.shape[0], f.shape[1], *tok.shape[1:]),
+                                  torch.from_numpy(_as_col(ep["actions"], 2)),
+                                  torch.from_numpy(_as_col(ep["proprio"], 2)),
+                                  ep["states"], ep["in_c"], ep["in_u"], ep["in_d"]))
+    # Lie pairs (consecutive frames, both in D), L_approach's pairs and L_syn windows (H frames in D).
+    lie: list[LiePairs] = []
+    approach: list[Pairs] = []
+    windows: list[Windows] = []
+    use_escape = lc.w_approach > 0 and lc.escape_steps > 0
     n_escape = 0
-    an_z, an_p, ax_z, ax_p = [], [], [], []
-    wz, wa, wp, wref = [], [], [], []
     for tr in trajs:
-        tok, act, prop, ind = tr["tokens"], tr["actions"], tr["proprio"], tr["in_d"]
-        e, n = ind.shape
-        ok = ind[:, :-1] & ind[:, 1:]
-        ei, ti = np.nonzero(ok)
-        pn_z.append(tok[ei, ti]); pn_p.append(prop[ei, ti])
-        px_z.append(tok[ei, ti + 1]); px_p.append(prop[ei, ti + 1])
-        pc.append(torch.from_numpy(tr["in_c"][ei, ti + 1])); pu.append(torch.from_numpy(tr["in_u"][ei, ti + 1]))
-        if cfg.loss.w_approach > 0:
-            ei, ti = approach_pairs(ind, tr["in_u"], cfg.loss.approach_steps)
-            an_z.append(tok[ei, ti]); an_p.append(prop[ei, ti])
-            ax_z.append(tok[ei, ti + 1]); ax_p.append(prop[ei, ti + 1])
+        tok, act, prop, ind = tr.tokens, tr.actions, tr.proprio, tr.in_d
+        frame = lambda e, t: Latents(tok[e, t], prop[e, t])  # noqa: E731
+        n = ind.shape[1]
+        ei, ti = np.nonzero(ind[:, :-1] & ind[:, 1:])
+        lie.append(LiePairs(frame(ei, ti), frame(ei, ti + 1), torch.from_numpy(tr.in_c[ei, ti + 1]),
+                            torch.from_numpy(tr.in_u[ei, ti + 1])))
+        if lc.w_approach > 0:
+            ei, ti = approach_pairs(ind, tr.in_u, lc.approach_steps)
+            approach.append(Pairs(frame(ei, ti), frame(ei, ti + 1)))
             # the same pairs with d's one-step prediction as the later frame (recorded action):
             # L_syn and the monitor judge B on d's outputs, so B must rise on them too
-            keep = ti >= history - 1
+            keep = ti >= h - 1
             if keep.any():
                 e2, t2 = ei[keep], ti[keep]
-                fr = t2[:, None] - history + 1 + np.arange(history)[None]
+                fr = t2[:, None] - h + 1 + np.arange(h)[None]
                 with torch.no_grad():
                     z1, p1 = dyn(tok[e2[:, None], fr], act[e2[:, None], fr], prop[e2[:, None], fr])
-                an_z.append(tok[e2, t2]); an_p.append(prop[e2, t2])
-                ax_z.append(z1); ax_p.append(p1)
-        h = history
+                approach.append(Pairs(frame(e2, t2), Latents(z1, p1)))
         okw = np.lib.stride_tricks.sliding_window_view(ind[:, :n - 1], h, axis=1).all(-1)  # last frame has an action
         ei, si = np.nonzero(okw)
         fr = si[:, None] + np.arange(h)[None]
-        wz.append(tok[ei[:, None], fr]); wa.append(act[ei[:, None], fr]); wp.append(prop[ei[:, None], fr])
-        last = tr["states"][ei, si + h - 1]
-        wref.append(_reference_targets(cfg, last))
+        last = tr.states[ei, si + h - 1]
+        rows = (ei[:, None], fr)
+        windows.append(Windows(tok[rows], act[rows], prop[rows], _reference_targets(cfg, last)))
         if use_escape:
             # where the direction decides: of the two bound actions held in the true
             # dynamics, one keeps out of U and the other does not. After the escaping one
             # B must be lower, on d's prediction and on the true next frame.
-            esc, bounds = escape_actions(env, last, cfg.loss.escape_steps)
+            esc, bounds = escape_actions(env, last, lc.escape_steps)
             for j in range(2):
                 m = esc[:, j] & ~esc[:, 1 - j]
                 if not m.any():
                     continue
-                rows = (ei[m][:, None], fr[m])
-                hz, hp, good = tok[rows], prop[rows], act[rows]  # advanced indexing: copies
+                sel = (ei[m][:, None], fr[m])
+                hz, hp, good = tok[sel], prop[sel], act[sel]  # advanced indexing: copies
                 bad = good.clone()
                 good[:, -1], bad[:, -1] = float(bounds[j]), float(bounds[1 - j])
                 with torch.no_grad():
-                    zg, pg = dyn(hz, good, hp)
-                    zb, pb = dyn(hz, bad, hp)
+                    predicted = Pairs(Latents(*dyn(hz, good, hp)), Latents(*dyn(hz, bad, hp)))
                 sg = lcbc.step(env, last[m], np.full(int(m.sum()), bounds[j]))
                 sb = lcbc.step(env, last[m], np.full(int(m.sum()), bounds[1 - j]))
-                tg, qg = _encode_samples(env, sg, enc, size)
-                tb, qb = _encode_samples(env, sb, enc, size)
-                an_z += [zg, tg]; an_p += [pg, qg]
-                ax_z += [zb, tb]; ax_p += [pb, qb]
+                approach += [predicted,
+                             Pairs(_encode_samples(env, sg, enc, size), _encode_samples(env, sb, enc, size))]
                 n_escape += 2 * int(m.sum())
     # Uniform samples of C, U, D; held-out C and U from other seeds.
-    sets = {}
+    states, samples = {}, {}
     for k, name in enumerate(("C", "U", "D")):
-        st = lcbc.sample(env, name, dc.samples_per_set, seed=dc.seed + 2 + k)
-        sets[name] = (*_encode_samples(env, st, enc, size), st)
+        states[name] = lcbc.sample(env, name, dc.samples_per_set, seed=dc.seed + 2 + k)
+        samples[name] = _encode_samples(env, states[name], enc, size)
     held = {}
     for k, name in enumerate(("C", "U")):
         st = lcbc.sample(env, name, dc.held_out_per_set, seed=dc.seed + 10 + k)
         held[name] = _encode_samples(env, st, enc, size)
+
     # C and U pools: the samples plus every trajectory frame labelled C / U.
-    def pool(label: str, key: str) -> tuple[torch.Tensor, torch.Tensor]:
-        zs, ps = [sets[label][0]], [sets[label][1]]
+    def pool(name: str, label: str) -> Latents:
+        parts = [samples[name]]
         for tr in trajs:
-            m = tr[key] & tr["in_d"]
-            zs.append(tr["tokens"][torch.from_numpy(m)]); ps.append(tr["proprio"][torch.from_numpy(m)])
-        return torch.cat(zs), torch.cat(ps)
-    cz, cp = pool("C", "in_c")
-    uz, up = pool("U", "in_u")
+            m = torch.from_numpy(getattr(tr, label) & tr.in_d)
+            parts.append(Latents(tr.tokens[m], tr.proprio[m]))
+        return _cat(parts)
+    c, u = pool("C", "in_c"), pool("U", "in_u")
     # The world model's predictions, labelled by the true states they predict, join C and U.
     n_pred = {"C": 0, "U": 0}
     for policy, eps, seed in (("random", dc.predicted_episodes, dc.seed + 20),
@@ -412,28 +460,22 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
             continue
         pr = predicted_sets(env, enc, dyn, policy, eps, dc.predicted_steps, seed)
         mc, mu = pr["in_c"], pr["in_u"]
-        cz, cp = torch.cat([cz, pr["tokens"][mc]]), torch.cat([cp, pr["proprio"][mc]])
-        uz, up = torch.cat([uz, pr["tokens"][mu]]), torch.cat([up, pr["proprio"][mu]])
+        c = _cat([c, Latents(pr["tokens"][mc], pr["proprio"][mc])])
+        u = _cat([u, Latents(pr["tokens"][mu], pr["proprio"][mu])])
         n_pred["C"] += int(mc.sum()); n_pred["U"] += int(mu.sum())
     held_pred = (predicted_sets(env, enc, dyn, "reference", dc.held_out_predicted_episodes, dc.predicted_steps,
                                 dc.seed + 22) if dc.held_out_predicted_episodes else None)
-    d_ref = _reference_targets(cfg, sets["D"][2])
-    data = SafetyData(
-        c_tokens=cz, c_proprio=cp, u_tokens=uz, u_proprio=up,
-        pair_now=(torch.cat(pn_z), torch.cat(pn_p)), pair_next=(torch.cat(px_z), torch.cat(px_p)),
-        pair_next_c=torch.cat(pc), pair_next_u=torch.cat(pu),
-        approach_now=_cat_pairs(an_z, an_p, cz, cp), approach_next=_cat_pairs(ax_z, ax_p, cz, cp),
-        win_tokens=torch.cat(wz), win_actions=torch.cat(wa), win_proprio=torch.cat(wp),
-        win_reference=torch.cat(wref),
-        d_tokens=sets["D"][0], d_proprio=sets["D"][1], d_reference=d_ref,
-        held_c=held["C"], held_u=held["U"], held_pred=held_pred, counts={})
-    data.counts = {"C": len(cz), "U": len(up), "lie_pairs": len(data.pair_next_c),
+    none = Latents(c.tokens[:0], c.proprio[:0])
+    data = SafetyData(c=c, u=u, lie=_cat(lie), approach=_cat(approach) if approach else Pairs(none, none),
+                      windows=_cat(windows), d=Targets(*samples["D"], _reference_targets(cfg, states["D"])),
+                      held_c=held["C"], held_u=held["U"], held_pred=held_pred, counts={})
+    data.counts = {"C": len(c.tokens), "U": len(u.tokens), "lie_pairs": len(data.lie.next_c),
                    # all pairs of L_approach, of which escape_pairs are the directional ones
-                   "approach_pairs": len(data.approach_now[0]), "escape_pairs": n_escape,
-                   "D_windows": len(data.win_tokens),
-                   "D_samples": len(d_ref), "held_out_C": len(held["C"][0]), "held_out_U": len(held["U"][0]),
+                   "approach_pairs": len(data.approach.now.tokens), "escape_pairs": n_escape,
+                   "D_windows": len(data.windows.tokens), "D_samples": len(data.d.action),
+                   "held_out_C": len(held["C"].tokens), "held_out_U": len(held["U"].tokens),
                    "predicted_C": n_pred["C"], "predicted_U": n_pred["U"],
-                   "trajectory_frames": int(sum(tr["tokens"].shape[0] * tr["tokens"].shape[1] for tr in trajs)),
+                   "trajectory_frames": int(sum(tr.tokens.shape[0] * tr.tokens.shape[1] for tr in trajs)),
                    "seconds": timer()}
     log(f"barrier-policy: data {data.counts}")
     return data
@@ -513,7 +555,8 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
     opt = torch.optim.Adam(policy.parameters(), lr=lr0)
     low, high = policy.action_low, policy.action_high
     rng = np.random.default_rng(cfg.seed + 1)
-    pool_z, pool_p, pool_a = data.d_tokens, data.d_proprio, data.d_reference
+    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=tc.batch_size))  # noqa: E731
+    pool = data.d
     timer, records = Timer(), []
     for r in range(dc.rounds):
         lr = lr0 * dc.final_lr_factor ** (r / (dc.rounds - 1) if dc.rounds > 1 else 0.0)
@@ -522,23 +565,19 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
         policy.eval()
         roll = policy_rollout(cfg, enc, policy, closed_loop_starts(cfg.env, dc.episodes, dc.seed + r), dc.steps)
         policy.train()
-        pool_z = torch.cat([pool_z, roll["tokens"]])
-        pool_p = torch.cat([pool_p, roll["proprio"]])
-        pool_a = torch.cat([pool_a, _reference_targets(cfg, roll["states"])])
+        pool = _cat([pool, Targets(roll["tokens"], roll["proprio"], _reference_targets(cfg, roll["states"]))])
         for _ in range(dc.train_steps):
-            iw = torch.from_numpy(rng.integers(0, len(data.win_tokens), size=tc.batch_size))
-            ip = torch.from_numpy(rng.integers(0, len(pool_z), size=tc.batch_size))
-            l_syn, a_w = synthesis_loss(barrier, policy, dyn, data.win_tokens[iw], data.win_actions[iw],
-                                        data.win_proprio[iw], lc.margin_syn)
-            l_pi = 0.5 * (policy_loss(a_w, data.win_reference[iw], low, high)
-                          + policy_loss(policy(pool_z[ip], pool_p[ip]), pool_a[ip], low, high))
+            w, pp = _rows(data.windows, pick(len(data.windows.tokens))), _rows(pool, pick(len(pool.tokens)))
+            l_syn, a_w = synthesis_loss(barrier, policy, dyn, w.tokens, w.actions, w.proprio, lc.margin_syn)
+            l_pi = 0.5 * (policy_loss(a_w, w.reference, low, high)
+                          + policy_loss(policy(pp.tokens, pp.proprio), pp.action, low, high))
             loss = lc.w_syn * l_syn + lc.w_pi * l_pi
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tc.grad_clip:
                 nn.utils.clip_grad_norm_(policy.parameters(), tc.grad_clip)
             opt.step()
-        rec = {"round": r + 1, "visited": int(len(roll["states"])), "pool": int(len(pool_z)),
+        rec = {"round": r + 1, "visited": int(len(roll["states"])), "pool": int(len(pool.tokens)),
                "entered_u": int(roll["entered_u"].sum()), "reached_goal": int(roll["reached_goal"].sum()),
                "episodes": dc.episodes, "lr": lr, "syn": float(l_syn.detach()), "pi": float(l_pi.detach()),
                "seconds": timer()}
@@ -570,8 +609,8 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
         prm.requires_grad_(False)
     data = build_data(cfg, enc, dyn, log=log)
     barrier, policy = build_models(cfg, enc)
-    all_z = torch.cat([data.c_tokens, data.u_tokens, data.d_tokens])
-    all_p = torch.cat([data.c_proprio, data.u_proprio, data.d_proprio])
+    all_z = torch.cat([data.c.tokens, data.u.tokens, data.d.tokens])
+    all_p = torch.cat([data.c.proprio, data.u.proprio, data.d.proprio])
     barrier.set_stats(all_z, all_p)
     policy.set_stats(all_z, all_p)
     lc, tc = cfg.loss, cfg.train
@@ -583,31 +622,26 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     b_stop, p_stop = _Plateau(tc.barrier_patience, tc.barrier_tol), _Plateau(tc.policy_patience, tc.policy_tol)
     barrier_active, policy_active = True, True
     barrier_steps, history = None, []
-    use_approach = lc.w_approach > 0 and len(data.approach_now[0]) > 0
+    use_approach = lc.w_approach > 0 and len(data.approach.now.tokens) > 0
     if lc.w_approach > 0 and not use_approach:
         log("barrier-policy: no training trajectory enters U; L_approach has no pairs")
     step = 0
     for step in range(tc.max_steps):
-        ic, iu, il, iw, idd = (pick(len(data.c_tokens)), pick(len(data.u_tokens)), pick(len(data.pair_next_c)),
-                               pick(len(data.win_tokens)), pick(len(data.d_tokens)))
-        bc = barrier(data.c_tokens[ic], data.c_proprio[ic]).squeeze(-1)
-        bu = barrier(data.u_tokens[iu], data.u_proprio[iu]).squeeze(-1)
-        l_bar = barrier_loss(bc, bu, lc.xi1, lc.xi2, lc.margin_c, lc.margin_u)
-        b0 = barrier(data.pair_now[0][il], data.pair_now[1][il]).squeeze(-1)
-        b1 = barrier(data.pair_next[0][il], data.pair_next[1][il]).squeeze(-1)
-        l_lie = lie_loss(b0, b1, data.pair_next_c[il], data.pair_next_u[il], lc.alpha)
-        l_syn, a_w = synthesis_loss(barrier, policy, dyn, data.win_tokens[iw], data.win_actions[iw],
-                                    data.win_proprio[iw], lc.margin_syn)
-        a_d = policy(data.d_tokens[idd], data.d_proprio[idd])
-        l_pi = 0.5 * (policy_loss(a_w, data.win_reference[iw], low, high)
-                      + policy_loss(a_d, data.d_reference[idd], low, high))
+        c, u, lie, w, d = (_rows(data.c, pick(len(data.c.tokens))), _rows(data.u, pick(len(data.u.tokens))),
+                           _rows(data.lie, pick(len(data.lie.next_c))),
+                           _rows(data.windows, pick(len(data.windows.tokens))), _rows(data.d, pick(len(data.d.tokens))))
+        l_bar = barrier_loss(barrier(*c).squeeze(-1), barrier(*u).squeeze(-1), lc.xi1, lc.xi2, lc.margin_c,
+                             lc.margin_u)
+        b0, b1 = barrier(*lie.now).squeeze(-1), barrier(*lie.next).squeeze(-1)
+        l_lie = lie_loss(b0, b1, lie.next_c, lie.next_u, lc.alpha)
+        l_syn, a_w = synthesis_loss(barrier, policy, dyn, w.tokens, w.actions, w.proprio, lc.margin_syn)
+        a_d = policy(d.tokens, d.proprio)
+        l_pi = 0.5 * (policy_loss(a_w, w.reference, low, high) + policy_loss(a_d, d.action, low, high))
         total = l_bar + lc.w_lie * l_lie + lc.w_syn * l_syn + lc.w_pi * l_pi
         l_app = torch.zeros(())
         if use_approach:
-            ia = pick(len(data.approach_now[0]))
-            l_app = approach_loss(barrier(data.approach_now[0][ia], data.approach_now[1][ia]).squeeze(-1),
-                                  barrier(data.approach_next[0][ia], data.approach_next[1][ia]).squeeze(-1),
-                                  lc.margin_approach)
+            ap = _rows(data.approach, pick(len(data.approach.now.tokens)))
+            l_app = approach_loss(barrier(*ap.now).squeeze(-1), barrier(*ap.next).squeeze(-1), lc.margin_approach)
             total = total + lc.w_approach * l_app
         opt_b.zero_grad(set_to_none=True)
         opt_p.zero_grad(set_to_none=True)
@@ -649,8 +683,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     dagger = dagger_phase(cfg, enc, dyn, barrier, policy, data, log=log) if cfg.dagger.rounds else []
     barrier.eval(); policy.eval()
     with torch.no_grad():
-        a = policy(data.d_tokens, data.d_proprio)
-        pi_mse = float(policy_loss(a, data.d_reference, low, high))
+        pi_mse = float(policy_loss(policy(data.d.tokens, data.d.proprio), data.d.action, low, high))
     metrics = {
         "classification": classification(barrier, data.held_c, data.held_u),
         "classification_of_predictions": (predicted_classification(barrier, data.held_pred)

@@ -469,31 +469,38 @@ def _coerce(path: str, hint: Any, text: str) -> Any:
     return text
 
 
-def apply_overrides(cfg: RunConfig, overrides: list[str]) -> RunConfig:
-    """Apply ``a.b.c=value`` overrides and re-validate the whole config."""
+def apply_overrides(cfg: Any, overrides: list[str]) -> Any:
+    """Apply ``a.b.c=value`` overrides (lists of integers as ``a.b=1,2``) to ``cfg`` (a
+    ``RunConfig`` or a ``SafetyConfig``) and re-validate the whole config."""
+    root = type(cfg)
+    name = root.__name__
     data = cfg.to_dict()
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"override {item!r}: expected field=value")
         key, text = item.split("=", 1)
         parts = key.strip().split(".")
-        cls: Any = RunConfig
+        cls: Any = root
         node = data
         for i, part in enumerate(parts):
             hints = typing.get_type_hints(cls)
             if part not in hints:
-                raise ValueError(f"RunConfig.{'.'.join(parts[:i + 1])}: unknown field")
+                raise ValueError(f"{name}.{'.'.join(parts[:i + 1])}: unknown field")
             hint = hints[part]
             if i == len(parts) - 1:
                 if dataclasses.is_dataclass(hint):
-                    raise ValueError(f"RunConfig.{key}: is a section, name one of its fields")
-                node[part] = _coerce(f"RunConfig.{key}", hint, text.strip())
+                    raise ValueError(f"{name}.{key}: is a section, name one of its fields")
+                if typing.get_origin(hint) is list:
+                    t = text.strip()
+                    node[part] = [int(v) for v in t.split(",")] if t else []
+                else:
+                    node[part] = _coerce(f"{name}.{key}", hint, text.strip())
             else:
                 if not dataclasses.is_dataclass(hint):
-                    raise ValueError(f"RunConfig.{'.'.join(parts[:i + 1])}: is not a section")
+                    raise ValueError(f"{name}.{'.'.join(parts[:i + 1])}: is not a section")
                 node = node[part]
                 cls = hint
-    return RunConfig.from_dict(data)
+    return root.from_dict(data)
 
 
 def field_docs(cls: type) -> dict[str, str]:

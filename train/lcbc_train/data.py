@@ -5,6 +5,8 @@
   frozen encoder chunk by chunk (224-px frames never all sit in memory), split
   by episode into training and held-out parts.
 * :class:`WindowSampler` - random windows of H + horizon frames for training.
+* :func:`closed_loop_starts`, :func:`at_goal` - starts and goal test of the closed
+  loops (the barrier stage's DAgger rounds and the bundle's evaluation).
 
 Indexing: frame t of an episode comes with the action applied at t (episodes
 have steps + 1 frames and steps actions) and the proprioception at t.
@@ -31,6 +33,39 @@ def env_dims(env: str) -> dict:
     high = [float(high)] * a if np.isscalar(high) else [float(v) for v in high]
     return {"action_dim": a, "proprio_dim": info["proprio_dim"], "action_low": low,
             "action_high": high, "params": info["params"]}
+
+
+def segment_hits_disc(p0: np.ndarray, p1: np.ndarray, radius: float) -> np.ndarray:
+    """Whether each segment p0[i] -> p1 meets the disc of ``radius`` at the origin."""
+    d = p1[None, :] - p0
+    t = np.clip(-(p0 * d).sum(1) / (d * d).sum(1), 0.0, 1.0)
+    closest = p0 + t[:, None] * d
+    return np.hypot(closest[:, 0], closest[:, 1]) <= radius
+
+
+def dubins_starts(n: int, seed: int) -> np.ndarray:
+    """``n`` states of C whose straight segment to the goal crosses the obstacle disc."""
+    p = lcbc.env_info("dubins")["params"]
+    goal = np.asarray(p["goal"], dtype=np.float64)
+    out, k = [], 0
+    while sum(len(o) for o in out) < n:
+        s = lcbc.sample("dubins", "C", 4 * n, seed=seed + k)
+        out.append(s[segment_hits_disc(s[:, :2], goal, p["obstacle_radius"])])
+        k += 1
+    return np.concatenate(out)[:n]
+
+
+def at_goal(env: str, states: np.ndarray) -> np.ndarray:
+    """Whether each state ``[N, dim]`` is at the env's goal (Dubins; the pendulum has none)."""
+    p = lcbc.env_info(env)["params"]
+    if "goal" not in p:
+        return np.zeros(len(states), bool)
+    return np.hypot(states[:, 0] - p["goal"][0], states[:, 1] - p["goal"][1]) <= p["goal_radius"]
+
+
+def closed_loop_starts(env: str, n: int, seed: int) -> np.ndarray:
+    """The closed-loop evaluation's kind of start: pendulum D, Dubins :func:`dubins_starts`."""
+    return lcbc.sample(env, "D", n, seed=seed) if env == "pendulum" else dubins_starts(n, seed)
 
 
 def _as3(x: np.ndarray) -> np.ndarray:

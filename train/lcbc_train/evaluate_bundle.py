@@ -1,10 +1,10 @@
 """Stage 6: what a bundle achieves in the true simulator, written into its manifest.
 
-Everything runs the bundle's own ONNX files (onnxruntime) or the Rust
-``lcbc.simulate`` / ``lcbc.verify`` on the bundle. In the learned loop the
-controller sees only frames rendered by ``lcbc`` (passed through
-``encoder.onnx``) and the proprioception; the true state is used only by the
-simulator and to score episodes.
+Everything runs the bundle's own ONNX files through ``lcbc.Monitor`` (its batch
+methods, its filter) or the Rust ``lcbc.simulate`` / ``lcbc.verify`` on the
+bundle. In the learned loop the controller sees only frames rendered by
+``lcbc`` (passed through ``encoder.onnx``) and the proprioception; the true
+state is used only by the simulator and to score episodes.
 
 * classification of held-out samples of C and U (fresh seeds, through the ONNX
   encoder and barrier): B <= 0 on C, B > 0 on U;
@@ -24,89 +24,43 @@ manifest is not in ``files``, so the hashes stay valid) and to
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import onnxruntime as ort
 
 import lcbc
 
+from .data import at_goal, closed_loop_starts
+from .data import dubins_starts, segment_hits_disc  # noqa: F401 - re-exported: the evaluation's starts
 from .runs import Timer, environment, read_json, write_json
 from .safety_config import SafetyConfig
 
 
-class BundleModels:
-    """The bundle's encoder, barrier and policy through onnxruntime, batched."""
+def observer(mon: lcbc.Monitor) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """``states [N, dim]`` -> what the bundle's models read: the tokens of the frames lcbc renders
+    (the bundle's encoder, ``Monitor.encode``) and the proprio ``float32 [N, P]``."""
+    man = mon.manifest
+    env, size = man["env"], int(man["frame_size"])
 
-    def __init__(self, bundle: Path) -> None:
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        self.man = read_json(bundle / "manifest.json")
-        self.s = {r: ort.InferenceSession(str(bundle / f"{r}.onnx"), so, providers=["CPUExecutionProvider"])
-                  for r in ("encoder", "barrier", "policy")}
-        self.size = int(self.man["frame_size"])
-        self.env = self.man["env"]["id"]
+    def observe(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tokens = mon.encode(lcbc.render(env, states, size))
+        return tokens, np.asarray(lcbc.proprio(env, states), dtype=np.float32).reshape(len(states), -1)
 
-    def tokens(self, states: np.ndarray) -> np.ndarray:
-        frames = lcbc.render(self.env, states, self.size)
-        out = [self.s["encoder"].run(["tokens"], {"frames": frames[i:i + 256]})[0]
-               for i in range(0, len(frames), 256)]
-        return np.concatenate(out)
-
-    def proprio(self, states: np.ndarray) -> np.ndarray:
-        return np.asarray(lcbc.proprio(self.env, states), dtype=np.float32).reshape(len(states), -1)
-
-    def barrier(self, tokens: np.ndarray, proprio: np.ndarray) -> np.ndarray:
-        return self.s["barrier"].run(["barrier"], {"tokens": tokens, "proprio": proprio})[0].reshape(-1)
-
-    def policy(self, tokens: np.ndarray, proprio: np.ndarray) -> np.ndarray:
-        return self.s["policy"].run(["action"], {"tokens": tokens, "proprio": proprio})[0]
+    return observe
 
 
-def segment_hits_disc(p0: np.ndarray, p1: np.ndarray, radius: float) -> np.ndarray:
-    """Whether each segment p0[i] -> p1 meets the disc of ``radius`` at the origin."""
-    d = p1[None, :] - p0
-    t = np.clip(-(p0 * d).sum(1) / (d * d).sum(1), 0.0, 1.0)
-    closest = p0 + t[:, None] * d
-    return np.hypot(closest[:, 0], closest[:, 1]) <= radius
-
-
-def dubins_starts(n: int, seed: int) -> np.ndarray:
-    """``n`` states of C whose straight segment to the goal crosses the obstacle disc."""
-    p = lcbc.env_info("dubins")["params"]
-    goal = np.asarray(p["goal"], dtype=np.float64)
-    out, k = [], 0
-    while sum(len(o) for o in out) < n:
-        s = lcbc.sample("dubins", "C", 4 * n, seed=seed + k)
-        out.append(s[segment_hits_disc(s[:, :2], goal, p["obstacle_radius"])])
-        k += 1
-    return np.concatenate(out)[:n]
-
-
-def at_goal(env: str, states: np.ndarray) -> np.ndarray:
-    """Whether each state ``[N, dim]`` is at the env's goal (Dubins; the pendulum has none)."""
-    p = lcbc.env_info(env)["params"]
-    if "goal" not in p:
-        return np.zeros(len(states), bool)
-    return np.hypot(states[:, 0] - p["goal"][0], states[:, 1] - p["goal"][1]) <= p["goal_radius"]
-
-
-def closed_loop_starts(env: str, n: int, seed: int) -> np.ndarray:
-    """The closed-loop evaluation's kind of start: pendulum D, Dubins :func:`dubins_starts`."""
-    return lcbc.sample(env, "D", n, seed=seed) if env == "pendulum" else dubins_starts(n, seed)
-
-
-def closed_loop(models: BundleModels, starts: np.ndarray, steps: int, controller: str) -> dict:
-    """Batched closed loop; ``learned`` sees rendered frames and proprio only. Dubins episodes
-    freeze at the goal (as ``lcbc simulate``)."""
-    env = models.env
+def closed_loop(mon: lcbc.Monitor, starts: np.ndarray, steps: int, controller: str) -> dict:
+    """Batched closed loop; ``learned`` (the bundle's policy, ``Monitor.policy_batch``) sees rendered
+    frames and proprio only. Dubins episodes freeze at the goal (as ``lcbc simulate``)."""
+    env, observe = mon.manifest["env"], observer(mon)
     x = starts.copy()
     traj = [x.copy()]
     done = np.zeros(len(x), bool)
     goal_step = np.full(len(x), -1)
     for t in range(steps):
         if controller == "learned":
-            a = models.policy(models.tokens(x), models.proprio(x)).reshape(len(x), -1)[:, 0].astype(np.float64)
+            a = mon.policy_batch(*observe(x))[:, 0].astype(np.float64)
         else:
             a = np.asarray(lcbc.reference_action(env, x), dtype=np.float64).reshape(-1)
         nx = lcbc.step(env, x, a)
@@ -193,15 +147,15 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
         cfg = SafetyConfig.from_dict(man["training"]["config"]["barrier_policy"])
     ec = cfg.eval
     env = man["env"]["id"]
-    models = BundleModels(bundle)
-    lcbc.Monitor(bundle)  # hashes, signatures and parity, before any number
+    mon = lcbc.Monitor(bundle)  # hashes, signatures and parity, before any number
+    observe = observer(mon)
     res: dict = {"onnx_runtime": ort.__version__}
     # classification on fresh held-out samples, through the ONNX models
     n = cfg.data.held_out_per_set
     cls = {}
     for name, seed in (("C", ec.seed + 1000), ("U", ec.seed + 1001)):
         st = lcbc.sample(env, name, n, seed=seed)
-        b = models.barrier(models.tokens(st), models.proprio(st))
+        b = mon.barrier_batch(*observe(st))
         cls[name] = {"n": int(n), "rate": float((b <= 0).mean() if name == "C" else (b > 0).mean()),
                      "b_min": float(b.min()), "b_max": float(b.max())}
     res["classification"] = {"C_b_le_0": cls["C"]["rate"], "U_b_gt_0": cls["U"]["rate"], "detail": cls,
@@ -209,8 +163,8 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
     log(f"evaluate-bundle: held-out C B<=0 {cls['C']['rate']:.4f}, U B>0 {cls['U']['rate']:.4f}")
     if env == "pendulum":
         starts = closed_loop_starts(env, ec.episodes, ec.seed)
-        ref = closed_loop(models, starts, ec.steps, "reference")
-        lrn = closed_loop(models, starts, ec.steps, "learned")
+        ref = closed_loop(mon, starts, ec.steps, "reference")
+        lrn = closed_loop(mon, starts, ec.steps, "learned")
         cmp_ = pendulum_comparison(ref["entered_u"], ref["in_c"], lrn["entered_u"], lrn["in_c"], ec.settle_steps)
         cmp_["meets"] = cmp_["stays_at_least_as_often"] and cmp_["learned_enters_u_where_reference_does_not"] == 0
         res["closed_loop"] = {"starts": "D (lcbc.sample seed %d)" % ec.seed, "steps": ec.steps,
@@ -237,8 +191,8 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
             log(f"evaluate-bundle: filtered nominals from C {res['filtered_nominals']}")
     else:
         starts = closed_loop_starts(env, ec.episodes, ec.seed)
-        ref = closed_loop(models, starts, ec.steps, "reference")
-        lrn = closed_loop(models, starts, ec.steps, "learned")
+        ref = closed_loop(mon, starts, ec.steps, "reference")
+        lrn = closed_loop(mon, starts, ec.steps, "learned")
         r = {"episodes": int(len(starts)),
              "starts": "C, straight segment to the goal crosses the obstacle disc (seed %d)" % ec.seed,
              "steps": ec.steps,

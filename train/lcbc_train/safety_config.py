@@ -8,12 +8,9 @@ per environment (``safety_preset(env)``), used by the shipped bundles.
 
 from __future__ import annotations
 
-import dataclasses
-import typing
 from dataclasses import dataclass, field
-from typing import Any
 
-from .config import ENVS, _check_choice, _check_float, _check_int, _coerce, _Config, _fail
+from .config import ENVS, _check_choice, _check_float, _check_int, _Config, _fail, apply_overrides
 
 
 @dataclass
@@ -420,31 +417,5 @@ def safety_preset(env: str) -> SafetyConfig:
 
 
 def apply_safety_overrides(cfg: SafetyConfig, overrides: list[str]) -> SafetyConfig:
-    """Apply ``a.b=value`` overrides (lists as ``a.b=1,2``) and re-validate."""
-    data = cfg.to_dict()
-    for item in overrides:
-        if "=" not in item:
-            raise ValueError(f"override {item!r}: expected field=value")
-        key, text = item.split("=", 1)
-        parts = key.strip().split(".")
-        cls: Any = SafetyConfig
-        node = data
-        for i, part in enumerate(parts):
-            hints = typing.get_type_hints(cls)
-            if part not in hints:
-                raise ValueError(f"SafetyConfig.{'.'.join(parts[:i + 1])}: unknown field")
-            hint = hints[part]
-            if i == len(parts) - 1:
-                if dataclasses.is_dataclass(hint):
-                    raise ValueError(f"SafetyConfig.{key}: is a section, name one of its fields")
-                if typing.get_origin(hint) is list:
-                    t = text.strip()
-                    node[part] = [int(v) for v in t.split(",")] if t else []
-                else:
-                    node[part] = _coerce(f"SafetyConfig.{key}", hint, text.strip())
-            else:
-                if not dataclasses.is_dataclass(hint):
-                    raise ValueError(f"SafetyConfig.{'.'.join(parts[:i + 1])}: is not a section")
-                node = node[part]
-                cls = hint
-    return SafetyConfig.from_dict(data)
+    """Apply ``a.b=value`` overrides (lists as ``a.b=1,2``) and re-validate (``config.apply_overrides``)."""
+    return apply_overrides(cfg, overrides)
