@@ -1,0 +1,120 @@
+//! The engine called as a library (no binary spawned): verify's results do
+//! not depend on threads or batch size, its progress adds up, bad options
+//! are refused before any work, and simulate is deterministic.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use lcbc_eval::bundles::Search;
+use lcbc_eval::progress::{Progress, Silent};
+use lcbc_eval::simulate::{self, ControllerKind, Scenario};
+use lcbc_eval::verify::{self, ActionsMode, Options};
+use lcbc_sim::{EnvId, SetKind};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../lcbc-core/tests/fixtures").join(name)
+}
+
+fn opts() -> Options {
+    Options {
+        env: EnvId::Pendulum,
+        bundle: Some(fixture("tiny")),
+        grid: Some(vec![7, 5]),
+        seed: 3,
+        prev_action: 0.0,
+        batch: 8,
+        threads: 2,
+        out: None,
+        search: Search::new(),
+        actions: ActionsMode::Grid,
+        grid_points: 3,
+        samples: 6,
+        params: None,
+        allow_params_mismatch: false,
+    }
+}
+
+#[derive(Default)]
+struct Count {
+    started: Mutex<Vec<(String, u64)>>,
+    done: AtomicU64,
+    finished: AtomicU64,
+}
+
+impl Progress for Count {
+    fn start(&self, command: &str, total: u64) {
+        self.started.lock().unwrap().push((command.into(), total));
+    }
+    fn advance(&self, n: u64) {
+        self.done.fetch_add(n, Ordering::SeqCst);
+    }
+    fn finish(&self) {
+        self.finished.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
+#[test]
+fn verify_reports_the_same_whatever_the_threads_and_batch() {
+    let count = Count::default();
+    let a = verify::verify(&opts(), &count).unwrap();
+    assert_eq!(*count.started.lock().unwrap(), vec![("verify".to_string(), 35 + 6)]);
+    assert_eq!(count.done.load(Ordering::SeqCst), 41);
+    assert_eq!(count.finished.load(Ordering::SeqCst), 1);
+    assert_eq!(a.cells.len(), 35);
+    assert_eq!(a.samples.as_ref().map(|s| s.len()), Some(6));
+    assert_eq!(a.report["verdict"]["holds"], a.holds);
+    for (threads, batch) in [(1, 1), (2, 3), (1, 64)] {
+        let b = verify::verify(&Options { threads, batch, ..opts() }, &Silent).unwrap();
+        assert_eq!(a.report, b.report, "threads {threads}, batch {batch}");
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.cells.cand_b_model), bits(&b.cells.cand_b_model));
+    }
+}
+
+#[test]
+fn bad_options_are_refused_before_any_work() {
+    for (o, want) in [
+        (Options { grid: Some(vec![0, 5]), ..opts() }, "grid"),
+        (Options { threads: 0, ..opts() }, "threads"),
+        (Options { samples: usize::MAX, ..opts() }, "samples"),
+        (Options { prev_action: f64::NAN, ..opts() }, "previous action"),
+        (Options { grid_points: 0, ..opts() }, "grid-points"),
+        (Options { params: Some("{\"dt\": -1}".into()), ..opts() }, "dt"),
+    ] {
+        let count = Count::default();
+        let e = verify::verify(&o, &count).unwrap_err();
+        assert!(format!("{e:#}").contains(want), "{want}: {e:#}");
+        assert!(count.started.lock().unwrap().is_empty(), "{want}: the sweep started");
+    }
+    let e = verify::verify(&Options { bundle: Some("no-such-bundle".into()), ..opts() }, &Silent)
+        .unwrap_err();
+    assert!(e.downcast_ref::<lcbc_eval::bundles::UnknownBundle>().is_some(), "{e:#}");
+}
+
+#[test]
+fn simulate_is_deterministic_and_counts_its_episodes() {
+    let o = simulate::Options {
+        env: EnvId::Pendulum,
+        controller: ControllerKind::Reference,
+        init: SetKind::D,
+        episodes: 3,
+        steps: 25,
+        seed: 11,
+        bundle: None,
+        out: None,
+        gif_size: 64,
+        search: Search::new(),
+    };
+    let count = Count::default();
+    let a = simulate::simulate_with(&o, &Scenario::default(), &count).unwrap();
+    assert_eq!(*count.started.lock().unwrap(), vec![("simulate".to_string(), 3)]);
+    assert_eq!(count.done.load(Ordering::SeqCst), 3);
+    assert_eq!(a.episodes.len(), 3);
+    assert!(a.episodes.iter().all(|e| e.states.len() == 26 * 2 && e.actions.len() == 25));
+    assert!(a.level.is_none(), "no out, no level field");
+    let b = simulate::simulate(&o, &Silent).unwrap();
+    assert_eq!(a.report, b.report);
+    let other = simulate::simulate(&simulate::Options { seed: 12, ..o.clone() }, &Silent).unwrap();
+    assert_ne!(a.episodes[0].states, other.episodes[0].states);
+}
