@@ -34,6 +34,8 @@ pub enum Error {
         what: String,
         /// What is wrong with it.
         reason: String,
+        /// Whether it holds NaN or Inf ([`crate::Reason::NonFiniteInput`]).
+        non_finite: bool,
     },
     /// ONNX Runtime failed while running a model.
     #[error("inference failed in `{model}`: {message}")]
@@ -70,6 +72,16 @@ impl Error {
         Error::InvalidInput {
             what: what.into(),
             reason: reason.into(),
+            non_finite: false,
+        }
+    }
+
+    /// An [`Error::InvalidInput`] with `non_finite` set.
+    pub(crate) fn non_finite_input(what: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::InvalidInput {
+            what: what.into(),
+            reason: reason.into(),
+            non_finite: true,
         }
     }
 }

@@ -38,7 +38,7 @@
 
 use std::time::Instant;
 
-use ort::session::{Session, SessionInputValue};
+use ort::session::{Session, SessionInputValue, SessionInputs, SessionOutputs};
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
 use crate::bundle::{fmt_shape, Bundle, DType, Dim, Manifest, Role, TensorSpec};
@@ -66,8 +66,30 @@ pub struct Models {
     runtime: Runtime,
     pad_frames: Vec<u8>,
     pad: [Vec<f32>; 3],
-    session_time: std::time::Duration,
-    session_runs: u64,
+    clock: Clock,
+}
+
+/// Time spent inside ONNX Runtime's `Session::run`, and the number of runs.
+#[derive(Default)]
+struct Clock {
+    time: std::time::Duration,
+    runs: u64,
+}
+
+impl Clock {
+    /// Runs `session` (model role `model`), counting the run when it succeeds.
+    fn run<'s, 'i, 'v: 'i, const N: usize>(
+        &mut self,
+        model: &'static str,
+        session: &'s mut Session,
+        inputs: impl Into<SessionInputs<'i, 'v, N>>,
+    ) -> Result<SessionOutputs<'s>> {
+        let t0 = Instant::now();
+        let outs = session.run(inputs).map_err(ort_err(model))?;
+        self.time += t0.elapsed();
+        self.runs += 1;
+        Ok(outs)
+    }
 }
 
 impl std::fmt::Debug for Models {
@@ -205,6 +227,34 @@ impl Model {
             outputs,
         })
     }
+
+    /// Runs the model on `n` rows of `ins` (bound to the contract's input
+    /// names, in order) in chunks of [`CHUNK_ROWS`] rows, the last padded;
+    /// `each` gets a chunk's outputs, the output names and its real rows.
+    fn run_chunks(
+        &mut self,
+        name: &'static str,
+        ins: &[In<'_>],
+        n: usize,
+        pads: &mut [Vec<f32>; 3],
+        clock: &mut Clock,
+        mut each: impl FnMut(&SessionOutputs<'_>, &[&'static str], usize, &mut Clock) -> Result<()>,
+    ) -> Result<()> {
+        let e = ort_err(name);
+        for c in (0..n).step_by(CHUNK_ROWS) {
+            let r = CHUNK_ROWS.min(n - c);
+            let mut values: Vec<(&'static str, SessionInputValue<'_>)> =
+                Vec::with_capacity(ins.len());
+            for ((x, pad), key) in ins.iter().zip(pads.iter_mut()).zip(&self.inputs) {
+                let rows = chunk(x.data, x.len(), c, r, pad);
+                let t = TensorRef::from_array_view((chunk_shape(&x.dims), rows)).map_err(&e)?;
+                values.push((*key, t.into()));
+            }
+            let outs = clock.run(name, &mut self.session, values)?;
+            each(&outs, &self.outputs, r, clock)?;
+        }
+        Ok(())
+    }
 }
 
 /// `n · per_row`, or an input error when it overflows.
@@ -265,7 +315,7 @@ fn chunk_shape(dims: &[usize]) -> Vec<usize> {
 fn output<'o>(
     model: &'static str,
     name: &str,
-    outs: &'o ort::session::SessionOutputs<'_>,
+    outs: &'o SessionOutputs<'_>,
     per_row: usize,
 ) -> Result<&'o [f32]> {
     let v = outs.get(name).ok_or_else(|| Error::Inference {
@@ -297,32 +347,6 @@ impl In<'_> {
     }
 }
 
-/// Runs `m` on rows `c..c + r` of `ins` (bound to the contract's input
-/// names, in order), padded to [`CHUNK_ROWS`] rows.
-#[allow(clippy::too_many_arguments)]
-fn run_chunk<'s>(
-    session: &'s mut Session,
-    names: &[&'static str],
-    name: &'static str,
-    ins: &[In<'_>],
-    c: usize,
-    r: usize,
-    pads: &mut [Vec<f32>; 3],
-    time: &mut std::time::Duration,
-) -> Result<ort::session::SessionOutputs<'s>> {
-    let e = ort_err(name);
-    let mut values: Vec<(&'static str, SessionInputValue<'_>)> = Vec::with_capacity(ins.len());
-    for ((x, pad), key) in ins.iter().zip(pads.iter_mut()).zip(names) {
-        let rows = chunk(x.data, x.len(), c, r, pad);
-        let t = TensorRef::from_array_view((chunk_shape(&x.dims), rows)).map_err(&e)?;
-        values.push((*key, t.into()));
-    }
-    let t0 = Instant::now();
-    let outs = session.run(values).map_err(&e)?;
-    *time += t0.elapsed();
-    Ok(outs)
-}
-
 impl Models {
     /// Build the four sessions and check their signatures against the manifest.
     pub fn load(runtime: &Runtime, bundle: &Bundle, opts: &SessionOptions) -> Result<Models> {
@@ -335,15 +359,14 @@ impl Models {
             runtime: runtime.clone(),
             pad_frames: Vec::new(),
             pad: [Vec::new(), Vec::new(), Vec::new()],
-            session_time: std::time::Duration::ZERO,
-            session_runs: 0,
+            clock: Clock::default(),
         })
     }
 
     /// Total wall time spent inside ONNX Runtime `Session::run` calls, and their
     /// number, since load (for overhead accounting in benchmarks).
     pub fn session_time(&self) -> (std::time::Duration, u64) {
-        (self.session_time, self.session_runs)
+        (self.clock.time, self.clock.runs)
     }
 
     /// The manifest of the bundle these models came from.
@@ -363,10 +386,9 @@ impl Models {
             let r = CHUNK_ROWS.min(n - c);
             let x = chunk(frames, flen, c, r, &mut self.pad_frames);
             let t = TensorRef::from_array_view(([CHUNK_ROWS, s, s, 3], x)).map_err(&e)?;
-            let t0 = Instant::now();
-            let outs = m.session.run(ort::inputs![m.inputs[0] => t]).map_err(&e)?;
-            self.session_time += t0.elapsed();
-            self.session_runs += 1;
+            let outs = self
+                .clock
+                .run("encoder", &mut m.session, ort::inputs![m.inputs[0] => t])?;
             let z = output("encoder", m.outputs[0], &outs, ld)?;
             out.extend_from_slice(&z[..r * ld]);
         }
@@ -440,30 +462,15 @@ impl Models {
         let (ld, p) = (self.manifest.latent_len(), self.manifest.proprio_dim);
         next_tokens.clear();
         next_proprio.clear();
-        let Model {
-            session,
-            inputs,
-            outputs,
-        } = &mut self.dynamics;
-        for c in (0..n).step_by(CHUNK_ROWS) {
-            let r = CHUNK_ROWS.min(n - c);
-            let outs = run_chunk(
-                session,
-                inputs,
-                "dynamics",
-                &ins,
-                c,
-                r,
-                &mut self.pad,
-                &mut self.session_time,
-            )?;
-            self.session_runs += 1;
-            let zn = output("dynamics", outputs[0], &outs, ld)?;
-            let pn = output("dynamics", outputs[1], &outs, p)?;
-            next_tokens.extend_from_slice(&zn[..r * ld]);
-            next_proprio.extend_from_slice(&pn[..r * p]);
-        }
-        Ok(())
+        let (pad, clock) = (&mut self.pad, &mut self.clock);
+        self.dynamics
+            .run_chunks("dynamics", &ins, n, pad, clock, |outs, names, r, _| {
+                let zn = output("dynamics", names[0], outs, ld)?;
+                let pn = output("dynamics", names[1], outs, p)?;
+                next_tokens.extend_from_slice(&zn[..r * ld]);
+                next_proprio.extend_from_slice(&pn[..r * p]);
+                Ok(())
+            })
     }
 
     /// The dynamics inputs of `n` rows, checked for length.
@@ -533,41 +540,23 @@ impl Models {
             self.manifest.proprio_dim,
         );
         out.clear();
-        let Model {
-            session,
-            inputs,
-            outputs,
-        } = &mut self.dynamics;
-        let bm = &mut self.barrier;
+        let (pad, clock, bm) = (&mut self.pad, &mut self.clock, &mut self.barrier);
         let eb = ort_err("barrier");
-        for c in (0..n).step_by(CHUNK_ROWS) {
-            let r = CHUNK_ROWS.min(n - c);
-            let outs = run_chunk(
-                session,
-                inputs,
-                "dynamics",
-                &ins,
-                c,
-                r,
-                &mut self.pad,
-                &mut self.session_time,
-            )?;
-            self.session_runs += 1;
-            let zn = output("dynamics", outputs[0], &outs, t * d)?;
-            let pn = output("dynamics", outputs[1], &outs, p)?;
-            let bt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&eb)?;
-            let bp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&eb)?;
-            let t1 = Instant::now();
-            let bouts = bm
-                .session
-                .run(ort::inputs![bm.inputs[0] => bt, bm.inputs[1] => bp])
-                .map_err(&eb)?;
-            self.session_time += t1.elapsed();
-            self.session_runs += 1;
-            let b = output("barrier", bm.outputs[0], &bouts, 1)?;
-            out.extend_from_slice(&b[..r]);
-        }
-        Ok(())
+        self.dynamics
+            .run_chunks("dynamics", &ins, n, pad, clock, |outs, names, r, clock| {
+                let zn = output("dynamics", names[0], outs, t * d)?;
+                let pn = output("dynamics", names[1], outs, p)?;
+                let bt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&eb)?;
+                let bp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&eb)?;
+                let bouts = clock.run(
+                    "barrier",
+                    &mut bm.session,
+                    ort::inputs![bm.inputs[0] => bt, bm.inputs[1] => bp],
+                )?;
+                let b = output("barrier", bm.outputs[0], &bouts, 1)?;
+                out.extend_from_slice(&b[..r]);
+                Ok(())
+            })
     }
 
     fn head_into(
@@ -598,29 +587,13 @@ impl Models {
             Role::Barrier => ("barrier", &mut self.barrier),
             _ => ("policy", &mut self.policy),
         };
-        let Model {
-            session,
-            inputs,
-            outputs,
-        } = m;
         out.clear();
-        for c in (0..n).step_by(CHUNK_ROWS) {
-            let r = CHUNK_ROWS.min(n - c);
-            let outs = run_chunk(
-                session,
-                inputs,
-                name,
-                &ins,
-                c,
-                r,
-                &mut self.pad,
-                &mut self.session_time,
-            )?;
-            self.session_runs += 1;
-            let o = output(name, outputs[0], &outs, width)?;
+        let (pad, clock) = (&mut self.pad, &mut self.clock);
+        m.run_chunks(name, &ins, n, pad, clock, |outs, names, r, _| {
+            let o = output(name, names[0], outs, width)?;
             out.extend_from_slice(&o[..r * width]);
-        }
-        Ok(())
+            Ok(())
+        })
     }
 
     /// Barrier values B(z, p) of `n` rows (`tokens [n,T,D]`, `proprio [n,P]`) → `[n]`.

@@ -209,9 +209,9 @@ impl Reason {
 
     fn of_error(e: &Error) -> Reason {
         match e {
-            Error::InvalidInput { reason, .. } if reason.contains("non-finite") => {
-                Reason::NonFiniteInput
-            }
+            Error::InvalidInput {
+                non_finite: true, ..
+            } => Reason::NonFiniteInput,
             Error::InvalidInput { .. } => Reason::InvalidInput,
             _ => Reason::InferenceError,
         }
@@ -263,7 +263,7 @@ pub struct Decision {
     pub verdict: Option<Verdict>,
     /// Why.
     pub reason: Reason,
-    /// The kind of decision (`reason.kind()`).
+    /// The kind of decision: always `reason.kind()`, set with it.
     pub kind: DecisionKind,
     /// The nominal was outside the box and was clipped.
     pub nominal_clipped: bool,
@@ -315,7 +315,7 @@ impl Decision {
             b_now,
             b_next,
             delta,
-            decision: self.kind,
+            decision: self.reason.kind(),
             reason: self.reason,
             nominal_clipped: self.nominal_clipped,
             warming_up: self.warming_up,
@@ -414,7 +414,7 @@ fn check_finite(what: &str, x: &[f32]) -> Result<()> {
     if x.iter().all(|v| v.is_finite()) {
         Ok(())
     } else {
-        Err(Error::input(
+        Err(Error::non_finite_input(
             what,
             "contains non-finite values (NaN or Inf)",
         ))
@@ -740,11 +740,12 @@ impl Monitor {
     }
 
     fn require_observation(&self) -> Result<()> {
-        if let Some((_, msg)) = &self.obs_error {
-            return Err(Error::input(
-                "observation",
-                format!("the last observe failed: {msg}"),
-            ));
+        if let Some((reason, msg)) = &self.obs_error {
+            let msg = format!("the last observe failed: {msg}");
+            return Err(match reason {
+                Reason::NonFiniteInput => Error::non_finite_input("observation", msg),
+                _ => Error::input("observation", msg),
+            });
         }
         if self.hist.is_empty() {
             return Err(Error::input(
@@ -1190,6 +1191,43 @@ impl Monitor {
                 false,
             ),
             Err(e) => self.fallback_decision(Fail::new(Reason::of_error(&e), e.to_string()), false),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reason_of_error_reads_the_variant_not_the_text() {
+        let nf = Error::non_finite_input("proprio", "contains non-finite values (NaN or Inf)");
+        assert_eq!(Reason::of_error(&nf), Reason::NonFiniteInput);
+        let shape = Error::input("frame", "non-finite, says the caller's text");
+        assert_eq!(Reason::of_error(&shape), Reason::InvalidInput);
+        let ort = Error::Inference {
+            model: "encoder",
+            message: "non-finite".into(),
+        };
+        assert_eq!(Reason::of_error(&ort), Reason::InferenceError);
+    }
+
+    #[test]
+    fn a_failed_observation_keeps_its_reason_through_filter_policy() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny");
+        let b = Bundle::open(dir).unwrap();
+        let rt = Runtime::get().unwrap();
+        let mut m = Monitor::from_bundle(&rt, &b, MonitorConfig::default()).unwrap();
+        let frame = vec![7u8; 16 * 16 * 3];
+        for (p, want) in [
+            (vec![f32::NAN], Reason::NonFiniteInput),
+            (vec![0.0, 1.0], Reason::InvalidInput),
+        ] {
+            assert!(m.observe(&frame, &p).is_err());
+            let d = m.filter_policy();
+            assert_eq!(d.reason, want, "{}", d.detail);
+            assert_eq!(d.kind, want.kind());
+            assert_eq!(d.record().decision, DecisionKind::Fallback);
         }
     }
 }

@@ -1,7 +1,7 @@
 //! One handle over both environments, for callers that pick the env at run
 //! time (the CLI, the Python layer, data generation): batched step, set
 //! membership, sampling, reference actions, proprioception and rendering
-//! over flat row-major `(N, state_dim)` arrays.
+//! over flat row-major `(N, state_dim)` arrays; the params to and from JSON.
 //!
 //! Every batched function checks shapes and finiteness first and returns a
 //! [`SimError`] naming the argument; none panics.
@@ -14,11 +14,18 @@ use crate::rng::Rng;
 use crate::sets::SetKind;
 use crate::{control, dynamics, render, sets};
 use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::{Map, Value};
 use std::fmt;
 use std::str::FromStr;
 
 /// Largest frame buffer one call produces, bytes (16 GiB).
 pub const MAX_FRAME_BYTES: usize = 1 << 34;
+
+/// Most states one call samples or generates (a data set's
+/// `episodes × (steps + 1)`), a guard against typos that would allocate
+/// without bound.
+pub const MAX_STATES: usize = 1 << 28;
 
 /// Batches at least this large are stepped in parallel.
 const PAR_THRESHOLD: usize = 8192;
@@ -98,6 +105,60 @@ impl Env {
         match self {
             Env::Pendulum(p) => p.validate(),
             Env::Dubins(p) => p.validate(),
+        }
+    }
+
+    /// `id` with `params` over its defaults: a JSON object keyed as
+    /// [`Env::params_json`] writes it, e.g. `{"dt": 0.05}`. Strict: an unknown
+    /// key, a value of the wrong type or one [`Env::validate`] refuses is an
+    /// error (keys in `serde_json::Map` order, the range check last).
+    pub fn from_params_json(id: EnvId, params: &Value) -> Result<Self> {
+        let env = id.as_str();
+        let Some(obj) = params.as_object() else {
+            return Err(SimError::ParamsNotObject {
+                env,
+                reason: format!("got {params}"),
+            });
+        };
+        let out = match id {
+            EnvId::Pendulum => Env::Pendulum(read_params(env, obj, |v| {
+                dynamics::pendulum::Unchecked::deserialize(v)
+            })?),
+            EnvId::Dubins => Env::Dubins(read_params(env, obj, |v| {
+                dynamics::dubins::Unchecked::deserialize(v)
+            })?),
+        };
+        out.validate()?;
+        Ok(out)
+    }
+
+    /// [`Env::from_params_json`] of JSON text.
+    pub fn from_params_str(id: EnvId, params: &str) -> Result<Self> {
+        let v: Value = serde_json::from_str(params).map_err(|e| SimError::ParamsNotObject {
+            env: id.as_str(),
+            reason: format!("not JSON: {e}"),
+        })?;
+        Self::from_params_json(id, &v)
+    }
+
+    /// The parameters as a JSON object of every key (the params' serde form,
+    /// in `serde_json::Map`'s order); a non-finite value is `null`.
+    pub fn params_json(&self) -> Value {
+        let v = match self {
+            Env::Pendulum(p) => serde_json::to_value(p),
+            Env::Dubins(p) => serde_json::to_value(p),
+        };
+        // plain numbers always serialise
+        v.unwrap_or_default()
+    }
+
+    /// Whether one state is at the goal: a Dubins state `[x, y, θ]` whose
+    /// centre is in the goal disc ([`DubinsParams::at_goal`]). Always false
+    /// for the pendulum and for a state of the wrong length.
+    pub fn at_goal(&self, state: &[f64]) -> bool {
+        match (self, state) {
+            (Env::Dubins(p), &[x, y, theta]) => p.at_goal(&[x, y, theta]),
+            _ => false,
         }
     }
 
@@ -217,10 +278,10 @@ impl Env {
     }
 
     /// `n` states drawn uniformly from `kind`, seeded: `(n, state_dim)`;
-    /// `n` is at most [`crate::data::MAX_STATES`].
+    /// `n` is at most [`MAX_STATES`].
     pub fn sample(&self, kind: SetKind, n: usize, seed: u64) -> Result<Vec<f64>> {
         self.validate()?;
-        if n > crate::data::MAX_STATES {
+        if n > MAX_STATES {
             return Err(SimError::InvalidCount {
                 name: "n",
                 value: n,
@@ -325,6 +386,46 @@ impl Env {
         let scene = self.scene(size)?;
         scene.render_batch(states, out)
     }
+}
+
+/// Params read from `obj` by `read` (the derived reading, unchecked), each
+/// key on its own first so that an error names it.
+fn read_params<P: Serialize + Default>(
+    env: &'static str,
+    obj: &Map<String, Value>,
+    read: impl Fn(Value) -> serde_json::Result<P>,
+) -> Result<P> {
+    let defaults = match serde_json::to_value(P::default()) {
+        Ok(Value::Object(m)) => m,
+        _ => Map::new(),
+    };
+    for (key, value) in obj {
+        let Some(default) = defaults.get(key) else {
+            return Err(SimError::UnknownParam {
+                env,
+                key: key.clone(),
+                expected: defaults.keys().cloned().collect(),
+            });
+        };
+        let one = Map::from_iter([(key.clone(), value.clone())]);
+        if read(Value::Object(one)).is_err() {
+            return Err(SimError::ParamType {
+                env,
+                key: key.clone(),
+                expected: if default.is_array() {
+                    "a pair of numbers [x, y]"
+                } else {
+                    "a number"
+                },
+                got: value.to_string(),
+            });
+        }
+    }
+    // every key passed on its own, so this does not fail
+    read(Value::Object(obj.clone())).map_err(|e| SimError::ParamsNotObject {
+        env,
+        reason: e.to_string(),
+    })
 }
 
 /// A renderer for one env at one frame size.
@@ -451,6 +552,205 @@ mod tests {
         assert!(Env::new(EnvId::Pendulum)
             .wrap_states(&mut [f64::NAN, 0.0])
             .is_err());
+    }
+
+    /// The form the reports wrote before `params_json` moved here.
+    fn report_form(env: &Env) -> Value {
+        match env {
+            Env::Pendulum(p) => serde_json::json!({
+                "mass": p.mass, "length": p.length, "gravity": p.gravity,
+                "dt": p.dt, "max_torque": p.max_torque,
+            }),
+            Env::Dubins(p) => serde_json::json!({
+                "speed": p.speed, "dt": p.dt, "max_turn_rate": p.max_turn_rate,
+                "arena_half": p.arena_half, "obstacle_radius": p.obstacle_radius,
+                "goal": p.goal, "goal_radius": p.goal_radius,
+            }),
+        }
+    }
+
+    fn odd_envs() -> [Env; 4] {
+        [
+            Env::new(EnvId::Pendulum),
+            Env::new(EnvId::Dubins),
+            Env::Pendulum(PendulumParams {
+                mass: 0.1 + 0.2,
+                length: 1e-300,
+                gravity: 0.0,
+                dt: 1.0 / 3.0,
+                max_torque: 123456789.125,
+            }),
+            Env::Dubins(DubinsParams {
+                speed: 0.7,
+                goal: [-0.3, 1.0 / 7.0],
+                arena_half: 2.0,
+                ..Default::default()
+            }),
+        ]
+    }
+
+    #[test]
+    fn params_json_is_the_report_form_and_round_trips() {
+        for env in odd_envs() {
+            let (v, old) = (env.params_json(), report_form(&env));
+            assert_eq!(v, old);
+            let text = serde_json::to_string(&v).unwrap();
+            assert_eq!(text, serde_json::to_string(&old).unwrap());
+            let pretty = serde_json::to_string_pretty(&v).unwrap();
+            assert_eq!(pretty, serde_json::to_string_pretty(&old).unwrap());
+            assert_eq!(Env::from_params_json(env.id(), &v), Ok(env));
+            assert_eq!(Env::from_params_str(env.id(), &text), Ok(env));
+            assert_eq!(Env::from_params_str(env.id(), &pretty), Ok(env));
+        }
+        let nan = Env::Pendulum(PendulumParams {
+            dt: f64::NAN,
+            ..Default::default()
+        });
+        assert_eq!(nan.params_json(), report_form(&nan));
+        assert_eq!(nan.params_json()["dt"], Value::Null);
+    }
+
+    #[test]
+    fn params_missing_keys_take_the_defaults() {
+        for id in EnvId::ALL {
+            assert_eq!(Env::from_params_str(id, "{}"), Ok(Env::new(id)));
+        }
+        let env = Env::from_params_str(EnvId::Pendulum, r#"{"dt": 0.1, "mass": 2}"#);
+        let want = PendulumParams {
+            dt: 0.1,
+            mass: 2.0,
+            ..Default::default()
+        };
+        assert_eq!(env, Ok(Env::Pendulum(want)));
+        let env = Env::from_params_str(EnvId::Dubins, r#"{"goal": [1, -1.25]}"#);
+        let want = DubinsParams {
+            goal: [1.0, -1.25],
+            ..Default::default()
+        };
+        assert_eq!(env, Ok(Env::Dubins(want)));
+    }
+
+    #[test]
+    fn params_unknown_key_is_refused() {
+        let e = Env::from_params_str(EnvId::Pendulum, r#"{"dt": 0.1, "m": 1.0}"#).unwrap_err();
+        assert!(
+            matches!(&e, SimError::UnknownParam { env: "pendulum", key, expected }
+                if key == "m" && expected.len() == 5 && expected.iter().any(|k| k == "mass")),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with("unknown pendulum parameter \"m\""),
+            "{e}"
+        );
+        // a key of the other env
+        let e = Env::from_params_str(EnvId::Dubins, r#"{"mass": 1.0}"#).unwrap_err();
+        assert!(matches!(&e, SimError::UnknownParam { env: "dubins", key, .. } if key == "mass"));
+    }
+
+    #[test]
+    fn params_of_the_wrong_type_are_refused() {
+        for (id, text, bad) in [
+            (EnvId::Pendulum, r#"{"length": "long"}"#, "length"),
+            (EnvId::Pendulum, r#"{"dt": null}"#, "dt"),
+            (EnvId::Pendulum, r#"{"mass": true}"#, "mass"),
+            (EnvId::Dubins, r#"{"goal": [1.0, 2.0, 3.0]}"#, "goal"),
+            (EnvId::Dubins, r#"{"goal": [1.0, null]}"#, "goal"),
+            (EnvId::Dubins, r#"{"goal": 1.0}"#, "goal"),
+            (EnvId::Dubins, r#"{"speed": [1.0]}"#, "speed"),
+        ] {
+            let e = Env::from_params_str(id, text).unwrap_err();
+            assert!(
+                matches!(&e, SimError::ParamType { key, .. } if key == bad),
+                "{text}: {e:?}"
+            );
+        }
+        let e = Env::from_params_str(EnvId::Pendulum, r#"{"length": "long"}"#).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "pendulum parameter \"length\" must be a number, got \"long\""
+        );
+        for (id, text) in [
+            (EnvId::Pendulum, "[1.0]"),
+            (EnvId::Dubins, "3"),
+            (EnvId::Dubins, "null"),
+            (EnvId::Pendulum, "{dt: 1}"),
+            (EnvId::Pendulum, ""),
+        ] {
+            let e = Env::from_params_str(id, text).unwrap_err();
+            assert!(
+                matches!(e, SimError::ParamsNotObject { .. }),
+                "{text}: {e:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn params_out_of_range_or_non_finite_are_refused() {
+        for (id, text, name) in [
+            (EnvId::Pendulum, r#"{"length": 0}"#, "length"),
+            (EnvId::Pendulum, r#"{"gravity": -1.0}"#, "gravity"),
+            (EnvId::Dubins, r#"{"dt": -0.05}"#, "dt"),
+            (EnvId::Dubins, r#"{"goal": [3.0, 0.0]}"#, "goal_x"),
+            // the goal is checked against the arena given with it
+            (
+                EnvId::Dubins,
+                r#"{"arena_half": 1.0, "goal": [0.5, 1.1]}"#,
+                "goal_y",
+            ),
+        ] {
+            let e = Env::from_params_str(id, text).unwrap_err();
+            assert!(
+                matches!(e, SimError::InvalidParam { name: n, .. } if n == name),
+                "{text}: {e:?}"
+            );
+        }
+        // JSON has no NaN or Inf: a number too large for f64 is not JSON
+        let e = Env::from_params_str(EnvId::Pendulum, r#"{"dt": 1e999}"#).unwrap_err();
+        assert!(matches!(e, SimError::ParamsNotObject { .. }), "{e:?}");
+        // a NaN written out becomes null, which is not a number
+        let nan = Env::Dubins(DubinsParams {
+            speed: f64::NAN,
+            ..Default::default()
+        });
+        let e = Env::from_params_json(EnvId::Dubins, &nan.params_json()).unwrap_err();
+        assert!(matches!(e, SimError::ParamType { key, .. } if key == "speed"));
+    }
+
+    #[test]
+    fn params_deserialize_is_strict_in_any_format() {
+        use serde::de::value::{Error, MapDeserializer};
+        use serde::Deserialize;
+        let read = |kv: Vec<(&'static str, f64)>| {
+            PendulumParams::deserialize(MapDeserializer::<_, Error>::new(kv.into_iter()))
+        };
+        assert_eq!(read(vec![("dt", 0.1)]).unwrap().dt, 0.1);
+        for bad in [
+            vec![("dt", f64::NAN)],
+            vec![("mass", f64::INFINITY)],
+            vec![("length", -1.0)],
+            vec![("masss", 1.0)],
+        ] {
+            assert!(read(bad.clone()).is_err(), "{bad:?}");
+        }
+        let strict = |v: Value| serde_json::from_value::<DubinsParams>(v);
+        assert!(strict(serde_json::json!({"goal": [2.0, 0.0]})).is_err());
+        assert!(strict(serde_json::json!({"v": 1.0})).is_err());
+        assert_eq!(
+            strict(serde_json::json!({})).unwrap(),
+            DubinsParams::default()
+        );
+    }
+
+    #[test]
+    fn at_goal_is_the_dubins_goal_disc() {
+        let d = Env::new(EnvId::Dubins);
+        assert!(d.at_goal(&[1.2, 1.2, 0.0]));
+        assert!(d.at_goal(&[1.25, 1.2, 3.0]));
+        assert!(!d.at_goal(&[1.31, 1.2, 0.0]));
+        assert!(!d.at_goal(&[1.2, 1.2]));
+        assert!(!d.at_goal(&[]));
+        assert!(!Env::new(EnvId::Pendulum).at_goal(&[1.2, 1.2]));
     }
 
     #[test]

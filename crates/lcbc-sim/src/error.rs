@@ -57,6 +57,36 @@ pub enum SimError {
         /// Why it is rejected.
         reason: &'static str,
     },
+    /// A parameter key the env does not have.
+    #[error("unknown {env} parameter {key:?}: expected one of {}", expected.join(", "))]
+    UnknownParam {
+        /// The environment.
+        env: &'static str,
+        /// The key given.
+        key: String,
+        /// The env's keys.
+        expected: Vec<String>,
+    },
+    /// A parameter value of the wrong JSON type.
+    #[error("{env} parameter {key:?} must be {expected}, got {got}")]
+    ParamType {
+        /// The environment.
+        env: &'static str,
+        /// The key.
+        key: String,
+        /// The type it needs, in words.
+        expected: &'static str,
+        /// The value given, as JSON.
+        got: String,
+    },
+    /// Parameters that are not a JSON object (or not JSON).
+    #[error("{env} parameters must be a JSON object, e.g. {{\"dt\": 0.05}}: {reason}")]
+    ParamsNotObject {
+        /// The environment.
+        env: &'static str,
+        /// What was given instead.
+        reason: String,
+    },
     /// A count (episodes, steps, samples) outside its valid range.
     #[error("invalid {name} = {value}: {reason}")]
     InvalidCount {

@@ -59,9 +59,7 @@ pub struct EpisodeSpec {
     pub policy: Policy,
 }
 
-/// Largest `episodes × (steps + 1)` accepted, a guard against typos that
-/// would allocate without bound.
-pub const MAX_STATES: usize = 1 << 28;
+pub use crate::env::MAX_STATES;
 
 impl EpisodeSpec {
     /// The paper's world-model data: 1000 random-action episodes of 50 steps

@@ -15,9 +15,14 @@
 //! domain D (the set labels say so).
 
 use crate::error::{Result, SimError};
+use serde::{de::Error as _, Deserialize, Deserializer, Serialize};
 
 /// Parameters of the car and of its scene.
-#[derive(Clone, Copy, Debug, PartialEq)]
+///
+/// Serde form: a map keyed by the field names (`goal` a pair `[x, y]`).
+/// Reading one is strict: unknown keys are refused, missing keys take the
+/// defaults, and the result must pass [`DubinsParams::validate`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct DubinsParams {
     /// Forward speed `v`, m/s.
     pub speed: f64,
@@ -46,6 +51,31 @@ impl Default for DubinsParams {
             goal: [1.2, 1.2],
             goal_radius: 0.1,
         }
+    }
+}
+
+/// The derived reading of [`DubinsParams`], before `validate`.
+#[derive(Deserialize)]
+#[serde(
+    remote = "DubinsParams",
+    deny_unknown_fields,
+    default = "DubinsParams::default"
+)]
+pub(crate) struct Unchecked {
+    speed: f64,
+    dt: f64,
+    max_turn_rate: f64,
+    arena_half: f64,
+    obstacle_radius: f64,
+    goal: [f64; 2],
+    goal_radius: f64,
+}
+
+impl<'de> Deserialize<'de> for DubinsParams {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let p = Unchecked::deserialize(d)?;
+        p.validate().map_err(D::Error::custom)?;
+        Ok(p)
     }
 }
 

@@ -11,9 +11,14 @@
 //! ```
 
 use crate::error::{Result, SimError};
+use serde::{de::Error as _, Deserialize, Deserializer, Serialize};
 
 /// Physical and numerical parameters of the pendulum.
-#[derive(Clone, Copy, Debug, PartialEq)]
+///
+/// Serde form: a map keyed by the field names. Reading one is strict:
+/// unknown keys are refused, missing keys take the defaults, and the result
+/// must pass [`PendulumParams::validate`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct PendulumParams {
     /// Bob mass `m`, kg.
     pub mass: f64,
@@ -36,6 +41,29 @@ impl Default for PendulumParams {
             dt: 0.05,
             max_torque: 6.0,
         }
+    }
+}
+
+/// The derived reading of [`PendulumParams`], before `validate`.
+#[derive(Deserialize)]
+#[serde(
+    remote = "PendulumParams",
+    deny_unknown_fields,
+    default = "PendulumParams::default"
+)]
+pub(crate) struct Unchecked {
+    mass: f64,
+    length: f64,
+    gravity: f64,
+    dt: f64,
+    max_torque: f64,
+}
+
+impl<'de> Deserialize<'de> for PendulumParams {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let p = Unchecked::deserialize(d)?;
+        p.validate().map_err(D::Error::custom)?;
+        Ok(p)
     }
 }
 
