@@ -42,6 +42,9 @@ class Renderer:
 def contains(env: EnvName, set: SetName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.bool_] | bool:
     """Membership (N,) of states in a set, or one bool for one state."""
 
+def _at_goal(env: EnvName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.bool_] | bool:
+    """Whether each state is at the env's goal (the pendulum has none)."""
+
 def viable(env: EnvName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.bool_] | bool:
     """Whether some control keeps each state out of U for all time (a conservative test:
     a state called viable is viable), (N,) or one bool."""

@@ -320,7 +320,7 @@ class Dubins(_LcbcEnv):
         return -self._distance(state)
 
     def _terminated(self, state: npt.NDArray[np.float64]) -> bool:
-        if self._distance(state) <= self.params["goal_radius"]:
+        if bool(_lcbc._at_goal(self._name, state, self._user_params)):
             return True
         return self.terminate_on_leave and not bool(_lcbc.contains(self._name, "D", state, self._user_params))
 

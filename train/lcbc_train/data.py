@@ -56,11 +56,9 @@ def dubins_starts(n: int, seed: int) -> np.ndarray:
 
 
 def at_goal(env: str, states: np.ndarray) -> np.ndarray:
-    """Whether each state ``[N, dim]`` is at the env's goal (Dubins; the pendulum has none)."""
-    p = lcbc.env_info(env)["params"]
-    if "goal" not in p:
-        return np.zeros(len(states), bool)
-    return np.hypot(states[:, 0] - p["goal"][0], states[:, 1] - p["goal"][1]) <= p["goal_radius"]
+    """Whether each state ``[N, dim]`` is at the env's goal (Dubins; the pendulum has
+    none): the simulator's own test."""
+    return np.asarray(lcbc._lcbc._at_goal(env, np.asarray(states, np.float64).reshape(len(states), -1)), bool)
 
 
 def closed_loop_starts(env: str, n: int, seed: int) -> np.ndarray:

@@ -3,7 +3,7 @@
 //! `env.params`; a mismatch with those is refused unless allowed
 //! (ARCHITECTURE.md, "The true system").
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use lcbc_core::Bundle;
 use lcbc_sim::{Env, EnvId};
 use serde_json::{json, Value};
@@ -14,68 +14,19 @@ const DEFAULT_PARAMS: &str = "lcbc-sim defaults";
 const GIVEN_PARAMS: &str = "--params";
 
 /// The true system verify checks against: `id`'s lcbc-sim defaults,
-/// overridden by `params` (a JSON object keyed as [`crate::simulate::params_json`]
+/// overridden by `params` (a JSON object keyed as [`params_json`]
 /// writes them, e.g. `{"dt": 0.05}`), validated. Returns the env and where
 /// its parameters came from. The bundle's `env.params` are never used for
 /// the truth: no hash covers them, and the true system is the user's to state.
 pub fn true_env(id: EnvId, params: Option<&str>) -> Result<(Env, &'static str)> {
-    let mut env = Env::new(id);
-    let Some(text) = params else {
-        return Ok((env, DEFAULT_PARAMS));
-    };
-    let v: Value = serde_json::from_str(text)
-        .map_err(|e| anyhow!("the true system's parameters (--params) are not JSON: {e}"))?;
-    let Some(obj) = v.as_object() else {
-        bail!(
-            "the true system's parameters (--params) must be a JSON object, e.g. {{\"dt\": 0.05}}"
-        );
-    };
-    let known = params_json(&env);
-    for (k, val) in obj {
-        let field: Option<&mut f64> = match (&mut env, k.as_str()) {
-            (Env::Pendulum(p), "mass") => Some(&mut p.mass),
-            (Env::Pendulum(p), "length") => Some(&mut p.length),
-            (Env::Pendulum(p), "gravity") => Some(&mut p.gravity),
-            (Env::Pendulum(p), "dt") => Some(&mut p.dt),
-            (Env::Pendulum(p), "max_torque") => Some(&mut p.max_torque),
-            (Env::Dubins(p), "speed") => Some(&mut p.speed),
-            (Env::Dubins(p), "dt") => Some(&mut p.dt),
-            (Env::Dubins(p), "max_turn_rate") => Some(&mut p.max_turn_rate),
-            (Env::Dubins(p), "arena_half") => Some(&mut p.arena_half),
-            (Env::Dubins(p), "obstacle_radius") => Some(&mut p.obstacle_radius),
-            (Env::Dubins(p), "goal_radius") => Some(&mut p.goal_radius),
-            (Env::Dubins(p), "goal") => {
-                match val
-                    .as_array()
-                    .map(|a| a.iter().map(Value::as_f64).collect::<Vec<_>>())
-                {
-                    Some(g) if g.len() == 2 && g.iter().all(Option::is_some) => {
-                        p.goal = [g[0].unwrap_or(0.0), g[1].unwrap_or(0.0)];
-                    }
-                    _ => bail!("the true system's parameter goal (--params) must be [x, y]"),
-                }
-                None
-            }
-            _ => {
-                let names: Vec<&String> = known
-                    .as_object()
-                    .map(|o| o.keys().collect())
-                    .unwrap_or_default();
-                bail!(
-                    "unknown {} parameter {k:?} in --params; expected one of {names:?}",
-                    id.as_str()
-                )
-            }
-        };
-        if let Some(f) = field {
-            *f = val.as_f64().ok_or_else(|| {
-                anyhow!("the true system's parameter {k} (--params) must be a number, got {val}")
-            })?;
+    match params {
+        None => Ok((Env::new(id), DEFAULT_PARAMS)),
+        Some(text) => {
+            let env = Env::from_params_str(id, text)
+                .context("the true system's parameters (--params)")?;
+            Ok((env, GIVEN_PARAMS))
         }
     }
-    env.validate()
-        .context("the true system's parameters (--params)")?;
-    Ok((env, GIVEN_PARAMS))
 }
 
 /// The canonical name of a parameter key a manifest may use (its short forms m/l/g/v).
@@ -146,23 +97,12 @@ pub fn check_params(env: &Env, source: &str, bundle: &Bundle, allow: bool) -> Re
     }))
 }
 
-
 /// An f32 as the shortest decimal that reads back as it (what a manifest wrote).
 pub fn decimal(x: f32) -> f64 {
     x.to_string().parse().unwrap_or(f64::from(x))
 }
 
-/// An env's parameters as JSON.
+/// An env's parameters as JSON (the report's `params`; lcbc-sim's one mapping).
 pub fn params_json(env: &Env) -> Value {
-    match env {
-        Env::Pendulum(p) => json!({
-            "mass": p.mass, "length": p.length, "gravity": p.gravity,
-            "dt": p.dt, "max_torque": p.max_torque,
-        }),
-        Env::Dubins(p) => json!({
-            "speed": p.speed, "dt": p.dt, "max_turn_rate": p.max_turn_rate,
-            "arena_half": p.arena_half, "obstacle_radius": p.obstacle_radius,
-            "goal": p.goal, "goal_radius": p.goal_radius,
-        }),
-    }
+    env.params_json()
 }

@@ -14,7 +14,6 @@ mod verify;
 use lcbc_sim::data::{
     generate as gen_episodes, EpisodeSpec, EpisodeStream as SimStream, Episodes, Policy,
 };
-use lcbc_sim::dynamics::{dubins::DubinsParams, pendulum::PendulumParams};
 use lcbc_sim::{Env, EnvId, SetKind, SimError};
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::IntoPyArray;
@@ -31,67 +30,45 @@ fn sim_err(e: SimError) -> PyErr {
     }
 }
 
-fn set_param(field: &mut f64, name: &str, value: &Bound<'_, PyAny>) -> PyResult<()> {
-    *field = value
-        .extract::<f64>()
-        .map_err(|_| PyTypeError::new_err(format!("params[{name:?}] must be a number")))?;
-    Ok(())
-}
-
-/// Builds an env from its name and optional parameter overrides.
+/// Builds an env from its name and optional parameter overrides: the dict
+/// becomes the JSON object lcbc-sim's one strict mapping reads
+/// ([`Env::from_params_json`]: unknown keys refused, every value checked).
 fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
     let id: EnvId = name.parse().map_err(sim_err)?;
-    let mut env = Env::new(id);
-    if let Some(params) = params {
-        for (key, value) in params.iter() {
-            let key: String = key
+    let Some(params) = params else {
+        return Ok(Env::new(id));
+    };
+    let mut obj = serde_json::Map::new();
+    for (key, value) in params.iter() {
+        let key: String = key
+            .extract()
+            .map_err(|_| PyTypeError::new_err("params keys must be strings"))?;
+        let number = |x: f64| {
+            serde_json::Number::from_f64(x).map(serde_json::Value::Number).ok_or_else(|| {
+                PyValueError::new_err(format!("params[{key:?}] must be finite, got {x}"))
+            })
+        };
+        let v = if key == "goal" {
+            let (x, y): (f64, f64) = value
                 .extract()
-                .map_err(|_| PyTypeError::new_err("params keys must be strings"))?;
-            match &mut env {
-                Env::Pendulum(p) => {
-                    let field = match key.as_str() {
-                        "mass" => &mut p.mass,
-                        "length" => &mut p.length,
-                        "gravity" => &mut p.gravity,
-                        "dt" => &mut p.dt,
-                        "max_torque" => &mut p.max_torque,
-                        _ => {
-                            return Err(PyValueError::new_err(format!(
-                                "unknown pendulum parameter {key:?}: expected mass, length, gravity, dt, max_torque"
-                            )))
-                        }
-                    };
-                    set_param(field, &key, &value)?;
-                }
-                Env::Dubins(p) => {
-                    if key == "goal" {
-                        let goal: (f64, f64) = value.extract().map_err(|_| {
-                            PyTypeError::new_err("params[\"goal\"] must be a pair of numbers")
-                        })?;
-                        p.goal = [goal.0, goal.1];
-                        continue;
-                    }
-                    let field = match key.as_str() {
-                        "speed" => &mut p.speed,
-                        "dt" => &mut p.dt,
-                        "max_turn_rate" => &mut p.max_turn_rate,
-                        "arena_half" => &mut p.arena_half,
-                        "obstacle_radius" => &mut p.obstacle_radius,
-                        "goal_radius" => &mut p.goal_radius,
-                        _ => {
-                            return Err(PyValueError::new_err(format!(
-                            "unknown dubins parameter {key:?}: expected speed, dt, max_turn_rate, \
-                                 arena_half, obstacle_radius, goal, goal_radius"
-                        )))
-                        }
-                    };
-                    set_param(field, &key, &value)?;
+                .map_err(|_| PyTypeError::new_err("params[\"goal\"] must be a pair of numbers"))?;
+            serde_json::Value::Array(vec![number(x)?, number(y)?])
+        } else {
+            match value.extract::<f64>() {
+                Ok(x) => number(x)?,
+                Err(_) => {
+                    return Err(PyTypeError::new_err(format!(
+                        "params[{key:?}] must be a number"
+                    )))
                 }
             }
-        }
+        };
+        obj.insert(key, v);
     }
-    env.validate().map_err(sim_err)?;
-    Ok(env)
+    Env::from_params_json(id, &serde_json::Value::Object(obj)).map_err(|e| match e {
+        SimError::ParamType { .. } => PyTypeError::new_err(e.to_string()),
+        other => sim_err(other),
+    })
 }
 
 /// A float64 copy of `obj` with its shape. Float and integer arrays (and
@@ -292,6 +269,23 @@ fn contains<'py>(
     per_state_bool(py, &s, out)
 }
 
+/// Whether each state is at the env's goal (`Env::at_goal`; the pendulum has
+/// none): bool `(N,)` (or one bool). Private: the Gymnasium env's and the
+/// training loop's goal test, so both are the simulator's.
+#[pyfunction]
+#[pyo3(name = "_at_goal", signature = (env, states, params=None))]
+fn at_goal<'py>(
+    py: Python<'py>,
+    env: &str,
+    states: &Bound<'py, PyAny>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let env = make_env(env, params)?;
+    let s = states_input(&env, states)?;
+    let out = s.data.chunks_exact(env.state_dim()).map(|x| env.at_goal(x)).collect();
+    per_state_bool(py, &s, out)
+}
+
 /// Whether some control keeps each state out of U for all time under the true
 /// dynamics, by the conservative test of `lcbc_sim::sets::viability` (a state
 /// called viable is viable): bool `(N,)` (or one bool).
@@ -432,38 +426,15 @@ fn env_info<'py>(
     d.set_item("action_low", -env.action_limit())?;
     d.set_item("action_high", env.action_limit())?;
     d.set_item("state_names", PyList::new(py, env.state_names())?)?;
-    let p = PyDict::new(py);
-    match env {
-        Env::Pendulum(PendulumParams {
-            mass,
-            length,
-            gravity,
-            dt,
-            max_torque,
-        }) => {
-            p.set_item("mass", mass)?;
-            p.set_item("length", length)?;
-            p.set_item("gravity", gravity)?;
-            p.set_item("dt", dt)?;
-            p.set_item("max_torque", max_torque)?;
-        }
-        Env::Dubins(DubinsParams {
-            speed,
-            dt,
-            max_turn_rate,
-            arena_half,
-            obstacle_radius,
-            goal,
-            goal_radius,
-        }) => {
-            p.set_item("speed", speed)?;
-            p.set_item("dt", dt)?;
-            p.set_item("max_turn_rate", max_turn_rate)?;
-            p.set_item("arena_half", arena_half)?;
-            p.set_item("obstacle_radius", obstacle_radius)?;
-            p.set_item("goal", (goal[0], goal[1]))?;
-            p.set_item("goal_radius", goal_radius)?;
-        }
+    // lcbc-sim's mapping, in field order; the goal as a tuple, as it is given
+    let text = match &env {
+        Env::Pendulum(p) => serde_json::to_string(p),
+        Env::Dubins(p) => serde_json::to_string(p),
+    }
+    .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let p = py.import("json")?.call_method1("loads", (text,))?.cast_into::<PyDict>()?;
+    if let Env::Dubins(dp) = &env {
+        p.set_item("goal", (dp.goal[0], dp.goal[1]))?;
     }
     d.set_item("params", p)?;
     Ok(d)
@@ -697,6 +668,7 @@ fn _lcbc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(step, m)?)?;
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(contains, m)?)?;
+    m.add_function(wrap_pyfunction!(at_goal, m)?)?;
     m.add_function(wrap_pyfunction!(viable, m)?)?;
     m.add_function(wrap_pyfunction!(sample, m)?)?;
     m.add_function(wrap_pyfunction!(reference_action, m)?)?;
