@@ -136,6 +136,17 @@ pub enum RuntimeError {
     /// Creating the ONNX Runtime environment failed.
     #[error("could not create the ONNX Runtime environment: {0}")]
     Environment(String),
+    /// The requested execution provider is not in the loaded library, or
+    /// registering it failed (no device, missing CUDA libraries).
+    #[error("the {provider} execution provider is not usable with ONNX Runtime at {}: {reason}; for CUDA install the onnxruntime-gpu wheel (and the CUDA and cuDNN libraries it needs) instead of onnxruntime, or run on the CPU (--provider cpu)", library.display())]
+    Provider {
+        /// The provider asked for (`cuda`).
+        provider: &'static str,
+        /// The loaded library.
+        library: PathBuf,
+        /// What failed.
+        reason: String,
+    },
 }
 
 /// The start of [`RuntimeError::NoLibraryInDir`]'s message.

@@ -38,4 +38,4 @@ pub use models::{BatchEval, Models};
 pub use monitor::{
     Decision, DecisionKind, Monitor, MonitorConfig, Prediction, Reason, StepRecord, WarmUp,
 };
-pub use runtime::{onnx_runtime_log, Runtime, SessionOptions};
+pub use runtime::{onnx_runtime_log, Provider, Runtime, SessionOptions};

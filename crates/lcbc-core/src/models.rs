@@ -176,10 +176,7 @@ impl Model {
     fn load(rt: &Runtime, bundle: &Bundle, role: Role, opts: &SessionOptions) -> Result<Model> {
         let file = bundle.model_path(role);
         let spec = bundle.manifest.model(role);
-        let mut builder = rt.builder(opts).map_err(|m| Error::Config {
-            field: "session_options",
-            reason: m,
-        })?;
+        let mut builder = rt.builder(opts)?;
         let session = builder
             .commit_from_memory(bundle.model_bytes(role))
             .map_err(|e| BundleError::BadModel {

@@ -37,6 +37,40 @@ use ort::session::Session;
 
 use crate::error::RuntimeError;
 
+/// Where the models run: ONNX Runtime's execution provider.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Provider {
+    /// The CPU provider (every ONNX Runtime library has it; the batch-invariant,
+    /// bit-reproducible path).
+    #[default]
+    Cpu,
+    /// NVIDIA's CUDA provider: needs the `onnxruntime-gpu` library and a GPU.
+    /// Requested explicitly, never a silent fallback; results may differ from
+    /// the CPU's in the last bits.
+    Cuda,
+}
+
+impl Provider {
+    /// The name in flags and reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Provider::Cpu => "cpu",
+            Provider::Cuda => "cuda",
+        }
+    }
+}
+
+impl std::str::FromStr for Provider {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "cpu" => Ok(Provider::Cpu),
+            "cuda" => Ok(Provider::Cuda),
+            _ => Err(format!("unknown provider {s:?}: expected cpu or cuda")),
+        }
+    }
+}
+
 /// Session settings for low, steady latency.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SessionOptions {
@@ -48,6 +82,8 @@ pub struct SessionOptions {
     pub spinning: bool,
     /// Use ONNX Runtime's deterministic kernels where they differ.
     pub deterministic: bool,
+    /// The execution provider.
+    pub provider: Provider,
 }
 
 impl Default for SessionOptions {
@@ -57,6 +93,7 @@ impl Default for SessionOptions {
             inter_threads: 1,
             spinning: false,
             deterministic: true,
+            provider: Provider::Cpu,
         }
     }
 }
@@ -158,8 +195,43 @@ impl Runtime {
         &self.library
     }
 
+    /// Whether `provider` is in the loaded library (CPU always is).
+    pub fn has_provider(&self, provider: Provider) -> bool {
+        use ort::ep::ExecutionProvider as _;
+        match provider {
+            Provider::Cpu => true,
+            Provider::Cuda => ort::ep::CUDA::is_available().unwrap_or(false),
+        }
+    }
+
     /// A session builder configured with `opts`.
-    pub(crate) fn builder(&self, opts: &SessionOptions) -> Result<SessionBuilder, String> {
+    pub(crate) fn builder(&self, opts: &SessionOptions) -> Result<SessionBuilder, crate::Error> {
+        let b = self.base_builder(opts).map_err(|reason| crate::Error::Config {
+            field: "session_options",
+            reason,
+        })?;
+        match opts.provider {
+            Provider::Cpu => Ok(b),
+            Provider::Cuda => {
+                let fail = |reason: String| RuntimeError::Provider {
+                    provider: "cuda",
+                    library: self.library.clone(),
+                    reason,
+                };
+                if !self.has_provider(Provider::Cuda) {
+                    return Err(fail(
+                        "the library was built without it (CPUExecutionProvider only)".into(),
+                    )
+                    .into());
+                }
+                let ep = ort::ep::CUDA::default().build().error_on_failure();
+                b.with_execution_providers([ep])
+                    .map_err(|e| fail(e.to_string()).into())
+            }
+        }
+    }
+
+    fn base_builder(&self, opts: &SessionOptions) -> Result<SessionBuilder, String> {
         let b = Session::builder(&self.env).map_err(|e| e.to_string())?;
         let b = b
             .with_optimization_level(GraphOptimizationLevel::Level3)
