@@ -195,6 +195,7 @@ class Monitor:
         library: str | _os.PathLike[str] | None = None,
         epsilon: float | None = None,
         residual_alarm_steps: int = 3,
+        provider: str = "cpu",
     ) -> None: ...
     @property
     def manifest(self) -> dict[str, _Any]: ...

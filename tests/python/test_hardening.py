@@ -198,3 +198,15 @@ def test_p10_onnx_runtime_log_lines_stay_off_stderr(tmp_path):
         assert r.returncode == 0, r.stderr.decode()
         assert r.stdout.decode().strip() == "ok"
         assert r.stderr == b"", r.stderr.decode()
+
+
+def test_p11_a_cuda_request_without_the_gpu_library_is_a_clear_error():
+    # the provider is the caller's: never a silent fallback to the CPU
+    ort = pytest.importorskip("onnxruntime")
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        pytest.skip("this ONNX Runtime has the CUDA provider")
+    with pytest.raises(lcbc.RuntimeLoadError, match="onnxruntime-gpu"):
+        lcbc.Monitor(TINY, provider="cuda")
+    with pytest.raises(lcbc.ConfigError, match="cpu or cuda"):
+        lcbc.Monitor(TINY, provider="tpu")
+    assert lcbc.Monitor(TINY, provider="cpu") is not None

@@ -230,8 +230,10 @@ impl Monitor {
     /// Load and check a bundle (a folder, or the name of a shipped bundle:
     /// `lcbc.bundles()`; a path that exists wins); sessions are built once
     /// here. `epsilon`: the margin of the robust check (None = the bundle's).
+    /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
+    /// RuntimeLoadError otherwise, never a silent fallback).
     #[new]
-    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3))]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -244,7 +246,9 @@ impl Monitor {
         library: Option<PathBuf>,
         epsilon: Option<f64>,
         residual_alarm_steps: usize,
+        provider: &str,
     ) -> PyResult<Self> {
+        let provider: lcbc_core::Provider = provider.parse().map_err(ConfigError::new_err)?;
         let warm_up = match warm_up {
             "pad" => WarmUp::Pad,
             "fallback" => WarmUp::Fallback,
@@ -275,6 +279,7 @@ impl Monitor {
         let cfg = MonitorConfig {
             session: SessionOptions {
                 intra_threads,
+                provider,
                 ..Default::default()
             },
             grid_points,
