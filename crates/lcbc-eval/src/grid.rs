@@ -125,20 +125,26 @@ pub fn grid_cells(shape: &[usize]) -> Result<usize> {
     Ok(n.unwrap_or(0))
 }
 
+/// The grid index `(i0, i1[, i2])` of `cell` in a grid of `shape`, the first
+/// axis slowest (the one place this order is written down in code).
+pub fn grid_index(cell: usize, shape: &[usize]) -> Vec<usize> {
+    let mut rem = cell;
+    let mut idx = vec![0; shape.len()];
+    for (k, d) in shape.iter().enumerate().rev() {
+        idx[k] = rem % (*d).max(1);
+        rem /= (*d).max(1);
+    }
+    idx
+}
+
 /// The grid states, cell order (first axis slowest), flat `[n, dim]`.
 pub fn grid_states(axes: &[(&str, Vec<f64>)]) -> Vec<f64> {
     let dims: Vec<usize> = axes.iter().map(|a| a.1.len()).collect();
     let n: usize = dims.iter().product();
     let mut out = Vec::with_capacity(n * dims.len());
     for c in 0..n {
-        let mut rem = c;
-        let mut idx = vec![0; dims.len()];
-        for (k, d) in dims.iter().enumerate().rev() {
-            idx[k] = rem % d;
-            rem /= d;
-        }
-        for (k, i) in idx.iter().enumerate() {
-            out.push(axes[k].1[*i]);
+        for (k, i) in grid_index(c, &dims).into_iter().enumerate() {
+            out.push(axes[k].1[i]);
         }
     }
     out
@@ -148,6 +154,13 @@ pub fn grid_states(axes: &[(&str, Vec<f64>)]) -> Vec<f64> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn grid_index_is_row_major_first_axis_slowest() {
+        assert_eq!(grid_index(0, &[3, 5]), vec![0, 0]);
+        assert_eq!(grid_index(7, &[3, 5]), vec![1, 2]);
+        assert_eq!(grid_index(2 * 20 + 3 * 4 + 1, &[3, 5, 4]), vec![2, 3, 1]);
+    }
 
     #[test]
     fn grid_specs_parse() {

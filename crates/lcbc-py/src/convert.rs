@@ -1,6 +1,7 @@
-//! numpy → Rust conversions shared by the bindings: one place that turns an
+//! numpy ↔ Rust conversions shared by the bindings: one place that turns an
 //! array-like into a flat copy of a given element type, with the caller's
-//! exception class for bad input.
+//! exception class for bad input, and one that turns a flat vector into an
+//! array ([`array`]).
 
 use numpy::{
     Element, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
@@ -56,4 +57,17 @@ pub(crate) fn numeric_copy<T: Element + Copy>(
     let ro = typed.readonly();
     let view = ro.as_array();
     Ok((view.iter().copied().collect(), view.shape().to_vec()))
+}
+
+/// `data` as a numpy array of `shape` (a length that does not match the
+/// shape is an internal error: `RuntimeError`).
+pub(crate) fn array<'py, T: Element>(
+    py: Python<'py>,
+    shape: &[usize],
+    data: Vec<T>,
+) -> PyResult<Bound<'py, PyAny>> {
+    use numpy::IntoPyArray;
+    let a = numpy::ndarray::ArrayD::from_shape_vec(numpy::ndarray::IxDyn(shape), data)
+        .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
+    Ok(a.into_pyarray(py).into_any())
 }

@@ -15,8 +15,6 @@ use lcbc_sim::data::{
     generate as gen_episodes, EpisodeSpec, EpisodeStream as SimStream, Episodes, Policy,
 };
 use lcbc_sim::{Env, EnvId, SetKind, SimError};
-use numpy::ndarray::{ArrayD, IxDyn};
-use numpy::IntoPyArray;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -127,15 +125,7 @@ fn actions_input(obj: &Bound<'_, PyAny>, states: &States) -> PyResult<Vec<f64>> 
     Ok(data)
 }
 
-fn array<'py, T: numpy::Element>(
-    py: Python<'py>,
-    shape: &[usize],
-    data: Vec<T>,
-) -> PyResult<Bound<'py, PyAny>> {
-    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
-        .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-    Ok(a.into_pyarray(py).into_any())
-}
+use crate::convert::array;
 
 fn to_count(value: i64, name: &str, min: i64) -> PyResult<usize> {
     if value < min {

@@ -22,8 +22,7 @@ use lcbc_core::{
     Decision, Error as CoreError, Manifest, Monitor as CoreMonitor, MonitorConfig, Runtime,
     SessionOptions, Verdict, WarmUp,
 };
-use numpy::ndarray::{ArrayD, IxDyn};
-use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArray};
+use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray};
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
@@ -121,15 +120,7 @@ fn frames_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Frames, Vec<usi
     Ok((Frames::F32(d), s))
 }
 
-fn array<'py, T: numpy::Element>(
-    py: Python<'py>,
-    shape: &[usize],
-    data: Vec<T>,
-) -> PyResult<Bound<'py, PyAny>> {
-    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
-        .map_err(|e| InferenceError::new_err(e.to_string()))?;
-    Ok(a.into_pyarray(py).into_any())
-}
+use crate::convert::array;
 
 fn expect_shape(what: &str, got: &[usize], want: &[usize]) -> PyResult<()> {
     if got != want {
