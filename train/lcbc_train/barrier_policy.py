@@ -50,7 +50,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -58,9 +58,10 @@ from torch import nn
 
 import lcbc
 
-from .data import at_goal, closed_loop_starts, encode_frames, env_dims
+from .data import at_goal, closed_loop_starts, encode_frames, env_dims, module_device
 from .losses import approach_loss, barrier_loss, lie_loss, policy_loss, synthesis_loss
-from .runs import Timer, environment, load_checkpoint, save_checkpoint, seed_everything, stage_dir, write_json
+from .runs import (Timer, environment, load_checkpoint, save_checkpoint, seed_everything, setup_torch, stage_dir,
+                   write_json)
 from .safety_config import MLPConfig, SafetyConfig
 
 
@@ -229,9 +230,11 @@ class SafetyData:
 
 
 def _encode_samples(env: str, states: np.ndarray, enc: nn.Module, size: int) -> Latents:
+    """``states`` rendered by lcbc, encoded; tokens and proprio on the encoder's device."""
+    dev = module_device(enc)
     frames = lcbc.render(env, states, size)
-    tok = encode_frames(enc, frames, torch.device("cpu"))
-    prop = torch.from_numpy(_as_col(lcbc.proprio(env, states), 1))
+    tok = encode_frames(enc, frames, dev, out=dev)
+    prop = torch.from_numpy(_as_col(lcbc.proprio(env, states), 1)).to(dev)
     return Latents(tok, prop)
 
 
@@ -242,15 +245,16 @@ def predicted_sets(env: str, enc: nn.Module, dyn: nn.Module, policy: str, episod
     actions of ``episodes`` trajectories (``policy`` random|reference, starts in D): each
     predicted latent and proprio, labelled by whether the true state it predicts is in C or U
     (states that left D on the way are dropped). Returns ``tokens [M,K,T,D]``, ``proprio
-    [M,K,P]``, ``in_c``/``in_u`` ``[M,K]`` (K = ``steps``)."""
+    [M,K,P]``, ``in_c``/``in_u`` ``[M,K]`` (K = ``steps``), on the encoder's device."""
     h = dyn.history
+    dev = module_device(enc)
     ep = lcbc.generate(env, policy=policy, episodes=episodes, steps=h + steps, frame_size=enc.frame_size,
                        seed=seed, init="D")
     f = ep["frames"]
-    tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), torch.device("cpu")).reshape(
+    tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), dev, out=dev).reshape(
         f.shape[0], f.shape[1], enc.num_tokens, enc.dim)
-    act = torch.from_numpy(_as_col(ep["actions"], 2))
-    prop = torch.from_numpy(_as_col(ep["proprio"], 2))
+    act = torch.from_numpy(_as_col(ep["actions"], 2)).to(dev)
+    prop = torch.from_numpy(_as_col(ep["proprio"], 2)).to(dev)
     in_d = np.logical_and.accumulate(ep["in_d"], axis=1)
     z, p = tok[:, :h], prop[:, :h]
     zs, ps = [], []
@@ -260,8 +264,8 @@ def predicted_sets(env: str, enc: nn.Module, dyn: nn.Module, policy: str, episod
         z, p = torch.cat([z[:, 1:], z1[:, None]], 1), torch.cat([p[:, 1:], p1[:, None]], 1)
     nxt = slice(h, h + steps)
     return {"tokens": torch.stack(zs, 1), "proprio": torch.stack(ps, 1),
-            "in_c": torch.from_numpy(ep["in_c"][:, nxt] & in_d[:, nxt]),
-            "in_u": torch.from_numpy(ep["in_u"][:, nxt] & in_d[:, nxt])}
+            "in_c": torch.from_numpy(ep["in_c"][:, nxt] & in_d[:, nxt]).to(dev),
+            "in_u": torch.from_numpy(ep["in_u"][:, nxt] & in_d[:, nxt]).to(dev)}
 
 
 @torch.no_grad()
@@ -354,22 +358,25 @@ def shielded_reference(env: str, states: np.ndarray, steps: int, escape_steps: i
     return np.where(into_u, np.where(take_high, high, low), ref)
 
 
-def _reference_targets(cfg: SafetyConfig, states: np.ndarray) -> torch.Tensor:
-    """L_pi's targets at ``states``: the reference, or its shielded version (``shield_steps``)."""
+def _reference_targets(cfg: SafetyConfig, states: np.ndarray,
+                       device: torch.device | str = "cpu") -> torch.Tensor:
+    """L_pi's targets at ``states`` (on ``device``): the reference, or its shielded version (``shield_steps``)."""
     lc = cfg.loss
     if lc.shield_steps > 0:
         a = shielded_reference(cfg.env, states, lc.shield_steps, lc.shield_escape_steps, lc.shield_stay_in_c)
     else:
         a = lcbc.reference_action(cfg.env, states)
-    return torch.from_numpy(_as_col(a, 1))
+    return torch.from_numpy(_as_col(a, 1)).to(device)
 
 
 def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> SafetyData:
     """Render and encode C, U, D (trajectories and samples) and the held-out sets once, and
-    the world model's labelled predictions (``SafetyDataConfig.predicted_*``)."""
+    the world model's labelled predictions (``SafetyDataConfig.predicted_*``). Every tensor is on
+    the encoder's device (``enc`` and ``dyn`` on the same one); masks and states stay numpy."""
     env, dc, lc = cfg.env, cfg.data, cfg.loss
     h = dyn.history
     size = enc.frame_size
+    dev = module_device(enc)
     timer = Timer()
     trajs: list[Trajectories] = []
     for policy, eps, steps, seed in (("reference", dc.reference_episodes, dc.reference_steps, dc.seed),
@@ -378,10 +385,10 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
             continue
         ep = lcbc.generate(env, policy=policy, episodes=eps, steps=steps, frame_size=size, seed=seed, init="D")
         f = ep["frames"]
-        tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), torch.device("cpu"))
+        tok = encode_frames(enc, f.reshape(-1, *f.shape[2:]), dev, out=dev)
         trajs.append(Trajectories(tok.reshape(f.shape[0], f.shape[1], *tok.shape[1:]),
-                                  torch.from_numpy(_as_col(ep["actions"], 2)),
-                                  torch.from_numpy(_as_col(ep["proprio"], 2)),
+                                  torch.from_numpy(_as_col(ep["actions"], 2)).to(dev),
+                                  torch.from_numpy(_as_col(ep["proprio"], 2)).to(dev),
                                   ep["states"], ep["in_c"], ep["in_u"], ep["in_d"]))
     # Lie pairs (consecutive frames, both in D), L_approach's pairs and L_syn windows (H frames in D).
     lie: list[LiePairs] = []
@@ -394,8 +401,8 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         frame = lambda e, t: Latents(tok[e, t], prop[e, t])  # noqa: E731
         n = ind.shape[1]
         ei, ti = np.nonzero(ind[:, :-1] & ind[:, 1:])
-        lie.append(LiePairs(frame(ei, ti), frame(ei, ti + 1), torch.from_numpy(tr.in_c[ei, ti + 1]),
-                            torch.from_numpy(tr.in_u[ei, ti + 1])))
+        lie.append(LiePairs(frame(ei, ti), frame(ei, ti + 1), torch.from_numpy(tr.in_c[ei, ti + 1]).to(dev),
+                            torch.from_numpy(tr.in_u[ei, ti + 1]).to(dev)))
         if lc.w_approach > 0:
             ei, ti = approach_pairs(ind, tr.in_u, lc.approach_steps)
             approach.append(Pairs(frame(ei, ti), frame(ei, ti + 1)))
@@ -413,7 +420,7 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
         fr = si[:, None] + np.arange(h)[None]
         last = tr.states[ei, si + h - 1]
         rows = (ei[:, None], fr)
-        windows.append(Windows(tok[rows], act[rows], prop[rows], _reference_targets(cfg, last)))
+        windows.append(Windows(tok[rows], act[rows], prop[rows], _reference_targets(cfg, last, dev)))
         if use_escape:
             # where the direction decides: of the two bound actions held in the true
             # dynamics, one keeps out of U and the other does not. After the escaping one
@@ -448,7 +455,7 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
     def pool(name: str, label: str) -> Latents:
         parts = [samples[name]]
         for tr in trajs:
-            m = torch.from_numpy(getattr(tr, label) & tr.in_d)
+            m = torch.from_numpy(getattr(tr, label) & tr.in_d).to(dev)
             parts.append(Latents(tr.tokens[m], tr.proprio[m]))
         return _cat(parts)
     c, u = pool("C", "in_c"), pool("U", "in_u")
@@ -467,7 +474,7 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
                                 dc.seed + 22) if dc.held_out_predicted_episodes else None)
     none = Latents(c.tokens[:0], c.proprio[:0])
     data = SafetyData(c=c, u=u, lie=_cat(lie), approach=_cat(approach) if approach else Pairs(none, none),
-                      windows=_cat(windows), d=Targets(*samples["D"], _reference_targets(cfg, states["D"])),
+                      windows=_cat(windows), d=Targets(*samples["D"], _reference_targets(cfg, states["D"], dev)),
                       held_c=held["C"], held_u=held["U"], held_pred=held_pred, counts={})
     data.counts = {"C": len(c.tokens), "U": len(u.tokens), "lie_pairs": len(data.lie.next_c),
                    # all pairs of L_approach, of which escape_pairs are the directional ones
@@ -522,9 +529,10 @@ def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts:
     """Closed loop of ``policy`` in the true simulator: each step the states are rendered by
     lcbc and encoded, pi acts on the tokens and proprio only. Episodes freeze at the goal.
     Returns the tokens, proprio and states each episode visits in D before it enters U or
-    reaches the goal (``tokens``, ``proprio``, ``states``) and per episode ``entered_u``,
-    ``reached_goal``."""
+    reaches the goal (``tokens``, ``proprio`` on the encoder's device, ``states``) and per
+    episode ``entered_u``, ``reached_goal``. ``policy`` is on the encoder's device."""
     env, size = cfg.env, enc.frame_size
+    dev = module_device(enc)
     x = np.asarray(starts, dtype=np.float64).copy()
     entered = np.asarray(lcbc.contains(env, "U", x), dtype=bool).copy()
     done = at_goal(env, x)
@@ -533,9 +541,9 @@ def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts:
         for _ in range(steps):
             tok, prop = _encode_samples(env, x, enc, size)
             live = ~done & ~entered & np.asarray(lcbc.contains(env, "D", x), dtype=bool)
-            keep = torch.from_numpy(live)
+            keep = torch.from_numpy(live).to(dev)
             zs.append(tok[keep]); ps.append(prop[keep]); ss.append(x[live])
-            a = policy(tok, prop).numpy().astype(np.float64)
+            a = policy(tok, prop).cpu().numpy().astype(np.float64)
             nx = lcbc.step(env, x, a[:, 0] if a.shape[1] == 1 else a)
             x = np.where(done[:, None], x, nx)
             entered |= np.asarray(lcbc.contains(env, "U", x), dtype=bool)
@@ -554,8 +562,9 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
     lr0 = tc.lr * tc.policy_lr_factor
     opt = torch.optim.Adam(policy.parameters(), lr=lr0)
     low, high = policy.action_low, policy.action_high
-    rng = np.random.default_rng(cfg.seed + 1)
-    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=tc.batch_size))  # noqa: E731
+    dev = module_device(policy)
+    rng = np.random.default_rng(cfg.seed + 1)  # batches drawn by numpy: the same on every device
+    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=tc.batch_size)).to(dev)  # noqa: E731
     pool = data.d
     timer, records = Timer(), []
     for r in range(dc.rounds):
@@ -565,7 +574,7 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
         policy.eval()
         roll = policy_rollout(cfg, enc, policy, closed_loop_starts(cfg.env, dc.episodes, dc.seed + r), dc.steps)
         policy.train()
-        pool = _cat([pool, Targets(roll["tokens"], roll["proprio"], _reference_targets(cfg, roll["states"]))])
+        pool = _cat([pool, Targets(roll["tokens"], roll["proprio"], _reference_targets(cfg, roll["states"], dev))])
         for _ in range(dc.train_steps):
             w, pp = _rows(data.windows, pick(len(data.windows.tokens))), _rows(pool, pick(len(pool.tokens)))
             l_syn, a_w = synthesis_loss(barrier, policy, dyn, w.tokens, w.actions, w.proprio, lc.margin_syn)
@@ -589,13 +598,13 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
 
 
 def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
-    """Stage ``barrier-policy`` on the world model of ``run`` (encoder/, dynamics/)."""
+    """Stage ``barrier-policy`` on the world model of ``run`` (encoder/, dynamics/), on
+    ``cfg.device``: the models and data there, rendering and the simulator on numpy (CPU), the
+    weights saved from CPU copies."""
     from .evaluate import load_dynamics
     from .pretrain_encoder import load_encoder
 
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    torch.use_deterministic_algorithms(True, warn_only=True)
+    device = setup_torch(cfg)
     seed_everything(cfg.seed)
     out = stage_dir(run, "safety")
     # a new B and pi invalidate an earlier certify stage of this run (the bundle uses it when it exists)
@@ -603,12 +612,15 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     if stale.is_file():
         stale.unlink()
     timer = Timer()
-    enc = load_encoder(run).to("cpu")
-    dyn = load_dynamics(run).to("cpu")
+    log(f"barrier-policy: on {device} (--device {cfg.device})")
+    enc = load_encoder(run).to(device)
+    dyn = load_dynamics(run).to(device)
     for prm in dyn.parameters():
         prm.requires_grad_(False)
     data = build_data(cfg, enc, dyn, log=log)
-    barrier, policy = build_models(cfg, enc)
+    barrier, policy = build_models(cfg, enc)  # initialised on the CPU (its generator), then moved
+    barrier.to(device)
+    policy.to(device)
     all_z = torch.cat([data.c.tokens, data.u.tokens, data.d.tokens])
     all_p = torch.cat([data.c.proprio, data.u.proprio, data.d.proprio])
     barrier.set_stats(all_z, all_p)
@@ -617,8 +629,8 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     opt_b = torch.optim.Adam(barrier.parameters(), lr=tc.lr)
     opt_p = torch.optim.Adam(policy.parameters(), lr=tc.lr)
     low, high = policy.action_low, policy.action_high
-    rng = np.random.default_rng(cfg.seed)
-    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=tc.batch_size))  # noqa: E731
+    rng = np.random.default_rng(cfg.seed)  # batches drawn by numpy: the same on every device
+    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=tc.batch_size)).to(device)  # noqa: E731
     b_stop, p_stop = _Plateau(tc.barrier_patience, tc.barrier_tol), _Plateau(tc.policy_patience, tc.policy_tol)
     barrier_active, policy_active = True, True
     barrier_steps, history = None, []
@@ -638,7 +650,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
         a_d = policy(d.tokens, d.proprio)
         l_pi = 0.5 * (policy_loss(a_w, w.reference, low, high) + policy_loss(a_d, d.action, low, high))
         total = l_bar + lc.w_lie * l_lie + lc.w_syn * l_syn + lc.w_pi * l_pi
-        l_app = torch.zeros(())
+        l_app = torch.zeros((), device=device)
         if use_approach:
             ap = _rows(data.approach, pick(len(data.approach.now.tokens)))
             l_app = approach_loss(barrier(*ap.now).squeeze(-1), barrier(*ap.next).squeeze(-1), lc.margin_approach)
@@ -684,7 +696,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     barrier.eval(); policy.eval()
     with torch.no_grad():
         pi_mse = float(policy_loss(policy(data.d.tokens, data.d.proprio), data.d.action, low, high))
-    metrics = {
+    metrics: dict[str, Any] = {
         "classification": classification(barrier, data.held_c, data.held_u),
         "classification_of_predictions": (predicted_classification(barrier, data.held_pred)
                                           if data.held_pred is not None else None),
@@ -692,10 +704,10 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
         "barrier_converged": barrier_steps is not None, "policy_converged": not policy_active,
         "final": history[-1] if history else {}, "history": history, "dagger": dagger,
         "policy_mse_D_samples_normalised": pi_mse, "data": data.counts,
-        "seconds": timer(), "environment": environment(),
+        "seconds": timer(), "device": str(device), "environment": environment(),
     }
     meta = {"config": cfg.to_dict(), "dims": {"num_tokens": enc.num_tokens, "token_dim": enc.dim}}
-    save_checkpoint(out / "barrier.safetensors", barrier, meta)
+    save_checkpoint(out / "barrier.safetensors", barrier, meta)  # CPU copies of the weights
     save_checkpoint(out / "policy.safetensors", policy, meta)
     write_json(out / "config.json", cfg.to_dict())
     write_json(out / "metrics.json", metrics)
@@ -706,7 +718,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
 
 
 def load_safety(run: str | Path, stage: str = "safety") -> tuple[Barrier, Policy, SafetyConfig]:
-    """The trained barrier and policy of ``run`` (safetensors in ``<run>/<stage>``)."""
+    """The trained barrier and policy of ``run`` (safetensors in ``<run>/<stage>``), on the CPU."""
     from .pretrain_encoder import load_encoder
 
     bs, meta = load_checkpoint(Path(run) / stage / "barrier.safetensors")

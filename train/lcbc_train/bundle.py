@@ -8,6 +8,10 @@ batch ``N`` dynamic, single file, torch vs onnxruntime parity checked),
 ``manifest.json`` (format version 1, env id and params, frame size, token shape,
 dims, action box, H, alpha, sha256 of every file, training config and metrics).
 The manifest itself is not hashed, so the evaluation stage can add its numbers.
+
+The stage runs on the CPU whatever ``--device`` / ``SafetyConfig.device`` says: B, pi and d are
+loaded from their safetensors onto the CPU and exported from there (ONNX export and the
+onnxruntime parity check are CPU work), so a bundle does not depend on where its models trained.
 """
 
 from __future__ import annotations
@@ -68,7 +72,8 @@ def rehash(bundle: Path) -> dict:
 
 
 def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
-    """Stage ``bundle``: export B and pi, assemble ``<run>/bundle/`` and validate it with lcbc.Monitor."""
+    """Stage ``bundle``: export B and pi, assemble ``<run>/bundle/`` and validate it with lcbc.Monitor
+    (on the CPU: see the module docs)."""
     from .pretrain_encoder import load_encoder
 
     from .config import RunConfig
@@ -79,7 +84,7 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     timer = Timer()
     # the certify stage's B, pi and d when it ran (its robust.json is written last)
     certified = (run / "certify" / "robust.json").is_file()
-    barrier, policy, cfg = load_safety(run, "certify" if certified else "safety")
+    barrier, policy, cfg = load_safety(run, "certify" if certified else "safety")  # on the CPU
     if cfg.threads:  # the run's own thread count: the torch parity outputs depend on it
         torch.set_num_threads(cfg.threads)
     enc = load_encoder(run)

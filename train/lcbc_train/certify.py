@@ -33,23 +33,25 @@ from torch import nn
 
 import lcbc
 
-from .data import encode_frames, env_dims
+from .data import encode_frames, env_dims, module_device
 from .losses import barrier_loss, latent_consistency_loss, proprio_loss
-from .runs import Timer, environment, save_checkpoint, seed_everything, stage_dir, write_json
+from .runs import Timer, environment, save_checkpoint, seed_everything, setup_torch, stage_dir, write_json
 from .safety_config import SafetyConfig
 
 Encode = Callable[[np.ndarray], tuple[torch.Tensor, torch.Tensor]]
 
 
 def make_encoder(env: str, enc: nn.Module) -> Encode:
-    """``states [N, dim]`` -> (tokens ``[N,T,D]``, proprio ``[N,P]``): rendered by lcbc, encoded."""
+    """``states [N, dim]`` -> (tokens ``[N,T,D]``, proprio ``[N,P]``): rendered by lcbc, encoded;
+    both on the encoder's device."""
     size = enc.frame_size
+    dev = module_device(enc)
 
     def encode(states: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         states = np.asarray(states, dtype=np.float64)
-        tok = encode_frames(enc, lcbc.render(env, states, size), torch.device("cpu"))
+        tok = encode_frames(enc, lcbc.render(env, states, size), dev, out=dev)
         prop = np.asarray(lcbc.proprio(env, states), dtype=np.float32).reshape(len(states), -1)
-        return tok, torch.from_numpy(prop)
+        return tok, torch.from_numpy(prop).to(dev)
 
     return encode
 
@@ -57,11 +59,12 @@ def make_encoder(env: str, enc: nn.Module) -> Encode:
 @torch.no_grad()
 def _apply(module: nn.Module, tok: torch.Tensor, prop: torch.Tensor, batch: int = 4096) -> torch.Tensor:
     outs = [module(tok[i:i + batch], prop[i:i + batch]) for i in range(0, len(tok), batch)]
-    return torch.cat(outs) if outs else torch.zeros(0, 1)
+    return torch.cat(outs) if outs else torch.zeros(0, 1, device=tok.device)
 
 
 def _actions(a: torch.Tensor) -> np.ndarray:
-    a = a.detach().numpy().astype(np.float64)
+    """Actions for the simulator (numpy float64; from any device)."""
+    a = a.detach().cpu().numpy().astype(np.float64)
     return a[:, 0] if a.shape[1] == 1 else a
 
 
@@ -104,13 +107,13 @@ def policy_violations(env: str, encode: Encode, barrier: nn.Module, policy: nn.M
     inside = b0 <= 0
     bad = inside & ~true_condition(b0, b1, alpha)
     in_c = torch.from_numpy(np.asarray(lcbc.contains(env, "C", states), dtype=bool)
-                            & np.asarray(lcbc.viable(env, states), dtype=bool))
-    in_u = torch.from_numpy(np.asarray(lcbc.contains(env, "U", states), dtype=bool))
+                            & np.asarray(lcbc.viable(env, states), dtype=bool)).to(b0.device)
+    in_u = torch.from_numpy(np.asarray(lcbc.contains(env, "U", states), dtype=bool)).to(b0.device)
     return {"states": int(len(states)), "certified": int(inside.sum()), "violations": int(bad.sum()),
             "c_states": int(in_c.sum()), "c_certified": int((in_c & inside).sum()),  # viable C
-            "u_certified": int((in_u & inside).sum()), "bad_mask": bad.numpy(),
+            "u_certified": int((in_u & inside).sum()), "bad_mask": bad.cpu().numpy(),
             "worst_slack": float((alpha * b0 - b1)[inside].min()) if bool(inside.any()) else None,
-            "slack": (alpha * b0 - b1).numpy()}
+            "slack": (alpha * b0 - b1).cpu().numpy()}
 
 
 def _pool(env: str, n: int, seed: int) -> np.ndarray:
@@ -138,8 +141,9 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
     oz, op = encode(so)
     ob0 = _apply(b0, oz, op).squeeze(-1)
     opt = torch.optim.Adam(barrier.parameters(), lr=cc.lr)
-    rng = np.random.default_rng(cc.seed)
-    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=cc.batch_size))  # noqa: E731
+    dev = module_device(barrier)
+    rng = np.random.default_rng(cc.seed)  # batches and jitter drawn by numpy: the same on every device
+    pick = lambda n: torch.from_numpy(rng.integers(0, n, size=cc.batch_size)).to(dev)  # noqa: E731
     carried = np.zeros((0, so.shape[1]))
     buf: list[tuple[torch.Tensor, ...]] = []
     records, timer = [], Timer()
@@ -150,7 +154,7 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
         barrier.eval()
         ev = policy_violations(env, encode, barrier, policy, fresh, cc.alpha)
         tok, prop = encode(fresh)
-        near = (_apply(barrier, tok, prop).squeeze(-1) <= cc.band).numpy()
+        near = (_apply(barrier, tok, prop).squeeze(-1) <= cc.band).cpu().numpy()
         # counterexamples of this fresh pool, worst first, join the carried set
         bad = fresh[ev["bad_mask"]]
         worst = np.argsort(ev["slack"][ev["bad_mask"]])
@@ -212,7 +216,7 @@ def near_states(env: str, encode: Encode, barrier: nn.Module, n: int, band: floa
     for k in range(max_draws):
         x = _pool(env, max(4 * n, 4096), seed * 1000 + k)
         tok, prop = encode(x)
-        keep = (_apply(barrier, tok, prop).squeeze(-1) <= band).numpy()
+        keep = (_apply(barrier, tok, prop).squeeze(-1) <= band).cpu().numpy()
         out.append(x[keep]); have += int(keep.sum())
         if have >= n:
             return np.concatenate(out)[:n]
@@ -255,14 +259,15 @@ def windows(env: str, encode: Encode, policy: nn.Module, starts: np.ndarray, his
     acts = np.concatenate([prev, cand[:, None]], axis=1)
     nxt = lcbc.step(env, now, cand)
     tok1, prop1 = encode(nxt)
-    return {"tokens": tok, "proprio": prop, "actions": torch.from_numpy(acts.astype(np.float32)[..., None]),
+    return {"tokens": tok, "proprio": prop,
+            "actions": torch.from_numpy(acts.astype(np.float32)[..., None]).to(tok.device),
             "next_tokens": tok1, "next_proprio": prop1, "states": now, "next_states": nxt}
 
 
 def select(w: dict, keep: np.ndarray) -> dict:
     """The windows where ``keep``."""
     t = torch.from_numpy(keep)
-    return {k: (v[t] if isinstance(v, torch.Tensor) else v[keep]) for k, v in w.items()}
+    return {k: (v[t.to(v.device)] if isinstance(v, torch.Tensor) else v[keep]) for k, v in w.items()}
 
 
 @torch.no_grad()
@@ -277,7 +282,7 @@ def b_error(barrier: nn.Module, dyn: nn.Module, w: dict, batch: int = 1024) -> t
 
 
 def error_stats(r: torch.Tensor) -> dict:
-    a = r.abs().numpy()
+    a = r.abs().cpu().numpy()
     return {"n": int(len(a)), "mean_signed": float(r.mean()), "mean_abs": float(a.mean()),
             "p50_abs": float(np.quantile(a, 0.5)), "p95_abs": float(np.quantile(a, 0.95)),
             "p99_abs": float(np.quantile(a, 0.99)), "max_abs": float(a.max()),
@@ -309,9 +314,10 @@ def fine_tune_dynamics(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, po
     pscale = dyn.proprio_delta_std
     rng = np.random.default_rng(cc.seed + 102)
     m = len(tr["tokens"])
+    dev = tr["tokens"].device
     dyn.train()
     for step in range(cc.dyn_steps):
-        i = torch.from_numpy(rng.integers(0, m, size=cc.dyn_batch))
+        i = torch.from_numpy(rng.integers(0, m, size=cc.dyn_batch)).to(dev)
         z1, p1 = dyn(tr["tokens"][i], tr["actions"][i], tr["proprio"][i])
         l_lat = latent_consistency_loss(z1, tr["next_tokens"][i], scale)
         l_prop = proprio_loss(p1, tr["next_proprio"][i], pscale, dyn.cfg.proprio_periodic)
@@ -353,7 +359,7 @@ def calibrate(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.
     grid = action_grid(env, cc.grid_points)
     starts = near_states(env, encode, barrier, 2 * cc.calib_windows, cc.dyn_band, cc.seed + 200)
     w = windows(env, encode, policy, starts, dyn.history, cc.seed + 201, candidates=grid)
-    inside = (_apply(barrier, w["tokens"][:, -1], w["proprio"][:, -1]).squeeze(-1) <= 0).numpy()
+    inside = (_apply(barrier, w["tokens"][:, -1], w["proprio"][:, -1]).squeeze(-1) <= 0).cpu().numpy()
     w = select(w, inside)
     if len(w["states"]) > cc.calib_windows:
         w = select(w, np.arange(len(w["states"])) < cc.calib_windows)
@@ -361,7 +367,7 @@ def calibrate(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.
     if not bool(torch.isfinite(r).all()):
         raise RuntimeError(f"certify: {int((~torch.isfinite(r)).sum())} of {len(r)} calibration residuals are not "
                            "finite (B or d returns NaN/Inf): no margin can be calibrated")
-    q = conformal_quantile(r.numpy(), cc.delta)
+    q = conformal_quantile(r.cpu().numpy(), cc.delta)
     if not math.isfinite(q):
         raise RuntimeError(f"certify: {len(r)} calibration windows are too few for delta = {cc.delta}")
     eps = max(0.0, q)
@@ -380,20 +386,23 @@ def calibrate(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.
 
 
 def certify_run(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
-    """Stage ``certify`` on ``run`` (encoder/, dynamics/, safety/): see the module docs."""
+    """Stage ``certify`` on ``run`` (encoder/, dynamics/, safety/): see the module docs. On
+    ``cfg.device``: B, pi, d, the encoder and every tensor there; rendering and the simulator
+    on numpy (CPU); the weights saved from CPU copies."""
     from .barrier_policy import load_safety
     from .evaluate import load_dynamics
     from .pretrain_encoder import load_encoder
 
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    torch.use_deterministic_algorithms(True, warn_only=True)
+    device = setup_torch(cfg)
     seed_everything(cfg.seed)
     out = stage_dir(run, "certify")
     timer = Timer()
-    enc = load_encoder(run).to("cpu").eval()
-    dyn = load_dynamics(run).to("cpu").eval()
+    log(f"certify: on {device} (--device {cfg.device})")
+    enc = load_encoder(run).to(device).eval()
+    dyn = load_dynamics(run).to(device).eval()
     barrier, policy, _ = load_safety(run)
+    barrier.to(device)
+    policy.to(device)
     encode = make_encoder(cfg.env, enc)
     cc = cfg.certify
     held = _pool(cfg.env, cc.check_states, cc.seed + 300)
@@ -407,12 +416,13 @@ def certify_run(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     d_rec = fine_tune_dynamics(cfg, encode, barrier, policy, dyn, log=log)
     robust = calibrate(cfg, encode, barrier, policy, dyn, log=log)
     meta_b = {"config": cfg.to_dict(), "dims": {"num_tokens": enc.num_tokens, "token_dim": enc.dim}}
-    save_checkpoint(out / "barrier.safetensors", barrier, meta_b)
+    save_checkpoint(out / "barrier.safetensors", barrier, meta_b)  # CPU copies of the weights
     save_checkpoint(out / "policy.safetensors", policy, meta_b)
     from .evaluate import save_dynamics
     save_dynamics(run, dyn, out / "dynamics.safetensors")
     metrics = {"alpha": cc.alpha, "barrier": b_rec, "held_out_before": strip(before), "held_out_after": strip(after),
-               "dynamics": d_rec, "robust": robust, "seconds": timer(), "environment": environment()}
+               "dynamics": d_rec, "robust": robust, "seconds": timer(), "device": str(device),
+               "environment": environment()}
     write_json(out / "robust.json", robust)
     write_json(out / "config.json", cfg.to_dict())
     write_json(out / "metrics.json", metrics)

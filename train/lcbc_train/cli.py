@@ -9,19 +9,22 @@
 
     lcbc-train barrier-policy  --env pendulum [--run DIR]   # stage 4: B and pi on the run's frozen world model
     lcbc-train certify         --env pendulum [--run DIR]   # stage 4b: B on true transitions, d for B, epsilon
-    lcbc-train bundle          --env pendulum [--run DIR]   # stage 5: <run>/bundle (4 ONNX, parity, manifest)
-    lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest
+    lcbc-train bundle          --env pendulum [--run DIR]   # stage 5: <run>/bundle (4 ONNX, parity, manifest; CPU)
+    lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest (CPU)
     lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order
     lcbc-train safety-config   --env dubins [--doc]
 
 Common flags: ``--run DIR``, ``--set section.field=value`` (repeatable), ``--threads N``,
-``--seed N``. The world-model commands (the first six) configure a ``RunConfig``
-(lcbc_train/config.py; ``--set dynamics.steps=200``) and also take ``--config
-cpu|paper`` (named configuration, default cpu; the run defaults to
-``runs/<env>-<config>``), ``--device cpu|cuda|auto`` and ``--dinov2-weights FILE``;
-every stage must get the same configuration flags. The others configure a
-``SafetyConfig`` (lcbc_train/safety_config.py; ``--set train.max_steps=500``), the
-run defaults to ``runs/<env>-cpu``. Each stage writes its config.json and metrics.json.
+``--seed N``, ``--device cpu|cuda|auto`` (default auto: CUDA when torch sees a device, else
+the CPU; ``cuda`` without one exits with code 2 and a one-line error). The world-model
+commands (the first six) configure a ``RunConfig`` (lcbc_train/config.py; ``--set
+dynamics.steps=200``) and also take ``--config cpu|paper`` (named configuration, default
+cpu; the run defaults to ``runs/<env>-<config>``) and ``--dinov2-weights FILE``; every
+stage must get the same configuration flags. The others configure a ``SafetyConfig``
+(lcbc_train/safety_config.py; ``--set train.max_steps=500``), the run defaults to
+``runs/<env>-cpu``. ``export``, ``bundle`` and ``evaluate-bundle`` run on the CPU whatever
+``--device`` says (ONNX export, onnxruntime); ``barrier-policy`` and ``certify`` train on
+it. Each stage writes its config.json and metrics.json.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from .config import ENVS, PRESETS, RunConfig, apply_overrides, describe, preset
+from .config import DEVICES, ENVS, PRESETS, RunConfig, apply_overrides, describe, preset
 from .safety_config import SafetyConfig, safety_preset
 
 STAGES = ("pretrain-encoder", "train-dynamics", "evaluate", "export")
@@ -40,19 +43,30 @@ WORLD_MODEL_COMMANDS = {
     "pretrain-encoder": "stage 1: pretrain (small) or load (dinov2) the frozen encoder",
     "train-dynamics": "stage 2: train the latent transition model",
     "evaluate": "held-out metrics of the trained world model",
-    "export": "stage 3: ONNX export of encoder and dynamics with parity check",
+    "export": "stage 3: ONNX export of encoder and dynamics with parity check (on the CPU)",
     "world-model": "all stages in order",
     "config": "print the resolved configuration (JSON) or, with --doc, every field",
 }
 SAFETY_COMMANDS = {
     "barrier-policy": "stage 4: train B(z, p) and pi(z, p) jointly on the frozen world model",
     "certify": "stage 4b: B on true transitions, d fine-tuned for B, the margin epsilon",
-    "bundle": "stage 5: export B and pi, write <run>/bundle (manifest, parity, 4 ONNX)",
-    "evaluate-bundle": "stage 6: closed-loop and classification metrics into the manifest",
+    "bundle": "stage 5: export B and pi, write <run>/bundle (manifest, parity, 4 ONNX); on the CPU",
+    "evaluate-bundle": "stage 6: closed-loop and classification metrics into the manifest; on the CPU",
     "safety": "stages 4, 4b, 5, 6 in order (4b when certify.enabled)",
     "safety-config": "print the resolved SafetyConfig (JSON) or, with --doc, every field",
 }
 SAFETY_STAGES = ("barrier-policy", "certify", "bundle", "evaluate-bundle")
+DEVICE_HELP = {
+    "export": "cpu|cuda|auto, default auto; checked like the other stages, but the export runs on the CPU",
+    "bundle": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on the CPU "
+              "(ONNX export of B and pi, onnxruntime parity)",
+    "evaluate-bundle": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on "
+                       "the CPU (the bundle's ONNX models through lcbc.Monitor)",
+    "safety": "cpu|cuda|auto, default auto (CUDA when present): barrier-policy and certify train on it; "
+              "bundle and evaluate-bundle run on the CPU",
+    "config": "cpu|cuda|auto, default auto: the configuration's device",
+    "safety-config": "cpu|cuda|auto, default auto: the configuration's device",
+}
 
 
 def build_config(args: argparse.Namespace) -> RunConfig | SafetyConfig:
@@ -86,10 +100,12 @@ def parser() -> argparse.ArgumentParser:
                        help="override a SafetyConfig field" if safety else "override a config field")
         p.add_argument("--threads", type=int, default=None, help="torch CPU threads (0 = torch default)")
         p.add_argument("--seed", type=int, default=None)
+        p.add_argument("--device", choices=DEVICES, default=None,
+                       help=DEVICE_HELP.get(name, "cpu|cuda|auto, default auto: CUDA when torch sees a device, "
+                                                  "else the CPU; cuda without one is an error (exit code 2)"))
         if safety:
             p.add_argument("--name", default=None, help="bundle name in the manifest")
         else:
-            p.add_argument("--device", choices=("cpu", "cuda", "auto"), default=None)
             p.add_argument("--dinov2-weights", default=None, help="local ViT-S/14 state dict (.safetensors/.pth)")
         if name in ("config", "safety-config"):
             p.add_argument("--doc", action="store_true", help="list every field with its docstring")
@@ -135,6 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"lcbc-train: invalid configuration: {e}", file=sys.stderr)
         return 2
+    if cfg.device == "cuda":  # before any stage starts (torch is imported only for this check)
+        from .runs import cuda_missing
+        why = cuda_missing()
+        if why:
+            print(f"lcbc-train {args.command}: error: {why}", file=sys.stderr)
+            return 2
     if args.command in ("config", "safety-config"):
         print("\n".join(describe(type(cfg))) if args.doc else json.dumps(cfg.to_dict(), indent=2, sort_keys=True))
         return 0

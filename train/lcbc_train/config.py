@@ -29,6 +29,7 @@ from typing import Any
 ENVS = ("pendulum", "dubins")
 PRESETS = ("cpu", "paper")
 ENCODERS = ("small", "dinov2")
+DEVICES = ("cpu", "cuda", "auto")  # --device / RunConfig.device / SafetyConfig.device (auto: CUDA when present)
 
 
 def _fail(path: str, msg: str) -> None:
@@ -391,7 +392,8 @@ class RunConfig(_Config):
     threads: int = 1
     """torch intra-op CPU threads (0 = torch's default)."""
     device: str = "auto"
-    """``cpu``, ``cuda`` or ``auto`` (CUDA when present). Export always runs on the CPU."""
+    """``cpu``, ``cuda`` or ``auto`` (CUDA when torch sees a device, else the CPU). Export always
+    runs on the CPU. ``cuda`` without a CUDA device is an error (``lcbc-train``: exit code 2)."""
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     """The frozen encoder."""
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
@@ -407,7 +409,7 @@ class RunConfig(_Config):
         _check_choice(f"{path}.env", self.env, ENVS)
         _check_int(f"{path}.seed", self.seed, 0)
         _check_int(f"{path}.threads", self.threads, 0, 1024)
-        _check_choice(f"{path}.device", self.device, ("cpu", "cuda", "auto"))
+        _check_choice(f"{path}.device", self.device, DEVICES)
         s = self.encoder.frame_size
         for sect in ("pretrain", "dynamics"):
             d = getattr(self, sect).data

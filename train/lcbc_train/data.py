@@ -134,15 +134,26 @@ def linear_probe(train_tokens: np.ndarray, train_states: np.ndarray, test_tokens
             "theta_rad": rmse(wrap(np.arctan2(p[:, 2], p[:, 3]) - t[:, 2]))}
 
 
+def module_device(module: torch.nn.Module) -> torch.device:
+    """The device of ``module``'s first parameter or buffer (the CPU when it has none)."""
+    for prm in module.parameters():
+        return prm.device
+    for buf in module.buffers():
+        return buf.device
+    return torch.device("cpu")
+
+
 @torch.no_grad()
 def encode_frames(encoder: torch.nn.Module, frames: np.ndarray, device: torch.device,
-                  batch: int = 512, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """Frames ``uint8 [M,S,S,3]`` -> tokens ``[M,T,D]`` (on the CPU)."""
-    out = []
+                  batch: int = 512, dtype: torch.dtype = torch.float32,
+                  out: torch.device | str = "cpu") -> torch.Tensor:
+    """Frames ``uint8 [M,S,S,3]`` -> tokens ``[M,T,D]``, encoded on ``device`` (the encoder's),
+    returned on ``out`` (default the CPU)."""
+    toks = []
     for i in range(0, len(frames), batch):
         x = torch.from_numpy(np.ascontiguousarray(frames[i:i + batch])).to(device)
-        out.append(encoder(x).to("cpu", dtype))
-    return torch.cat(out)
+        toks.append(encoder(x).to(out, dtype))
+    return torch.cat(toks)
 
 
 @dataclass

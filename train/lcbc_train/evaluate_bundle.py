@@ -19,6 +19,9 @@ state is used only by the simulator and to score episodes.
 The numbers go to ``training.metrics.evaluation`` of ``manifest.json`` (the
 manifest is not in ``files``, so the hashes stay valid) and to
 ``<run>/evaluate-bundle/metrics.json``.
+
+No torch here: the stage runs on the CPU (onnxruntime's CPU provider through
+``lcbc.Monitor``) whatever ``--device`` / ``SafetyConfig.device`` says.
 """
 
 from __future__ import annotations

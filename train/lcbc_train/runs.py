@@ -20,7 +20,6 @@ import torch
 from safetensors.torch import load_file, save_file
 from safetensors import safe_open
 
-from .config import RunConfig
 
 
 def seed_everything(seed: int) -> None:
@@ -29,16 +28,39 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def setup_torch(cfg: RunConfig) -> torch.device:
-    """Threads and device of ``cfg``; deterministic algorithms where possible."""
+class DeviceUnavailable(ValueError):
+    """A ``cuda`` request where torch sees no CUDA device (``lcbc-train``: exit code 2)."""
+
+
+def cuda_missing() -> str | None:
+    """Why ``--device cuda`` cannot run here (one line), or None when torch sees a CUDA device."""
+    if torch.cuda.is_available():
+        return None
+    build = (f"torch {torch.__version__} is built with CUDA {torch.version.cuda} but"
+             if torch.version.cuda else f"torch {torch.__version__} is a CPU-only build and")
+    return (f"--device cuda: {build} sees no CUDA device (torch.cuda.is_available() is False); "
+            "use --device cpu or auto")
+
+
+def resolve_device(name: str) -> torch.device:
+    """``cpu``, ``cuda`` or ``auto`` (CUDA when present) -> the device; ``cuda`` without one
+    raises :class:`DeviceUnavailable`."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda":
+        why = cuda_missing()
+        if why:
+            raise DeviceUnavailable(why)
+    return torch.device(name)
+
+
+def setup_torch(cfg: Any) -> torch.device:
+    """Threads and device of ``cfg`` (a ``RunConfig`` or a ``SafetyConfig``: its ``threads`` and
+    ``device``); deterministic algorithms where possible."""
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("RunConfig.device: cuda requested but not available")
-    if cfg.device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(cfg.device)
+    return resolve_device(cfg.device)
 
 
 def stage_dir(run: str | Path, stage: str) -> Path:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .config import ENVS, _check_choice, _check_float, _check_int, _Config, _fail, apply_overrides
+from .config import DEVICES, ENVS, _check_choice, _check_float, _check_int, _Config, _fail, apply_overrides
 
 
 @dataclass
@@ -365,6 +365,11 @@ class SafetyConfig(_Config):
     """Seed of torch and numpy (weights, batches)."""
     threads: int = 1
     """torch intra-op CPU threads (0 = torch's default)."""
+    device: str = "auto"
+    """Where ``barrier-policy`` and ``certify`` train: ``cpu``, ``cuda`` or ``auto`` (CUDA when
+    torch sees a device, else the CPU). ``bundle`` and ``evaluate-bundle`` always run on the CPU
+    (ONNX export, onnxruntime); weights are saved from CPU copies. ``cuda`` without a CUDA device
+    is an error (``lcbc-train``: exit code 2). Configs written before this field load as ``auto``."""
     data: SafetyDataConfig = field(default_factory=SafetyDataConfig)
     """C, U, D data."""
     barrier: MLPConfig = field(default_factory=MLPConfig)
@@ -396,6 +401,7 @@ class SafetyConfig(_Config):
         _check_choice(f"{path}.env", self.env, ENVS)
         _check_int(f"{path}.seed", self.seed, 0)
         _check_int(f"{path}.threads", self.threads, 0, 1024)
+        _check_choice(f"{path}.device", self.device, DEVICES)
         _check_int(f"{path}.parity_batch", self.parity_batch, 1)
         _check_float(f"{path}.policy_overshoot", self.policy_overshoot, 0.0, 1.0)
         _check_float(f"{path}.atol", self.atol, 0.0, lo_open=True)
