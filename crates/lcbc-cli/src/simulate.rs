@@ -7,10 +7,10 @@ use crate::short;
 use anyhow::Result;
 use clap::Args;
 use lcbc_eval::bundles::Search;
+use lcbc_eval::report::{to_json, SimulateReport};
 use lcbc_eval::simulate::{ControllerKind, Crossing, Nominal, Options, Scenario, Start};
 use lcbc_eval::EXIT_OK;
 use lcbc_sim::{EnvId, SetKind};
-use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -116,47 +116,45 @@ pub fn run(args: &SimulateArgs, search: &Search) -> Result<u8> {
     };
     let o = lcbc_report::simulate::run(&opts, &sc, &Bar::new(!args.json))?;
     if args.json {
-        print_line(&serde_json::to_string(&o.report)?)?;
+        print_line(&serde_json::to_string(&to_json(&o.report)?)?)?;
     } else {
         print_line(text_summary(&o.report).trim_end())?;
     }
     Ok(EXIT_OK)
 }
 
-fn text_summary(report: &Value) -> String {
-    let s = &report["summary"];
-    let n = s["episodes"].as_u64().unwrap_or(0);
+fn text_summary(r: &SimulateReport) -> String {
+    let s = &r.summary;
+    let n = s.episodes;
     let mut out = String::new();
     let _ = writeln!(
         out,
         "lcbc simulate: env={} controller={}{} init={} episodes={n} steps={} seed={}",
-        report["env"].as_str().unwrap_or("?"),
-        report["controller"].as_str().unwrap_or("?"),
-        report["nominal"]
-            .as_str()
+        r.env,
+        r.controller,
+        r.nominal
+            .as_ref()
             .map_or(String::new(), |s| format!(" nominal={s}")),
-        report["init"].as_str().unwrap_or("?"),
-        report["steps"],
-        report["seed"],
+        r.init,
+        r.steps,
+        r.seed,
     );
-    let line =
-        |label: &str, v: &Value| format!("  {label:<22} {:>6} / {n}\n", v.as_u64().unwrap_or(0));
-    out.push_str(&line("entered U", &s["entered_u"]));
-    out.push_str(&line("reached C", &s["reached_c"]));
-    out.push_str(&line("ended in C", &s["ends_in_c"]));
-    out.push_str(&line("left D", &s["left_d"]));
-    if !s["reached_goal"].is_null() {
-        out.push_str(&line("reached the goal", &s["reached_goal"]));
+    let line = |label: &str, v: usize| format!("  {label:<22} {v:>6} / {n}\n");
+    out.push_str(&line("entered U", s.entered_u));
+    out.push_str(&line("reached C", s.reached_c));
+    out.push_str(&line("ended in C", s.ends_in_c));
+    out.push_str(&line("left D", s.left_d));
+    if let Some(g) = s.reached_goal {
+        out.push_str(&line("reached the goal", g));
     }
-    if !s["overrides"].is_null() {
-        let d = s["decisions"].as_u64().unwrap_or(0);
-        let dl = |label: &str, v: &Value| {
-            format!("  {label:<22} {:>6} / {d} steps\n", v.as_u64().unwrap_or(0))
-        };
-        if report["controller"] == "filtered" {
-            out.push_str(&dl("nominal kept", &s["kept"]));
-            out.push_str(&dl("overridden (nearest)", &s["overridden"]));
-            out.push_str(&dl("backup (policy)", &s["backup"]));
+    if let Some(m) = &s.monitor {
+        let d = m.decisions;
+        let dl = |label: &str, v: usize| format!("  {label:<22} {v:>6} / {d} steps\n");
+        let filtered = r.controller == "filtered";
+        if filtered {
+            out.push_str(&dl("nominal kept", m.counts.kept));
+            out.push_str(&dl("overridden (nearest)", m.counts.overridden));
+            out.push_str(&dl("backup (policy)", m.counts.backup));
         } else {
             // the monitor only watches: nothing to override
             let _ = writeln!(
@@ -164,24 +162,26 @@ fn text_summary(report: &Value) -> String {
                 "  filter                 off (the monitor only evaluates B)"
             );
         }
-        out.push_str(&dl("fallbacks", &s["fallbacks"]));
-        if report["controller"] == "filtered" {
-            out.push_str(&dl("residual alarms", &s["residual_alarms"]));
+        out.push_str(&dl("fallbacks", m.counts.fallbacks));
+        if filtered {
+            out.push_str(&dl("residual alarms", m.counts.residual_alarms));
         }
-        out.push_str(&dl(
-            "ΔB violations in B<=0",
-            &s["delta_b_violations_inside"],
-        ));
+        out.push_str(&dl("ΔB violations in B<=0", m.delta_b_violations_inside));
         let _ = writeln!(
             out,
             "  B range                {} .. {}",
-            short(&s["b_min"]),
-            short(&s["b_max"])
+            short(&m.b_min.into()),
+            short(&m.b_max.into())
         );
     }
-    if let Some(files) = report.get("files").and_then(|f| f.as_object()) {
-        for (k, v) in files {
-            let _ = writeln!(out, "  wrote {k}: {}", v.as_str().unwrap_or("?"));
+    if let Some(f) = &r.files {
+        for (k, p) in [
+            ("episode0_gif", &f.episode0_gif),
+            ("summary_json", &f.summary_json),
+            ("trajectories_csv", &f.trajectories_csv),
+            ("trajectories_png", &f.trajectories_png),
+        ] {
+            let _ = writeln!(out, "  wrote {k}: {}", p.display());
         }
     }
     out

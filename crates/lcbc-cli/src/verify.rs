@@ -8,6 +8,7 @@ use anyhow::Result;
 use clap::Args;
 use lcbc_eval::bundles::Search;
 use lcbc_eval::grid::{fmt_grid, GridSpec};
+use lcbc_eval::report::{to_json, Candidates, Coverage, Heatmap, PointVerdict};
 use lcbc_eval::verify::{default_threads, ActionsMode, Options, Outcome, MAX_GRID_POINTS};
 use lcbc_eval::{EXIT_OK, EXIT_VIOLATED};
 use lcbc_sim::EnvId;
@@ -92,11 +93,12 @@ pub fn run(args: &VerifyArgs, search: &Search) -> Result<u8> {
     let o = lcbc_report::verify::run(&opts, &Bar::new(!args.json))?;
     let code = if o.holds { EXIT_OK } else { EXIT_VIOLATED };
     if args.json {
-        let mut v = o.report.clone();
+        // the report with `files` and `timing`, keys sorted as in report.json
+        let mut v = to_json(&o.report)?;
         if let Some(files) = &o.files {
-            v["files"] = files.clone();
+            v["files"] = to_json(files)?;
         }
-        v["timing"] = o.timing.clone();
+        v["timing"] = to_json(&o.timing)?;
         print_line(&serde_json::to_string(&v)?)?;
     } else {
         print_line(text_summary(&o).trim_end())?;
@@ -104,211 +106,212 @@ pub fn run(args: &VerifyArgs, search: &Search) -> Result<u8> {
     Ok(code)
 }
 
-/// The failed criteria of a verdict object, each with its count.
-fn failed_criteria(v: &Value) -> Vec<String> {
-    let num = |v: &Value| v.as_u64().unwrap_or(0);
+/// The failed criteria of a verdict, each with its count.
+fn failed_criteria<C>(v: &PointVerdict<C>) -> Vec<String> {
     let mut why = Vec::new();
-    for (key, what) in [
+    for (k, what) in [
         (
-            "true_violations_or_errors_inside",
+            v.true_violations_or_errors_inside,
             "true-dynamics violations or errors inside B<=0",
         ),
-        ("u_cells_certified", "cells of U certified (B <= 0)"),
+        (v.u_cells_certified, "cells of U certified (B <= 0)"),
         (
-            "error_cells",
+            v.error_cells,
             "cells with an error (a failed history or a non-finite B(now), action, B_model(next), B_true(next) or candidate value; never a pass)",
         ),
         (
-            "sound_violations_or_errors_inside",
+            v.sound_violations_or_errors_inside.unwrap_or(0),
             "unsound candidates inside B<=0 (robust model check passes, true condition fails or is not finite)",
         ),
     ] {
-        let k = num(&v[key]);
         if k > 0 {
             why.push(format!("{k} {what}"));
         }
     }
-    if v["certified_set_empty"] == true {
+    if v.certified_set_empty {
         why.push("the certified set is empty (no point has B <= 0)".into());
     }
     why
 }
 
-/// Text lines of the candidate and coverage blocks of `r` (the report or its samples block).
-fn extra_lines(s: &mut String, r: &Value, what: &str) {
-    let num = |v: &Value| v.as_u64().unwrap_or(0);
-    let pct = |v: &Value| {
-        v.as_f64()
-            .map_or("n/a".to_string(), |x| format!("{:.3} %", 100.0 * x))
-    };
-    let c = &r["candidates"];
-    if !c.is_null() {
-        let so = &c["soundness"];
+/// A rate as a percentage, `n/a` without one.
+fn pct(x: Option<f64>) -> String {
+    x.map_or("n/a".to_string(), |x| format!("{:.3} %", 100.0 * x))
+}
+
+/// A statistic as [`short`] writes it (`null` without one).
+fn sh(x: Option<f64>) -> String {
+    short(&x.into())
+}
+
+/// Text lines of the candidate and coverage blocks (of the grid or of the samples).
+fn extra_lines(s: &mut String, c: Option<&Candidates>, cv: &Coverage, what: &str) {
+    if let Some(c) = c {
+        let so = &c.soundness;
         let _ = writeln!(
             s,
             "  candidates inside B<=0 ({} per {what}): robust check passes {} of {} pairs; \
              of these, true condition fails {} and errors {} (rate {}, 95 % upper {})",
-            num(&c["candidates_per_cell"]),
-            num(&so["pairs"]),
-            num(&c["pairs_inside"]),
-            num(&so["violation"]),
-            num(&so["error"]),
-            pct(&so["violation_rate"]),
-            pct(&so["violation_rate_upper_95"]),
+            c.candidates_per_cell,
+            so.pairs,
+            c.pairs_inside,
+            so.violation,
+            so.error,
+            pct(so.violation_rate),
+            pct(Some(so.violation_rate_upper_95)),
         );
-        let fe = &c["feasibility"];
+        let fe = &c.feasibility;
         let _ = writeln!(
             s,
             "  infeasible (no candidate passes the robust check, the monitor uses pi): {} of {} \
              (rate {}, 95 % upper {})",
-            num(&fe["infeasible"]),
-            num(&fe["cells"]),
-            pct(&fe["infeasible_rate"]),
-            pct(&fe["infeasible_rate_upper_95"]),
+            fe.infeasible,
+            fe.cells,
+            pct(fe.infeasible_rate),
+            pct(Some(fe.infeasible_rate_upper_95)),
         );
-        let e = &c["world_model_error"];
+        let (sg, ab) = (&c.world_model_error.signed, &c.world_model_error.abs);
         let _ = writeln!(
             s,
             "  candidates' B_model - B_true: mean {} p95 {} p99 {} max {} (min {}); |.|: mean {} p95 {} p99 {} max {}",
-            short(&e["signed"]["mean"]),
-            short(&e["signed"]["p95"]),
-            short(&e["signed"]["p99"]),
-            short(&e["signed"]["max"]),
-            short(&e["signed"]["min"]),
-            short(&e["abs"]["mean"]),
-            short(&e["abs"]["p95"]),
-            short(&e["abs"]["p99"]),
-            short(&e["abs"]["max"]),
+            sh(sg.mean),
+            sh(sg.p95),
+            sh(sg.p99),
+            sh(sg.max),
+            sh(sg.min),
+            sh(ab.mean),
+            sh(ab.p95),
+            sh(ab.p99),
+            sh(ab.max),
         );
     }
-    let cv = &r["coverage"];
     let _ = writeln!(
         s,
         "  coverage: C certified {} of {} ({}), viable C certified {} of {} ({}); {} C {what}s not viable",
-        num(&cv["c_certified"]),
-        num(&cv["c_cells"]),
-        pct(&cv["share"]),
-        num(&cv["viable_c_certified"]),
-        num(&cv["viable_c_cells"]),
-        pct(&cv["viable_share"]),
-        num(&cv["non_viable_c_cells"]),
+        cv.c_certified,
+        cv.c_cells,
+        pct(cv.share),
+        cv.viable_c_certified,
+        cv.viable_c_cells,
+        pct(cv.viable_share),
+        cv.non_viable_c_cells,
     );
 }
 
 fn text_summary(o: &Outcome) -> String {
     let r = &o.report;
     let mut s = String::new();
-    let num = |v: &Value| v.as_u64().unwrap_or(0);
-    let pct = |v: &Value| {
-        v.as_f64()
-            .map_or("n/a".to_string(), |x| format!("{:.3} %", 100.0 * x))
-    };
     let _ = writeln!(
         s,
         "lcbc verify: env={} bundle={} grid={} cells={} alpha={} actions={} epsilon={}",
-        r["env"].as_str().unwrap_or("?"),
-        r["bundle"]["path"].as_str().unwrap_or("?"),
+        r.env,
+        r.bundle.path.display(),
         fmt_grid(&o.cells.shape),
-        num(&r["grid"]["cells"]),
-        r["alpha"],
-        r["actions"]["mode"].as_str().unwrap_or("?"),
-        r["actions"]["epsilon"],
+        r.grid.cells,
+        Value::from(r.alpha),
+        r.actions.mode,
+        Value::from(r.actions.epsilon),
     );
     let _ = writeln!(
         s,
         "  certified cells (B <= 0): {} of {}",
-        num(&r["b_now"]["certified_cells"]),
-        num(&r["grid"]["cells"])
+        r.points.b_now.certified_cells, r.grid.cells
     );
-    for (label, key) in [("world model", "model"), ("true dynamics", "true")] {
-        for (scope, k) in [("all cells", "all"), ("inside B<=0", "inside")] {
-            let c = &r[key][k];
+    for (label, d) in [
+        ("world model", &r.points.model),
+        ("true dynamics", &r.points.truth),
+    ] {
+        for (scope, c) in [("all cells", &d.all), ("inside B<=0", &d.inside)] {
             let _ = writeln!(
                 s,
                 "  {label:<13} {scope:<12} pass {:>7}  violation {:>7}  error {:>5}  rate {} (95 % upper {})",
-                num(&c["pass"]),
-                num(&c["violation"]),
-                num(&c["error"]),
-                pct(&c["violation_rate"]),
-                pct(&c["violation_rate_upper_95"]),
+                c.pass,
+                c.violation,
+                c.error,
+                pct(c.violation_rate),
+                pct(Some(c.violation_rate_upper_95)),
             );
         }
-        let l = &r[key]["leaving"];
+        let l = &d.leaving;
         let _ = writeln!(
             s,
             "  {label:<13} leaving B<=0: {} of {} (95 % upper {})",
-            num(&l["cells"]),
-            num(&l["of"]),
-            pct(&l["rate_upper_95"])
+            l.cells,
+            l.of,
+            pct(Some(l.rate_upper_95))
         );
     }
-    let c = &r["classification"];
+    let c = &r.points.classification;
     let _ = writeln!(
         s,
         "  classification: C with B<=0 {} of {}, U with B>0 {} of {}",
-        num(&c["c"]["b_le_0"]),
-        num(&c["c"]["cells"]),
-        num(&c["u"]["b_gt_0"]),
-        num(&c["u"]["cells"])
+        c.c.b_le_0, c.c.cells, c.u.b_gt_0, c.u.cells
     );
-    let e = &r["world_model_error"]["all"];
+    let e = &r.points.world_model_error.all;
     let _ = writeln!(
         s,
         "  world-model error |B_model - B_true|: mean {} p95 {} max {}",
-        short(&e["mean"]),
-        short(&e["p95"]),
-        short(&e["max"])
+        sh(e.mean),
+        sh(e.p95),
+        sh(e.max)
     );
-    extra_lines(&mut s, r, "cell");
-    let sm = &r["samples"];
-    if !sm.is_null() {
-        let t = &sm["true"]["inside"];
+    extra_lines(&mut s, r.candidates.as_ref(), &r.coverage, "cell");
+    if let Some(sm) = &r.samples {
+        let t = &sm.points.truth.inside;
         let _ = writeln!(
             s,
             "  samples: {} from D (seed {}): certified {}; true dynamics inside B<=0: violation {} error {} \
              of {} (rate {}, 95 % upper {}); U samples certified {}",
-            num(&sm["n"]),
-            num(&sm["seed"]),
-            num(&sm["b_now"]["certified_cells"]),
-            num(&t["violation"]),
-            num(&t["error"]),
-            num(&t["cells"]),
-            pct(&t["violation_rate"]),
-            pct(&t["violation_rate_upper_95"]),
-            num(&sm["verdict"]["u_cells_certified"]),
+            sm.n,
+            sm.seed,
+            sm.points.b_now.certified_cells,
+            t.violation,
+            t.error,
+            t.cells,
+            pct(t.violation_rate),
+            pct(Some(t.violation_rate_upper_95)),
+            sm.verdict.u_cells_certified,
         );
-        extra_lines(&mut s, sm, "sample");
+        extra_lines(&mut s, sm.candidates.as_ref(), &sm.coverage, "sample");
     }
     let t = &o.timing;
-    let threads = num(&t["threads"]);
     let _ = writeln!(
         s,
-        "  time {:.2} s ({:.0} cells/s, {threads} thread{})",
-        t["seconds"].as_f64().unwrap_or(0.0),
-        t["cells_per_second"].as_f64().unwrap_or(0.0),
-        if threads == 1 { "" } else { "s" }
+        "  time {:.2} s ({:.0} cells/s, {} thread{})",
+        t.seconds,
+        t.cells_per_second,
+        t.threads,
+        if t.threads == 1 { "" } else { "s" }
     );
-    if let Some(files) = o.files.as_ref().and_then(|f| f.as_object()) {
-        for (k, v) in files {
-            let p = v.get("path").unwrap_or(v);
-            let scale = v
-                .get("colour_scale_abs_max")
-                .map(|x| format!(" (colours saturate at ±{})", short(x)))
+    if let Some(f) = &o.files {
+        fn heat(h: &Heatmap) -> (&PathBuf, Option<f64>) {
+            (&h.path, Some(h.colour_scale_abs_max))
+        }
+        let files = [
+            ("b_png", heat(&f.b_png)),
+            ("cells_csv", (&f.cells_csv, None)),
+            ("margin_model_png", heat(&f.margin_model_png)),
+            ("margin_true_png", heat(&f.margin_true_png)),
+            ("report_json", (&f.report_json, None)),
+        ];
+        let samples = f.samples_csv.as_ref().map(|p| ("samples_csv", (p, None)));
+        for (k, (p, scale)) in files.into_iter().chain(samples) {
+            let scale = scale
+                .map(|x| format!(" (colours saturate at ±{})", sh(Some(x))))
                 .unwrap_or_default();
-            let _ = writeln!(s, "  wrote {k}: {}{scale}", p.as_str().unwrap_or("?"));
+            let _ = writeln!(s, "  wrote {k}: {}{scale}", p.display());
         }
     }
-    let v = &r["verdict"];
-    let cells = num(&r["grid"]["cells"]);
-    let samples = if sm.is_null() {
-        String::new()
-    } else {
-        format!(" and {} samples", num(&sm["n"]))
-    };
+    let v = &r.verdict.fields;
+    let cells = r.grid.cells;
+    let samples = r
+        .samples
+        .as_ref()
+        .map_or(String::new(), |sm| format!(" and {} samples", sm.n));
     let cov = format!(
         "coverage: C {}, viable C {}",
-        pct(&v["coverage"]["c"]),
-        pct(&v["coverage"]["viable_c"])
+        pct(v.coverage.c),
+        pct(v.coverage.viable_c)
     );
     if o.holds {
         let _ = writeln!(
@@ -318,9 +321,9 @@ fn text_summary(o: &Outcome) -> String {
         );
     } else {
         let mut why = failed_criteria(v);
-        if !sm.is_null() {
+        if let Some(sm) = &r.samples {
             why.extend(
-                failed_criteria(&sm["verdict"])
+                failed_criteria(&sm.verdict)
                     .into_iter()
                     .map(|w| format!("samples: {}", w.replace("cells", "samples"))),
             );

@@ -10,6 +10,7 @@
 //! Modules: [`verify`] (the certificate check over a grid and random states:
 //! [`grid`] for the grid, [`history`] for histories consistent with the true
 //! dynamics, [`stats`] for the bounds), [`simulate`] (closed-loop episodes),
+//! [`report`] (the typed reports, `report.json` and `summary.json`),
 //! [`params`] (the true system's parameters), [`bundles`] (bundle arguments:
 //! folders and shipped bundles by name) and [`files`] (atomic result files).
 //! ARCHITECTURE.md has the data flow of both commands.
@@ -20,6 +21,7 @@ pub mod grid;
 pub mod history;
 pub mod params;
 pub mod progress;
+pub mod report;
 pub mod simulate;
 pub mod stats;
 pub mod verify;
@@ -28,7 +30,7 @@ pub mod verify;
 /// typed `lcbc_core` / `lcbc_sim` errors and [`bundles::UnknownBundle`].
 pub type Error = anyhow::Error;
 
-/// The JSON value type of reports.
+/// The JSON value type of the reports' free-form blocks (and of [`report::to_json`]).
 pub type Json = serde_json::Value;
 
 /// Exit code of a successful run (and `verdict.exit_code` of a certificate that holds).

@@ -33,16 +33,19 @@
 //! uniform or, with `--heading-to-goal TOL`, within ±TOL of the direction to
 //! the goal.
 
-use crate::params::{check_params, true_env};
-use crate::progress::Progress;
 use crate::bundles;
+use crate::params::{check_params, decimal, true_env};
+use crate::progress::Progress;
+use crate::report::{
+    BundleRef, DecisionCounts, EpisodeMonitor, EpisodeRecord, MonitorInfo, MonitorTotals,
+    SimulateCounts, SimulateReport,
+};
+use crate::Json;
 use anyhow::{Context, Result};
 use lcbc_core::{Monitor, MonitorConfig, Reason, Runtime};
 use lcbc_sim::rng::Rng;
 use lcbc_sim::{Env, EnvId, Scene, SetKind};
-use serde_json::{json, Value};
 use std::path::PathBuf;
-
 
 /// Which controller closes the loop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -419,7 +422,7 @@ pub struct Options {
 #[derive(Debug)]
 pub struct Outcome {
     /// The report (what `summary.json` holds).
-    pub report: Value,
+    pub report: SimulateReport,
     /// The episodes.
     pub episodes: Vec<Episode>,
     /// The true system the episodes ran under.
@@ -545,18 +548,19 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
     }
     progress.finish();
 
-    let info = lp.as_ref().map(|(l, dir, b)| {
-        let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
-        Monitored {
-            alpha: l.monitor.manifest().alpha,
-            epsilon: l.monitor.epsilon(),
-            bundle: json!({"path": dir, "name": b.manifest.name, "files": b.manifest.files}),
-        }
+    let alpha = lp
+        .as_ref()
+        .map_or(f32::NAN, |(l, _, _)| l.monitor.manifest().alpha);
+    let monitor = lp.as_ref().map(|(l, dir, b)| MonitorInfo {
+        bundle: BundleRef {
+            path: std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone()),
+            name: b.manifest.name.clone(),
+            files: b.manifest.files.clone(),
+        },
+        alpha: decimal(alpha),
+        epsilon: decimal(l.monitor.epsilon()),
     });
-    let mut report = report(opts, &plan, &env, &runs, info.as_ref());
-    if let Some(c) = params_check {
-        report["params_check"] = c;
-    }
+    let report = build_report(opts, &plan, &env, &runs, monitor, alpha, params_check);
     let level = match (&opts.out, lp.as_mut()) {
         (Some(_), Some((l, _, _))) => Some(b_field(&env, l, &runs)?),
         _ => None,
@@ -614,125 +618,109 @@ fn finite_min_max(b: &[f32]) -> (Option<f32>, Option<f32>) {
     (f.clone().reduce(f32::min), f.reduce(f32::max))
 }
 
-/// What a run with a bundle adds to the report.
-struct Monitored {
-    alpha: f32,
-    epsilon: f32,
-    bundle: Value,
+/// The filter's decisions of one episode: the steps whose applied action is
+/// not the nominal; the steps with the nominal kept, overridden by the
+/// nearest candidate, π as backup, the fallback (these four add up to the
+/// steps under the filter); the steps with the residual alarm raised.
+fn decision_counts(r: &Episode) -> DecisionCounts {
+    DecisionCounts {
+        overrides: r.overridden.iter().filter(|o| **o).count(),
+        kept: r.count_reason(Reason::NominalOk),
+        overridden: r.count_reason(Reason::NominalUnsafe),
+        backup: r.count_reason(Reason::BackupPolicy),
+        fallbacks: r.errors,
+        residual_alarms: r.residual_alarm.iter().filter(|a| **a).count(),
+    }
 }
 
-/// The names of [`decision_counts`]' counts in the report.
-const COUNT_KEYS: [&str; 6] = [
-    "overrides",
-    "kept",
-    "overridden",
-    "backup",
-    "fallbacks",
-    "residual_alarms",
-];
-
-/// The per-run counts of one episode, in the order of [`COUNT_KEYS`]: the
-/// steps whose applied action is not the nominal; the steps with the nominal
-/// kept, overridden by the nearest candidate, π as backup, the fallback
-/// (these four add up to the steps under the filter); the steps with the
-/// residual alarm raised.
-fn decision_counts(r: &Episode) -> [usize; 6] {
-    [
-        r.overridden.iter().filter(|o| **o).count(),
-        r.count_reason(Reason::NominalOk),
-        r.count_reason(Reason::NominalUnsafe),
-        r.count_reason(Reason::BackupPolicy),
-        r.errors,
-        r.residual_alarm.iter().filter(|a| **a).count(),
-    ]
-}
-
-fn report(
+fn build_report(
     opts: &Options,
     plan: &Plan,
     env: &Env,
     runs: &[Episode],
-    mon: Option<&Monitored>,
-) -> Value {
-    let monitored = mon.is_some();
-    let alpha = mon.map_or(f32::NAN, |m| m.alpha);
+    monitor: Option<MonitorInfo>,
+    alpha: f32,
+    params_check: Option<Json>,
+) -> SimulateReport {
+    let monitored = monitor.is_some();
+    let decisions: Vec<DecisionCounts> = runs.iter().map(decision_counts).collect();
     let is_dubins = matches!(env, Env::Dubins(_));
     let count = |f: &dyn Fn(&Episode) -> bool| runs.iter().filter(|r| f(r)).count();
-    let per_episode: Vec<Value> = runs
+    let per_episode = runs
         .iter()
         .enumerate()
         .map(|(e, r)| {
-            let dim = env.state_dim();
             let (b_min, b_max) = finite_min_max(&r.b);
-            let mut ep = json!({
-                "episode": e,
-                "initial_state": &r.states[..dim],
-                "steps": r.actions.len(),
-                "entered_u": r.first_u.is_some(),
-                "first_u_step": r.first_u,
-                "reached_c": r.first_c.is_some(),
-                "first_c_step": r.first_c,
-                "ends_in_c": r.ends_in_c,
-                "left_d": r.first_outside_d.is_some(),
-                "first_left_d_step": r.first_outside_d,
-                "reached_goal": is_dubins.then_some(r.goal.is_some()),
-                "goal_step": r.goal,
-            });
-            if monitored {
-                for (k, n) in COUNT_KEYS.iter().zip(decision_counts(r)) {
-                    ep[*k] = json!(n);
-                }
-                ep["b_min"] = json!(b_min);
-                ep["b_max"] = json!(b_max);
-                ep["b_start"] = json!(r.b.first().filter(|v| v.is_finite()));
-                ep["delta_b_violations_inside"] = json!(r.inside_violations(alpha));
+            EpisodeRecord {
+                episode: e,
+                initial_state: r.states[..env.state_dim()].to_vec(),
+                steps: r.actions.len(),
+                entered_u: r.first_u.is_some(),
+                first_u_step: r.first_u,
+                reached_c: r.first_c.is_some(),
+                first_c_step: r.first_c,
+                ends_in_c: r.ends_in_c,
+                left_d: r.first_outside_d.is_some(),
+                first_left_d_step: r.first_outside_d,
+                reached_goal: is_dubins.then_some(r.goal.is_some()),
+                goal_step: r.goal,
+                monitor: monitored.then(|| EpisodeMonitor {
+                    counts: decisions[e],
+                    b_min,
+                    b_max,
+                    b_start: r.b.first().copied().filter(|v| v.is_finite()),
+                    delta_b_violations_inside: r.inside_violations(alpha),
+                }),
             }
-            ep
         })
         .collect();
-    let mut summary = json!({
-        "episodes": runs.len(),
-        "entered_u": count(&|r| r.first_u.is_some()),
-        "reached_c": count(&|r| r.first_c.is_some()),
-        "ends_in_c": count(&|r| r.ends_in_c),
-        "left_d": count(&|r| r.first_outside_d.is_some()),
-    });
-    if is_dubins {
-        summary["reached_goal"] = json!(count(&|r| r.goal.is_some()));
-    }
-    if monitored {
+    let totals = monitored.then(|| {
         let sum = |f: &dyn Fn(&Episode) -> usize| runs.iter().map(f).sum::<usize>();
-        for (i, k) in COUNT_KEYS.iter().enumerate() {
-            summary[*k] = json!(sum(&|r| decision_counts(r)[i]));
-        }
-        summary["decisions"] = json!(sum(&|r| r.reasons.len()));
         let all: Vec<f32> = runs.iter().flat_map(|r| r.b.iter().copied()).collect();
-        let (lo, hi) = finite_min_max(&all);
-        summary["b_min"] = json!(lo);
-        summary["b_max"] = json!(hi);
-        summary["delta_b_violations_inside"] = json!(sum(&|r| r.inside_violations(alpha)));
-    }
-    let mut out = json!({
-        "command": "simulate",
-        "lcbc_version": env!("CARGO_PKG_VERSION"),
-        "env": env.id().as_str(),
-        "params": crate::params::params_json(env),
-        "controller": controller_name(opts.controller),
-        "nominal": (plan.controller == ControllerKind::Filtered).then_some(plan.nominal.as_str()),
-        "init": match plan.start {
+        let (b_min, b_max) = finite_min_max(&all);
+        MonitorTotals {
+            counts: DecisionCounts {
+                overrides: decisions.iter().map(|d| d.overrides).sum(),
+                kept: decisions.iter().map(|d| d.kept).sum(),
+                overridden: decisions.iter().map(|d| d.overridden).sum(),
+                backup: decisions.iter().map(|d| d.backup).sum(),
+                fallbacks: decisions.iter().map(|d| d.fallbacks).sum(),
+                residual_alarms: decisions.iter().map(|d| d.residual_alarms).sum(),
+            },
+            decisions: sum(&|r| r.reasons.len()),
+            b_min,
+            b_max,
+            delta_b_violations_inside: sum(&|r| r.inside_violations(alpha)),
+        }
+    });
+    SimulateReport {
+        command: "simulate".into(),
+        lcbc_version: env!("CARGO_PKG_VERSION").into(),
+        env: env.id().as_str().into(),
+        params: crate::params::params_json(env),
+        controller: controller_name(opts.controller),
+        nominal: (plan.controller == ControllerKind::Filtered)
+            .then(|| plan.nominal.as_str().into()),
+        init: match plan.start {
             Start::Set(kind) => kind.as_str(),
             Start::Crossing => "crossing",
+        }
+        .into(),
+        heading_to_goal: plan.heading_to_goal,
+        steps: opts.steps,
+        seed: opts.seed,
+        summary: SimulateCounts {
+            episodes: runs.len(),
+            entered_u: count(&|r| r.first_u.is_some()),
+            reached_c: count(&|r| r.first_c.is_some()),
+            ends_in_c: count(&|r| r.ends_in_c),
+            left_d: count(&|r| r.first_outside_d.is_some()),
+            reached_goal: is_dubins.then(|| count(&|r| r.goal.is_some())),
+            monitor: totals,
         },
-        "heading_to_goal": plan.heading_to_goal,
-        "steps": opts.steps,
-        "seed": opts.seed,
-        "summary": summary,
-        "per_episode": per_episode,
-    });
-    if let Some(m) = mon {
-        out["bundle"] = m.bundle.clone();
-        out["alpha"] = json!(crate::params::decimal(m.alpha));
-        out["epsilon"] = json!(crate::params::decimal(m.epsilon));
+        per_episode,
+        monitor,
+        params_check,
+        files: None,
     }
-    out
 }

@@ -140,20 +140,25 @@
 //! K + 1 times the true-next encodes of a plain run.
 
 use crate::grid::{axes, default_grid, grid_cells, grid_states};
-use crate::params::{check_params, decimal, true_env};
 pub use crate::grid::{GridSpec, MAX_CELLS, MAX_HEADINGS};
+use crate::params::{check_params, decimal, true_env};
 use crate::progress::Progress;
+use crate::report::{
+    AbsStats, ActionsInfo, Axis, BNow, BundleInfo, CandidateError, Candidates, Classification,
+    Counts, Coverage, CoverageShares, Criteria, Dynamics, ErrorCells, ErrorStats, Feasibility,
+    GridCriteria, GridInfo, HistoryInfo, Leaving, PointBlocks, PointVerdict, RobustInfo, Samples,
+    SetClass, SignedStats, Soundness, Timing, Verdict, VerifyFiles, VerifyReport, WorldModelError,
+};
 use crate::stats::{clopper_pearson_upper, percentile_sorted};
+use crate::Json;
 use crate::{bundles, files, history, EXIT_OK, EXIT_VIOLATED};
 use anyhow::{anyhow, bail, Context, Result};
 use lcbc_core::{Bundle, Models, Runtime, SessionOptions};
 use lcbc_sim::{Env, EnvId, Scene, SetKind};
-use serde_json::{json, Value};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
-
 
 /// Confidence of the one-sided upper bounds.
 pub const CONFIDENCE: f64 = 0.95;
@@ -419,7 +424,7 @@ impl Cells {
 #[derive(Debug)]
 pub struct Outcome {
     /// The report (what `report.json` holds).
-    pub report: Value,
+    pub report: VerifyReport,
     /// Per-cell values.
     pub cells: Cells,
     /// Per-sample values (`--samples`; `shape` is `[N]`).
@@ -429,9 +434,9 @@ pub struct Outcome {
     /// The grid axes: per axis (name, values).
     pub axes: Vec<(&'static str, Vec<f64>)>,
     /// Files written (`--out`; set by whoever writes them, lcbc-report).
-    pub files: Option<Value>,
+    pub files: Option<VerifyFiles>,
     /// Wall times and settings that do not affect results.
-    pub timing: Value,
+    pub timing: Timing,
     /// Whether the certificate holds.
     pub holds: bool,
 }
@@ -744,20 +749,20 @@ fn sweep(
     Ok((cells, s))
 }
 
-fn rate(k: usize, n: usize) -> Value {
-    if n == 0 {
-        Value::Null
-    } else {
-        json!(k as f64 / n as f64)
-    }
+fn rate(k: usize, n: usize) -> Option<f64> {
+    (n > 0).then(|| k as f64 / n as f64)
 }
 
-fn upper(k: usize, n: usize) -> Value {
-    json!(clopper_pearson_upper(k as u64, n as u64, 1.0 - CONFIDENCE))
+fn upper(k: usize, n: usize) -> f64 {
+    clopper_pearson_upper(k as u64, n as u64, 1.0 - CONFIDENCE)
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
 /// Pass / violation / error counts of the cells `sel` under `status`.
-fn counts(status: &[Status], sel: impl Iterator<Item = usize>) -> Value {
+fn counts(status: &[Status], sel: impl Iterator<Item = usize>) -> Counts {
     let (mut p, mut v, mut e) = (0usize, 0usize, 0usize);
     for i in sel {
         match status[i] {
@@ -766,37 +771,37 @@ fn counts(status: &[Status], sel: impl Iterator<Item = usize>) -> Value {
             Status::Error => e += 1,
         }
     }
-    json!({
-        "cells": p + v + e,
-        "pass": p,
-        "violation": v,
-        "error": e,
-        "checked": p + v,
-        "violation_rate": rate(v, p + v),
-        "violation_rate_upper_95": upper(v, p + v),
-    })
+    Counts {
+        cells: p + v + e,
+        pass: p,
+        violation: v,
+        error: e,
+        checked: p + v,
+        violation_rate: rate(v, p + v),
+        violation_rate_upper_95: upper(v, p + v),
+    }
 }
 
-fn dynamics_block(cells: &Cells, status: &[Status], next: &[f32], inside: &[usize]) -> Value {
+fn dynamics_block(cells: &Cells, status: &[Status], next: &[f32], inside: &[usize]) -> Dynamics {
     let n = cells.len();
     let leaving = inside
         .iter()
         .filter(|&&i| next[i].is_finite() && next[i] > 0.0)
         .count();
     let finite_next = inside.iter().filter(|&&i| next[i].is_finite()).count();
-    json!({
-        "all": counts(status, 0..n),
-        "inside": counts(status, inside.iter().copied()),
-        "leaving": {
-            "cells": leaving,
-            "of": finite_next,
-            "rate": rate(leaving, finite_next),
-            "rate_upper_95": upper(leaving, finite_next),
+    Dynamics {
+        all: counts(status, 0..n),
+        inside: counts(status, inside.iter().copied()),
+        leaving: Leaving {
+            cells: leaving,
+            of: finite_next,
+            rate: rate(leaving, finite_next),
+            rate_upper_95: upper(leaving, finite_next),
         },
-    })
+    }
 }
 
-fn error_stats(cells: &Cells, sel: impl Iterator<Item = usize>) -> Value {
+fn error_stats(cells: &Cells, sel: impl Iterator<Item = usize>) -> ErrorStats {
     let mut e: Vec<f64> = sel
         .filter_map(|i| {
             let (a, b) = (cells.b_next_model[i], cells.b_next_true[i]);
@@ -804,21 +809,17 @@ fn error_stats(cells: &Cells, sel: impl Iterator<Item = usize>) -> Value {
         })
         .collect();
     e.sort_by(f64::total_cmp);
-    let mean = if e.is_empty() {
-        Value::Null
-    } else {
-        json!(e.iter().sum::<f64>() / e.len() as f64)
-    };
-    json!({
-        "cells": e.len(),
-        "mean": mean,
-        "p95": percentile_sorted(&e, 0.95),
-        "max": e.last(),
-    })
+    ErrorStats {
+        cells: e.len(),
+        mean: mean(&e),
+        p95: percentile_sorted(&e, 0.95),
+        max: e.last().copied(),
+    }
 }
 
-fn classification(cells: &Cells, set: &[bool], want_le0: bool) -> Value {
-    let (mut ok, mut bad, mut err, mut tot) = (0usize, 0usize, 0usize, 0usize);
+/// The points of `set` by the sign of B(now); `want_le0`: `B <= 0` is right.
+fn classification(cells: &Cells, set: &[bool], want_le0: bool) -> SetClass {
+    let (mut le0, mut gt0, mut err, mut tot) = (0usize, 0usize, 0usize, 0usize);
     for (i, &inside) in set.iter().enumerate() {
         if !inside {
             continue;
@@ -827,24 +828,19 @@ fn classification(cells: &Cells, set: &[bool], want_le0: bool) -> Value {
         let b = cells.b_now[i];
         if !b.is_finite() || !cells.history_ok[i] {
             err += 1;
-        } else if (b <= 0.0) == want_le0 {
-            ok += 1;
+        } else if b <= 0.0 {
+            le0 += 1;
         } else {
-            bad += 1;
+            gt0 += 1;
         }
     }
-    let (ok_name, bad_name) = if want_le0 {
-        ("b_le_0", "b_gt_0")
-    } else {
-        ("b_gt_0", "b_le_0")
-    };
-    json!({
-        "cells": tot,
-        ok_name: ok,
-        bad_name: bad,
-        "error": err,
-        "share": rate(ok, tot),
-    })
+    SetClass {
+        cells: tot,
+        b_le_0: le0,
+        b_gt_0: gt0,
+        error: err,
+        share: rate(if want_le0 { le0 } else { gt0 }, tot),
+    }
 }
 
 /// The verdict's numbers over one set of points (grid cells or samples).
@@ -867,66 +863,33 @@ struct Judgement {
     holds: bool,
 }
 
-/// The error points of a set, by what failed (a point may count in several).
-#[derive(Debug, Default, Clone, Copy)]
-struct ErrorCells {
-    /// Points with any error.
-    total: usize,
-    /// The history failed its check.
-    history: usize,
-    /// B(now) not finite.
-    b_now: usize,
-    /// π's action not finite.
-    action: usize,
-    /// B_model(next) not finite.
-    model_next: usize,
-    /// B_true(next) not finite.
-    true_next: usize,
-    /// Some candidate's B_model(next) or B_true(next) not finite.
-    candidates: usize,
-}
-
-impl ErrorCells {
-    fn of(cells: &Cells) -> ErrorCells {
-        let kk = cells.n_candidates();
-        let mut e = ErrorCells::default();
-        for i in 0..cells.len() {
-            let h = !cells.history_ok[i];
-            let b = !cells.b_now[i].is_finite();
-            let a = !cells.action[i].is_finite();
-            let m = !cells.b_next_model[i].is_finite();
-            let t = !cells.b_next_true[i].is_finite();
-            let c = (0..kk).any(|k| {
-                !(cells.cand_b_model[i * kk + k].is_finite()
-                    && cells.cand_b_true[i * kk + k].is_finite())
-            });
-            e.history += usize::from(h);
-            e.b_now += usize::from(b);
-            e.action += usize::from(a);
-            e.model_next += usize::from(m);
-            e.true_next += usize::from(t);
-            e.candidates += usize::from(c);
-            e.total += usize::from(h || b || a || m || t || c);
-        }
-        e
+fn error_cells(cells: &Cells) -> ErrorCells {
+    let kk = cells.n_candidates();
+    let mut e = ErrorCells::default();
+    for i in 0..cells.len() {
+        let h = !cells.history_ok[i];
+        let b = !cells.b_now[i].is_finite();
+        let a = !cells.action[i].is_finite();
+        let m = !cells.b_next_model[i].is_finite();
+        let t = !cells.b_next_true[i].is_finite();
+        let c = (0..kk).any(|k| {
+            !(cells.cand_b_model[i * kk + k].is_finite()
+                && cells.cand_b_true[i * kk + k].is_finite())
+        });
+        e.history += usize::from(h);
+        e.b_now += usize::from(b);
+        e.action += usize::from(a);
+        e.model_next += usize::from(m);
+        e.true_next += usize::from(t);
+        e.candidates += usize::from(c);
+        e.total += usize::from(h || b || a || m || t || c);
     }
-
-    fn json(&self) -> Value {
-        json!({
-            "total": self.total,
-            "history": self.history,
-            "b_now": self.b_now,
-            "action": self.action,
-            "model_next": self.model_next,
-            "true_next": self.true_next,
-            "candidates": self.candidates,
-        })
-    }
+    e
 }
 
 fn judge(cells: &Cells) -> Judgement {
     let n = cells.len();
-    let errors = ErrorCells::of(cells);
+    let errors = error_cells(cells);
     let inside: Vec<usize> = (0..n).filter(|&i| cells.certified(i)).collect();
     let true_bad_inside = inside
         .iter()
@@ -959,27 +922,9 @@ fn judge(cells: &Cells) -> Judgement {
     }
 }
 
-/// Nearest-rank order statistics of `sorted` (ascending), with the mean.
-fn order_stats(sorted: &[f64], qs: &[(&str, f64)]) -> serde_json::Map<String, Value> {
-    let mut o = serde_json::Map::new();
-    o.insert(
-        "mean".into(),
-        if sorted.is_empty() {
-            Value::Null
-        } else {
-            json!(sorted.iter().sum::<f64>() / sorted.len() as f64)
-        },
-    );
-    for (name, q) in qs {
-        o.insert((*name).into(), json!(percentile_sorted(sorted, *q)));
-    }
-    o.insert("max".into(), json!(sorted.last()));
-    o
-}
-
 /// Soundness, feasibility and the world model's error over the
 /// (point, candidate) pairs inside `{B <= 0}` (module docs).
-fn candidates_block(cells: &Cells, inside: &[usize]) -> Value {
+fn candidates_block(cells: &Cells, inside: &[usize]) -> Candidates {
     let kk = cells.n_candidates();
     let (mut robust, mut pass, mut viol, mut err) = (0usize, 0usize, 0usize, 0usize);
     let (mut cells_unsound, mut infeasible, mut true_feasible) = (0usize, 0usize, 0usize);
@@ -1021,49 +966,57 @@ fn candidates_block(cells: &Cells, inside: &[usize]) -> Value {
     let mut abs: Vec<f64> = signed.iter().map(|d| d.abs()).collect();
     signed.sort_by(f64::total_cmp);
     abs.sort_by(f64::total_cmp);
-    let mut sg = order_stats(
-        &signed,
-        &[("p01", 0.01), ("p05", 0.05), ("p95", 0.95), ("p99", 0.99)],
-    );
-    sg.insert("min".into(), json!(signed.first()));
-    let ab = order_stats(&abs, &[("p95", 0.95), ("p99", 0.99)]);
+    let q = |v: &[f64], p: f64| percentile_sorted(v, p);
     let n_in = inside.len();
-    json!({
-        "candidates_per_cell": kk,
-        "cells_inside": n_in,
-        "pairs_inside": n_in * kk,
-        "soundness": {
-            "pairs": robust,
-            "pass": pass,
-            "violation": viol,
-            "error": err,
-            "checked": pass + viol,
-            "violation_rate": rate(viol, pass + viol),
-            "violation_rate_upper_95": upper(viol, pass + viol),
-            "cells_with_violation_or_error": cells_unsound,
-            "definition": "pairs inside B<=0 whose robust model check passes; violation: their true condition fails, error: their true B(next) is not finite",
+    Candidates {
+        candidates_per_cell: kk,
+        cells_inside: n_in,
+        pairs_inside: n_in * kk,
+        soundness: Soundness {
+            pairs: robust,
+            pass,
+            violation: viol,
+            error: err,
+            checked: pass + viol,
+            violation_rate: rate(viol, pass + viol),
+            violation_rate_upper_95: upper(viol, pass + viol),
+            cells_with_violation_or_error: cells_unsound,
+            definition: "pairs inside B<=0 whose robust model check passes; violation: their true condition fails, error: their true B(next) is not finite".into(),
         },
-        "feasibility": {
-            "cells": n_in,
-            "feasible": n_in - infeasible,
-            "infeasible": infeasible,
-            "infeasible_rate": rate(infeasible, n_in),
-            "infeasible_rate_upper_95": upper(infeasible, n_in),
-            "cells_with_a_true_passing_candidate": true_feasible,
-            "definition": "certified cells where no candidate passes the robust model check (the monitor falls back to pi there)",
+        feasibility: Feasibility {
+            cells: n_in,
+            feasible: n_in - infeasible,
+            infeasible,
+            infeasible_rate: rate(infeasible, n_in),
+            infeasible_rate_upper_95: upper(infeasible, n_in),
+            cells_with_a_true_passing_candidate: true_feasible,
+            definition: "certified cells where no candidate passes the robust model check (the monitor falls back to pi there)".into(),
         },
-        "world_model_error": {
-            "pairs": signed.len(),
-            "signed": Value::Object(sg),
-            "abs": Value::Object(ab),
-            "true_exceeds_model_by_more_than_epsilon": beyond_eps,
-            "definition": "B_model(next) - B_true(next) over the pairs inside B<=0 with both finite",
+        world_model_error: CandidateError {
+            pairs: signed.len(),
+            signed: SignedStats {
+                mean: mean(&signed),
+                p01: q(&signed, 0.01),
+                p05: q(&signed, 0.05),
+                p95: q(&signed, 0.95),
+                p99: q(&signed, 0.99),
+                max: signed.last().copied(),
+                min: signed.first().copied(),
+            },
+            abs: AbsStats {
+                mean: mean(&abs),
+                p95: q(&abs, 0.95),
+                p99: q(&abs, 0.99),
+                max: abs.last().copied(),
+            },
+            true_exceeds_model_by_more_than_epsilon: beyond_eps,
+            definition: "B_model(next) - B_true(next) over the pairs inside B<=0 with both finite".into(),
         },
-    })
+    }
 }
 
 /// The share of C (and of C's viable points) certified.
-fn coverage_block(cells: &Cells) -> Value {
+fn coverage_block(cells: &Cells) -> Coverage {
     let n = cells.len();
     let (mut c, mut c_cert, mut v, mut v_cert) = (0usize, 0usize, 0usize, 0usize);
     for i in 0..n {
@@ -1078,54 +1031,51 @@ fn coverage_block(cells: &Cells) -> Value {
             v_cert += usize::from(cert);
         }
     }
-    json!({
-        "c_cells": c,
-        "c_certified": c_cert,
-        "share": rate(c_cert, c),
-        "viable_c_cells": v,
-        "viable_c_certified": v_cert,
-        "viable_share": rate(v_cert, v),
-        "non_viable_c_cells": c - v,
-        "viable_cells": cells.viable.iter().filter(|&&x| x).count(),
-        "viability_test": "conservative: lcbc_sim::sets::viability (dubins: a constant turn rate in {-max, 0, +max} whose whole circle or ray misses U, possibly after a reference-controller prefix of at most 200 steps outside U; pendulum: the PD reference settles within 1e-3 of upright in at most 400 steps outside U)",
-    })
+    Coverage {
+        c_cells: c,
+        c_certified: c_cert,
+        share: rate(c_cert, c),
+        viable_c_cells: v,
+        viable_c_certified: v_cert,
+        viable_share: rate(v_cert, v),
+        non_viable_c_cells: c - v,
+        viable_cells: cells.viable.iter().filter(|&&x| x).count(),
+        viability_test: "conservative: lcbc_sim::sets::viability (dubins: a constant turn rate in {-max, 0, +max} whose whole circle or ray misses U, possibly after a reference-controller prefix of at most 200 steps outside U; pendulum: the PD reference settles within 1e-3 of upright in at most 400 steps outside U)".into(),
+    }
 }
 
-/// The verdict's fields over one set of points.
-fn verdict_fields(j: &Judgement, coverage: &Value) -> serde_json::Map<String, Value> {
-    let criteria = json!({
-        "no_true_violation_inside": j.true_bad_inside == 0,
-        "no_u_cell_certified": j.u_certified == 0,
-        "all_cells_evaluated": j.invalid_now == 0 && j.errors.total == 0,
-        "certified_set_nonempty": !j.inside.is_empty(),
-        "sound_inside": j.sound_bad_inside.map(|k| k == 0),
-    });
-    let mut o = serde_json::Map::new();
-    o.insert("holds".into(), json!(j.holds));
-    o.insert("criteria".into(), criteria);
-    o.insert(
-        "true_violations_or_errors_inside".into(),
-        json!(j.true_bad_inside),
-    );
-    o.insert("u_cells_certified".into(), json!(j.u_certified));
-    o.insert("cells_without_finite_b_now".into(), json!(j.invalid_now));
-    o.insert("error_cells".into(), json!(j.errors.total));
-    o.insert("error_cells_by_kind".into(), j.errors.json());
-    o.insert("certified_set_empty".into(), json!(j.inside.is_empty()));
-    o.insert(
-        "sound_violations_or_errors_inside".into(),
-        json!(j.sound_bad_inside),
-    );
-    o.insert(
-        "coverage".into(),
-        json!({"c": coverage["share"], "viable_c": coverage["viable_share"]}),
-    );
-    o
+/// The verdict's fields over one set of points, with `criteria` around its criteria.
+fn point_verdict<C>(
+    j: &Judgement,
+    coverage: &Coverage,
+    criteria: impl FnOnce(Criteria) -> C,
+) -> PointVerdict<C> {
+    PointVerdict {
+        holds: j.holds,
+        criteria: criteria(Criteria {
+            no_true_violation_inside: j.true_bad_inside == 0,
+            no_u_cell_certified: j.u_certified == 0,
+            all_cells_evaluated: j.invalid_now == 0 && j.errors.total == 0,
+            certified_set_nonempty: !j.inside.is_empty(),
+            sound_inside: j.sound_bad_inside.map(|k| k == 0),
+        }),
+        true_violations_or_errors_inside: j.true_bad_inside,
+        u_cells_certified: j.u_certified,
+        cells_without_finite_b_now: j.invalid_now,
+        error_cells: j.errors.total,
+        error_cells_by_kind: j.errors,
+        certified_set_empty: j.inside.is_empty(),
+        sound_violations_or_errors_inside: j.sound_bad_inside,
+        coverage: CoverageShares {
+            c: coverage.share,
+            viable_c: coverage.viable_share,
+        },
+    }
 }
 
 /// The blocks every set of points reports: B(now), both dynamics, the
 /// classification and the world model's error.
-fn point_blocks(cells: &Cells, inside: &[usize]) -> serde_json::Map<String, Value> {
+fn point_blocks(cells: &Cells, inside: &[usize]) -> PointBlocks {
     let n = cells.len();
     let finite_b: Vec<f64> = cells
         .b_now
@@ -1133,40 +1083,25 @@ fn point_blocks(cells: &Cells, inside: &[usize]) -> serde_json::Map<String, Valu
         .filter(|b| b.is_finite())
         .map(|&b| f64::from(b))
         .collect();
-    let mut o = serde_json::Map::new();
-    o.insert(
-        "b_now".into(),
-        json!({
-            "finite": finite_b.len(),
-            "non_finite": n - finite_b.len(),
-            "min": finite_b.iter().copied().reduce(f64::min),
-            "max": finite_b.iter().copied().reduce(f64::max),
-            "certified_cells": inside.len(),
-        }),
-    );
-    o.insert(
-        "model".into(),
-        dynamics_block(cells, &cells.status_model, &cells.b_next_model, inside),
-    );
-    o.insert(
-        "true".into(),
-        dynamics_block(cells, &cells.status_true, &cells.b_next_true, inside),
-    );
-    o.insert(
-        "classification".into(),
-        json!({
-            "c": classification(cells, &cells.in_c, true),
-            "u": classification(cells, &cells.in_u, false),
-        }),
-    );
-    o.insert(
-        "world_model_error".into(),
-        json!({
-            "all": error_stats(cells, 0..n),
-            "inside": error_stats(cells, inside.iter().copied()),
-        }),
-    );
-    o
+    PointBlocks {
+        b_now: BNow {
+            finite: finite_b.len(),
+            non_finite: n - finite_b.len(),
+            min: finite_b.iter().copied().reduce(f64::min),
+            max: finite_b.iter().copied().reduce(f64::max),
+            certified_cells: inside.len(),
+        },
+        model: dynamics_block(cells, &cells.status_model, &cells.b_next_model, inside),
+        truth: dynamics_block(cells, &cells.status_true, &cells.b_next_true, inside),
+        classification: Classification {
+            c: classification(cells, &cells.in_c, true),
+            u: classification(cells, &cells.in_u, false),
+        },
+        world_model_error: WorldModelError {
+            all: error_stats(cells, 0..n),
+            inside: error_stats(cells, inside.iter().copied()),
+        },
+    }
 }
 
 /// Builds the report and the verdict from the cells (and the samples).
@@ -1177,118 +1112,105 @@ fn build_report(
     axes: &[(&str, Vec<f64>)],
     cells: &Cells,
     samples: Option<&Cells>,
-) -> Result<(Value, bool)> {
+    params_check: Json,
+) -> Result<(VerifyReport, bool)> {
     let mf = &bundle.manifest;
-    let n = cells.len();
     let j = judge(cells);
     let sj = samples.map(judge);
     let holds = j.holds && sj.as_ref().is_none_or(|s| s.holds);
-    let blocks = point_blocks(cells, &j.inside);
     let manifest_bytes = std::fs::read(bundle.dir.join("manifest.json"))
         .with_context(|| format!("cannot read {}", bundle.dir.join("manifest.json").display()))?;
-    let bundle_path = std::fs::canonicalize(&bundle.dir).unwrap_or_else(|_| bundle.dir.clone());
     let grid_mode = opts.actions == ActionsMode::Grid;
     let coverage = coverage_block(cells);
-    let mut verdict = verdict_fields(&j, &coverage);
-    verdict.insert("holds".into(), json!(holds));
-    verdict.insert("grid_holds".into(), json!(j.holds));
-    verdict.insert(
-        "exit_code".into(),
-        json!(if holds { EXIT_OK } else { EXIT_VIOLATED }),
-    );
-    if let Some(c) = verdict.get_mut("criteria").and_then(Value::as_object_mut) {
-        c.insert("samples_hold".into(), json!(sj.as_ref().map(|s| s.holds)));
-    }
-    let samples_block = match (samples, &sj) {
-        (Some(sc), Some(sj)) => {
-            let cov = coverage_block(sc);
-            let mut o = serde_json::Map::new();
-            o.insert("n".into(), json!(sc.len()));
-            o.insert("seed".into(), json!(opts.seed));
-            o.insert(
-                "method".into(),
-                json!("uniform over D: lcbc_sim Env::sample(D, n, seed), one seeded xoshiro256** stream"),
-            );
-            o.extend(point_blocks(sc, &sj.inside));
-            o.insert(
-                "candidates".into(),
-                if grid_mode {
-                    candidates_block(sc, &sj.inside)
-                } else {
-                    Value::Null
-                },
-            );
-            o.insert("verdict".into(), Value::Object(verdict_fields(sj, &cov)));
-            o.insert("coverage".into(), cov);
-            Value::Object(o)
-        }
-        _ => Value::Null,
-    };
-    let robust = match &mf.robust {
-        Some(r) => json!({
-            "epsilon": decimal(r.epsilon),
-            "delta": r.delta,
-            "n": r.n,
-            "calibration": r.calibration,
-        }),
-        None => Value::Null,
-    };
-    let report = json!({
-        "command": "verify",
-        "lcbc_version": env!("CARGO_PKG_VERSION"),
-        "env": env.id().as_str(),
-        "params": crate::params::params_json(env),
-        "bundle": {
-            "path": bundle_path,
-            "name": mf.name,
-            "format_version": mf.format_version,
-            "frame_size": mf.frame_size,
-            "history": mf.history,
-            "manifest_sha256": lcbc_core::bundle::sha256_hex(&manifest_bytes),
-            "files": mf.files,
-        },
-        "grid": {
-            "shape": axes.iter().map(|a| a.1.len()).collect::<Vec<_>>(),
-            "cells": n,
-            "order": "row-major, first axis slowest",
-            "axes": axes.iter().map(|(name, v)| json!({
-                "name": name,
-                "points": v.len(),
-                "first": v.first(),
-                "last": v.last(),
-            })).collect::<Vec<_>>(),
-        },
-        "seed": opts.seed,
-        "alpha": decimal(mf.alpha),
-        "condition": "b_next <= alpha * b_now, both finite (NaN is not ok)",
-        "confidence": CONFIDENCE,
-        "history": {
-            "length": mf.history,
-            "previous_action": opts.prev_action,
-            "method": "true dynamics integrated backwards under the constant previous action, checked by stepping forward",
-            "failed": cells.history_ok.iter().filter(|ok| !**ok).count(),
-        },
-        "b_now": blocks["b_now"],
-        "model": blocks["model"],
-        "true": blocks["true"],
-        "classification": blocks["classification"],
-        "world_model_error": blocks["world_model_error"],
-        "verdict": Value::Object(verdict),
-        "actions": {
-            "mode": opts.actions.as_str(),
-            "grid_points": grid_mode.then_some(opts.grid_points),
-            "candidates": cells.n_candidates(),
-            "candidate_actions": cells.candidates.iter().map(|&v| decimal(v)).collect::<Vec<_>>(),
-            "epsilon": decimal(cells.epsilon),
-            "epsilon_source": if mf.robust.is_some() { "the bundle's robust section" } else { "none: the bundle has no robust section, epsilon = 0" },
-            "robust": robust,
-            "robust_condition": "b_model_next + epsilon <= alpha * b_now, all finite (the monitor's check)",
-            "true_condition": "b_true_next <= alpha * b_now, both finite",
-        },
-        "candidates": if grid_mode { candidates_block(cells, &j.inside) } else { Value::Null },
-        "coverage": coverage,
-        "samples": samples_block,
+    let mut grid_verdict = point_verdict(&j, &coverage, |grid| GridCriteria {
+        grid,
+        samples_hold: sj.as_ref().map(|s| s.holds),
     });
+    grid_verdict.holds = holds;
+    let samples = samples.zip(sj.as_ref()).map(|(sc, sj)| {
+        let coverage = coverage_block(sc);
+        Samples {
+            n: sc.len(),
+            seed: opts.seed,
+            method:
+                "uniform over D: lcbc_sim Env::sample(D, n, seed), one seeded xoshiro256** stream"
+                    .into(),
+            points: point_blocks(sc, &sj.inside),
+            candidates: grid_mode.then(|| candidates_block(sc, &sj.inside)),
+            verdict: point_verdict(sj, &coverage, |c| c),
+            coverage,
+        }
+    });
+    let report = VerifyReport {
+        command: "verify".into(),
+        lcbc_version: env!("CARGO_PKG_VERSION").into(),
+        env: env.id().as_str().into(),
+        params: crate::params::params_json(env),
+        bundle: BundleInfo {
+            path: std::fs::canonicalize(&bundle.dir).unwrap_or_else(|_| bundle.dir.clone()),
+            name: mf.name.clone(),
+            format_version: mf.format_version,
+            frame_size: mf.frame_size,
+            history: mf.history,
+            manifest_sha256: lcbc_core::bundle::sha256_hex(&manifest_bytes),
+            files: mf.files.clone(),
+        },
+        grid: GridInfo {
+            shape: axes.iter().map(|a| a.1.len()).collect(),
+            cells: cells.len(),
+            order: "row-major, first axis slowest".into(),
+            axes: axes
+                .iter()
+                .map(|(name, v)| Axis {
+                    name: (*name).into(),
+                    points: v.len(),
+                    first: v.first().copied(),
+                    last: v.last().copied(),
+                })
+                .collect(),
+        },
+        seed: opts.seed,
+        alpha: decimal(mf.alpha),
+        condition: "b_next <= alpha * b_now, both finite (NaN is not ok)".into(),
+        confidence: CONFIDENCE,
+        history: HistoryInfo {
+            length: mf.history,
+            previous_action: opts.prev_action,
+            method: "true dynamics integrated backwards under the constant previous action, checked by stepping forward".into(),
+            failed: cells.history_ok.iter().filter(|ok| !**ok).count(),
+        },
+        points: point_blocks(cells, &j.inside),
+        verdict: Verdict {
+            fields: grid_verdict,
+            grid_holds: j.holds,
+            exit_code: if holds { EXIT_OK } else { EXIT_VIOLATED },
+        },
+        actions: ActionsInfo {
+            mode: opts.actions.as_str().into(),
+            grid_points: grid_mode.then_some(opts.grid_points),
+            candidates: cells.n_candidates(),
+            candidate_actions: cells.candidates.iter().map(|&v| decimal(v)).collect(),
+            epsilon: decimal(cells.epsilon),
+            epsilon_source: if mf.robust.is_some() {
+                "the bundle's robust section"
+            } else {
+                "none: the bundle has no robust section, epsilon = 0"
+            }
+            .into(),
+            robust: mf.robust.as_ref().map(|r| RobustInfo {
+                epsilon: decimal(r.epsilon),
+                delta: r.delta,
+                n: r.n,
+                calibration: r.calibration.clone(),
+            }),
+            robust_condition: "b_model_next + epsilon <= alpha * b_now, all finite (the monitor's check)".into(),
+            true_condition: "b_true_next <= alpha * b_now, both finite".into(),
+        },
+        candidates: grid_mode.then(|| candidates_block(cells, &j.inside)),
+        coverage,
+        samples,
+        params_check,
+    };
     Ok((report, holds))
 }
 
@@ -1377,18 +1299,24 @@ pub fn verify(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
         s.shape = vec![opts.samples];
     }
     let sweep_s = t1.elapsed().as_secs_f64();
-    let (mut report, holds) = build_report(opts, &bundle, &env, &axes, &cells, samples.as_ref())?;
-    report["params_check"] = params_check;
-    let total = t0.elapsed().as_secs_f64();
-    let timing = json!({
-        "seconds": total,
-        "setup_seconds": t_load,
-        "sweep_seconds": sweep_s,
-        "onnx_session_seconds": session_s,
-        "cells_per_second": total_points as f64 / sweep_s.max(1e-9),
-        "threads": opts.threads,
-        "batch": opts.batch,
-    });
+    let (report, holds) = build_report(
+        opts,
+        &bundle,
+        &env,
+        &axes,
+        &cells,
+        samples.as_ref(),
+        params_check,
+    )?;
+    let timing = Timing {
+        seconds: t0.elapsed().as_secs_f64(),
+        setup_seconds: t_load,
+        sweep_seconds: sweep_s,
+        onnx_session_seconds: session_s,
+        cells_per_second: total_points as f64 / sweep_s.max(1e-9),
+        threads: opts.threads,
+        batch: opts.batch,
+    };
     Ok(Outcome {
         report,
         cells,
@@ -1407,7 +1335,6 @@ pub fn default_threads() -> usize {
         .map(|n| n.get())
         .unwrap_or(1)
 }
-
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]

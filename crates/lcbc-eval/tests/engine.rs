@@ -63,7 +63,7 @@ fn verify_reports_the_same_whatever_the_threads_and_batch() {
     assert_eq!(count.finished.load(Ordering::SeqCst), 1);
     assert_eq!(a.cells.len(), 35);
     assert_eq!(a.samples.as_ref().map(|s| s.len()), Some(6));
-    assert_eq!(a.report["verdict"]["holds"], a.holds);
+    assert_eq!(a.report.verdict.fields.holds, a.holds);
     for (threads, batch) in [(1, 1), (2, 3), (1, 64)] {
         let b = verify::verify(&Options { threads, batch, ..opts() }, &Silent).unwrap();
         assert_eq!(a.report, b.report, "threads {threads}, batch {batch}");

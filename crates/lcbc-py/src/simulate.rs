@@ -14,7 +14,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use crate::verify::{cli_err, json_to_py, params_text};
+use crate::verify::{cli_err, params_text};
 
 fn value_err(msg: String) -> PyErr {
     PyValueError::new_err(msg)
@@ -111,7 +111,7 @@ fn simulate<'py>(
     let o = py
         .detach(|| lcbc_report::simulate::run(&opts, &sc, &crate::progress::Stderr::new(progress)))
         .map_err(cli_err)?;
-    let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;
+    let d = pythonize::pythonize(py, &o.report)?.cast_into::<PyDict>()?;
     let trajs = PyList::empty(py);
     let dim = lcbc_sim::Env::new(opts.env).state_dim();
     for ep in &o.episodes {

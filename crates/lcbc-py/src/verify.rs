@@ -21,6 +21,7 @@ use numpy::IntoPyArray;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use pythonize::pythonize;
 
 use crate::monitor::{core_err_with, BundleError, RuntimeLoadError};
 
@@ -70,11 +71,6 @@ pub(crate) fn params_text(
             }
         },
     })
-}
-
-pub(crate) fn json_to_py<'py>(py: Python<'py>, v: &lcbc_eval::Json) -> PyResult<Bound<'py, PyAny>> {
-    let text = v.to_string();
-    py.import("json")?.call_method1("loads", (text,))
 }
 
 fn arr<'py, T: numpy::Element>(
@@ -249,10 +245,11 @@ fn verify<'py>(
     let o = py
         .detach(|| lcbc_report::verify::run(&opts, &crate::progress::Stderr::new(progress)))
         .map_err(cli_err)?;
-    let d = json_to_py(py, &o.report)?.cast_into::<PyDict>()?;
-    d.set_item("timing", json_to_py(py, &o.timing)?)?;
+    // the typed report straight to Python objects (pythonize: no JSON text in between)
+    let d = pythonize(py, &o.report)?.cast_into::<PyDict>()?;
+    d.set_item("timing", pythonize(py, &o.timing)?)?;
     if let Some(f) = &o.files {
-        d.set_item("files", json_to_py(py, f)?)?;
+        d.set_item("files", pythonize(py, f)?)?;
     }
     d.set_item("cells", cells_dict(py, &o.cells)?)?;
     if let Some(s) = &o.samples {

@@ -3,12 +3,12 @@
 
 use crate::image::{gif_bytes, png_bytes};
 use crate::plot;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use lcbc_eval::files::{ensure_dir, remove_report, remove_stale_temporaries, write_atomic};
 use lcbc_eval::progress::Progress;
+use lcbc_eval::report::{to_pretty, SimulateFiles};
 use lcbc_eval::simulate::{simulate_with, Options, Outcome, Scenario, LEVEL_GRID, MAX_GIF_FRAMES};
 use lcbc_sim::{Env, SetKind};
-use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -17,17 +17,16 @@ use std::path::Path;
 pub fn run(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> Result<Outcome> {
     let mut o = simulate_with(opts, sc, progress)?;
     if let Some(dir) = &opts.out {
-        o.report["files"] = write(dir, opts, &o)?;
-        let pretty = serde_json::to_string_pretty(&o.report).context("JSON encoding failed")?;
-        write_atomic(&dir.join("summary.json"), pretty.as_bytes())?;
+        o.report.files = Some(write(dir, opts, &o)?);
+        write_atomic(&dir.join("summary.json"), to_pretty(&o.report)?.as_bytes())?;
     }
     Ok(o)
 }
 
 /// Writes the CSV, the plot and the GIF of `o` into `dir`; returns their
-/// paths as JSON (the report's `files`). The summary is removed first; the
+/// paths (the report's `files`). The summary is removed first; the
 /// caller writes it last ([`run`]).
-pub fn write(dir: &Path, opts: &Options, o: &Outcome) -> Result<Value> {
+pub fn write(dir: &Path, opts: &Options, o: &Outcome) -> Result<SimulateFiles> {
     let (env, runs, level) = (&o.env, o.episodes.as_slice(), o.level.as_ref());
     ensure_dir(dir)?;
     // the old summary goes before any new file replaces one it describes;
@@ -114,10 +113,52 @@ pub fn write(dir: &Path, opts: &Options, o: &Outcome) -> Result<Value> {
         })?;
         write_atomic(&dir.join("episode0.gif"), &gif)?;
     }
-    Ok(json!({
-        "trajectories_csv": dir.join("trajectories.csv"),
-        "trajectories_png": dir.join("trajectories.png"),
-        "episode0_gif": dir.join("episode0.gif"),
-        "summary_json": dir.join("summary.json"),
-    }))
+    Ok(SimulateFiles {
+        episode0_gif: dir.join("episode0.gif"),
+        summary_json: dir.join("summary.json"),
+        trajectories_csv: dir.join("trajectories.csv"),
+        trajectories_png: dir.join("trajectories.png"),
+    })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use lcbc_eval::report::SimulateReport;
+    use lcbc_eval::simulate::ControllerKind;
+
+    #[test]
+    fn summary_json_reads_back_as_the_typed_report() {
+        let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("../lcbc-core/tests/fixtures/tiny");
+        // with a bundle (the monitor's fields) and without (none of them)
+        for (controller, bundle) in [
+            (ControllerKind::Filtered, Some(tiny)),
+            (ControllerKind::Reference, None),
+        ] {
+            let dir = std::env::temp_dir().join(format!(
+                "lcbc-report-simulate-{}-{controller:?}",
+                std::process::id()
+            ));
+            let opts = Options {
+                env: lcbc_sim::EnvId::Pendulum,
+                controller,
+                init: SetKind::D,
+                episodes: 2,
+                steps: 5,
+                seed: 1,
+                bundle,
+                out: Some(dir.clone()),
+                gif_size: 16,
+                search: lcbc_eval::bundles::Search::new(),
+            };
+            let o = run(&opts, &Scenario::default(), &lcbc_eval::progress::Silent).unwrap();
+            let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+            let back: SimulateReport = serde_json::from_str(&text).unwrap();
+            assert_eq!(back, o.report);
+            assert_eq!(back.monitor.is_some(), opts.bundle.is_some());
+            assert_eq!(to_pretty(&back).unwrap(), text);
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
 }

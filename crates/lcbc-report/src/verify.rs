@@ -4,12 +4,12 @@
 use crate::heatmap::{self, Panel};
 use crate::image::png_bytes;
 use crate::plot::Field;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use lcbc_eval::files::{remove_report, remove_stale, remove_stale_temporaries, write_atomic};
 use lcbc_eval::progress::Progress;
+use lcbc_eval::report::{to_pretty, Heatmap, VerifyFiles};
 use lcbc_eval::verify::{verify, Cells, Options, Outcome};
 use lcbc_sim::Env;
-use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
@@ -21,9 +21,7 @@ pub fn run(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
     if let Some(out) = &opts.out {
         let t = Instant::now();
         o.files = Some(write(out, &o)?);
-        if let Some(s) = o.timing.get_mut("seconds") {
-            *s = json!(s.as_f64().unwrap_or(0.0) + t.elapsed().as_secs_f64());
-        }
+        o.timing.seconds += t.elapsed().as_secs_f64();
     }
     Ok(o)
 }
@@ -114,8 +112,8 @@ fn points_csv(env: &Env, cells: &Cells, shape: Option<&[usize]>) -> String {
 }
 
 /// Writes the files of `o` into `dir` (which exists): the old report is
-/// removed first, `report.json` written last; returns the files as JSON.
-pub fn write(dir: &Path, o: &Outcome) -> Result<Value> {
+/// removed first, `report.json` written last; returns the files written.
+pub fn write(dir: &Path, o: &Outcome) -> Result<VerifyFiles> {
     let (env, axes, cells, samples, report) =
         (&o.env, &o.axes, &o.cells, o.samples.as_ref(), &o.report);
     let shape: Vec<usize> = axes.iter().map(|a| a.1.len()).collect();
@@ -159,23 +157,7 @@ pub fn write(dir: &Path, o: &Outcome) -> Result<Value> {
     };
     // side of each panel's plot area, pixels
     let side = if heads > 1 { 296 } else { 592 };
-    let mut files = serde_json::Map::new();
-    let margin_scale = heatmap::abs_max(&m_model).max(heatmap::abs_max(&m_true));
-    for (name, title, values, scale) in [
-        ("b", heatmap::TITLE_B, &b, heatmap::abs_max(&b)),
-        (
-            "margin_model",
-            heatmap::TITLE_MARGIN_MODEL,
-            &m_model,
-            margin_scale,
-        ),
-        (
-            "margin_true",
-            heatmap::TITLE_MARGIN_TRUE,
-            &m_true,
-            margin_scale,
-        ),
-    ] {
+    let draw = |name: &str, title: &str, values: &[f64], scale: f64| -> Result<Heatmap> {
         let planes: Vec<(Vec<f64>, Vec<f64>)> = (0..heads)
             .map(|k| (plane(values, k), plane(&b, k)))
             .collect();
@@ -201,20 +183,69 @@ pub fn write(dir: &Path, o: &Outcome) -> Result<Value> {
             })
             .collect();
         let (w, h, rgb) = heatmap::render(env, &panels, side, scale, title)?;
-        let file = format!("{name}.png");
-        write_atomic(&dir.join(&file), &png_bytes(w as u32, h as u32, rgb)?)?;
-        files.insert(
-            format!("{name}_png"),
-            json!({"path": dir.join(&file), "colour_scale_abs_max": scale}),
-        );
-    }
-    files.insert("cells_csv".into(), json!(dir.join("cells.csv")));
-    if samples.is_some() {
-        files.insert("samples_csv".into(), json!(dir.join("samples.csv")));
-    }
-    files.insert("report_json".into(), json!(dir.join("report.json")));
+        let path = dir.join(format!("{name}.png"));
+        write_atomic(&path, &png_bytes(w as u32, h as u32, rgb)?)?;
+        Ok(Heatmap {
+            path,
+            colour_scale_abs_max: scale,
+        })
+    };
+    let margin_scale = heatmap::abs_max(&m_model).max(heatmap::abs_max(&m_true));
+    let files = VerifyFiles {
+        b_png: draw("b", heatmap::TITLE_B, &b, heatmap::abs_max(&b))?,
+        cells_csv: dir.join("cells.csv"),
+        margin_model_png: draw(
+            "margin_model",
+            heatmap::TITLE_MARGIN_MODEL,
+            &m_model,
+            margin_scale,
+        )?,
+        margin_true_png: draw(
+            "margin_true",
+            heatmap::TITLE_MARGIN_TRUE,
+            &m_true,
+            margin_scale,
+        )?,
+        report_json: dir.join("report.json"),
+        samples_csv: samples.map(|_| dir.join("samples.csv")),
+    };
     // the report last: its presence means the run completed
-    let pretty = serde_json::to_string_pretty(report).context("JSON encoding failed")?;
-    write_atomic(&dir.join("report.json"), pretty.as_bytes())?;
-    Ok(Value::Object(files))
+    write_atomic(&files.report_json, to_pretty(report)?.as_bytes())?;
+    Ok(files)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use lcbc_eval::report::VerifyReport;
+    use lcbc_eval::verify::ActionsMode;
+
+    #[test]
+    fn report_json_reads_back_as_the_typed_report() {
+        let dir = std::env::temp_dir().join(format!("lcbc-report-verify-{}", std::process::id()));
+        let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../lcbc-core/tests/fixtures/tiny");
+        let opts = Options {
+            env: lcbc_sim::EnvId::Pendulum,
+            bundle: Some(bundle),
+            grid: Some(vec![5, 4]),
+            seed: 1,
+            prev_action: 0.0,
+            batch: 8,
+            threads: 1,
+            out: Some(dir.clone()),
+            search: lcbc_eval::bundles::Search::new(),
+            actions: ActionsMode::Grid,
+            grid_points: 3,
+            samples: 4,
+            params: None,
+            allow_params_mismatch: false,
+        };
+        let o = run(&opts, &lcbc_eval::progress::Silent).unwrap();
+        let text = std::fs::read_to_string(dir.join("report.json")).unwrap();
+        let back: VerifyReport = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, o.report);
+        assert_eq!(to_pretty(&back).unwrap(), text);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
