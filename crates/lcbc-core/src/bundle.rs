@@ -83,10 +83,14 @@
 //! manifest. Each failure is a distinct [`BundleError`] naming file and field.
 
 use std::collections::BTreeMap;
+use std::fmt;
+use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::de::{self, value::MapAccessDeserializer, MapAccess, Unexpected, Visitor};
+use serde::{Deserialize, Deserializer};
 use serde_json::Value;
+use serde_path_to_error::Segment;
 use sha2::{Digest, Sha256};
 
 use crate::error::{BundleError, Result};
@@ -290,152 +294,137 @@ impl Manifest {
         self.token_count * self.token_dim
     }
 
-    /// Parse and check a manifest (no file access).
+    /// Parse and check a manifest (no file access): serde reads the types
+    /// and the presence of the fields (an error names the field's path),
+    /// then the values are checked against the limits and the contract.
     pub fn parse(text: &str, file: &Path) -> Result<Manifest, BundleError> {
         let v: Value = serde_json::from_str(text).map_err(|e| BundleError::Json {
             file: file.to_path_buf(),
             message: e.to_string(),
         })?;
-        let f = Fields { file };
-        let root = f.object(&v, "")?;
-        let version = f.int(root, "format_version")?;
-        if version != i64::from(FORMAT_VERSION) {
+        // the version first: another version may have another schema
+        let Obj(RawVersion { format_version }) = typed(&v, file)?;
+        if format_version != i64::from(FORMAT_VERSION) {
             return Err(BundleError::UnsupportedVersion {
                 file: file.to_path_buf(),
-                found: version,
+                found: format_version,
                 supported: FORMAT_VERSION,
             });
         }
-        let name = match root.get("name") {
-            None | Some(Value::Null) => None,
-            Some(Value::String(s)) => Some(s.clone()),
-            Some(_) => return Err(f.invalid("name", "must be a string")),
+        let Obj(raw): Obj<RawManifest> = typed(&v, file)?;
+        // `ensure!(ok, field, reason...)`: unless `ok`, the field is invalid for that reason
+        macro_rules! ensure {
+            ($ok:expr, $field:expr, $($reason:tt)+) => {
+                if !$ok {
+                    let (file, field) = (file.to_path_buf(), $field.to_string());
+                    let reason = format!($($reason)+);
+                    return Err(BundleError::InvalidField { file, field, reason });
+                }
+            };
+        }
+        let id = raw.env.0.id;
+        let known = [EnvId::Pendulum, EnvId::Dubins];
+        let env = known.into_iter().find(|e| e.as_str() == id);
+        let env = env.ok_or_else(|| BundleError::UnknownEnv {
+            file: file.to_path_buf(),
+            found: id.clone(),
+        })?;
+        let in_range = |field: &str, n: usize, lo: usize, hi: usize| {
+            let ok = (lo..=hi).contains(&n);
+            ensure!(ok, field, "must be in {lo}..={hi}, found {n}");
+            Ok(n)
         };
-        let env = f.object(f.req(root, "env")?, "env")?;
-        let env_id = f.string(env, "env.id")?;
-        let env_id = match env_id.as_str() {
-            "pendulum" => EnvId::Pendulum,
-            "dubins" => EnvId::Dubins,
-            other => {
-                return Err(BundleError::UnknownEnv {
-                    file: file.to_path_buf(),
-                    found: other.to_string(),
+        let frame_size = in_range("frame_size", raw.frame_size, 16, MAX_FRAME_SIZE)?;
+        let token_count = in_range("tokens.count", raw.tokens.0.count, 1, MAX_LATENT_LEN)?;
+        let token_dim = in_range("tokens.dim", raw.tokens.0.dim, 1, MAX_LATENT_LEN)?;
+        let (latent, most) = (token_count.saturating_mul(token_dim), MAX_LATENT_LEN);
+        let ok = latent <= most;
+        ensure!(ok, "tokens", "count * dim is {latent}, at most {most}");
+        let proprio_dim = in_range("proprio_dim", raw.proprio_dim, 1, MAX_VECTOR_DIM)?;
+        let action_dim = in_range("action_dim", raw.action_dim, 1, MAX_VECTOR_DIM)?;
+        // checked in the precision they are used in (f32): 1e39 is finite in f64 only
+        let corner = |field: &str, xs: &[f64]| {
+            let (n, a) = (xs.len(), action_dim);
+            ensure!(n == a, field, "must have {a} values (action_dim), has {n}");
+            let ys: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
+            let ok = ys.iter().all(|y| y.is_finite());
+            let why = "must hold numbers finite in float32";
+            ensure!(ok, field, "{why}, found {xs:?}");
+            Ok(ys)
+        };
+        let action_low = corner("action_box.low", &raw.action_box.0.low)?;
+        let action_high = corner("action_box.high", &raw.action_box.0.high)?;
+        let corners = || action_low.iter().zip(&action_high);
+        let ok = corners().all(|(l, h)| l < h);
+        ensure!(ok, "action_box", "every low must be < high");
+        // the monitor computes the centre (the fallback) and the candidate
+        // grid, low + (high - low)·t, in f32: both must stay finite
+        let ok = corners().all(|(l, h)| (h - l).is_finite() && (l + h).is_finite());
+        let why = "high - low and low + high must be finite in float32";
+        ensure!(ok, "action_box", "{why}");
+        let history = in_range("history", raw.history, 1, MAX_HISTORY)?;
+        let (row, most) = (history.saturating_mul(latent), MAX_DYNAMICS_ROW);
+        let what = "history * tokens.count * tokens.dim";
+        ensure!(row <= most, "history", "{what} is {row}, at most {most}");
+        let (alpha, found) = (raw.alpha as f32, raw.alpha);
+        let ok = alpha > 0.0 && alpha <= 1.0;
+        let why = "must be in (0, 1] in float32";
+        ensure!(ok, "alpha", "{why}, found {found:?} ({alpha:?} as float32)");
+        let (n, most) = (raw.files.len(), MAX_FILES);
+        ensure!(n <= most, "files", "lists {n} files, at most {most}");
+        let mut files = BTreeMap::new();
+        for (name, hash) in raw.files {
+            let field = format!("files.{name}");
+            let ok = hash.len() == 64 && hash.bytes().all(|b| b.is_ascii_hexdigit());
+            ensure!(ok, &field, "must be 64 hex digits (sha256), found {hash:?}");
+            ensure!(plain(&name), &field, "{NOT_PLAIN}, found {name:?}");
+            files.insert(name, hash.to_ascii_lowercase());
+        }
+        let m = raw.models.0;
+        let models = [
+            m.encoder.0.spec(Role::Encoder),
+            m.dynamics.0.spec(Role::Dynamics),
+            m.barrier.0.spec(Role::Barrier),
+            m.policy.0.spec(Role::Policy),
+        ];
+        // the parity set and every model: a plain file name, listed in `files`
+        let model_files = models
+            .iter()
+            .map(|m| (format!("models.{}.file", m.role.as_str()), &m.file));
+        for (field, name) in std::iter::once(("parity".into(), &raw.parity)).chain(model_files) {
+            ensure!(plain(name), &field, "{NOT_PLAIN}, found {name:?}");
+            if !files.contains_key(name) {
+                let (file, field) = (file.to_path_buf(), format!("files.{name}"));
+                return Err(BundleError::MissingField { file, field });
+            }
+        }
+        let robust = match raw.robust {
+            None => None,
+            Some(Obj(r)) => {
+                // into f32 rounded up, never down: a margin below the calibrated one is optimistic
+                let (e, mut epsilon) = (r.epsilon, r.epsilon as f32);
+                if f64::from(epsilon) < e {
+                    epsilon = f32::from_bits(epsilon.to_bits() + 1);
+                }
+                let ok = e >= 0.0 && epsilon.is_finite();
+                let why = "must be >= 0 and finite in float32";
+                ensure!(ok, "robust.epsilon", "{why}, found {e:?}");
+                let (ok, d) = (r.delta > 0.0 && r.delta < 1.0, r.delta);
+                ensure!(ok, "robust.delta", "must be in (0, 1), found {d:?}");
+                ensure!(r.n >= 1, "robust.n", "must be >= 1, found {}", r.n);
+                Some(Robust {
+                    epsilon,
+                    delta: r.delta,
+                    n: r.n,
+                    calibration: r.calibration,
                 })
             }
         };
-        let env_params = f.req(env, "env.params")?.clone();
-        if !env_params.is_object() {
-            return Err(f.invalid("env.params", "must be an object"));
-        }
-        let frame_size = f.positive(root, "frame_size")?;
-        if !(16..=MAX_FRAME_SIZE).contains(&frame_size) {
-            return Err(f.invalid("frame_size", &format!("must be in 16..={MAX_FRAME_SIZE}")));
-        }
-        let tokens = f.object(f.req(root, "tokens")?, "tokens")?;
-        let token_count = f.positive(tokens, "tokens.count")?;
-        let token_dim = f.positive(tokens, "tokens.dim")?;
-        let latent = token_count.saturating_mul(token_dim);
-        if latent > MAX_LATENT_LEN {
-            return Err(f.invalid(
-                "tokens",
-                &format!("count * dim is {latent}, at most {MAX_LATENT_LEN}"),
-            ));
-        }
-        let proprio_dim = f.positive(root, "proprio_dim")?;
-        let action_dim = f.positive(root, "action_dim")?;
-        for (field, v) in [("proprio_dim", proprio_dim), ("action_dim", action_dim)] {
-            if v > MAX_VECTOR_DIM {
-                return Err(f.invalid(field, &format!("must be in 1..={MAX_VECTOR_DIM}")));
-            }
-        }
-        let bx = f.object(f.req(root, "action_box")?, "action_box")?;
-        let action_low = f.floats(bx, "action_box.low", action_dim)?;
-        let action_high = f.floats(bx, "action_box.high", action_dim)?;
-        if action_low.iter().zip(&action_high).any(|(l, h)| l >= h) {
-            return Err(f.invalid("action_box", "every low must be < high"));
-        }
-        // the monitor computes the centre (the fallback) and the candidate
-        // grid, low + (high - low)·t, in f32: both must stay finite
-        if action_low
-            .iter()
-            .zip(&action_high)
-            .any(|(l, h)| !(h - l).is_finite() || !(l + h).is_finite())
-        {
-            return Err(f.invalid(
-                "action_box",
-                "high - low and low + high must be finite in float32",
-            ));
-        }
-        let history = f.positive(root, "history")?;
-        if history > MAX_HISTORY {
-            return Err(f.invalid("history", &format!("must be in 1..={MAX_HISTORY}")));
-        }
-        let row = history.saturating_mul(latent);
-        if row > MAX_DYNAMICS_ROW {
-            return Err(f.invalid(
-                "history",
-                &format!(
-                    "history * tokens.count * tokens.dim is {row}, at most {MAX_DYNAMICS_ROW}"
-                ),
-            ));
-        }
-        let alpha = f.float(root, "alpha")?;
-        if !(alpha > 0.0 && alpha <= 1.0) {
-            return Err(f.invalid("alpha", "must be in (0, 1]"));
-        }
-        let parity = f.string(root, "parity")?;
-        let files_v = f.object(f.req(root, "files")?, "files")?;
-        if files_v.len() > MAX_FILES {
-            return Err(f.invalid(
-                "files",
-                &format!("lists {} files, at most {MAX_FILES}", files_v.len()),
-            ));
-        }
-        let mut files = BTreeMap::new();
-        for (k, h) in files_v {
-            let field = format!("files.{k}");
-            let h = h
-                .as_str()
-                .ok_or_else(|| f.invalid(&field, "must be a sha256 hex string"))?;
-            if h.len() != 64 || !h.bytes().all(|b| b.is_ascii_hexdigit()) {
-                return Err(f.invalid(&field, "must be 64 hex digits"));
-            }
-            check_file_name(&f, &field, k)?;
-            files.insert(k.clone(), h.to_ascii_lowercase());
-        }
-        check_file_name(&f, "parity", &parity)?;
-        if !files.contains_key(&parity) {
-            return Err(f.missing(&format!("files.{parity}")));
-        }
-        let training = f.req(root, "training")?.clone();
-        let tr = f.object(&training, "training")?;
-        for k in ["config", "metrics"] {
-            if !f.req(tr, &format!("training.{k}"))?.is_object() {
-                return Err(f.invalid(&format!("training.{k}"), "must be an object"));
-            }
-        }
-        let models_v = f.object(f.req(root, "models")?, "models")?;
-        let mut models = Vec::with_capacity(4);
-        for role in Role::ALL {
-            let spec = f.model(models_v, role)?;
-            check_file_name(&f, &format!("models.{}.file", role.as_str()), &spec.file)?;
-            if !files.contains_key(&spec.file) {
-                return Err(f.missing(&format!("files.{}", spec.file)));
-            }
-            models.push(spec);
-        }
-        let models: [ModelSpec; 4] = models
-            .try_into()
-            .map_err(|_| f.invalid("models", "expected four models"))?;
-        let robust = match root.get("robust") {
-            None | Some(Value::Null) => None,
-            Some(v) => Some(f.robust(v)?),
-        };
         let m = Manifest {
             format_version: FORMAT_VERSION,
-            name,
-            env: env_id,
-            env_params,
+            name: raw.name,
+            env,
+            env_params: Value::Object(raw.env.0.params),
             frame_size,
             token_count,
             token_dim,
@@ -446,9 +435,10 @@ impl Manifest {
             history,
             alpha,
             models,
-            parity,
+            parity: raw.parity,
             files,
-            training,
+            // the whole object, not only the two fields the schema requires
+            training: v.get("training").cloned().unwrap_or_default(),
             robust,
         };
         m.check_contract(file)?;
@@ -593,214 +583,203 @@ fn fmt_dims(d: &[usize]) -> String {
         .join(", ")
 }
 
-fn check_file_name(f: &Fields<'_>, field: &str, name: &str) -> Result<(), BundleError> {
-    let p = Path::new(name);
-    let plain = p.components().count() == 1
-        && matches!(p.components().next(), Some(std::path::Component::Normal(_)));
-    if name.is_empty() || !plain {
-        return Err(f.invalid(field, "must be a plain file name inside the bundle"));
-    }
-    Ok(())
+const NOT_PLAIN: &str = "must be a plain file name inside the bundle";
+
+/// Whether `name` is a plain file name inside the bundle (no folder, no `..`).
+fn plain(name: &str) -> bool {
+    let mut parts = Path::new(name).components();
+    let first = parts.next();
+    matches!(first, Some(std::path::Component::Normal(_))) && parts.next().is_none()
 }
 
-/// Typed field access over a JSON document, with errors naming file and field.
-struct Fields<'a> {
-    file: &'a Path,
+// ---- the manifest as written: serde checks types and presence, `parse` the values ----
+
+/// Deserializes `v` as `T`; an error names the field's path (see [`field_error`]).
+fn typed<'v, T: Deserialize<'v>>(v: &'v Value, file: &Path) -> Result<T, BundleError> {
+    serde_path_to_error::deserialize(v).map_err(|e| field_error(file, &e))
 }
 
-type Obj = serde_json::Map<String, Value>;
+/// The manifest error of serde's error at path `p`: "missing field `x`" is
+/// `MissingField("p.x")`; a `null` for a field counts as missing too,
+/// `MissingField("p")`; any other is `InvalidField("p")` (`<root>` for the
+/// document) with serde's reason in JSON's words.
+fn field_error(file: &Path, e: &serde_path_to_error::Error<serde_json::Error>) -> BundleError {
+    let path = Some(e.path().to_string()).filter(|p| p != ".");
+    let msg = e.inner().to_string();
+    let file = file.to_path_buf();
+    let tail = msg.strip_prefix("missing field `");
+    if let Some(x) = tail.and_then(|m| m.strip_suffix('`')) {
+        let field = path.map_or(x.to_string(), |p| format!("{p}.{x}"));
+        return BundleError::MissingField { file, field };
+    }
+    let keyed = matches!(e.path().iter().next_back(), Some(Segment::Map { .. }));
+    let field = path.unwrap_or_else(|| "<root>".into());
+    if keyed && msg.starts_with("invalid type: null,") {
+        return BundleError::MissingField { file, field };
+    }
+    let reason = [
+        ("type: sequence,", "type: array,"),
+        ("type: map,", "type: object,"),
+        ("expected a sequence", "expected an array"),
+        ("expected a map", "expected an object"),
+        ("expected usize", "expected a non-negative integer"),
+        ("expected u64", "expected a non-negative integer"),
+        ("expected i64", "expected an integer"),
+        ("expected f64", "expected a number"),
+    ]
+    .iter()
+    .fold(msg, |m, (rust, json)| m.replace(rust, json));
+    BundleError::InvalidField {
+        file,
+        field,
+        reason,
+    }
+}
 
-impl Fields<'_> {
-    fn missing(&self, field: &str) -> BundleError {
-        BundleError::MissingField {
-            file: self.file.to_path_buf(),
-            field: field.to_string(),
+/// A JSON object read as `T` (serde's derive would also take an array, positionally).
+struct Obj<T>(T);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Obj<T> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Object<T>(PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for Object<T> {
+            type Value = T;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("an object")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
+                T::deserialize(MapAccessDeserializer::new(map))
+            }
         }
+        d.deserialize_map(Object(PhantomData)).map(Obj)
     }
-    fn invalid(&self, field: &str, reason: &str) -> BundleError {
-        BundleError::InvalidField {
-            file: self.file.to_path_buf(),
-            field: field.to_string(),
-            reason: reason.to_string(),
-        }
-    }
-    fn leaf(field: &str) -> &str {
-        field.rsplit('.').next().unwrap_or(field)
-    }
-    fn req<'v>(&self, o: &'v Obj, field: &str) -> Result<&'v Value, BundleError> {
-        match o.get(Self::leaf(field)) {
-            None | Some(Value::Null) => Err(self.missing(field)),
-            Some(v) => Ok(v),
-        }
-    }
-    fn object<'v>(&self, v: &'v Value, field: &str) -> Result<&'v Obj, BundleError> {
-        v.as_object().ok_or_else(|| {
-            self.invalid(
-                if field.is_empty() { "<root>" } else { field },
-                "must be an object",
-            )
-        })
-    }
-    fn int(&self, o: &Obj, field: &str) -> Result<i64, BundleError> {
-        self.req(o, field)?
-            .as_i64()
-            .ok_or_else(|| self.invalid(field, "must be an integer"))
-    }
-    fn positive(&self, o: &Obj, field: &str) -> Result<usize, BundleError> {
-        let n = self.int(o, field)?;
-        if n <= 0 || n > 1 << 20 {
-            return Err(self.invalid(field, "must be a positive integer"));
-        }
-        usize::try_from(n).map_err(|_| self.invalid(field, "must be a positive integer"))
-    }
-    fn float(&self, o: &Obj, field: &str) -> Result<f32, BundleError> {
-        let x = self
-            .req(o, field)?
-            .as_f64()
-            .ok_or_else(|| self.invalid(field, "must be a number"))?;
-        // checked in the precision it is used in (f32): 1e39 is finite in f64 only
-        let y = x as f32;
-        if !x.is_finite() || !y.is_finite() {
-            return Err(self.invalid(field, "must be finite in float32"));
-        }
-        Ok(y)
-    }
-    fn robust(&self, v: &Value) -> Result<Robust, BundleError> {
-        let o = self.object(v, "robust")?;
-        let eps = self
-            .req(o, "robust.epsilon")?
-            .as_f64()
-            .ok_or_else(|| self.invalid("robust.epsilon", "must be a number"))?;
-        // checked in the precision it is used in (f32)
-        if !(eps >= 0.0 && (eps as f32).is_finite()) {
-            return Err(self.invalid("robust.epsilon", "must be finite and >= 0"));
-        }
-        let delta = self
-            .req(o, "robust.delta")?
-            .as_f64()
-            .ok_or_else(|| self.invalid("robust.delta", "must be a number"))?;
-        if !(delta > 0.0 && delta < 1.0) {
-            return Err(self.invalid("robust.delta", "must be in (0, 1)"));
-        }
-        let n = self
-            .req(o, "robust.n")?
-            .as_u64()
-            .filter(|&n| n >= 1)
-            .ok_or_else(|| self.invalid("robust.n", "must be a positive integer"))?;
-        let calibration = o.get("calibration").cloned().unwrap_or(Value::Null);
-        // rounded up, never down: a margin below the calibrated one would be optimistic
-        let mut e32 = eps as f32;
-        if f64::from(e32) < eps {
-            e32 = f32::from_bits(e32.to_bits() + 1);
-        }
-        if !e32.is_finite() {
-            return Err(self.invalid("robust.epsilon", "must be finite and >= 0"));
-        }
-        Ok(Robust {
-            epsilon: e32,
-            delta,
-            n,
-            calibration,
-        })
-    }
-    fn string(&self, o: &Obj, field: &str) -> Result<String, BundleError> {
-        self.req(o, field)?
-            .as_str()
-            .map(str::to_string)
-            .ok_or_else(|| self.invalid(field, "must be a string"))
-    }
-    fn floats(&self, o: &Obj, field: &str, n: usize) -> Result<Vec<f32>, BundleError> {
-        let a = self
-            .req(o, field)?
-            .as_array()
-            .ok_or_else(|| self.invalid(field, "must be an array of numbers"))?;
-        if a.len() != n {
-            return Err(self.invalid(
-                field,
-                &format!("must have {n} values (action_dim), has {}", a.len()),
-            ));
-        }
-        // checked in the precision they are used in (f32): 1e39 is finite in f64 only
-        a.iter()
-            .map(|x| match x.as_f64().map(|v| v as f32) {
-                Some(v) if v.is_finite() => Ok(v),
-                _ => Err(self.invalid(field, "must hold numbers finite in float32")),
-            })
-            .collect()
-    }
-    fn model(&self, models: &Obj, role: Role) -> Result<ModelSpec, BundleError> {
-        let base = format!("models.{}", role.as_str());
-        let m = match models.get(role.as_str()) {
-            None | Some(Value::Null) => return Err(self.missing(&base)),
-            Some(v) => self.object(v, &base)?,
+}
+
+// Unknown fields are accepted (and ignored) everywhere, as they always were.
+
+#[derive(Deserialize)]
+struct RawVersion {
+    format_version: i64,
+}
+
+#[derive(Deserialize)]
+struct RawManifest {
+    name: Option<String>,
+    env: Obj<RawEnv>,
+    frame_size: usize,
+    tokens: Obj<RawTokens>,
+    proprio_dim: usize,
+    action_dim: usize,
+    action_box: Obj<RawBox>,
+    history: usize,
+    alpha: f64,
+    parity: String,
+    files: BTreeMap<String, String>,
+    #[allow(dead_code)] // checked only: `Manifest::training` is the whole object
+    training: Obj<RawTraining>,
+    models: Obj<RawModels>,
+    robust: Option<Obj<RawRobust>>,
+}
+
+#[derive(Deserialize)]
+struct RawEnv {
+    id: String,
+    params: serde_json::Map<String, Value>,
+}
+
+#[derive(Deserialize)]
+struct RawTokens {
+    count: usize,
+    dim: usize,
+}
+
+#[derive(Deserialize)]
+struct RawBox {
+    low: Vec<f64>,
+    high: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+#[allow(dead_code)] // checked only
+struct RawTraining {
+    config: serde_json::Map<String, Value>,
+    metrics: serde_json::Map<String, Value>,
+}
+
+#[derive(Deserialize)]
+struct RawModels {
+    encoder: Obj<RawModel>,
+    dynamics: Obj<RawModel>,
+    barrier: Obj<RawModel>,
+    policy: Obj<RawModel>,
+}
+
+#[derive(Deserialize)]
+struct RawModel {
+    file: String,
+    inputs: Vec<Obj<RawTensor>>,
+    outputs: Vec<Obj<RawTensor>>,
+}
+
+impl RawModel {
+    fn spec(self, role: Role) -> ModelSpec {
+        let specs = |ts: Vec<Obj<RawTensor>>| {
+            let spec = |Obj(t): Obj<RawTensor>| TensorSpec {
+                name: t.name,
+                dtype: t.dtype,
+                shape: t.shape.into_iter().map(|RawDim(d)| d).collect(),
+            };
+            ts.into_iter().map(spec).collect()
         };
-        let file = match m.get("file") {
-            None | Some(Value::Null) => return Err(self.missing(&format!("{base}.file"))),
-            Some(v) => v
-                .as_str()
-                .ok_or_else(|| self.invalid(&format!("{base}.file"), "must be a string"))?
-                .to_string(),
-        };
-        let inputs = self.tensors(m, &format!("{base}.inputs"))?;
-        let outputs = self.tensors(m, &format!("{base}.outputs"))?;
-        Ok(ModelSpec {
+        let (file, inputs, outputs) = (self.file, specs(self.inputs), specs(self.outputs));
+        ModelSpec {
             role,
             file,
             inputs,
             outputs,
-        })
-    }
-    fn tensors(&self, m: &Obj, field: &str) -> Result<Vec<TensorSpec>, BundleError> {
-        let arr = self
-            .req(m, field)?
-            .as_array()
-            .ok_or_else(|| self.invalid(field, "must be an array"))?;
-        let mut out = Vec::with_capacity(arr.len());
-        for (i, t) in arr.iter().enumerate() {
-            let base = format!("{field}[{i}]");
-            let o = self.object(t, &base)?;
-            let get = |k: &str| match o.get(k) {
-                None | Some(Value::Null) => Err(self.missing(&format!("{base}.{k}"))),
-                Some(v) => Ok(v),
-            };
-            let name = get("name")?
-                .as_str()
-                .ok_or_else(|| self.invalid(&format!("{base}.name"), "must be a string"))?
-                .to_string();
-            let dtype = match get("dtype")?.as_str() {
-                Some("uint8") => DType::U8,
-                Some("float32") => DType::F32,
-                _ => {
-                    return Err(
-                        self.invalid(&format!("{base}.dtype"), "must be \"uint8\" or \"float32\"")
-                    )
-                }
-            };
-            let shape =
-                get("shape")?
-                    .as_array()
-                    .ok_or_else(|| self.invalid(&format!("{base}.shape"), "must be an array"))?
-                    .iter()
-                    .map(|d| match d {
-                        Value::String(s) => Ok(Dim::Dynamic(s.clone())),
-                        Value::Number(n) => n
-                            .as_u64()
-                            .and_then(|n| usize::try_from(n).ok())
-                            .map(Dim::Fixed)
-                            .ok_or_else(|| {
-                                self.invalid(
-                                    &format!("{base}.shape"),
-                                    "dims must be non-negative integers or names",
-                                )
-                            }),
-                        _ => Err(self
-                            .invalid(&format!("{base}.shape"), "dims must be integers or names")),
-                    })
-                    .collect::<Result<Vec<_>, _>>()?;
-            out.push(TensorSpec { name, dtype, shape });
         }
-        Ok(out)
     }
+}
+
+#[derive(Deserialize)]
+struct RawTensor {
+    name: String,
+    #[serde(deserialize_with = "dtype")]
+    dtype: DType,
+    shape: Vec<RawDim>,
+}
+
+fn dtype<'de, D: Deserializer<'de>>(d: D) -> Result<DType, D::Error> {
+    let s = String::deserialize(d)?;
+    let known = [DType::U8, DType::F32];
+    let dtype = known.into_iter().find(|t| t.as_str() == s);
+    let expected = &"\"uint8\" or \"float32\"";
+    dtype.ok_or_else(|| de::Error::invalid_value(Unexpected::Str(&s), expected))
+}
+
+/// A dim: a non-negative integer (fixed) or a string (dynamic).
+struct RawDim(Dim);
+
+impl<'de> Deserialize<'de> for RawDim {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = Value::deserialize(d)?;
+        match (v.as_u64().and_then(|n| usize::try_from(n).ok()), v) {
+            (Some(n), _) => Ok(RawDim(Dim::Fixed(n))),
+            (None, Value::String(s)) => Ok(RawDim(Dim::Dynamic(s))),
+            (None, v) => Err(de::Error::custom(format!(
+                "expected a dim (a non-negative integer or a name), found {v}"
+            ))),
+        }
+    }
+}
+
+#[derive(Deserialize)]
+struct RawRobust {
+    epsilon: f64,
+    delta: f64,
+    n: u64,
+    #[serde(default)]
+    calibration: Value,
 }
 
 /// A bundle whose manifest and file hashes have been checked; model bytes are held in memory
