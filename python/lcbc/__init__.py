@@ -35,6 +35,7 @@ from ._lcbc import (
     simulate,
     step,
     verify,
+    verify_merge,
     viable,
 )
 
@@ -68,6 +69,7 @@ __all__ = [
     "simulate",
     "step",
     "verify",
+    "verify_merge",
     "viable",
 ]
 

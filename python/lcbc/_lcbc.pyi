@@ -228,6 +228,11 @@ class Monitor:
 
 from collections.abc import Sequence as _Sequence
 
+def verify_merge(dirs: _Sequence[str | _os.PathLike[str]], out: str | _os.PathLike[str] | None = None) -> dict[str, _Any]:
+    """Merge every shard's partial report (``verify(..., shard=(k, n), out=dir)``)
+    into what one ``verify`` run returns (and writes into ``out``), bit for bit.
+    A missing, repeated or foreign shard raises ``ValueError``."""
+
 def verify(
     env: str,
     bundle: str | _os.PathLike[str] | None = None,
@@ -243,8 +248,14 @@ def verify(
     samples: int = 0,
     params: dict[str, _Any] | None = None,
     allow_params_mismatch: bool = False,
+    shard: tuple[int, int] | None = None,
 ) -> dict[str, _Any]:
     """Check a bundle's barrier certificate over a state grid, as ``lcbc verify``.
+
+    ``shard=(k, n)`` (``--shard K/N``): only shard ``k`` of ``n`` of the points,
+    written as ``out``/partial.json (``out`` required); returns ``shard``,
+    ``points`` (its range), ``of_points``, ``partial_json``, ``sweep_seconds``.
+    :func:`verify_merge` merges every shard into this function's result.
 
     ``params``: the true system's parameters (default: lcbc-sim's); a parameter
     the bundle's ``env.params`` records differently raises ``ValueError`` unless

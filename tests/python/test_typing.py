@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = {
     "Monitor", "LcbcError", "BundleError", "RuntimeLoadError", "InputError", "InferenceError", "ConfigError",
     "simulate", "verify", "bundles", "step", "render", "Renderer", "contains", "sample", "reference_action",
-    "proprio", "env_info", "generate", "EpisodeStream", "viable", "onnx_runtime_log", "ENVS", "SETS", "envs",
+    "proprio", "env_info", "generate", "EpisodeStream", "viable", "onnx_runtime_log", "verify_merge", "ENVS", "SETS", "envs",
     "__version__",
 }
 

@@ -43,11 +43,21 @@ enum Command {
     Simulate(simulate::SimulateArgs),
     /// Check the barrier certificate over a grid of states: B, the policy's
     /// action, and the ΔB condition under the world model and the true
-    /// dynamics; exit 0 when it holds, 1 when violated, 2 on error.
+    /// dynamics; exit 0 when it holds, 1 when violated, 2 on error. With
+    /// `--shard K/N` one slice of it; `lcbc verify merge DIR...` merges the
+    /// shards into the single run's report.
     Verify(verify::VerifyArgs),
     /// List the shipped bundles (name and folder): each name can be passed
     /// as `--bundle NAME`, `bundle="NAME"` or `lcbc.Monitor("NAME")`.
     Bundles(bundles::BundlesArgs),
+}
+
+/// `lcbc verify merge DIR...`: parsed apart from `verify`'s own flags.
+#[derive(Debug, Parser)]
+#[command(name = "lcbc verify merge", version, about = "Merge the partial reports of every shard of one verify run (`lcbc verify --shard K/N --out DIR`) into the report a single run gives; exit 0 when the certificate holds, 1 when violated, 2 on error (a missing, repeated or foreign shard)")]
+struct MergeCli {
+    #[command(flatten)]
+    args: verify::MergeArgs,
 }
 
 /// Parses `args` (the first is the program name), runs the command and
@@ -73,6 +83,19 @@ where
         let _ = writeln!(std::io::stderr(), "error: {which} is closed");
         return EXIT_ERROR;
     }
+    let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
+    if args.get(1).is_some_and(|a| a == "verify") && args.get(2).is_some_and(|a| a == "merge") {
+        let rest = std::iter::once(OsString::from("lcbc verify merge")).chain(args[3..].iter().cloned());
+        let result = match MergeCli::try_parse_from(rest) {
+            Ok(m) => verify::run_merge(&m.args, search),
+            Err(e) => {
+                let code = if e.use_stderr() { EXIT_ERROR } else { EXIT_OK };
+                let _ = e.print();
+                return code;
+            }
+        };
+        return finish(result);
+    }
     let cli = match Cli::try_parse_from(args) {
         Ok(cli) => cli,
         Err(e) => {
@@ -87,6 +110,11 @@ where
         Command::Verify(args) => verify::run(&args, search),
         Command::Bundles(args) => bundles::run(&args, search),
     };
+    finish(result)
+}
+
+/// The exit code of a command's result (its error printed on stderr).
+fn finish(result: anyhow::Result<u8>) -> u8 {
     // The wheel calls this from Python, where Rust's exit-time flush never runs.
     let _ = std::io::Write::flush(&mut std::io::stdout());
     match result {

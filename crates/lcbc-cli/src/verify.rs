@@ -7,6 +7,7 @@ use crate::short;
 use anyhow::Result;
 use clap::Args;
 use lcbc_eval::bundles::Search;
+use lcbc_eval::shard::Shard;
 use lcbc_eval::grid::{fmt_grid, GridSpec};
 use lcbc_eval::report::{to_json, Candidates, Coverage, Heatmap, PointVerdict};
 use lcbc_eval::verify::{default_threads, ActionsMode, Options, Outcome, MAX_GRID_POINTS};
@@ -61,6 +62,23 @@ pub struct VerifyArgs {
     /// Verify even when the true system's parameters differ from the bundle's training parameters (env.params); the difference is reported.
     #[arg(long)]
     pub allow_params_mismatch: bool,
+    /// Evaluate only shard K of N (0-based) of the points and write its partial.json into --out; merge every shard's folder with `lcbc verify merge DIR...` into the report a single run gives.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<Shard>,
+}
+
+/// Arguments of `lcbc verify merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The folders (or partial.json files) of every shard of one run.
+    #[arg(required = true, value_name = "DIR")]
+    pub dirs: Vec<PathBuf>,
+    /// Directory for the merged run's report.json, cells.csv and heatmaps.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object on stdout instead of the text summary.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// The run options of the command-line flags.
@@ -90,9 +108,41 @@ pub fn run(args: &VerifyArgs, search: &Search) -> Result<u8> {
     opts.search = search.clone();
     // `--json` is for programs: stdout has the one object, stderr stays
     // quiet unless there is an error (as in `lcbc simulate`)
-    let o = lcbc_report::verify::run(&opts, &Bar::new(!args.json))?;
+    let bar = Bar::new(!args.json);
+    if let Some(shard) = args.shard {
+        let p = lcbc_report::verify::run_shard(&opts, shard, &bar)?;
+        let summary = serde_json::json!({
+            "command": "verify",
+            "shard": p.shard,
+            "points": [p.start, p.end],
+            "of_points": p.key.points,
+            "partial_json": opts.out.as_ref().map(|d| d.join("partial.json")),
+            "sweep_seconds": p.sweep_seconds,
+        });
+        if args.json {
+            print_line(&summary.to_string())?;
+        } else {
+            print_line(&format!(
+                "lcbc verify: shard {}/{}: points {}..{} of {} evaluated in {:.2} s; merge every shard's folder with `lcbc verify merge DIR...`",
+                p.shard.k, p.shard.n, p.start, p.end, p.key.points, p.sweep_seconds
+            ))?;
+        }
+        return Ok(EXIT_OK);
+    }
+    let o = lcbc_report::verify::run(&opts, &bar)?;
+    report_outcome(&o, args.json)
+}
+
+/// Runs `lcbc verify merge`.
+pub fn run_merge(args: &MergeArgs, search: &Search) -> Result<u8> {
+    let o = lcbc_report::verify::merge(&args.dirs, args.out.as_deref(), search)?;
+    report_outcome(&o, args.json)
+}
+
+/// Prints a verify outcome (text or `--json`) and returns its exit code.
+fn report_outcome(o: &Outcome, json: bool) -> Result<u8> {
     let code = if o.holds { EXIT_OK } else { EXIT_VIOLATED };
-    if args.json {
+    if json {
         // the report with `files` and `timing`, keys sorted as in report.json
         let mut v = to_json(&o.report)?;
         if let Some(files) = &o.files {
@@ -101,7 +151,7 @@ pub fn run(args: &VerifyArgs, search: &Search) -> Result<u8> {
         v["timing"] = to_json(&o.timing)?;
         print_line(&serde_json::to_string(&v)?)?;
     } else {
-        print_line(text_summary(&o).trim_end())?;
+        print_line(text_summary(o).trim_end())?;
     }
     Ok(code)
 }

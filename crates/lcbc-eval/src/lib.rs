@@ -22,6 +22,7 @@ pub mod history;
 pub mod params;
 pub mod progress;
 pub mod report;
+pub mod shard;
 pub mod simulate;
 pub mod stats;
 pub mod verify;

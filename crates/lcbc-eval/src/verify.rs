@@ -294,7 +294,7 @@ pub struct Cells {
     pub history: Vec<f64>,
     /// Whether the history passed its check.
     pub history_ok: Vec<bool>,
-    /// In C / in U.
+    /// In C.
     pub in_c: Vec<bool>,
     /// In U.
     pub in_u: Vec<bool>,
@@ -386,6 +386,36 @@ impl Cells {
         (r, t, bad)
     }
     /// Splits off the points `at..` into a new `Cells` (same settings).
+    /// Fills what follows from the states and the swept values: C, U,
+    /// viability and both statuses (after a sweep, or after merging shards).
+    pub(crate) fn derive(&mut self, env: &Env) {
+        let (in_c, in_u, viable) = self
+            .states
+            .chunks_exact(self.dim.max(1))
+            .map(|s| {
+                (
+                    env.contains(SetKind::C, s),
+                    env.contains(SetKind::U, s),
+                    lcbc_sim::sets::viability::viable(env, s),
+                )
+            })
+            .fold((Vec::new(), Vec::new(), Vec::new()), |mut acc, (c, u, v)| {
+                acc.0.push(c);
+                acc.1.push(u);
+                acc.2.push(v);
+                acc
+            });
+        (self.in_c, self.in_u, self.viable) = (in_c, in_u, viable);
+        let alpha = self.alpha;
+        let status = |next: &[f32]| -> Vec<Status> {
+            (0..self.b_now.len())
+                .map(|i| Status::of(self.b_now[i], next[i], alpha, self.history_ok[i]))
+                .collect()
+        };
+        self.status_model = status(&self.b_next_model);
+        self.status_true = status(&self.b_next_true);
+    }
+
     fn split_off(&mut self, at: usize) -> Cells {
         let (dim, h, k, a) = (
             self.dim,
@@ -627,7 +657,7 @@ fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<
 
 /// Runs the sweep (no files): the per-cell values, with `cands` (`[K, A]`,
 /// empty for π only) checked at every cell.
-fn sweep(
+pub(crate) fn sweep(
     opts: &Options,
     bundle: &Bundle,
     env: &Env,
@@ -730,21 +760,7 @@ fn sweep(
         cells.cand_b_model.extend(r.cand_b_model);
         cells.cand_b_true.extend(r.cand_b_true);
     }
-    for s in states.chunks_exact(dim) {
-        cells.in_c.push(env.contains(SetKind::C, s));
-        cells.in_u.push(env.contains(SetKind::U, s));
-        cells.viable.push(lcbc_sim::sets::viability::viable(env, s));
-    }
-    let alpha = mf.alpha;
-    for i in 0..n {
-        let ok = cells.history_ok[i];
-        cells
-            .status_model
-            .push(Status::of(cells.b_now[i], cells.b_next_model[i], alpha, ok));
-        cells
-            .status_true
-            .push(Status::of(cells.b_now[i], cells.b_next_true[i], alpha, ok));
-    }
+    cells.derive(env);
     let s = session_s.into_inner().unwrap_or_else(|p| p.into_inner());
     Ok((cells, s))
 }
@@ -1214,9 +1230,33 @@ fn build_report(
     Ok((report, holds))
 }
 
-/// Runs a whole verify: the sweep and the report (the files are lcbc-report's).
-pub fn verify(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
-    let t0 = Instant::now();
+/// A verify run prepared from its options: every limit checked, the true
+/// system and the bundle open, the points (grid cells, then samples) drawn.
+pub(crate) struct Plan {
+    /// Grid shape.
+    pub(crate) shape: Vec<usize>,
+    /// Grid cells (the samples follow them in `states`).
+    pub(crate) n: usize,
+    pub(crate) env: Env,
+    pub(crate) params_check: Json,
+    pub(crate) bundle: Bundle,
+    pub(crate) axes: Vec<(&'static str, Vec<f64>)>,
+    /// Candidate actions `[K, A]` (empty: π only).
+    pub(crate) cands: Vec<f32>,
+    /// Every point's state, `[n + samples, dim]`.
+    pub(crate) states: Vec<f64>,
+}
+
+impl Plan {
+    /// Cells and samples.
+    pub(crate) fn points(&self) -> usize {
+        self.states.len() / self.env.state_dim()
+    }
+}
+
+/// Checks `opts` (every size before anything is allocated for it), opens the
+/// true system and the bundle, and draws the points.
+pub(crate) fn prepare(opts: &Options) -> Result<Plan> {
     // every size the caller controls is checked before anything is allocated
     // (or any bundle read): the grid first, as counts
     let shape = opts.grid.clone().unwrap_or_else(|| default_grid(opts.env));
@@ -1285,29 +1325,60 @@ pub fn verify(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
     if opts.samples > 0 {
         states.extend(env.sample(SetKind::D, opts.samples, opts.seed)?);
     }
-    let total_points = n + opts.samples;
+    Ok(Plan {
+        shape,
+        n,
+        env,
+        params_check,
+        bundle,
+        axes,
+        cands,
+        states,
+    })
+}
+
+/// The outcome of the swept `cells` (all of the plan's points, in order):
+/// the samples split off, the report and the verdict.
+pub(crate) fn finish(opts: &Options, plan: Plan, mut cells: Cells, timing: Timing) -> Result<Outcome> {
+    let samples_n = plan.points() - plan.n;
+    let mut samples = (samples_n > 0).then(|| cells.split_off(plan.n));
+    cells.shape = plan.shape.clone();
+    if let Some(s) = samples.as_mut() {
+        s.shape = vec![samples_n];
+    }
+    let (report, holds) = build_report(
+        opts,
+        &plan.bundle,
+        &plan.env,
+        &plan.axes,
+        &cells,
+        samples.as_ref(),
+        plan.params_check,
+    )?;
+    Ok(Outcome {
+        report,
+        cells,
+        samples,
+        env: plan.env,
+        axes: plan.axes,
+        files: None,
+        timing,
+        holds,
+    })
+}
+
+/// Runs a whole verify: the sweep and the report (the files are lcbc-report's).
+pub fn verify(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
+    let t0 = Instant::now();
+    let plan = prepare(opts)?;
+    let total_points = plan.points();
     progress.start("verify", total_points as u64);
     let t_load = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let swept = sweep(opts, &bundle, &env, &states, &cands, progress);
+    let swept = sweep(opts, &plan.bundle, &plan.env, &plan.states, &plan.cands, progress);
     progress.finish();
-    let (mut cells, session_s) = swept?;
-    drop(states);
-    let mut samples = (opts.samples > 0).then(|| cells.split_off(n));
-    cells.shape = shape.clone();
-    if let Some(s) = samples.as_mut() {
-        s.shape = vec![opts.samples];
-    }
+    let (cells, session_s) = swept?;
     let sweep_s = t1.elapsed().as_secs_f64();
-    let (report, holds) = build_report(
-        opts,
-        &bundle,
-        &env,
-        &axes,
-        &cells,
-        samples.as_ref(),
-        params_check,
-    )?;
     let timing = Timing {
         seconds: t0.elapsed().as_secs_f64(),
         setup_seconds: t_load,
@@ -1317,16 +1388,7 @@ pub fn verify(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
         threads: opts.threads,
         batch: opts.batch,
     };
-    Ok(Outcome {
-        report,
-        cells,
-        samples,
-        env,
-        axes,
-        files: None,
-        timing,
-        holds,
-    })
+    finish(opts, plan, cells, timing)
 }
 
 /// The default number of worker threads.

@@ -118,3 +118,31 @@ fn simulate_is_deterministic_and_counts_its_episodes() {
     let other = simulate::simulate(&simulate::Options { seed: 12, ..o.clone() }, &Silent).unwrap();
     assert_ne!(a.episodes[0].states, other.episodes[0].states);
 }
+
+#[test]
+fn merged_shards_are_the_single_run_bit_for_bit() {
+    use lcbc_eval::shard::{merge, verify_shard, Shard};
+    let single = verify::verify(&opts(), &Silent).unwrap();
+    for n in [1usize, 2, 7, 64] {
+        let mut parts: Vec<_> = (0..n)
+            .map(|k| verify_shard(&opts(), Shard::new(k, n).unwrap(), &Silent).unwrap())
+            .collect();
+        parts.reverse(); // the order they are given in does not matter
+        let merged = merge(parts, None, &Search::new()).unwrap();
+        assert_eq!(merged.report, single.report, "{n} shards");
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&merged.cells.cand_b_true), bits(&single.cells.cand_b_true));
+        assert_eq!(merged.holds, single.holds);
+    }
+    // refusals: a missing shard, a repeated one, another run's
+    let part = |k, n, o: &Options| verify_shard(o, Shard::new(k, n).unwrap(), &Silent).unwrap();
+    let e = merge(vec![part(0, 2, &opts())], None, &Search::new()).unwrap_err();
+    assert!(e.to_string().contains("missing"), "{e}");
+    let e = merge(vec![part(0, 2, &opts()), part(0, 2, &opts())], None, &Search::new()).unwrap_err();
+    assert!(e.to_string().contains("more than once"), "{e}");
+    let other = Options { seed: 4, ..opts() };
+    let e = merge(vec![part(0, 2, &opts()), part(1, 2, &other)], None, &Search::new()).unwrap_err();
+    assert!(e.to_string().contains("seed"), "{e}");
+    let e = merge(vec![part(0, 2, &opts()), part(1, 3, &opts())], None, &Search::new()).unwrap_err();
+    assert!(e.to_string().contains("shards"), "{e}");
+}

@@ -14,6 +14,7 @@
 
 use std::path::PathBuf;
 
+use lcbc_eval::shard::Shard;
 use lcbc_eval::verify::{self as verify_cli, Cells};
 use lcbc_sim::EnvId;
 use numpy::ndarray::{ArrayD, IxDyn};
@@ -173,7 +174,7 @@ fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 /// system's parameters (default: lcbc-sim's); a mismatch with the bundle's
 /// `env.params` raises `ValueError` unless `allow_params_mismatch`.
 #[pyfunction]
-#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0, params=None, allow_params_mismatch=false))]
+#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0, params=None, allow_params_mismatch=false, shard=None))]
 #[allow(clippy::too_many_arguments)]
 fn verify<'py>(
     py: Python<'py>,
@@ -191,7 +192,15 @@ fn verify<'py>(
     samples: i64,
     params: Option<&Bound<'py, PyAny>>,
     allow_params_mismatch: bool,
+    shard: Option<(i64, i64)>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let shard = shard
+        .map(|(k, n)| {
+            let k = usize::try_from(k).map_err(|_| PyValueError::new_err("shard K must be >= 0"))?;
+            let n = usize::try_from(n).map_err(|_| PyValueError::new_err("shard N must be >= 1"))?;
+            Shard::new(k, n).map_err(cli_err)
+        })
+        .transpose()?;
     let params = params_text(py, params)?;
     let actions: verify_cli::ActionsMode = actions.parse().map_err(PyValueError::new_err)?;
     let grid_points = usize::try_from(grid_points)
@@ -242,9 +251,46 @@ fn verify<'py>(
         params,
         allow_params_mismatch,
     };
+    let bar = crate::progress::Stderr::new(progress);
+    if let Some(shard) = shard {
+        let p = py
+            .detach(|| lcbc_report::verify::run_shard(&opts, shard, &bar))
+            .map_err(cli_err)?;
+        let d = PyDict::new(py);
+        d.set_item("shard", (p.shard.k, p.shard.n))?;
+        d.set_item("points", (p.start, p.end))?;
+        d.set_item("of_points", p.key.points)?;
+        d.set_item("partial_json", opts.out.as_ref().map(|o| o.join("partial.json")))?;
+        d.set_item("sweep_seconds", p.sweep_seconds)?;
+        return Ok(d);
+    }
     let o = py
-        .detach(|| lcbc_report::verify::run(&opts, &crate::progress::Stderr::new(progress)))
+        .detach(|| lcbc_report::verify::run(&opts, &bar))
         .map_err(cli_err)?;
+    outcome_dict(py, &o)
+}
+
+/// Merges the partial reports of every shard of one verify run (each a
+/// shard's `out` folder or its `partial.json`) into the report, files (with
+/// `out`) and arrays a single run gives, exactly as `verify` returns them.
+/// A missing, repeated or foreign shard raises `ValueError`.
+#[pyfunction]
+#[pyo3(signature = (dirs, out=None))]
+fn verify_merge<'py>(
+    py: Python<'py>,
+    dirs: Vec<PathBuf>,
+    out: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let search = crate::search();
+    let o = py
+        .detach(|| lcbc_report::verify::merge(&dirs, out.as_deref(), &search))
+        .map_err(cli_err)?;
+    outcome_dict(py, &o)
+}
+
+/// What `verify` and `verify_merge` return: the report with `timing`, `files`
+/// and the per-cell (and per-sample) arrays.
+fn outcome_dict<'py>(py: Python<'py>, o: &verify_cli::Outcome) -> PyResult<Bound<'py, PyDict>> {
     // the typed report straight to Python objects (pythonize: no JSON text in between)
     let d = pythonize(py, &o.report)?.cast_into::<PyDict>()?;
     d.set_item("timing", pythonize(py, &o.timing)?)?;
@@ -273,5 +319,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         }
     }
     m.add_function(wrap_pyfunction!(verify, m)?)?;
+    m.add_function(wrap_pyfunction!(verify_merge, m)?)?;
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! The files of `verify --out`: `cells.csv` (and `samples.csv` with
-//! `--samples`), the heatmaps and `report.json`, written last.
+//! `--samples`), the heatmaps and `report.json`, written last; a shard's
+//! `partial.json` ([`run_shard`]), and the merge of the partials ([`merge`]).
 
 use crate::heatmap::{self, Panel};
 use crate::image::png_bytes;
@@ -8,6 +9,7 @@ use anyhow::Result;
 use lcbc_eval::files::{remove_report, remove_stale, remove_stale_temporaries, write_atomic};
 use lcbc_eval::progress::Progress;
 use lcbc_eval::report::{to_pretty, Heatmap, VerifyFiles};
+use lcbc_eval::shard::{self, Partial, Shard};
 use lcbc_eval::verify::{verify, Cells, Options, Outcome};
 use lcbc_sim::Env;
 use std::fmt::Write as _;
@@ -22,6 +24,38 @@ pub fn run(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
         let t = Instant::now();
         o.files = Some(write(out, &o)?);
         o.timing.seconds += t.elapsed().as_secs_f64();
+    }
+    Ok(o)
+}
+
+/// Sweeps shard `shard` of the run `opts` describes and writes its
+/// `partial.json` into `opts.out` (required: the partials are merged from
+/// their folders, [`merge`]).
+pub fn run_shard(opts: &Options, shard: Shard, progress: &dyn Progress) -> Result<Partial> {
+    let Some(out) = &opts.out else {
+        anyhow::bail!("a shard (--shard, shard=) writes its partial.json into --out DIR (out=): give one");
+    };
+    let p = shard::verify_shard(opts, shard, progress)?;
+    remove_stale_temporaries(out, &["partial.json"]);
+    let text = serde_json::to_string(&p).map_err(anyhow::Error::from)?;
+    write_atomic(&out.join("partial.json"), text.as_bytes())?;
+    Ok(p)
+}
+
+/// Merges the partials in `dirs` (each a shard's folder or its
+/// `partial.json`) into the run's outcome, and writes its files into `out`
+/// as a single run would.
+pub fn merge(dirs: &[std::path::PathBuf], out: Option<&Path>, search: &lcbc_eval::bundles::Search) -> Result<Outcome> {
+    let parts = dirs
+        .iter()
+        .map(|d| shard::read(d))
+        .collect::<Result<Vec<Partial>>>()?;
+    if let Some(out) = out {
+        lcbc_eval::files::ensure_dir(out)?;
+    }
+    let mut o = shard::merge(parts, out.map(Path::to_path_buf), search)?;
+    if let Some(out) = out {
+        o.files = Some(write(out, &o)?);
     }
     Ok(o)
 }
