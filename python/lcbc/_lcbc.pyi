@@ -249,6 +249,7 @@ def verify(
     params: dict[str, _Any] | None = None,
     allow_params_mismatch: bool = False,
     shard: tuple[int, int] | None = None,
+    provider: str = "cpu",
 ) -> dict[str, _Any]:
     """Check a bundle's barrier certificate over a state grid, as ``lcbc verify``.
 
@@ -306,6 +307,7 @@ def simulate(
     heading_to_goal: float | None = None,
     params: Params | None = None,
     allow_params_mismatch: bool = False,
+    provider: str = "cpu",
 ) -> dict[str, _Any]:
     """Closed-loop episodes, as ``lcbc simulate``: the summary (``summary.json``)
     plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``

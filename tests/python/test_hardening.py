@@ -210,3 +210,8 @@ def test_p11_a_cuda_request_without_the_gpu_library_is_a_clear_error():
     with pytest.raises(lcbc.ConfigError, match="cpu or cuda"):
         lcbc.Monitor(TINY, provider="tpu")
     assert lcbc.Monitor(TINY, provider="cpu") is not None
+    with pytest.raises(lcbc.RuntimeLoadError, match="onnxruntime-gpu"):
+        lcbc.verify("pendulum", bundle=TINY, grid=(5, 5), provider="cuda")
+    with pytest.raises(lcbc.RuntimeLoadError, match="onnxruntime-gpu"):
+        lcbc.simulate("pendulum", bundle=TINY, episodes=1, steps=3, provider="cuda")
+    assert lcbc.verify("pendulum", bundle=TINY, grid=(5, 5))["provider"] == "cpu"

@@ -66,6 +66,9 @@ pub struct SimulateArgs {
     /// Simulate even when the bundle's training parameters differ from the true ones.
     #[arg(long)]
     pub allow_params_mismatch: bool,
+    /// Where the models run: cpu (the default) or cuda (needs onnxruntime-gpu and a GPU; an error otherwise). Recorded in the summary.
+    #[arg(long, default_value = "cpu", value_parser = crate::verify::parse_provider)]
+    pub provider: lcbc_eval::Provider,
 }
 
 /// Parses an env name for clap.
@@ -113,6 +116,7 @@ pub fn run(args: &SimulateArgs, search: &Search) -> Result<u8> {
         out: args.out.clone(),
         gif_size: args.gif_size as usize,
         search: search.clone(),
+        provider: args.provider,
     };
     let o = lcbc_report::simulate::run(&opts, &sc, &Bar::new(!args.json))?;
     if args.json {

@@ -62,9 +62,17 @@ pub struct VerifyArgs {
     /// Verify even when the true system's parameters differ from the bundle's training parameters (env.params); the difference is reported.
     #[arg(long)]
     pub allow_params_mismatch: bool,
+    /// Where the models run: cpu (ONNX Runtime's CPU provider, the default) or cuda (needs the onnxruntime-gpu library and a GPU; an error otherwise, never a silent fallback). Recorded in the report.
+    #[arg(long, default_value = "cpu", value_parser = parse_provider)]
+    pub provider: lcbc_eval::Provider,
     /// Evaluate only shard K of N (0-based) of the points and write its partial.json into --out; merge every shard's folder with `lcbc verify merge DIR...` into the report a single run gives.
     #[arg(long, value_name = "K/N")]
     pub shard: Option<Shard>,
+}
+
+/// Parses `--provider` for clap.
+pub fn parse_provider(s: &str) -> Result<lcbc_eval::Provider, String> {
+    s.parse()
 }
 
 /// Arguments of `lcbc verify merge`.
@@ -93,6 +101,7 @@ pub fn options(args: &VerifyArgs) -> Options {
         threads: args.threads.map_or_else(default_threads, |t| t as usize),
         out: args.out.clone(),
         search: Search::new(),
+        provider: args.provider,
         actions: args.actions,
         grid_points: args.grid_points as usize,
         // an impossible count is refused by `verify`, before anything is allocated

@@ -5,6 +5,9 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+mod common;
+use common::fixture;
+
 fn lcbc(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_lcbc"))
         .args(args)
@@ -380,4 +383,30 @@ fn simulate_takes_a_shipped_bundle_by_name() {
     let by_path = run(models.join("pendulum").to_str().unwrap());
     assert_eq!(by_name["summary"], by_path["summary"]);
     assert_eq!(by_name["bundle"]["name"], by_path["bundle"]["name"]);
+}
+
+/// `--provider cuda` on a CPU-only ONNX Runtime: exit 2 with one line saying
+/// what to install, never a silent CPU run; the provider is in the report.
+#[test]
+fn provider_cuda_without_the_gpu_library_exits_2() {
+    for cmd in [
+        &["verify", "--env", "pendulum", "--grid", "5x5"][..],
+        &["simulate", "--env", "pendulum", "--episodes", "1", "--steps", "3"][..],
+    ] {
+        let mut args = cmd.to_vec();
+        args.extend(["--bundle", "", "--provider", "cuda"]);
+        let tiny = fixture("tiny");
+        let at = args.iter().position(|a| a.is_empty()).unwrap();
+        args[at] = &tiny;
+        let out = lcbc(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(err.contains("onnxruntime-gpu") && err.contains("--provider cpu"), "{err}");
+    }
+    let out = lcbc(&["verify", "--env", "pendulum", "--grid", "5x5", "--provider", "tpu"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = lcbc(&["verify", "--env", "pendulum", "--grid", "5x5", "--json", "--bundle", &fixture("tiny")]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["provider"], "cpu");
 }

@@ -27,6 +27,9 @@ pub mod simulate;
 pub mod stats;
 pub mod verify;
 
+/// Where the models run (`--provider`).
+pub use lcbc_core::Provider;
+
 /// The error type of the engine: an error chain whose causes include the
 /// typed `lcbc_core` / `lcbc_sim` errors and [`bundles::UnknownBundle`].
 pub type Error = anyhow::Error;

@@ -31,6 +31,8 @@ pub fn to_pretty<T: Serialize>(report: &T) -> Result<String> {
 pub struct VerifyReport {
     /// `"verify"`.
     pub command: String,
+    /// Where the models ran: ONNX Runtime's execution provider (`cpu`, `cuda`).
+    pub provider: String,
     /// The lcbc version that wrote it.
     pub lcbc_version: String,
     /// The environment's name.
@@ -573,6 +575,8 @@ pub struct Heatmap {
 pub struct SimulateReport {
     /// `"simulate"`.
     pub command: String,
+    /// Where the models ran: ONNX Runtime's execution provider (`cpu`, `cuda`).
+    pub provider: String,
     /// The lcbc version that wrote it.
     pub lcbc_version: String,
     /// The environment's name.

@@ -99,6 +99,8 @@ pub struct RunKey {
     pub true_params: crate::Json,
     /// Whether a mismatch with the bundle's parameters was allowed.
     pub allow_params_mismatch: bool,
+    /// Where the models ran (`cpu`, `cuda`): shards of one run share it.
+    pub provider: String,
     /// All points of the run (cells and samples).
     pub points: usize,
 }
@@ -169,6 +171,7 @@ fn run_key(opts: &Options, plan: &crate::verify::Plan) -> Result<RunKey> {
         params: opts.params.clone(),
         true_params: crate::params::params_json(&plan.env),
         allow_params_mismatch: opts.allow_params_mismatch,
+        provider: opts.provider.as_str().into(),
         points: plan.points(),
     })
 }
@@ -262,6 +265,8 @@ fn differs(a: &RunKey, b: &RunKey) -> &'static str {
         "actions"
     } else if a.prev_action_bits != b.prev_action_bits {
         "previous action"
+    } else if a.provider != b.provider {
+        "provider"
     } else {
         "true parameters"
     }
@@ -328,6 +333,7 @@ pub fn merge(parts: Vec<Partial>, out: Option<PathBuf>, search: &bundles::Search
         samples: key.samples,
         params: key.params.clone(),
         allow_params_mismatch: key.allow_params_mismatch,
+        provider: key.provider.parse().map_err(|e: String| anyhow::anyhow!(e))?,
     };
     let plan = prepare(&opts)?;
     let now = run_key(&opts, &plan)?;

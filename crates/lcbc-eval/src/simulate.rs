@@ -416,6 +416,8 @@ pub struct Options {
     pub gif_size: usize,
     /// Where shipped bundles are looked up by name.
     pub search: bundles::Search,
+    /// Where the models run (`--provider`; the CPU by default).
+    pub provider: lcbc_core::Provider,
 }
 
 /// The result of a simulate run.
@@ -507,7 +509,10 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
                 sc.allow_params_mismatch,
             )?);
             let rt = Runtime::get().context("cannot load ONNX Runtime")?;
-            let monitor = Monitor::from_bundle(&rt, &bundle, MonitorConfig::default())
+            let monitor = Monitor::from_bundle(&rt, &bundle, MonitorConfig {
+                session: lcbc_core::SessionOptions { provider: opts.provider, ..Default::default() },
+                ..MonitorConfig::default()
+            })
                 .with_context(|| format!("cannot use bundle {}", dir.display()))?;
             let size = bundle.manifest.frame_size;
             Some((
@@ -695,6 +700,7 @@ fn build_report(
     });
     SimulateReport {
         command: "simulate".into(),
+        provider: opts.provider.as_str().into(),
         lcbc_version: env!("CARGO_PKG_VERSION").into(),
         env: env.id().as_str().into(),
         params: crate::params::params_json(env),

@@ -226,6 +226,8 @@ pub struct Options {
     pub out: Option<PathBuf>,
     /// Where shipped bundles are looked up by name.
     pub search: bundles::Search,
+    /// Where the models run (`--provider`; the CPU by default).
+    pub provider: lcbc_core::Provider,
     /// Which actions each cell checks.
     pub actions: ActionsMode,
     /// Candidates per action dim of the `--actions grid` check.
@@ -698,7 +700,7 @@ pub(crate) fn sweep(
                         *g = Some(e);
                     }
                 };
-                let mut models = match Models::load(&rt, bundle, &SessionOptions::default()) {
+                let mut models = match Models::load(&rt, bundle, &SessionOptions { provider: opts.provider, ..SessionOptions::default() }) {
                     Ok(m) => m,
                     Err(e) => return fail(anyhow!(e).context("cannot load the bundle's models")),
                 };
@@ -1159,6 +1161,7 @@ fn build_report(
     });
     let report = VerifyReport {
         command: "verify".into(),
+        provider: opts.provider.as_str().into(),
         lcbc_version: env!("CARGO_PKG_VERSION").into(),
         env: env.id().as_str().into(),
         params: crate::params::params_json(env),

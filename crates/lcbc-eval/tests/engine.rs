@@ -27,6 +27,7 @@ fn opts() -> Options {
         threads: 2,
         out: None,
         search: Search::new(),
+        provider: lcbc_core::Provider::Cpu,
         actions: ActionsMode::Grid,
         grid_points: 3,
         samples: 6,
@@ -105,6 +106,7 @@ fn simulate_is_deterministic_and_counts_its_episodes() {
         out: None,
         gif_size: 64,
         search: Search::new(),
+        provider: lcbc_core::Provider::Cpu,
     };
     let count = Count::default();
     let a = simulate::simulate_with(&o, &Scenario::default(), &count).unwrap();

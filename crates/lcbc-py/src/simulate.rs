@@ -49,7 +49,7 @@ fn parse_nominal(name: &str) -> PyResult<Nominal> {
 /// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
 /// `residual (T,)` (NaN where none) and `residual_alarm (T,)`.
 #[pyfunction]
-#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, params=None, allow_params_mismatch=false))]
+#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, params=None, allow_params_mismatch=false, provider="cpu"))]
 #[allow(clippy::too_many_arguments)]
 fn simulate<'py>(
     py: Python<'py>,
@@ -67,7 +67,9 @@ fn simulate<'py>(
     heading_to_goal: Option<f64>,
     params: Option<&Bound<'py, PyAny>>,
     allow_params_mismatch: bool,
+    provider: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let provider: lcbc_core::Provider = provider.parse().map_err(value_err)?;
     let controller = parse_controller(controller)?;
     let env: EnvId = env
         .parse()
@@ -101,6 +103,7 @@ fn simulate<'py>(
         out,
         gif_size: range(gif_size, "gif_size", 16, 1024)?,
         search: crate::search(),
+        provider,
     };
     let sc = Scenario {
         nominal: nominal.map(parse_nominal).transpose()?,

@@ -174,7 +174,7 @@ fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 /// system's parameters (default: lcbc-sim's); a mismatch with the bundle's
 /// `env.params` raises `ValueError` unless `allow_params_mismatch`.
 #[pyfunction]
-#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0, params=None, allow_params_mismatch=false, shard=None))]
+#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0, params=None, allow_params_mismatch=false, shard=None, provider="cpu"))]
 #[allow(clippy::too_many_arguments)]
 fn verify<'py>(
     py: Python<'py>,
@@ -193,7 +193,9 @@ fn verify<'py>(
     params: Option<&Bound<'py, PyAny>>,
     allow_params_mismatch: bool,
     shard: Option<(i64, i64)>,
+    provider: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let provider: lcbc_core::Provider = provider.parse().map_err(PyValueError::new_err)?;
     let shard = shard
         .map(|(k, n)| {
             let k = usize::try_from(k).map_err(|_| PyValueError::new_err("shard K must be >= 0"))?;
@@ -245,6 +247,7 @@ fn verify<'py>(
         },
         out,
         search: crate::search(),
+        provider,
         actions,
         grid_points,
         samples,
