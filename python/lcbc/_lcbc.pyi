@@ -116,7 +116,7 @@ import numpy as _np
 import numpy.typing as _npt
 
 class LcbcError(Exception):
-    """Base class of every lcbc monitor error."""
+    """Base class of every lcbc error."""
 
 class BundleError(LcbcError):
     """A wrong or damaged bundle; the message names the file and the field."""
@@ -124,14 +124,18 @@ class BundleError(LcbcError):
 class RuntimeLoadError(LcbcError):
     """ONNX Runtime could not be found or loaded; the message says how to fix it."""
 
-class InputError(LcbcError):
-    """An input has the wrong shape, dtype or value (e.g. NaN)."""
+class InputError(LcbcError, ValueError):
+    """An input has the wrong shape, dtype or value (e.g. NaN): a frame, proprio,
+    action, batch, state, parameter or option."""
 
 class InferenceError(LcbcError):
     """ONNX Runtime failed while running a model."""
 
 class ConfigError(LcbcError):
     """An invalid Monitor option."""
+
+class SamplingError(LcbcError, RuntimeError):
+    """A set sampler found too few members of the set."""
 
 class Verdict(_TypedDict):
     b_now: float

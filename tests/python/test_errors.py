@@ -51,3 +51,17 @@ OK2 = np.zeros((3, 2))
 def test_bad_inputs_raise(call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def test_every_error_is_an_lcbc_error_and_the_builtin_a_caller_catches():
+    # simulator, engine and monitor input errors are one class: an lcbc error and a ValueError
+    assert issubclass(lcbc.InputError, lcbc.LcbcError) and issubclass(lcbc.InputError, ValueError)
+    assert issubclass(lcbc.SamplingError, lcbc.LcbcError) and issubclass(lcbc.SamplingError, RuntimeError)
+    for bad in (
+        lambda: lcbc.step("pendulum", np.zeros((3, 3)), np.zeros(3)),
+        lambda: lcbc.render("pendulum", OK2, 8),
+        lambda: lcbc.verify("pendulum", grid=(0, 5)),
+        lambda: lcbc.step("cartpole", OK2, np.zeros(3)),
+    ):
+        with pytest.raises(lcbc.InputError):
+            bad()

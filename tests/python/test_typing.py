@@ -13,7 +13,7 @@ import lcbc
 
 ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = {
-    "Monitor", "LcbcError", "BundleError", "RuntimeLoadError", "InputError", "InferenceError", "ConfigError",
+    "Monitor", "LcbcError", "BundleError", "RuntimeLoadError", "InputError", "InferenceError", "ConfigError", "SamplingError",
     "simulate", "verify", "bundles", "step", "render", "Renderer", "contains", "sample", "reference_action",
     "proprio", "env_info", "generate", "EpisodeStream", "viable", "onnx_runtime_log", "verify_merge", "ENVS", "SETS", "envs",
     "__version__",

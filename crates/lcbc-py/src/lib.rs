@@ -6,6 +6,7 @@
 //! here only to turn them into clear messages; every rule lives in Rust.
 
 mod convert;
+mod error;
 mod progress;
 mod monitor;
 mod simulate;
@@ -15,18 +16,11 @@ use lcbc_sim::data::{
     generate as gen_episodes, EpisodeSpec, EpisodeStream as SimStream, Episodes, Policy,
 };
 use lcbc_sim::{Env, EnvId, SetKind, SimError};
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-/// Maps a simulation error to its Python exception: bad input is a
-/// `ValueError`; a sampler that cannot find members is a `RuntimeError`.
-fn sim_err(e: SimError) -> PyErr {
-    match e {
-        SimError::SamplingFailed { .. } => PyRuntimeError::new_err(e.to_string()),
-        other => PyValueError::new_err(other.to_string()),
-    }
-}
+use crate::error::sim_err;
 
 /// Builds an env from its name and optional parameter overrides: the dict
 /// becomes the JSON object lcbc-sim's one strict mapping reads
@@ -43,7 +37,7 @@ fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
             .map_err(|_| PyTypeError::new_err("params keys must be strings"))?;
         let number = |x: f64| {
             serde_json::Number::from_f64(x).map(serde_json::Value::Number).ok_or_else(|| {
-                PyValueError::new_err(format!("params[{key:?}] must be finite, got {x}"))
+                crate::error::input_error(format!("params[{key:?}] must be finite, got {x}"))
             })
         };
         let v = if key == "goal" {
@@ -96,7 +90,7 @@ fn states_input(env: &Env, obj: &Bound<'_, PyAny>) -> PyResult<States> {
         [k] if *k == d => (1, true),
         [n, k] if *k == d => (*n, false),
         _ => {
-            return Err(PyValueError::new_err(format!(
+            return Err(crate::error::input_error(format!(
                 "states: expected shape (N, {d}) or ({d},) for {}, got {shape:?}",
                 env.id()
             )))
@@ -118,7 +112,7 @@ fn actions_input(obj: &Bound<'_, PyAny>, states: &States) -> PyResult<Vec<f64>> 
         } else {
             format!("({0},) or ({0}, 1)", states.n)
         };
-        return Err(PyValueError::new_err(format!(
+        return Err(crate::error::input_error(format!(
             "actions: expected shape {expected}, got {shape:?}"
         )));
     }
@@ -129,16 +123,16 @@ use crate::convert::array;
 
 fn to_count(value: i64, name: &str, min: i64) -> PyResult<usize> {
     if value < min {
-        return Err(PyValueError::new_err(format!(
+        return Err(crate::error::input_error(format!(
             "{name} must be >= {min}, got {value}"
         )));
     }
     usize::try_from(value)
-        .map_err(|_| PyValueError::new_err(format!("{name} is too large: {value}")))
+        .map_err(|_| crate::error::input_error(format!("{name} is too large: {value}")))
 }
 
 fn to_seed(seed: i64) -> PyResult<u64> {
-    u64::try_from(seed).map_err(|_| PyValueError::new_err(format!("seed must be >= 0, got {seed}")))
+    u64::try_from(seed).map_err(|_| crate::error::input_error(format!("seed must be >= 0, got {seed}")))
 }
 
 fn parse_set(name: &str) -> PyResult<SetKind> {
@@ -421,7 +415,7 @@ fn env_info<'py>(
         Env::Pendulum(p) => serde_json::to_string(p),
         Env::Dubins(p) => serde_json::to_string(p),
     }
-    .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    .map_err(|e| crate::error::input_error(e.to_string()))?;
     let p = py.import("json")?.call_method1("loads", (text,))?.cast_into::<PyDict>()?;
     if let Env::Dubins(dp) = &env {
         p.set_item("goal", (dp.goal[0], dp.goal[1]))?;
@@ -434,7 +428,7 @@ fn parse_policy(name: &str) -> PyResult<Policy> {
     match name {
         "random" => Ok(Policy::RandomUniform),
         "reference" => Ok(Policy::Reference),
-        other => Err(PyValueError::new_err(format!(
+        other => Err(crate::error::input_error(format!(
             "unknown policy {other:?}: expected \"random\" or \"reference\""
         ))),
     }

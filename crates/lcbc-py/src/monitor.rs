@@ -1,91 +1,29 @@
 //! `lcbc.Monitor` and the exception hierarchy of lcbc-core.
 //!
 //! A thin layer: convert numpy arrays, call [`lcbc_core::Monitor`] with the GIL
-//! released, and map errors in one place ([`core_err`]):
-//!
-//! ```text
-//! LcbcError(Exception)
-//! ├── BundleError        a wrong or damaged bundle (names file and field)
-//! ├── RuntimeLoadError   ONNX Runtime not found / not loadable (says how to fix)
-//! ├── InputError         a frame, proprio, action or batch of the wrong size or value
-//! ├── InferenceError     ONNX Runtime failed, or a model returned a wrong shape
-//! └── ConfigError        an invalid Monitor option
-//! ```
-//!
-//! Decisions are plain dicts; every rule lives in Rust.
+//! released; errors map in `crate::error`. Decisions are plain dicts; every
+//! rule lives in Rust.
 
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Duration;
 
+use crate::error::{core_err, input_error, BundleError, ConfigError};
 use lcbc_core::{
     Decision, Error as CoreError, Manifest, Monitor as CoreMonitor, MonitorConfig, Runtime,
     SessionOptions, Verdict, WarmUp,
 };
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray};
-use pyo3::create_exception;
-use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-create_exception!(
-    lcbc,
-    LcbcError,
-    PyException,
-    "Base class of every lcbc monitor error."
-);
-create_exception!(
-    lcbc,
-    BundleError,
-    LcbcError,
-    "A wrong or damaged bundle; the message names the file and the field."
-);
-create_exception!(
-    lcbc,
-    RuntimeLoadError,
-    LcbcError,
-    "ONNX Runtime could not be found or loaded; the message says how to fix it."
-);
-create_exception!(
-    lcbc,
-    InputError,
-    LcbcError,
-    "An input has the wrong shape, dtype or value (e.g. NaN)."
-);
-create_exception!(
-    lcbc,
-    InferenceError,
-    LcbcError,
-    "ONNX Runtime failed while running a model."
-);
-create_exception!(lcbc, ConfigError, LcbcError, "An invalid Monitor option.");
+
 
 /// The longest `deadline_ms` (one day).
 const MAX_DEADLINE: Duration = Duration::from_secs(86_400);
 
-/// The one place core errors become Python exceptions.
-fn core_err(e: CoreError) -> PyErr {
-    let msg = e.to_string();
-    core_err_with(&e, msg)
-}
-
-/// The exception class of a core error, carrying `msg` (the verify and
-/// simulate functions pass the message with its context chain).
-pub(crate) fn core_err_with(e: &CoreError, msg: String) -> PyErr {
-    match e {
-        CoreError::Runtime(_) => RuntimeLoadError::new_err(msg),
-        CoreError::Bundle(_) => BundleError::new_err(msg),
-        CoreError::InvalidInput { .. } => InputError::new_err(msg),
-        CoreError::Inference { .. } | CoreError::OutputShape { .. } => InferenceError::new_err(msg),
-        CoreError::Config { .. } => ConfigError::new_err(msg),
-        // the core's errors are non-exhaustive: a variant added later is
-        // still an lcbc error until it gets its own class here
-        _ => LcbcError::new_err(msg),
-    }
-}
-
 fn untyped<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, PyUntypedArray>> {
-    crate::convert::untyped(obj, what, InputError::new_err)
+    crate::convert::untyped(obj, what, input_error)
 }
 
 /// A float32 copy of `obj` and its shape.
@@ -96,7 +34,7 @@ fn f32_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<f32>, Vec<usiz
         "float32",
         true,
         "a numeric array",
-        InputError::new_err,
+        input_error,
     )
 }
 
@@ -111,7 +49,7 @@ fn frames_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Frames, Vec<usi
     if a.is_instance_of::<PyArrayDyn<u8>>() {
         let t = a
             .cast_into::<PyArrayDyn<u8>>()
-            .map_err(|_| InputError::new_err(format!("{what}: could not read uint8 array")))?;
+            .map_err(|_| input_error(format!("{what}: could not read uint8 array")))?;
         let ro = t.readonly();
         let v = ro.as_array();
         return Ok((Frames::U8(v.iter().copied().collect()), v.shape().to_vec()));
@@ -124,7 +62,7 @@ use crate::convert::array;
 
 fn expect_shape(what: &str, got: &[usize], want: &[usize]) -> PyResult<()> {
     if got != want {
-        return Err(InputError::new_err(format!(
+        return Err(input_error(format!(
             "{what}: expected shape {want:?}, got {got:?}"
         )));
     }
@@ -447,7 +385,7 @@ impl Monitor {
             [k, x] if *x == ad => *k,
             [k] if ad == 1 => *k,
             _ => {
-                return Err(InputError::new_err(format!(
+                return Err(input_error(format!(
                     "actions: expected shape (K, {ad}), got {shape:?}"
                 )))
             }
@@ -523,13 +461,13 @@ impl Monitor {
     ) -> PyResult<Bound<'py, PyAny>> {
         let (f, shape) = frames_input(frames, "frames")?;
         let Frames::U8(f) = f else {
-            return Err(InputError::new_err("frames: expected dtype uint8"));
+            return Err(input_error("frames: expected dtype uint8"));
         };
         let [s0, s1, _] = self.frame_shape();
         let n = match shape.as_slice() {
             [n, a, b, 3] if *a == s0 && *b == s1 => *n,
             _ => {
-                return Err(InputError::new_err(format!(
+                return Err(input_error(format!(
                     "frames: expected shape (N, {s0}, {s1}, 3), got {shape:?}"
                 )))
             }
@@ -633,13 +571,7 @@ impl Monitor {
 
 /// Add `Monitor` and the exception classes to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    let py = m.py();
     m.add_class::<Monitor>()?;
-    m.add("LcbcError", py.get_type::<LcbcError>())?;
-    m.add("BundleError", py.get_type::<BundleError>())?;
-    m.add("RuntimeLoadError", py.get_type::<RuntimeLoadError>())?;
-    m.add("InputError", py.get_type::<InputError>())?;
-    m.add("InferenceError", py.get_type::<InferenceError>())?;
-    m.add("ConfigError", py.get_type::<ConfigError>())?;
+    crate::error::register(m)?;
     Ok(())
 }

@@ -10,14 +10,14 @@ use std::path::PathBuf;
 
 use lcbc_eval::simulate::{self as sim_cli, ControllerKind, Crossing, Nominal, Scenario};
 use lcbc_sim::{EnvId, SetKind};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use crate::verify::{cli_err, params_text};
+use crate::error::cli_err;
+use crate::verify::params_text;
 
 fn value_err(msg: String) -> PyErr {
-    PyValueError::new_err(msg)
+    crate::error::input_error(msg)
 }
 
 fn parse_controller(name: &str) -> PyResult<ControllerKind> {

@@ -14,38 +14,16 @@
 
 use std::path::PathBuf;
 
+use lcbc_eval::grid::grid_index;
 use lcbc_eval::shard::Shard;
 use lcbc_eval::verify::{self as verify_cli, Cells};
 use lcbc_sim::EnvId;
-use numpy::ndarray::{ArrayD, IxDyn};
-use numpy::IntoPyArray;
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use pythonize::pythonize;
 
-use crate::monitor::{core_err_with, BundleError, RuntimeLoadError};
-
-/// The one place engine errors become Python exceptions (`verify` and `simulate`).
-pub(crate) fn cli_err(e: lcbc_eval::Error) -> PyErr {
-    let msg = format!("{e:#}");
-    for cause in e.chain() {
-        if cause.downcast_ref::<lcbc_core::BundleError>().is_some()
-            || cause
-                .downcast_ref::<lcbc_eval::bundles::UnknownBundle>()
-                .is_some()
-        {
-            return BundleError::new_err(msg);
-        }
-        if cause.downcast_ref::<lcbc_core::RuntimeError>().is_some() {
-            return RuntimeLoadError::new_err(msg);
-        }
-        if let Some(core) = cause.downcast_ref::<lcbc_core::Error>() {
-            return core_err_with(core, msg);
-        }
-    }
-    PyValueError::new_err(msg)
-}
+use crate::error::cli_err;
 
 /// The true system's parameters, a dict (or its JSON text), as JSON text for
 /// the CLI's checks (`verify` and `simulate`).
@@ -74,19 +52,10 @@ pub(crate) fn params_text(
     })
 }
 
-fn arr<'py, T: numpy::Element>(
-    py: Python<'py>,
-    data: Vec<T>,
-    shape: &[usize],
-) -> PyResult<Bound<'py, PyAny>> {
-    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
-        .map_err(|e| PyValueError::new_err(e.to_string()))?;
-    Ok(a.into_pyarray(py).into_any())
-}
 
 fn env_id(name: &str) -> PyResult<EnvId> {
     name.parse()
-        .map_err(|e: lcbc_sim::SimError| PyValueError::new_err(e.to_string()))
+        .map_err(|e: lcbc_sim::SimError| crate::error::input_error(e.to_string()))
 }
 
 fn cells_dict<'py>(py: Python<'py>, c: &Cells) -> PyResult<Bound<'py, PyDict>> {
@@ -95,46 +64,40 @@ fn cells_dict<'py>(py: Python<'py>, c: &Cells) -> PyResult<Bound<'py, PyDict>> {
     let nd = c.shape.len();
     let mut idx = Vec::with_capacity(n * nd);
     for i in 0..n {
-        let mut rem = i;
-        let mut v = vec![0i64; nd];
-        for (k, s) in c.shape.iter().enumerate().rev() {
-            v[k] = (rem % s) as i64;
-            rem /= s;
-        }
-        idx.extend(v);
+        idx.extend(grid_index(i, &c.shape).into_iter().map(|v| v as i64));
     }
     d.set_item("shape", c.shape.clone())?;
-    d.set_item("index", arr(py, idx, &[n, nd])?)?;
-    d.set_item("states", arr(py, c.states.clone(), &[n, dim])?)?;
-    d.set_item("history", arr(py, c.history.clone(), &[n, h, dim])?)?;
-    d.set_item("history_ok", arr(py, c.history_ok.clone(), &[n])?)?;
-    d.set_item("in_c", arr(py, c.in_c.clone(), &[n])?)?;
-    d.set_item("in_u", arr(py, c.in_u.clone(), &[n])?)?;
-    d.set_item("b_now", arr(py, c.b_now.clone(), &[n])?)?;
-    d.set_item("action", arr(py, c.action.clone(), &[n, 1])?)?;
-    d.set_item("b_next_model", arr(py, c.b_next_model.clone(), &[n])?)?;
-    d.set_item("b_next_true", arr(py, c.b_next_true.clone(), &[n])?)?;
-    d.set_item("next_states", arr(py, c.next_states.clone(), &[n, dim])?)?;
-    d.set_item("margin_model", arr(py, c.margin(&c.b_next_model), &[n])?)?;
-    d.set_item("margin_true", arr(py, c.margin(&c.b_next_true), &[n])?)?;
+    d.set_item("index", crate::convert::array(py, &[n, nd], idx)?)?;
+    d.set_item("states", crate::convert::array(py, &[n, dim], c.states.clone())?)?;
+    d.set_item("history", crate::convert::array(py, &[n, h, dim], c.history.clone())?)?;
+    d.set_item("history_ok", crate::convert::array(py, &[n], c.history_ok.clone())?)?;
+    d.set_item("in_c", crate::convert::array(py, &[n], c.in_c.clone())?)?;
+    d.set_item("in_u", crate::convert::array(py, &[n], c.in_u.clone())?)?;
+    d.set_item("b_now", crate::convert::array(py, &[n], c.b_now.clone())?)?;
+    d.set_item("action", crate::convert::array(py, &[n, 1], c.action.clone())?)?;
+    d.set_item("b_next_model", crate::convert::array(py, &[n], c.b_next_model.clone())?)?;
+    d.set_item("b_next_true", crate::convert::array(py, &[n], c.b_next_true.clone())?)?;
+    d.set_item("next_states", crate::convert::array(py, &[n, dim], c.next_states.clone())?)?;
+    d.set_item("margin_model", crate::convert::array(py, &[n], c.margin(&c.b_next_model))?)?;
+    d.set_item("margin_true", crate::convert::array(py, &[n], c.margin(&c.b_next_true))?)?;
     let codes = |s: &[verify_cli::Status]| s.iter().map(|x| x.code()).collect::<Vec<i8>>();
-    d.set_item("status_model", arr(py, codes(&c.status_model), &[n])?)?;
-    d.set_item("status_true", arr(py, codes(&c.status_true), &[n])?)?;
-    d.set_item("viable", arr(py, c.viable.clone(), &[n])?)?;
+    d.set_item("status_model", crate::convert::array(py, &[n], codes(&c.status_model))?)?;
+    d.set_item("status_true", crate::convert::array(py, &[n], codes(&c.status_true))?)?;
+    d.set_item("viable", crate::convert::array(py, &[n], c.viable.clone())?)?;
     let k = c.n_candidates();
     if k > 0 {
         let a = c.action_dim.max(1);
-        d.set_item("candidates", arr(py, c.candidates.clone(), &[k, a])?)?;
-        d.set_item("cand_b_model", arr(py, c.cand_b_model.clone(), &[n, k])?)?;
-        d.set_item("cand_b_true", arr(py, c.cand_b_true.clone(), &[n, k])?)?;
+        d.set_item("candidates", crate::convert::array(py, &[k, a], c.candidates.clone())?)?;
+        d.set_item("cand_b_model", crate::convert::array(py, &[n, k], c.cand_b_model.clone())?)?;
+        d.set_item("cand_b_true", crate::convert::array(py, &[n, k], c.cand_b_true.clone())?)?;
         let flags = |f: &dyn Fn(usize, usize) -> bool| -> Vec<bool> {
             (0..n * k).map(|r| f(r / k, r % k)).collect()
         };
         d.set_item(
             "robust_ok",
-            arr(py, flags(&|i, j| c.robust_ok(i, j)), &[n, k])?,
+            crate::convert::array(py, &[n, k], flags(&|i, j| c.robust_ok(i, j)))?,
         )?;
-        d.set_item("true_ok", arr(py, flags(&|i, j| c.true_ok(i, j)), &[n, k])?)?;
+        d.set_item("true_ok", crate::convert::array(py, &[n, k], flags(&|i, j| c.true_ok(i, j)))?)?;
     }
     Ok(d)
 }
@@ -145,7 +108,7 @@ fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
         return text
             .parse::<verify_cli::GridSpec>()
             .map(|s| s.0)
-            .map_err(PyValueError::new_err);
+            .map_err(crate::error::input_error);
     }
     let counts: Vec<i64> = g.extract().map_err(|_| {
         PyTypeError::new_err(format!(
@@ -160,7 +123,7 @@ fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
             usize::try_from(n)
                 .ok()
                 .filter(|&n| n >= 1)
-                .ok_or_else(|| PyValueError::new_err("grid counts must be >= 1"))
+                .ok_or_else(|| crate::error::input_error("grid counts must be >= 1"))
         })
         .collect()
 }
@@ -195,21 +158,21 @@ fn verify<'py>(
     shard: Option<(i64, i64)>,
     provider: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let provider: lcbc_core::Provider = provider.parse().map_err(PyValueError::new_err)?;
+    let provider: lcbc_core::Provider = provider.parse().map_err(crate::error::input_error)?;
     let shard = shard
         .map(|(k, n)| {
-            let k = usize::try_from(k).map_err(|_| PyValueError::new_err("shard K must be >= 0"))?;
-            let n = usize::try_from(n).map_err(|_| PyValueError::new_err("shard N must be >= 1"))?;
+            let k = usize::try_from(k).map_err(|_| crate::error::input_error("shard K must be >= 0"))?;
+            let n = usize::try_from(n).map_err(|_| crate::error::input_error("shard N must be >= 1"))?;
             Shard::new(k, n).map_err(cli_err)
         })
         .transpose()?;
     let params = params_text(py, params)?;
-    let actions: verify_cli::ActionsMode = actions.parse().map_err(PyValueError::new_err)?;
+    let actions: verify_cli::ActionsMode = actions.parse().map_err(crate::error::input_error)?;
     let grid_points = usize::try_from(grid_points)
         .ok()
         .filter(|&g| (1..=verify_cli::MAX_GRID_POINTS).contains(&g))
         .ok_or_else(|| {
-            PyValueError::new_err(format!(
+            crate::error::input_error(format!(
                 "grid_points must be in 1..={}, got {grid_points}",
                 verify_cli::MAX_GRID_POINTS
             ))
@@ -218,7 +181,7 @@ fn verify<'py>(
         .ok()
         .filter(|&s| s <= verify_cli::MAX_SAMPLES)
         .ok_or_else(|| {
-            PyValueError::new_err(format!(
+            crate::error::input_error(format!(
                 "samples must be in 0..={}, got {samples}",
                 verify_cli::MAX_SAMPLES
             ))
@@ -232,7 +195,7 @@ fn verify<'py>(
         usize::try_from(v)
             .ok()
             .filter(|&n| n >= 1)
-            .ok_or_else(|| PyValueError::new_err(format!("{name} must be >= 1")))
+            .ok_or_else(|| crate::error::input_error(format!("{name} must be >= 1")))
     };
     let opts = verify_cli::Options {
         env: env_id(env)?,

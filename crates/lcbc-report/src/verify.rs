@@ -71,7 +71,7 @@ const OUTPUT_FILES: [&str; 6] = [
 ];
 
 /// One CSV float: shortest round-trip form, `NaN` for NaN.
-fn f(v: f64) -> String {
+fn csv_float(v: f64) -> String {
     if v.is_nan() {
         "NaN".into()
     } else {
@@ -102,18 +102,12 @@ fn points_csv(env: &Env, cells: &Cells, shape: Option<&[usize]>) -> String {
     for i in 0..cells.len() {
         let _ = write!(csv, "{i}");
         if let Some(shape) = shape {
-            let mut rem = i;
-            let mut idx = vec![0; shape.len()];
-            for (k, d) in shape.iter().enumerate().rev() {
-                idx[k] = rem % d;
-                rem /= d;
-            }
-            for v in idx {
+            for v in lcbc_eval::grid::grid_index(i, shape) {
                 let _ = write!(csv, ",{v}");
             }
         }
         for v in &cells.states[i * dim..(i + 1) * dim] {
-            let _ = write!(csv, ",{}", f(*v));
+            let _ = write!(csv, ",{}", csv_float(*v));
         }
         let b = cells.b_now[i];
         let cert = cells.certified(i);
@@ -124,12 +118,12 @@ fn points_csv(env: &Env, cells: &Cells, shape: Option<&[usize]>) -> String {
             u8::from(cells.in_c[i]),
             u8::from(cells.in_u[i]),
             u8::from(cells.history_ok[i]),
-            f(f64::from(b)),
-            f(f64::from(cells.action[i])),
-            f(f64::from(cells.b_next_model[i])),
-            f(f64::from(cells.b_next_true[i])),
-            f(m_model[i]),
-            f(m_true[i]),
+            csv_float(f64::from(b)),
+            csv_float(f64::from(cells.action[i])),
+            csv_float(f64::from(cells.b_next_model[i])),
+            csv_float(f64::from(cells.b_next_true[i])),
+            csv_float(m_model[i]),
+            csv_float(m_true[i]),
             cells.status_model[i].as_str(),
             cells.status_true[i].as_str(),
             u8::from(cert),
