@@ -1,86 +1,12 @@
-//! The bundle: the contract between `train/` and the run-time monitor.
+//! The bundle: the contract between `train/` and the run-time monitor
+//! (`docs/bundle.md` is its specification: the files, `manifest.json`, the
+//! tensor names and shapes, `parity.json`, and what loading checks).
 //!
-//! A bundle is a folder:
-//!
-//! ```text
-//! manifest.json    this schema (format_version 1)
-//! encoder.onnx     frames  uint8   [N,S,S,3]                 -> tokens       float32 [N,T,D]
-//! dynamics.onnx    tokens  float32 [N,H,T,D],
-//!                  actions float32 [N,H,A],
-//!                  proprio float32 [N,H,P]                   -> next_tokens  float32 [N,T,D],
-//!                                                               next_proprio float32 [N,P]
-//! barrier.onnx     tokens  float32 [N,T,D], proprio [N,P]    -> barrier      float32 [N,1] or [N]
-//! policy.onnx      tokens  float32 [N,T,D], proprio [N,P]    -> action       float32 [N,A] (in the action box)
-//! parity.json      inputs and reference outputs of each model (see [`ParitySet`])
-//! ```
-//!
-//! The tensor names above are fixed by the contract. `N` is a dynamic batch dim
-//! in every model; the normalisation of frames lives inside the encoder graph.
-//!
-//! `manifest.json` (every field required unless marked optional):
-//!
-//! ```json
-//! {
-//!   "format_version": 1,
-//!   "name": "pendulum-small",                      // optional
-//!   "env": {"id": "pendulum", "params": {...}},     // id: "pendulum" | "dubins"; params: free-form object
-//!   "frame_size": 64,                               // S
-//!   "tokens": {"count": 64, "dim": 64},             // T, D
-//!   "proprio_dim": 1,                               // P
-//!   "action_dim": 1,                                // A
-//!   "action_box": {"low": [-6.0], "high": [6.0]},   // A values each, low < high
-//!   "history": 3,                                   // H >= 1
-//!   "alpha": 0.9,                                   // ok <=> B(next) <= alpha * B(now); 0 < alpha <= 1
-//!   "models": {
-//!     "encoder":  {"file": "encoder.onnx",
-//!                  "inputs":  [{"name": "frames", "dtype": "uint8", "shape": ["N", 64, 64, 3]}],
-//!                  "outputs": [{"name": "tokens", "dtype": "float32", "shape": ["N", 64, 64]}]},
-//!     "dynamics": {...}, "barrier": {...}, "policy": {...}
-//!   },
-//!   "parity": "parity.json",
-//!   "files": {"encoder.onnx": "<sha256 hex>", ..., "parity.json": "<sha256 hex>"},
-//!   "training": {"config": {...}, "metrics": {...}},  // free-form objects
-//!   "robust": {"epsilon": 0.004, "delta": 0.01, "n": 4000,   // optional (see below)
-//!              "calibration": {...}}                         // free-form
-//! }
-//! ```
-//!
-//! `robust` (optional) is the calibrated margin of the run-time check
-//! (ARCHITECTURE.md, "The certificate"): the monitor's check is
-//! `B_model(next) + epsilon <= alpha * B(now)`, where `epsilon` is a
-//! split-conformal `(1 - delta)` quantile of the one-sided residual
-//! `B_true(next) - B_model(next)` (only an optimistic model makes a robust pass
-//! wrong) over `n` calibration transitions disjoint from training, read into f32
-//! rounded up. `epsilon` must be
-//! finite and `>= 0`, `delta` in `(0, 1)`, `n >= 1`. A bundle without it is
-//! checked with `epsilon = 0` (the plain condition), and says so.
-//!
-//! Shapes list integers for fixed dims and strings for dynamic ones (the batch
-//! dim must be dynamic).
-//!
-//! # Limits
-//!
-//! Every size a manifest controls is bounded before anything is allocated
-//! for it: `frame_size` in `16..=`[`MAX_FRAME_SIZE`], `history` in
-//! `1..=`[`MAX_HISTORY`], `proprio_dim` and `action_dim` in
-//! `1..=`[`MAX_VECTOR_DIM`], `tokens.count · tokens.dim <=`
-//! [`MAX_LATENT_LEN`] and `history · tokens.count · tokens.dim <=`
-//! [`MAX_DYNAMICS_ROW`] (one dynamics row), at most [`MAX_FILES`] entries in
-//! `files`. Every number is checked in the precision it is used in:
-//! `action_box` and `alpha` are used as f32, so a value finite in f64 but not
-//! in f32 (`1e39`) is refused, and so is a box whose width `high - low` or
-//! sum `low + high` (the centre) overflows f32.
-//!
-//! Files are read only when they are regular files (after symlinks): a FIFO,
-//! a device (`/dev/zero`) or a folder is refused before it is read (a FIFO is
-//! opened non-blocking, so swapping one in after the check cannot hang the
-//! read either), and no more than [`MAX_MANIFEST_BYTES`] (the manifest) or
-//! [`MAX_FILE_BYTES`] (every other file) are read. [`Bundle::open`] checks, before any number is
-//! computed: the schema and version, that every file the manifest names is
-//! listed in `files` with a matching sha256, and that the declared signatures
-//! agree with the declared dims; [`crate::Models::load`] then checks each ONNX
-//! model's actual inputs and outputs (names, dtypes, shapes) against the
-//! manifest. Each failure is a distinct [`BundleError`] naming file and field.
+//! [`Bundle::open`] reads and checks a bundle folder: every file a regular
+//! file under its size cap, its sha256 against the manifest, the manifest
+//! parsed by serde with every field's path in the errors ([`Manifest::parse`])
+//! and checked against the model contract; [`ParitySet`] holds the reference
+//! inputs and outputs. Nothing here runs a model.
 
 use std::collections::BTreeMap;
 use std::fmt;

@@ -1,92 +1,13 @@
 //! The run-time monitor: history, B, π, d, the robust ΔB check, the Simplex
 //! switch and the fail-safe (ARCHITECTURE.md, "Data flow", "The certificate").
 //!
-//! # History
-//!
-//! [`Monitor::observe`] encodes a frame and pushes `(z_t, p_t)`; the monitor
-//! keeps the last H entries. The action applied after each observation is
-//! recorded by [`Monitor::filter`] (automatically) or [`Monitor::commit`]; if an
-//! observation gets no action before the next one, the monitor assumes the
-//! fallback action was applied. [`Monitor::check`]`(a)` feeds the dynamics
-//! `z_{t-H+1..t}`, `a_{t-H+1..t}`, `p_{t-H+1..t}` where the last action slot is
-//! the candidate `a`.
-//!
-//! # Warm-up (fewer than H observations)
-//!
-//! With [`WarmUp::Pad`] (default) the missing older slots repeat the oldest
-//! entry (its latent, proprio and action; the candidate if the oldest entry is
-//! the current one) for [`Monitor::check`] and [`Monitor::check_many`], and
-//! every decision is flagged `warming_up`; the filter itself applies π's action
-//! ([`Reason::BackupPolicy`]) until H observations exist: a padded history is
-//! outside what ε was calibrated on and what `lcbc verify` checks, while π's
-//! certificate reads only the latest observation. With
-//! [`WarmUp::Fallback`] the filter returns the fallback action with reason
-//! [`Reason::WarmingUp`] until H observations exist.
-//!
-//! # The check
-//!
-//! Every check ([`Monitor::check`], [`Monitor::check_many`] and the filter's
-//! own) is the robust condition `B(next) + ε <= α·B(now)`
-//! ([`filter::robust_condition`]), where ε is [`MonitorConfig::epsilon`] or,
-//! when that is `None`, the bundle's calibrated margin for the world model's
-//! error in B ([`Manifest::epsilon`]; 0 for a bundle without a `robust`
-//! section, which is the plain condition). [`Monitor::epsilon`] is the one in
-//! force; each [`Verdict`] carries the ε it was judged with.
-//!
-//! # Decisions (simplex-style)
-//!
-//! [`Monitor::filter`] never fails. It applies the first of:
-//!
-//! 1. the nominal action, if its robust check passes ([`Reason::NominalOk`]);
-//! 2. the candidate of the action grid nearest (Euclidean) the nominal whose
-//!    robust check passes, the grid evaluated in one batched dynamics +
-//!    barrier call ([`Reason::NominalUnsafe`]);
-//! 3. the bundle's policy π at the latest observation
-//!    ([`Reason::BackupPolicy`]): the controller `lcbc verify` certifies under
-//!    the true dynamics. Its verdict is computed and recorded, and it is
-//!    applied even when its robust check fails (then `verdict.ok` is false).
-//!
-//! An out-of-box nominal is clipped into the box and flagged
-//! `nominal_clipped` (π's action is clipped too). A bad input, an inference
-//! error, a non-finite value (π's action included), a missed deadline or, with
-//! [`WarmUp::Fallback`], too short a history gives the configured fallback
-//! action with its [`Reason`]. The [`DecisionKind`] follows from the reason
-//! ([`Reason::kind`]). Every call yields exactly one action and one
-//! [`StepRecord`].
-//!
-//! # Residual
-//!
-//! When an observation arrives and the previous step's decision applied an
-//! action with a computed verdict, the monitor records the residual
-//! `B(observed now) − B(next)` predicted for that action (positive: the world
-//! model was optimistic) in the decision and its record; it is NaN when there
-//! is none (the first observation, after a fallback, after a
-//! [`Monitor::commit`] of an action of the caller's, after
-//! [`Monitor::reset`], after a failed observation). `residual_alarm` is
-//! raised while the residual has exceeded ε on
-//! [`MonitorConfig::residual_alarm_steps`] consecutive observations (an
-//! observation without a residual breaks the run). The residual is recorded
-//! and flagged, never used to correct predictions: a persistent bias of the
-//! world model could be corrected online, but the tail of its error cannot,
-//! so ε stays what the guarantee rests on.
-//!
-//! # Deadline
-//!
-//! [`MonitorConfig::deadline`] is measured from the start of `observe`. It is
-//! checked when `filter` starts, before the candidate batch, before the
-//! backup policy and at the end; a step past it returns the fallback action
-//! with [`Reason::DeadlineMissed`] (the work not yet done is skipped). A model
-//! run in progress is not interrupted, so a step can overrun the deadline by
-//! the run it is in (for the shipped bundles, the 21-candidate batch is the
-//! longest, a few ms).
-//!
-//! # Real-time use
-//!
-//! A step makes a few dozen small heap allocations, most of them inside ONNX
-//! Runtime's session runs; none grows with the number of steps (the 100 000-step
-//! soak test checks that memory stays bounded). Loading is the slow part:
-//! finding ONNX Runtime may ask a Python interpreter where the `onnxruntime`
-//! package is, unless `ORT_DYLIB_PATH` is set (see [`crate::runtime`]).
+//! [`Monitor::observe`] encodes a frame into the history; [`Monitor::check`]
+//! and [`Monitor::check_many`] judge candidate actions with the robust
+//! condition `B(next) + ε <= α·B(now)`; [`Monitor::filter`] never fails and
+//! applies the nominal if it passes, else the nearest passing candidate, else
+//! π ([`Reason`] says which); every call yields one action and one
+//! [`StepRecord`]. Warm-up, residuals, deadlines and the fallback are
+//! specified in `docs/monitor.md`.
 
 use std::time::{Duration, Instant};
 
