@@ -54,7 +54,11 @@ enum Command {
 
 /// `lcbc verify merge DIR...`: parsed apart from `verify`'s own flags.
 #[derive(Debug, Parser)]
-#[command(name = "lcbc verify merge", version, about = "Merge the partial reports of every shard of one verify run (`lcbc verify --shard K/N --out DIR`) into the report a single run gives; exit 0 when the certificate holds, 1 when violated, 2 on error (a missing, repeated or foreign shard)")]
+#[command(
+    name = "lcbc verify merge",
+    version,
+    about = "Merge the partial reports of every shard of one verify run (`lcbc verify --shard K/N --out DIR`) into the report a single run gives; exit 0 when the certificate holds, 1 when violated, 2 on error (a missing, repeated or foreign shard)"
+)]
 struct MergeCli {
     #[command(flatten)]
     args: verify::MergeArgs,
@@ -85,7 +89,8 @@ where
     }
     let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
     if args.get(1).is_some_and(|a| a == "verify") && args.get(2).is_some_and(|a| a == "merge") {
-        let rest = std::iter::once(OsString::from("lcbc verify merge")).chain(args[3..].iter().cloned());
+        let rest =
+            std::iter::once(OsString::from("lcbc verify merge")).chain(args[3..].iter().cloned());
         let result = match MergeCli::try_parse_from(rest) {
             Ok(m) => verify::run_merge(&m.args, search),
             Err(e) => {

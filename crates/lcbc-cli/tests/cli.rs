@@ -391,7 +391,15 @@ fn simulate_takes_a_shipped_bundle_by_name() {
 fn provider_cuda_without_the_gpu_library_exits_2() {
     for cmd in [
         &["verify", "--env", "pendulum", "--grid", "5x5"][..],
-        &["simulate", "--env", "pendulum", "--episodes", "1", "--steps", "3"][..],
+        &[
+            "simulate",
+            "--env",
+            "pendulum",
+            "--episodes",
+            "1",
+            "--steps",
+            "3",
+        ][..],
     ] {
         let mut args = cmd.to_vec();
         args.extend(["--bundle", "", "--provider", "cuda"]);
@@ -402,11 +410,31 @@ fn provider_cuda_without_the_gpu_library_exits_2() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert_eq!(err.lines().count(), 1, "{err}");
-        assert!(err.contains("onnxruntime-gpu") && err.contains("--provider cpu"), "{err}");
+        assert!(
+            err.contains("onnxruntime-gpu") && err.contains("--provider cpu"),
+            "{err}"
+        );
     }
-    let out = lcbc(&["verify", "--env", "pendulum", "--grid", "5x5", "--provider", "tpu"]);
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "pendulum",
+        "--grid",
+        "5x5",
+        "--provider",
+        "tpu",
+    ]);
     assert_eq!(out.status.code(), Some(2));
-    let out = lcbc(&["verify", "--env", "pendulum", "--grid", "5x5", "--json", "--bundle", &fixture("tiny")]);
+    let out = lcbc(&[
+        "verify",
+        "--env",
+        "pendulum",
+        "--grid",
+        "5x5",
+        "--json",
+        "--bundle",
+        &fixture("tiny"),
+    ]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["provider"], "cpu");
 }

@@ -206,10 +206,12 @@ impl Runtime {
 
     /// A session builder configured with `opts`.
     pub(crate) fn builder(&self, opts: &SessionOptions) -> Result<SessionBuilder, crate::Error> {
-        let b = self.base_builder(opts).map_err(|reason| crate::Error::Config {
-            field: "session_options",
-            reason,
-        })?;
+        let b = self
+            .base_builder(opts)
+            .map_err(|reason| crate::Error::Config {
+                field: "session_options",
+                reason,
+            })?;
         match opts.provider {
             Provider::Cpu => Ok(b),
             Provider::Cuda => {
@@ -295,7 +297,8 @@ pub const LOG_CAPACITY: usize = 64;
 /// The longest log line kept, in bytes (longer ones are cut at a char boundary).
 const LOG_LINE_BYTES: usize = 1024;
 
-static LOG: Mutex<std::collections::VecDeque<String>> = Mutex::new(std::collections::VecDeque::new());
+static LOG: Mutex<std::collections::VecDeque<String>> =
+    Mutex::new(std::collections::VecDeque::new());
 
 /// ONNX Runtime's logger callback: keep the line, print nothing.
 fn capture_log(level: LogLevel, _category: &str, _id: &str, location: &str, message: &str) {
@@ -315,7 +318,9 @@ fn capture_log(level: LogLevel, _category: &str, _id: &str, location: &str, mess
         }
         line.truncate(cut);
     }
-    let mut log = LOG.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut log = LOG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     if log.len() == LOG_CAPACITY {
         log.pop_front();
     }

@@ -24,11 +24,20 @@ fn cuda_without_the_gpu_library_is_a_clear_error() {
     };
     let e = Monitor::from_bundle(&rt, &b, cfg).unwrap_err();
     assert!(
-        matches!(&e, Error::Runtime(RuntimeError::Provider { provider: "cuda", .. })),
+        matches!(
+            &e,
+            Error::Runtime(RuntimeError::Provider {
+                provider: "cuda",
+                ..
+            })
+        ),
         "{e:?}"
     );
     let msg = e.to_string();
-    assert!(msg.contains("onnxruntime-gpu") && msg.contains("--provider cpu"), "{msg}");
+    assert!(
+        msg.contains("onnxruntime-gpu") && msg.contains("--provider cpu"),
+        "{msg}"
+    );
     // the CPU provider is the default and always there
     assert!(rt.has_provider(Provider::Cpu));
     assert!(Monitor::from_bundle(&rt, &b, MonitorConfig::default()).is_ok());

@@ -283,7 +283,9 @@ mod tests {
         assert_eq!(search.find("lcbc-test-named").unwrap(), want);
         assert_eq!(search.shipped().get("lcbc-test-named"), Some(&want));
         // a path with a separator is a path, never a name
-        let e = search.locate(Path::new("no/such/dir/lcbc-test-named")).unwrap_err();
+        let e = search
+            .locate(Path::new("no/such/dir/lcbc-test-named"))
+            .unwrap_err();
         assert!(e.to_string().contains("does not exist"), "{e}");
         assert!(search.find("./lcbc-test-named").is_none());
     }
@@ -315,7 +317,9 @@ mod tests {
         );
         assert!(msg.contains("lcbc-test-listed"), "{msg}");
         // through resolve it stays a typed cause of the error chain
-        let e = search.resolve(Some(Path::new("no-such-bundle-name")), EnvId::Pendulum).unwrap_err();
+        let e = search
+            .resolve(Some(Path::new("no-such-bundle-name")), EnvId::Pendulum)
+            .unwrap_err();
         assert!(e.downcast_ref::<UnknownBundle>().is_some(), "{e:#}");
     }
 

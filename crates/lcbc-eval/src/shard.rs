@@ -275,7 +275,11 @@ fn differs(a: &RunKey, b: &RunKey) -> &'static str {
 /// Merges the partials of every shard of one run into that run's outcome
 /// (`out` is where the caller will write its files; only recorded). Refuses
 /// partials of different runs or shard counts, and missing or repeated shards.
-pub fn merge(parts: Vec<Partial>, out: Option<PathBuf>, search: &bundles::Search) -> Result<Outcome> {
+pub fn merge(
+    parts: Vec<Partial>,
+    out: Option<PathBuf>,
+    search: &bundles::Search,
+) -> Result<Outcome> {
     let t0 = Instant::now();
     let Some(first) = parts.first() else {
         bail!("nothing to merge: give the folders of every shard's partial.json");
@@ -305,7 +309,11 @@ pub fn merge(parts: Vec<Partial>, out: Option<PathBuf>, search: &bundles::Search
         }
         seen[k] = Some(i);
         if (p.start, p.end) != p.shard.range(key.points) {
-            bail!("partial {i}: its points {}..{} are not shard {k}/{n}'s", p.start, p.end);
+            bail!(
+                "partial {i}: its points {}..{} are not shard {k}/{n}'s",
+                p.start,
+                p.end
+            );
         }
     }
     let missing: Vec<usize> = (0..n).filter(|&k| seen[k].is_none()).collect();
@@ -315,11 +323,18 @@ pub fn merge(parts: Vec<Partial>, out: Option<PathBuf>, search: &bundles::Search
             "{} of {n} shards are missing: {}{}",
             missing.len(),
             shown.join(", "),
-            if missing.len() > shown.len() { ", …" } else { "" }
+            if missing.len() > shown.len() {
+                ", …"
+            } else {
+                ""
+            }
         );
     }
     let opts = Options {
-        env: key.env.parse().map_err(|e: lcbc_sim::SimError| anyhow::anyhow!(e))?,
+        env: key
+            .env
+            .parse()
+            .map_err(|e: lcbc_sim::SimError| anyhow::anyhow!(e))?,
         bundle: Some(key.bundle.clone()),
         grid: Some(key.grid.clone()),
         seed: key.seed,
@@ -328,12 +343,18 @@ pub fn merge(parts: Vec<Partial>, out: Option<PathBuf>, search: &bundles::Search
         threads: 1,
         out,
         search: search.clone(),
-        actions: key.actions.parse::<ActionsMode>().map_err(|e| anyhow::anyhow!(e))?,
+        actions: key
+            .actions
+            .parse::<ActionsMode>()
+            .map_err(|e| anyhow::anyhow!(e))?,
         grid_points: key.grid_points,
         samples: key.samples,
         params: key.params.clone(),
         allow_params_mismatch: key.allow_params_mismatch,
-        provider: key.provider.parse().map_err(|e: String| anyhow::anyhow!(e))?,
+        provider: key
+            .provider
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!(e))?,
     };
     let plan = prepare(&opts)?;
     let now = run_key(&opts, &plan)?;
@@ -370,7 +391,10 @@ pub fn merge(parts: Vec<Partial>, out: Option<PathBuf>, search: &bundles::Search
             && v.cand_b_model.len() == m * k_cands
             && v.cand_b_true.len() == m * k_cands;
         if !lens_ok {
-            bail!("shard {}/{n}: its values do not fit its {m} points", p.shard.k);
+            bail!(
+                "shard {}/{n}: its values do not fit its {m} points",
+                p.shard.k
+            );
         }
         cells.history.extend(from64(&v.history));
         cells.history_ok.extend(&v.history_ok);

@@ -509,11 +509,18 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
                 sc.allow_params_mismatch,
             )?);
             let rt = Runtime::get().context("cannot load ONNX Runtime")?;
-            let monitor = Monitor::from_bundle(&rt, &bundle, MonitorConfig {
-                session: lcbc_core::SessionOptions { provider: opts.provider, ..Default::default() },
-                ..MonitorConfig::default()
-            })
-                .with_context(|| format!("cannot use bundle {}", dir.display()))?;
+            let monitor = Monitor::from_bundle(
+                &rt,
+                &bundle,
+                MonitorConfig {
+                    session: lcbc_core::SessionOptions {
+                        provider: opts.provider,
+                        ..Default::default()
+                    },
+                    ..MonitorConfig::default()
+                },
+            )
+            .with_context(|| format!("cannot use bundle {}", dir.display()))?;
             let size = bundle.manifest.frame_size;
             Some((
                 Loop {

@@ -270,12 +270,15 @@ impl Cells {
                     lcbc_sim::sets::viability::viable(env, s),
                 )
             })
-            .fold((Vec::new(), Vec::new(), Vec::new()), |mut acc, (c, u, v)| {
-                acc.0.push(c);
-                acc.1.push(u);
-                acc.2.push(v);
-                acc
-            });
+            .fold(
+                (Vec::new(), Vec::new(), Vec::new()),
+                |mut acc, (c, u, v)| {
+                    acc.0.push(c);
+                    acc.1.push(u);
+                    acc.2.push(v);
+                    acc
+                },
+            );
         (self.in_c, self.in_u, self.viable) = (in_c, in_u, viable);
         let alpha = self.alpha;
         let status = |next: &[f32]| -> Vec<Status> {
@@ -569,7 +572,14 @@ pub(crate) fn sweep(
                         *g = Some(e);
                     }
                 };
-                let mut models = match Models::load(&rt, bundle, &SessionOptions { provider: opts.provider, ..SessionOptions::default() }) {
+                let mut models = match Models::load(
+                    &rt,
+                    bundle,
+                    &SessionOptions {
+                        provider: opts.provider,
+                        ..SessionOptions::default()
+                    },
+                ) {
                     Ok(m) => m,
                     Err(e) => return fail(anyhow!(e).context("cannot load the bundle's models")),
                 };
@@ -1211,7 +1221,12 @@ pub(crate) fn prepare(opts: &Options) -> Result<Plan> {
 
 /// The outcome of the swept `cells` (all of the plan's points, in order):
 /// the samples split off, the report and the verdict.
-pub(crate) fn finish(opts: &Options, plan: Plan, mut cells: Cells, timing: Timing) -> Result<Outcome> {
+pub(crate) fn finish(
+    opts: &Options,
+    plan: Plan,
+    mut cells: Cells,
+    timing: Timing,
+) -> Result<Outcome> {
     let samples_n = plan.points() - plan.n;
     let mut samples = (samples_n > 0).then(|| cells.split_off(plan.n));
     cells.shape = plan.shape.clone();
@@ -1247,7 +1262,14 @@ pub fn verify(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
     progress.start("verify", total_points as u64);
     let t_load = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let swept = sweep(opts, &plan.bundle, &plan.env, &plan.states, &plan.cands, progress);
+    let swept = sweep(
+        opts,
+        &plan.bundle,
+        &plan.env,
+        &plan.states,
+        &plan.cands,
+        progress,
+    );
     progress.finish();
     let (cells, session_s) = swept?;
     let sweep_s = t1.elapsed().as_secs_f64();

@@ -13,7 +13,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../lcbc-core/tests/fixtures").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../lcbc-core/tests/fixtures")
+        .join(name)
 }
 
 fn opts() -> Options {
@@ -59,14 +61,25 @@ impl Progress for Count {
 fn verify_reports_the_same_whatever_the_threads_and_batch() {
     let count = Count::default();
     let a = verify::verify(&opts(), &count).unwrap();
-    assert_eq!(*count.started.lock().unwrap(), vec![("verify".to_string(), 35 + 6)]);
+    assert_eq!(
+        *count.started.lock().unwrap(),
+        vec![("verify".to_string(), 35 + 6)]
+    );
     assert_eq!(count.done.load(Ordering::SeqCst), 41);
     assert_eq!(count.finished.load(Ordering::SeqCst), 1);
     assert_eq!(a.cells.len(), 35);
     assert_eq!(a.samples.as_ref().map(|s| s.len()), Some(6));
     assert_eq!(a.report.verdict.fields.holds, a.holds);
     for (threads, batch) in [(1, 1), (2, 3), (1, 64)] {
-        let b = verify::verify(&Options { threads, batch, ..opts() }, &Silent).unwrap();
+        let b = verify::verify(
+            &Options {
+                threads,
+                batch,
+                ..opts()
+            },
+            &Silent,
+        )
+        .unwrap();
         assert_eq!(a.report, b.report, "threads {threads}, batch {batch}");
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&a.cells.cand_b_model), bits(&b.cells.cand_b_model));
@@ -76,21 +89,70 @@ fn verify_reports_the_same_whatever_the_threads_and_batch() {
 #[test]
 fn bad_options_are_refused_before_any_work() {
     for (o, want) in [
-        (Options { grid: Some(vec![0, 5]), ..opts() }, "grid"),
-        (Options { threads: 0, ..opts() }, "threads"),
-        (Options { samples: usize::MAX, ..opts() }, "samples"),
-        (Options { prev_action: f64::NAN, ..opts() }, "previous action"),
-        (Options { grid_points: 0, ..opts() }, "grid-points"),
-        (Options { params: Some("{\"dt\": -1}".into()), ..opts() }, "dt"),
+        (
+            Options {
+                grid: Some(vec![0, 5]),
+                ..opts()
+            },
+            "grid",
+        ),
+        (
+            Options {
+                threads: 0,
+                ..opts()
+            },
+            "threads",
+        ),
+        (
+            Options {
+                samples: usize::MAX,
+                ..opts()
+            },
+            "samples",
+        ),
+        (
+            Options {
+                prev_action: f64::NAN,
+                ..opts()
+            },
+            "previous action",
+        ),
+        (
+            Options {
+                grid_points: 0,
+                ..opts()
+            },
+            "grid-points",
+        ),
+        (
+            Options {
+                params: Some("{\"dt\": -1}".into()),
+                ..opts()
+            },
+            "dt",
+        ),
     ] {
         let count = Count::default();
         let e = verify::verify(&o, &count).unwrap_err();
         assert!(format!("{e:#}").contains(want), "{want}: {e:#}");
-        assert!(count.started.lock().unwrap().is_empty(), "{want}: the sweep started");
+        assert!(
+            count.started.lock().unwrap().is_empty(),
+            "{want}: the sweep started"
+        );
     }
-    let e = verify::verify(&Options { bundle: Some("no-such-bundle".into()), ..opts() }, &Silent)
-        .unwrap_err();
-    assert!(e.downcast_ref::<lcbc_eval::bundles::UnknownBundle>().is_some(), "{e:#}");
+    let e = verify::verify(
+        &Options {
+            bundle: Some("no-such-bundle".into()),
+            ..opts()
+        },
+        &Silent,
+    )
+    .unwrap_err();
+    assert!(
+        e.downcast_ref::<lcbc_eval::bundles::UnknownBundle>()
+            .is_some(),
+        "{e:#}"
+    );
 }
 
 #[test]
@@ -110,14 +172,27 @@ fn simulate_is_deterministic_and_counts_its_episodes() {
     };
     let count = Count::default();
     let a = simulate::simulate_with(&o, &Scenario::default(), &count).unwrap();
-    assert_eq!(*count.started.lock().unwrap(), vec![("simulate".to_string(), 3)]);
+    assert_eq!(
+        *count.started.lock().unwrap(),
+        vec![("simulate".to_string(), 3)]
+    );
     assert_eq!(count.done.load(Ordering::SeqCst), 3);
     assert_eq!(a.episodes.len(), 3);
-    assert!(a.episodes.iter().all(|e| e.states.len() == 26 * 2 && e.actions.len() == 25));
+    assert!(a
+        .episodes
+        .iter()
+        .all(|e| e.states.len() == 26 * 2 && e.actions.len() == 25));
     assert!(a.level.is_none(), "no out, no level field");
     let b = simulate::simulate(&o, &Silent).unwrap();
     assert_eq!(a.report, b.report);
-    let other = simulate::simulate(&simulate::Options { seed: 12, ..o.clone() }, &Silent).unwrap();
+    let other = simulate::simulate(
+        &simulate::Options {
+            seed: 12,
+            ..o.clone()
+        },
+        &Silent,
+    )
+    .unwrap();
     assert_ne!(a.episodes[0].states, other.episodes[0].states);
 }
 
@@ -133,18 +208,36 @@ fn merged_shards_are_the_single_run_bit_for_bit() {
         let merged = merge(parts, None, &Search::new()).unwrap();
         assert_eq!(merged.report, single.report, "{n} shards");
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&merged.cells.cand_b_true), bits(&single.cells.cand_b_true));
+        assert_eq!(
+            bits(&merged.cells.cand_b_true),
+            bits(&single.cells.cand_b_true)
+        );
         assert_eq!(merged.holds, single.holds);
     }
     // refusals: a missing shard, a repeated one, another run's
     let part = |k, n, o: &Options| verify_shard(o, Shard::new(k, n).unwrap(), &Silent).unwrap();
     let e = merge(vec![part(0, 2, &opts())], None, &Search::new()).unwrap_err();
     assert!(e.to_string().contains("missing"), "{e}");
-    let e = merge(vec![part(0, 2, &opts()), part(0, 2, &opts())], None, &Search::new()).unwrap_err();
+    let e = merge(
+        vec![part(0, 2, &opts()), part(0, 2, &opts())],
+        None,
+        &Search::new(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("more than once"), "{e}");
     let other = Options { seed: 4, ..opts() };
-    let e = merge(vec![part(0, 2, &opts()), part(1, 2, &other)], None, &Search::new()).unwrap_err();
+    let e = merge(
+        vec![part(0, 2, &opts()), part(1, 2, &other)],
+        None,
+        &Search::new(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("seed"), "{e}");
-    let e = merge(vec![part(0, 2, &opts()), part(1, 3, &opts())], None, &Search::new()).unwrap_err();
+    let e = merge(
+        vec![part(0, 2, &opts()), part(1, 3, &opts())],
+        None,
+        &Search::new(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("shards"), "{e}");
 }

@@ -15,7 +15,16 @@ fn tree(pkg: &str, extra: &[&str]) -> BTreeSet<String> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let out = Command::new(cargo)
         .current_dir(&root)
-        .args(["tree", "--offline", "-e", "normal", "--prefix", "none", "-p", pkg])
+        .args([
+            "tree",
+            "--offline",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+            "-p",
+            pkg,
+        ])
         .args(extra)
         .output()
         .unwrap();
@@ -39,12 +48,24 @@ fn assert_none(pkg: &str, deps: &BTreeSet<String>, banned: &[&str]) {
 #[test]
 fn each_layer_depends_only_on_the_layers_below() {
     let sim = tree("lcbc-sim", &[]);
-    assert_none("lcbc-sim", &sim, &["lcbc-core", "lcbc-eval", "ort", "clap", "image"]);
+    assert_none(
+        "lcbc-sim",
+        &sim,
+        &["lcbc-core", "lcbc-eval", "ort", "clap", "image"],
+    );
     let core = tree("lcbc-core", &[]);
-    assert_none("lcbc-core", &core, &["lcbc-sim", "lcbc-eval", "clap", "indicatif", "image"]);
+    assert_none(
+        "lcbc-core",
+        &core,
+        &["lcbc-sim", "lcbc-eval", "clap", "indicatif", "image"],
+    );
     let eval = tree("lcbc-eval", &[]);
     assert!(eval.contains("lcbc-core") && eval.contains("lcbc-sim"));
-    assert_none("lcbc-eval", &eval, &["lcbc-report", "lcbc-cli", "clap", "indicatif", "image"]);
+    assert_none(
+        "lcbc-eval",
+        &eval,
+        &["lcbc-report", "lcbc-cli", "clap", "indicatif", "image"],
+    );
     let report = tree("lcbc-report", &[]);
     assert_none("lcbc-report", &report, &["lcbc-cli", "clap", "indicatif"]);
 }
@@ -53,7 +74,11 @@ fn each_layer_depends_only_on_the_layers_below() {
 fn the_python_binding_holds_no_command_line_but_its_console_entry() {
     let py = tree("lcbc-py", &["--no-default-features"]);
     assert!(py.contains("lcbc-eval") && py.contains("lcbc-report"));
-    assert_none("lcbc-py (no console)", &py, &["lcbc-cli", "clap", "indicatif"]);
+    assert_none(
+        "lcbc-py (no console)",
+        &py,
+        &["lcbc-cli", "clap", "indicatif"],
+    );
     // the console script is the only way in: with it, the CLI comes along
     assert!(tree("lcbc-py", &[]).contains("lcbc-cli"));
 }

@@ -55,7 +55,12 @@ static INPUT_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static SAMPLING_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 
 /// A class `lcbc.<name>(LcbcError, <builtin>)`.
-fn class_with(py: Python<'_>, name: &str, builtin: Bound<'_, PyType>, doc: &str) -> PyResult<Py<PyType>> {
+fn class_with(
+    py: Python<'_>,
+    name: &str,
+    builtin: Bound<'_, PyType>,
+    doc: &str,
+) -> PyResult<Py<PyType>> {
     let bases = PyTuple::new(py, [py.get_type::<LcbcError>(), builtin])?;
     let ns = PyDict::new(py);
     ns.set_item("__module__", "lcbc")?;

@@ -7,8 +7,8 @@
 
 mod convert;
 mod error;
-mod progress;
 mod monitor;
+mod progress;
 mod simulate;
 mod verify;
 
@@ -36,9 +36,11 @@ fn make_env(name: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Env> {
             .extract()
             .map_err(|_| PyTypeError::new_err("params keys must be strings"))?;
         let number = |x: f64| {
-            serde_json::Number::from_f64(x).map(serde_json::Value::Number).ok_or_else(|| {
-                crate::error::input_error(format!("params[{key:?}] must be finite, got {x}"))
-            })
+            serde_json::Number::from_f64(x)
+                .map(serde_json::Value::Number)
+                .ok_or_else(|| {
+                    crate::error::input_error(format!("params[{key:?}] must be finite, got {x}"))
+                })
         };
         let v = if key == "goal" {
             let (x, y): (f64, f64) = value
@@ -132,7 +134,8 @@ fn to_count(value: i64, name: &str, min: i64) -> PyResult<usize> {
 }
 
 fn to_seed(seed: i64) -> PyResult<u64> {
-    u64::try_from(seed).map_err(|_| crate::error::input_error(format!("seed must be >= 0, got {seed}")))
+    u64::try_from(seed)
+        .map_err(|_| crate::error::input_error(format!("seed must be >= 0, got {seed}")))
 }
 
 fn parse_set(name: &str) -> PyResult<SetKind> {
@@ -266,7 +269,11 @@ fn at_goal<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     let env = make_env(env, params)?;
     let s = states_input(&env, states)?;
-    let out = s.data.chunks_exact(env.state_dim()).map(|x| env.at_goal(x)).collect();
+    let out = s
+        .data
+        .chunks_exact(env.state_dim())
+        .map(|x| env.at_goal(x))
+        .collect();
     per_state_bool(py, &s, out)
 }
 
@@ -416,7 +423,10 @@ fn env_info<'py>(
         Env::Dubins(p) => serde_json::to_string(p),
     }
     .map_err(|e| crate::error::input_error(e.to_string()))?;
-    let p = py.import("json")?.call_method1("loads", (text,))?.cast_into::<PyDict>()?;
+    let p = py
+        .import("json")?
+        .call_method1("loads", (text,))?
+        .cast_into::<PyDict>()?;
     if let Env::Dubins(dp) = &env {
         p.set_item("goal", (dp.goal[0], dp.goal[1]))?;
     }
@@ -616,7 +626,9 @@ static SEARCH: std::sync::Mutex<Vec<std::path::PathBuf>> = std::sync::Mutex::new
 /// Adds a folder of shipped bundles to every later lookup of this process
 /// (the wheel's `lcbc/models`, at import).
 fn add_search_dir(dir: std::path::PathBuf) {
-    let mut g = SEARCH.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut g = SEARCH
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     if !g.contains(&dir) {
         g.push(dir);
     }
@@ -628,7 +640,9 @@ fn search() -> lcbc_eval::bundles::Search {
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
         .iter()
-        .fold(lcbc_eval::bundles::Search::new(), |s, d| s.with_dir(d.clone()))
+        .fold(lcbc_eval::bundles::Search::new(), |s, d| {
+            s.with_dir(d.clone())
+        })
 }
 
 /// The latest lines ONNX Runtime logged in this process (warnings and above,

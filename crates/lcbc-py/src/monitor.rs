@@ -17,8 +17,6 @@ use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-
-
 /// The longest `deadline_ms` (one day).
 const MAX_DEADLINE: Duration = Duration::from_secs(86_400);
 
@@ -28,14 +26,7 @@ fn untyped<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, PyUn
 
 /// A float32 copy of `obj` and its shape.
 fn f32_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<f32>, Vec<usize>)> {
-    crate::convert::numeric_copy(
-        obj,
-        what,
-        "float32",
-        true,
-        "a numeric array",
-        input_error,
-    )
+    crate::convert::numeric_copy(obj, what, "float32", true, "a numeric array", input_error)
 }
 
 enum Frames {
@@ -220,8 +211,9 @@ impl Monitor {
             residual_alarm_steps,
         };
         // a folder, or a shipped bundle's name, resolved as the CLI resolves `--bundle`
-        let bundle =
-            crate::search().locate(&bundle).map_err(|e| BundleError::new_err(e.to_string()))?;
+        let bundle = crate::search()
+            .locate(&bundle)
+            .map_err(|e| BundleError::new_err(e.to_string()))?;
         let hints = onnxruntime_hint(py);
         let inner = py
             .detach(move || -> Result<CoreMonitor, CoreError> {

@@ -28,12 +28,21 @@ impl Stderr {
     }
 
     fn print(&self, force: bool) {
-        let mut g = self.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if !force && g.0.is_some_and(|t| t.elapsed() < Duration::from_millis(200)) {
+        let mut g = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if !force
+            && g.0
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(200))
+        {
             return;
         }
         g.0 = Some(Instant::now());
-        let (done, total) = (self.done.load(Ordering::Relaxed), self.total.load(Ordering::Relaxed));
+        let (done, total) = (
+            self.done.load(Ordering::Relaxed),
+            self.total.load(Ordering::Relaxed),
+        );
         // a closed stderr only loses the counter
         let _ = write!(std::io::stderr(), "\r{} {done}/{total}", g.1);
     }
@@ -45,7 +54,10 @@ impl Progress for Stderr {
             return;
         }
         self.total.store(total, Ordering::Relaxed);
-        self.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner).1 = command.to_string();
+        self.state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .1 = command.to_string();
         self.print(true);
     }
     fn advance(&self, n: u64) {

@@ -52,7 +52,6 @@ pub(crate) fn params_text(
     })
 }
 
-
 fn env_id(name: &str) -> PyResult<EnvId> {
     name.parse()
         .map_err(|e: lcbc_sim::SimError| crate::error::input_error(e.to_string()))
@@ -68,28 +67,70 @@ fn cells_dict<'py>(py: Python<'py>, c: &Cells) -> PyResult<Bound<'py, PyDict>> {
     }
     d.set_item("shape", c.shape.clone())?;
     d.set_item("index", crate::convert::array(py, &[n, nd], idx)?)?;
-    d.set_item("states", crate::convert::array(py, &[n, dim], c.states.clone())?)?;
-    d.set_item("history", crate::convert::array(py, &[n, h, dim], c.history.clone())?)?;
-    d.set_item("history_ok", crate::convert::array(py, &[n], c.history_ok.clone())?)?;
+    d.set_item(
+        "states",
+        crate::convert::array(py, &[n, dim], c.states.clone())?,
+    )?;
+    d.set_item(
+        "history",
+        crate::convert::array(py, &[n, h, dim], c.history.clone())?,
+    )?;
+    d.set_item(
+        "history_ok",
+        crate::convert::array(py, &[n], c.history_ok.clone())?,
+    )?;
     d.set_item("in_c", crate::convert::array(py, &[n], c.in_c.clone())?)?;
     d.set_item("in_u", crate::convert::array(py, &[n], c.in_u.clone())?)?;
     d.set_item("b_now", crate::convert::array(py, &[n], c.b_now.clone())?)?;
-    d.set_item("action", crate::convert::array(py, &[n, 1], c.action.clone())?)?;
-    d.set_item("b_next_model", crate::convert::array(py, &[n], c.b_next_model.clone())?)?;
-    d.set_item("b_next_true", crate::convert::array(py, &[n], c.b_next_true.clone())?)?;
-    d.set_item("next_states", crate::convert::array(py, &[n, dim], c.next_states.clone())?)?;
-    d.set_item("margin_model", crate::convert::array(py, &[n], c.margin(&c.b_next_model))?)?;
-    d.set_item("margin_true", crate::convert::array(py, &[n], c.margin(&c.b_next_true))?)?;
+    d.set_item(
+        "action",
+        crate::convert::array(py, &[n, 1], c.action.clone())?,
+    )?;
+    d.set_item(
+        "b_next_model",
+        crate::convert::array(py, &[n], c.b_next_model.clone())?,
+    )?;
+    d.set_item(
+        "b_next_true",
+        crate::convert::array(py, &[n], c.b_next_true.clone())?,
+    )?;
+    d.set_item(
+        "next_states",
+        crate::convert::array(py, &[n, dim], c.next_states.clone())?,
+    )?;
+    d.set_item(
+        "margin_model",
+        crate::convert::array(py, &[n], c.margin(&c.b_next_model))?,
+    )?;
+    d.set_item(
+        "margin_true",
+        crate::convert::array(py, &[n], c.margin(&c.b_next_true))?,
+    )?;
     let codes = |s: &[verify_cli::Status]| s.iter().map(|x| x.code()).collect::<Vec<i8>>();
-    d.set_item("status_model", crate::convert::array(py, &[n], codes(&c.status_model))?)?;
-    d.set_item("status_true", crate::convert::array(py, &[n], codes(&c.status_true))?)?;
+    d.set_item(
+        "status_model",
+        crate::convert::array(py, &[n], codes(&c.status_model))?,
+    )?;
+    d.set_item(
+        "status_true",
+        crate::convert::array(py, &[n], codes(&c.status_true))?,
+    )?;
     d.set_item("viable", crate::convert::array(py, &[n], c.viable.clone())?)?;
     let k = c.n_candidates();
     if k > 0 {
         let a = c.action_dim.max(1);
-        d.set_item("candidates", crate::convert::array(py, &[k, a], c.candidates.clone())?)?;
-        d.set_item("cand_b_model", crate::convert::array(py, &[n, k], c.cand_b_model.clone())?)?;
-        d.set_item("cand_b_true", crate::convert::array(py, &[n, k], c.cand_b_true.clone())?)?;
+        d.set_item(
+            "candidates",
+            crate::convert::array(py, &[k, a], c.candidates.clone())?,
+        )?;
+        d.set_item(
+            "cand_b_model",
+            crate::convert::array(py, &[n, k], c.cand_b_model.clone())?,
+        )?;
+        d.set_item(
+            "cand_b_true",
+            crate::convert::array(py, &[n, k], c.cand_b_true.clone())?,
+        )?;
         let flags = |f: &dyn Fn(usize, usize) -> bool| -> Vec<bool> {
             (0..n * k).map(|r| f(r / k, r % k)).collect()
         };
@@ -97,7 +138,10 @@ fn cells_dict<'py>(py: Python<'py>, c: &Cells) -> PyResult<Bound<'py, PyDict>> {
             "robust_ok",
             crate::convert::array(py, &[n, k], flags(&|i, j| c.robust_ok(i, j)))?,
         )?;
-        d.set_item("true_ok", crate::convert::array(py, &[n, k], flags(&|i, j| c.true_ok(i, j)))?)?;
+        d.set_item(
+            "true_ok",
+            crate::convert::array(py, &[n, k], flags(&|i, j| c.true_ok(i, j)))?,
+        )?;
     }
     Ok(d)
 }
@@ -161,8 +205,10 @@ fn verify<'py>(
     let provider: lcbc_core::Provider = provider.parse().map_err(crate::error::input_error)?;
     let shard = shard
         .map(|(k, n)| {
-            let k = usize::try_from(k).map_err(|_| crate::error::input_error("shard K must be >= 0"))?;
-            let n = usize::try_from(n).map_err(|_| crate::error::input_error("shard N must be >= 1"))?;
+            let k = usize::try_from(k)
+                .map_err(|_| crate::error::input_error("shard K must be >= 0"))?;
+            let n = usize::try_from(n)
+                .map_err(|_| crate::error::input_error("shard N must be >= 1"))?;
             Shard::new(k, n).map_err(cli_err)
         })
         .transpose()?;
@@ -226,7 +272,10 @@ fn verify<'py>(
         d.set_item("shard", (p.shard.k, p.shard.n))?;
         d.set_item("points", (p.start, p.end))?;
         d.set_item("of_points", p.key.points)?;
-        d.set_item("partial_json", opts.out.as_ref().map(|o| o.join("partial.json")))?;
+        d.set_item(
+            "partial_json",
+            opts.out.as_ref().map(|o| o.join("partial.json")),
+        )?;
         d.set_item("sweep_seconds", p.sweep_seconds)?;
         return Ok(d);
     }

@@ -33,7 +33,9 @@ pub fn run(opts: &Options, progress: &dyn Progress) -> Result<Outcome> {
 /// their folders, [`merge`]).
 pub fn run_shard(opts: &Options, shard: Shard, progress: &dyn Progress) -> Result<Partial> {
     let Some(out) = &opts.out else {
-        anyhow::bail!("a shard (--shard, shard=) writes its partial.json into --out DIR (out=): give one");
+        anyhow::bail!(
+            "a shard (--shard, shard=) writes its partial.json into --out DIR (out=): give one"
+        );
     };
     let p = shard::verify_shard(opts, shard, progress)?;
     remove_stale_temporaries(out, &["partial.json"]);
@@ -45,7 +47,11 @@ pub fn run_shard(opts: &Options, shard: Shard, progress: &dyn Progress) -> Resul
 /// Merges the partials in `dirs` (each a shard's folder or its
 /// `partial.json`) into the run's outcome, and writes its files into `out`
 /// as a single run would.
-pub fn merge(dirs: &[std::path::PathBuf], out: Option<&Path>, search: &lcbc_eval::bundles::Search) -> Result<Outcome> {
+pub fn merge(
+    dirs: &[std::path::PathBuf],
+    out: Option<&Path>,
+    search: &lcbc_eval::bundles::Search,
+) -> Result<Outcome> {
     let parts = dirs
         .iter()
         .map(|d| shard::read(d))
