@@ -151,6 +151,7 @@ mod tests {
                 out: Some(dir.clone()),
                 gif_size: 16,
                 search: lcbc_eval::bundles::Search::new(),
+                provider: lcbc_eval::Provider::Cpu,
             };
             let o = run(&opts, &Scenario::default(), &lcbc_eval::progress::Silent).unwrap();
             let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();

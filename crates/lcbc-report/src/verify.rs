@@ -269,6 +269,7 @@ mod tests {
             threads: 1,
             out: Some(dir.clone()),
             search: lcbc_eval::bundles::Search::new(),
+            provider: lcbc_eval::Provider::Cpu,
             actions: ActionsMode::Grid,
             grid_points: 3,
             samples: 4,
