@@ -285,7 +285,10 @@ pub fn merge(
         bail!("nothing to merge: give the folders of every shard's partial.json");
     };
     let (key, n) = (first.key.clone(), first.shard.n);
-    let mut seen = vec![None::<usize>; n.min(MAX_SHARDS)];
+    if n == 0 || n > MAX_SHARDS {
+        bail!("partial 0 says it is one of {n} shards: a run has 1 to {MAX_SHARDS}");
+    }
+    let mut seen = vec![None::<usize>; n];
     for (i, p) in parts.iter().enumerate() {
         if p.key != key {
             bail!(

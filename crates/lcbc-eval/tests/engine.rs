@@ -241,3 +241,14 @@ fn merged_shards_are_the_single_run_bit_for_bit() {
     .unwrap_err();
     assert!(e.to_string().contains("shards"), "{e}");
 }
+
+#[test]
+fn a_tampered_shard_count_is_an_error_not_a_panic() {
+    use lcbc_eval::shard::{merge, verify_shard, Shard};
+    let p = verify_shard(&opts(), Shard::new(0, 2).unwrap(), &Silent).unwrap();
+    for (k, n) in [(0, usize::MAX), (0, 0), (5, 2), (usize::MAX, 3)] {
+        let mut q = p.clone();
+        q.shard = Shard { k, n };
+        assert!(merge(vec![q], None, &Search::new()).is_err(), "{k}/{n}");
+    }
+}
