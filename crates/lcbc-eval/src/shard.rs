@@ -359,7 +359,7 @@ pub fn merge(
             .parse()
             .map_err(|e: String| anyhow::anyhow!(e))?,
     };
-    let plan = prepare(&opts)?;
+    let mut plan = prepare(&opts)?;
     let now = run_key(&opts, &plan)?;
     if now != key {
         bail!(
@@ -369,16 +369,9 @@ pub fn merge(
     }
     let (h, dim) = (plan.bundle.manifest.history, plan.env.state_dim());
     let k_cands = plan.cands.len() / plan.bundle.manifest.action_dim.max(1);
-    let mut cells = Cells {
-        dim,
-        history_len: h,
-        states: plan.states.clone(),
-        alpha: plan.bundle.manifest.alpha,
-        epsilon: plan.bundle.manifest.epsilon(),
-        action_dim: plan.bundle.manifest.action_dim,
-        candidates: plan.cands.clone(),
-        ..Cells::default()
-    };
+    let points = plan.points();
+    let states = std::mem::take(&mut plan.states);
+    let mut cells = Cells::for_points(&plan.bundle.manifest, dim, states, plan.cands.clone());
     let (mut sweep_s, mut session_s) = (0.0, 0.0);
     let mut order: Vec<&Partial> = parts.iter().collect();
     order.sort_by_key(|p| p.shard.k);
@@ -412,7 +405,6 @@ pub fn merge(
         session_s += p.onnx_session_seconds;
     }
     cells.derive(&plan.env);
-    let points = plan.points();
     let timing = Timing {
         seconds: t0.elapsed().as_secs_f64(),
         setup_seconds: 0.0,

@@ -257,29 +257,35 @@ impl Cells {
         (r, t, bad)
     }
     /// Splits off the points `at..` into a new `Cells` (same settings).
+    /// No values yet for the points `states` (`[n, dim]`) of a run of `mf`
+    /// with the candidates `cands` (`[K, A]`).
+    pub(crate) fn for_points(
+        mf: &lcbc_core::Manifest,
+        dim: usize,
+        states: Vec<f64>,
+        cands: Vec<f32>,
+    ) -> Cells {
+        Cells {
+            dim,
+            history_len: mf.history,
+            states,
+            alpha: mf.alpha,
+            epsilon: mf.epsilon(),
+            action_dim: mf.action_dim,
+            candidates: cands,
+            ..Cells::default()
+        }
+    }
+
     /// Fills what follows from the states and the swept values: C, U,
     /// viability and both statuses (after a sweep, or after merging shards).
     pub(crate) fn derive(&mut self, env: &Env) {
-        let (in_c, in_u, viable) = self
-            .states
-            .chunks_exact(self.dim.max(1))
-            .map(|s| {
-                (
-                    env.contains(SetKind::C, s),
-                    env.contains(SetKind::U, s),
-                    lcbc_sim::sets::viability::viable(env, s),
-                )
-            })
-            .fold(
-                (Vec::new(), Vec::new(), Vec::new()),
-                |mut acc, (c, u, v)| {
-                    acc.0.push(c);
-                    acc.1.push(u);
-                    acc.2.push(v);
-                    acc
-                },
-            );
-        (self.in_c, self.in_u, self.viable) = (in_c, in_u, viable);
+        let points = || self.states.chunks_exact(self.dim.max(1));
+        self.in_c = points().map(|s| env.contains(SetKind::C, s)).collect();
+        self.in_u = points().map(|s| env.contains(SetKind::U, s)).collect();
+        self.viable = points()
+            .map(|s| lcbc_sim::sets::viability::viable(env, s))
+            .collect();
         let alpha = self.alpha;
         let status = |next: &[f32]| -> Vec<Status> {
             (0..self.b_now.len())
@@ -612,17 +618,7 @@ pub(crate) fn sweep(
     if let Some(e) = first_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
         return Err(e);
     }
-    let mut cells = Cells {
-        shape: Vec::new(),
-        dim,
-        history_len: h,
-        states: states.to_vec(),
-        alpha: mf.alpha,
-        epsilon: mf.epsilon(),
-        action_dim: mf.action_dim,
-        candidates: cands.to_vec(),
-        ..Cells::default()
-    };
+    let mut cells = Cells::for_points(mf, dim, states.to_vec(), cands.to_vec());
     for (b, r) in results
         .into_inner()
         .unwrap_or_else(|p| p.into_inner())
@@ -1227,7 +1223,7 @@ pub(crate) fn finish(
     mut cells: Cells,
     timing: Timing,
 ) -> Result<Outcome> {
-    let samples_n = plan.points() - plan.n;
+    let samples_n = cells.len().saturating_sub(plan.n);
     let mut samples = (samples_n > 0).then(|| cells.split_off(plan.n));
     cells.shape = plan.shape.clone();
     if let Some(s) = samples.as_mut() {
