@@ -110,8 +110,8 @@ pub struct Crossing {
     pub heading_to_goal: Option<f64>,
 }
 
-/// What a run adds to [`Options`] (kept apart so that code building
-/// `Options` keeps compiling); the default is [`simulate`]'s behaviour.
+/// The scenario of a run besides [`Options`]: the nominal, the crossing
+/// starts and the true system; the default is [`simulate`]'s behaviour.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct Scenario {
     /// The nominal fed to the filter; `None` = π. Only with the filtered
