@@ -66,7 +66,8 @@ def signatures(s: int, t: int, d: int, h: int, a: int, p: int) -> dict:
 def rehash(bundle: Path) -> dict:
     """Recompute ``files`` of ``bundle``'s manifest (every model and the parity file)."""
     man = read_json(bundle / "manifest.json")
-    man["files"] = {name: sha256(bundle / name) for name in (*MODEL_FILES, man["parity"])}
+    names = [m["file"] for m in man["models"].values()]
+    man["files"] = {name: sha256(bundle / name) for name in (*names, man["parity"])}
     write_json(bundle / "manifest.json", man)
     return man
 

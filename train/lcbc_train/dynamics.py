@@ -89,9 +89,11 @@ class LatentDynamics(nn.Module):
             return torch.cat([torch.sin(p), torch.cos(p)], dim=-1)
         return (p - self.proprio_mean) / self.proprio_std
 
-    def _embed(self, tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+    def _embed(self, tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor,
+               first: int = 0) -> torch.Tensor:
         """The blocks' input ``[N,h*T,W]``: tokens joined with their frame's action and
-        proprio embeddings, projected, plus position and frame embeddings."""
+        proprio embeddings, projected, plus position and frame embeddings (the frames are
+        the history's frames ``first..first+h``)."""
         n, h, t, d = tokens.shape
         z = (tokens - self.token_mean) / self.token_std
         if self.cfg.token_velocity:
@@ -102,7 +104,7 @@ class LatentDynamics(nn.Module):
         p = self.proprio_embed(self._embed_proprio(proprio))
         ap = torch.cat([a, p], dim=-1)[:, :, None, :].expand(-1, -1, t, -1)
         x = self.token_in(torch.cat([z, ap], dim=-1))
-        x = x + self.pos_embed + self.frame_embed[:, :h]
+        x = x + self.pos_embed + self.frame_embed[:, first:first + h]
         return x.reshape(n, h * t, -1)
 
     def _predict(self, x: torch.Tensor, tokens: torch.Tensor,
@@ -161,3 +163,66 @@ class LatentDynamics(nn.Module):
             x = blk(x, frame_tokens=t)
         x = self.blocks[-1](x, None, last=t)
         return self._predict(self.norm(x), tokens[:, -1], proprio[:, -1])
+
+    # ---- the context/candidate split (docs/bundle.md, format version 2) ----
+
+    def split_check(self) -> None:
+        """The split needs H >= 2 and no ``token_velocity`` (the last frame's input must not
+        depend on the frame before it)."""
+        if self.history < 2 or self.cfg.token_velocity:
+            raise ValueError(f"the context/candidate split needs history >= 2 and token_velocity off "
+                             f"(history {self.history}, token_velocity {self.cfg.token_velocity})")
+
+    def context(self, tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """The cache of the first H-1 frames: ``tokens [N,H-1,T,D]``, ``actions [N,H-1,A]``,
+        ``proprio [N,H-1,P]`` -> every block's keys and values of those frames,
+        ``[N,depth,2,(H-1)*T,W]``. Under the frame-block causal mask these frames never see
+        the last one, so they are the same whatever the candidate action is."""
+        self.split_check()
+        t = tokens.shape[2]
+        x = self._embed(tokens, actions, proprio)
+        caches = []
+        for blk in self.blocks[:-1]:
+            x, kv = blk.context(x, t)
+            caches.append(kv)
+        # the last block: only its keys and values (no query of these frames is used)
+        blk, (n, m, w) = self.blocks[-1], x.shape
+        caches.append(blk.attn.qkv(blk.norm1(x)).reshape(n, m, 3, w).permute(0, 2, 1, 3)[:, 1:])
+        return torch.stack(caches, dim=1)
+
+    def step(self, cache: torch.Tensor, tokens: torch.Tensor, actions: torch.Tensor,
+             proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The last frame given the cache: ``cache`` from :meth:`context`, ``tokens [N,T,D]``,
+        ``actions [N,A]`` (the candidate), ``proprio [N,P]`` -> ``next_tokens [N,T,D]``,
+        ``next_proprio [N,P]``: :meth:`next_step`'s numbers, to float rounding."""
+        self.split_check()
+        h = self.history
+        x = self._embed(tokens[:, None], actions[:, None], proprio[:, None], first=h - 1)
+        for i, blk in enumerate(self.blocks):
+            x = blk.step(x, cache[:, i])
+        return self._predict(self.norm(x), tokens, proprio)
+
+
+class DynamicsContext(nn.Module):
+    """The exported context model (``dynamics_context.onnx``): :meth:`LatentDynamics.context`."""
+
+    def __init__(self, model: LatentDynamics) -> None:
+        super().__init__()
+        model.split_check()
+        self.model = model
+
+    def forward(self, tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        return self.model.context(tokens, actions, proprio)
+
+
+class DynamicsStep(nn.Module):
+    """The exported candidate model (``dynamics_step.onnx``): :meth:`LatentDynamics.step`."""
+
+    def __init__(self, model: LatentDynamics) -> None:
+        super().__init__()
+        model.split_check()
+        self.model = model
+
+    def forward(self, cache: torch.Tensor, tokens: torch.Tensor, actions: torch.Tensor,
+                proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.model.step(cache, tokens, actions, proprio)

@@ -18,6 +18,9 @@ Bundles written:
                   (turn rate box [-2, 2]); used by lcbc-cli's verify/simulate tests.
 * ``positive`` -- the analytic bundle with ``B = p^2 + 1 > 0`` everywhere: an empty
                   certified set, which ``lcbc verify`` reports as violated (exit 1).
+* ``split``    -- the tiny bundle in format version 2: ``dynamics_context.onnx`` packs
+                  the first H-1 frames into the cache, ``dynamics_step.onnx`` unpacks it,
+                  joins the last frame and runs tiny's dynamics graph (so split = full).
 * ``variants`` -- single ONNX files for the bad-input catalogue (wrong dtype,
                   wrong output shape, wrong output name, NaN barrier, NaN
                   dynamics).
@@ -299,6 +302,19 @@ def parity_set(files: dict, rng, n: int, s: int, t: int, d: int, h: int, a: int,
     proprio = rng.uniform(-3.0, 3.0, size=(n, p)).astype(np.float32)
     (b,) = sess["barrier"].run(None, {"tokens": tokens, "proprio": proprio})
     (pi,) = sess["policy"].run(None, {"tokens": tokens, "proprio": proprio})
+    split = {}
+    if "dynamics_context" in sess:
+        ctx_in = {"tokens": hist[:, :-1].copy(), "actions": actions[:, :-1].copy(), "proprio": proprio_h[:, :-1].copy()}
+        (cache,) = sess["dynamics_context"].run(None, ctx_in)
+        step_in = {"cache": cache, "tokens": hist[:, -1].copy(), "actions": actions[:, -1].copy(),
+                   "proprio": proprio_h[:, -1].copy()}
+        snt, snp = sess["dynamics_step"].run(None, step_in)
+        split = {
+            "dynamics_context": {"inputs": {k: _tensor(v) for k, v in ctx_in.items()},
+                                 "outputs": {"cache": _tensor(cache)}},
+            "dynamics_step": {"inputs": {k: _tensor(v) for k, v in step_in.items()},
+                              "outputs": {"next_tokens": _tensor(snt), "next_proprio": _tensor(snp)}},
+        }
     return {
         "format_version": 1,
         "source": "onnxruntime (python) on the bundle's own ONNX files",
@@ -317,6 +333,7 @@ def parity_set(files: dict, rng, n: int, s: int, t: int, d: int, h: int, a: int,
             "inputs": {"tokens": _tensor(tokens), "proprio": _tensor(proprio)},
             "outputs": {"action": _tensor(pi)},
         },
+        **split,
     }
 
 
@@ -332,7 +349,26 @@ DUBINS_ENV = {
 }
 
 
-def manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1, env=None) -> dict:
+def manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1, env=None, cache=None) -> dict:
+    m = _manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out, env)
+    if cache is not None:
+        m["format_version"] = 2
+        m["models"]["dynamics_context"] = {
+            "file": "dynamics_context.onnx",
+            "inputs": [io("tokens", "float32", ["N", h - 1, t, d]), io("actions", "float32", ["N", h - 1, a]),
+                       io("proprio", "float32", ["N", h - 1, p])],
+            "outputs": [io("cache", "float32", ["N", cache])],
+        }
+        m["models"]["dynamics_step"] = {
+            "file": "dynamics_step.onnx",
+            "inputs": [io("cache", "float32", ["N", cache]), io("tokens", "float32", ["N", t, d]),
+                       io("actions", "float32", ["N", a]), io("proprio", "float32", ["N", p])],
+            "outputs": [io("next_tokens", "float32", ["N", t, d]), io("next_proprio", "float32", ["N", p])],
+        }
+    return m
+
+
+def _manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1, env=None) -> dict:
     return {
         "format_version": 1,
         "name": name,
@@ -376,6 +412,55 @@ def manifest(s, t, d, h, a, p, low, high, alpha, hashes, name, b_out=1, env=None
     }
 
 
+def split_dynamics(full: bytes, t: int, d: int, h: int, a: int, p: int) -> tuple[bytes, bytes]:
+    """The context and step models of the full dynamics graph ``full``: the cache is the first
+    H-1 frames' inputs flattened, ``[N, (H-1)(T D + A + P)]``; the step model rebuilds the full
+    inputs from it and the last frame, then runs ``full``'s nodes unchanged."""
+    c = h - 1
+    sizes = [c * t * d, c * a, c * p]
+    cache = sum(sizes)
+    names = ["tokens", "actions", "proprio"]
+    ctx_nodes = [helper.make_node("Reshape", [n, "flat"], [f"{n}_flat"]) for n in names]
+    ctx_nodes.append(helper.make_node("Concat", [f"{n}_flat" for n in names], ["cache"], axis=1))
+    context = _model(
+        ctx_nodes,
+        [_vi("tokens", F32, ["N", c, t, d]), _vi("actions", F32, ["N", c, a]), _vi("proprio", F32, ["N", c, p])],
+        [_vi("cache", F32, ["N", cache])],
+        [_init("flat", np.array([0, -1], dtype=np.int64))],
+        "dynamics_context",
+    )
+    g = onnx.load_from_string(full).graph
+    nodes, inits = [], [_init("sizes", np.array(sizes, dtype=np.int64)), _init("ax1", np.array([1], dtype=np.int64))]
+    nodes.append(helper.make_node("Split", ["cache", "sizes"], [f"{n}_ctx_flat" for n in names], axis=1))
+    for n, shape in zip(names, ([0, c, t, d], [0, c, a], [0, c, p])):
+        inits.append(_init(f"{n}_ctx_shape", np.array(shape, dtype=np.int64)))
+        nodes.append(helper.make_node("Reshape", [f"{n}_ctx_flat", f"{n}_ctx_shape"], [f"{n}_ctx"]))
+        nodes.append(helper.make_node("Unsqueeze", [n, "ax1"], [f"{n}_last"]))
+        nodes.append(helper.make_node("Concat", [f"{n}_ctx", f"{n}_last"], [f"full_{n}"], axis=1))
+    rename = {n: f"full_{n}" for n in names}
+    for node in g.node:
+        node = copy_node(node)
+        node.input[:] = [rename.get(x, x) for x in node.input]
+        nodes.append(node)
+    taken = {i.name for i in inits}
+    inits += [i for i in g.initializer if i.name not in taken]
+    step = _model(
+        nodes,
+        [_vi("cache", F32, ["N", cache]), _vi("tokens", F32, ["N", t, d]), _vi("actions", F32, ["N", a]),
+         _vi("proprio", F32, ["N", p])],
+        [_vi("next_tokens", F32, ["N", t, d]), _vi("next_proprio", F32, ["N", p])],
+        inits,
+        "dynamics_step",
+    )
+    return context, step
+
+
+def copy_node(node: onnx.NodeProto) -> onnx.NodeProto:
+    out = onnx.NodeProto()
+    out.CopyFrom(node)
+    return out
+
+
 def kernel_error_policy(t: int, d: int, p: int, a: int) -> bytes:
     """``action = Gather(proprio, [5], axis=1)``: shapes check, the index does not."""
     nodes = [helper.make_node("Gather", ["proprio", "idx"], ["action"], axis=1)]
@@ -390,7 +475,7 @@ def kernel_error_policy(t: int, d: int, p: int, a: int) -> bytes:
 
 
 def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, seed: int, n_parity: int,
-                 env=None) -> None:
+                 env=None, cache=None) -> None:
     os.makedirs(out, exist_ok=True)
     for k, v in models.items():
         with open(os.path.join(out, f"{k}.onnx"), "wb") as f:
@@ -400,10 +485,10 @@ def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, se
         json.dump(par, f, separators=(",", ":"))
         f.write("\n")
     hashes = {}
-    for fname in ["encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx", "parity.json"]:
+    for fname in [f"{k}.onnx" for k in models] + ["parity.json"]:
         with open(os.path.join(out, fname), "rb") as f:
             hashes[fname] = hashlib.sha256(f.read()).hexdigest()
-    m = manifest(alpha=alpha, hashes=hashes, name=name, env=env, **dims)
+    m = manifest(alpha=alpha, hashes=hashes, name=name, env=env, cache=cache, **dims)
     with open(os.path.join(out, "manifest.json"), "w") as f:
         json.dump(m, f, indent=2)
         f.write("\n")
@@ -480,6 +565,11 @@ def main() -> None:
     # positive: B > 0 everywhere (an empty certified set: verify says violated)
     positive = dict(analytic, barrier=analytic_barrier(16, 8, one=-1.0))
     write_bundle(os.path.join(root, "positive"), "positive", positive, dims, 0.5, 5, 4)
+
+    # split: the tiny bundle in format version 2
+    ctx, step = split_dynamics(tiny["dynamics"], 16, 8, 3, 1, 1)
+    split = dict(tiny, dynamics_context=ctx, dynamics_step=step)
+    write_bundle(os.path.join(root, "split"), "split", split, dims, 0.9, 0, 4, cache=2 * (16 * 8 + 1 + 1))
 
 
 if __name__ == "__main__":

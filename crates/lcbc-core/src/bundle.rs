@@ -21,8 +21,14 @@ use sha2::{Digest, Sha256};
 
 use crate::error::{BundleError, Result};
 
-/// The manifest format version this build reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The newest manifest format version this build reads (it reads every
+/// version from 1 to this one).
+pub const FORMAT_VERSION: u32 = 2;
+/// The first format version with the split dynamics (`dynamics_context`,
+/// `dynamics_step`; `docs/bundle.md`, "Format version 2").
+pub const SPLIT_VERSION: u32 = 2;
+/// Largest cache row of the split dynamics, floats.
+pub const MAX_CACHE_LEN: usize = 1 << 24;
 
 /// Largest `frame_size` (the renderer's largest frame), pixels.
 pub const MAX_FRAME_SIZE: usize = 4096;
@@ -60,22 +66,29 @@ impl EnvId {
     }
 }
 
-/// The four models of a bundle.
+/// The models of a bundle: the four every bundle has, and the two of the
+/// split dynamics (format version 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Role {
     /// Frame encoder.
     Encoder,
-    /// Latent transition model.
+    /// Latent transition model (the full graph).
     Dynamics,
     /// Barrier certificate B(z, p).
     Barrier,
     /// Policy π(z, p).
     Policy,
+    /// The split dynamics' context model: the first H-1 frames → the cache.
+    DynamicsContext,
+    /// The split dynamics' candidate model: the cache and the last frame → the prediction.
+    DynamicsStep,
 }
 
 impl Role {
-    /// All roles, in manifest order.
+    /// The four roles every bundle has, in manifest order.
     pub const ALL: [Role; 4] = [Role::Encoder, Role::Dynamics, Role::Barrier, Role::Policy];
+    /// The two roles of the split dynamics (format version 2).
+    pub const SPLIT: [Role; 2] = [Role::DynamicsContext, Role::DynamicsStep];
 
     /// The manifest key.
     pub fn as_str(self) -> &'static str {
@@ -84,6 +97,8 @@ impl Role {
             Role::Dynamics => "dynamics",
             Role::Barrier => "barrier",
             Role::Policy => "policy",
+            Role::DynamicsContext => "dynamics_context",
+            Role::DynamicsStep => "dynamics_step",
         }
     }
 }
@@ -146,7 +161,7 @@ pub type Signature = Vec<(&'static str, DType, Vec<usize>)>;
 /// The parsed, checked `manifest.json`.
 #[derive(Debug, Clone)]
 pub struct Manifest {
-    /// Format version (== [`FORMAT_VERSION`]).
+    /// Format version (1 ..= [`FORMAT_VERSION`]).
     pub format_version: u32,
     /// Optional bundle name.
     pub name: Option<String>,
@@ -174,6 +189,11 @@ pub struct Manifest {
     pub alpha: f32,
     /// The four models, in [`Role::ALL`] order.
     pub models: [ModelSpec; 4],
+    /// The split dynamics (format version 2), in [`Role::SPLIT`] order.
+    pub split: Option<[ModelSpec; 2]>,
+    /// The dims of one cache row after the batch dim (the context model's
+    /// output, the step model's input); empty without the split.
+    pub cache_dims: Vec<usize>,
     /// Parity set file name.
     pub parity: String,
     /// sha256 (lower-case hex) of every file, by file name.
@@ -205,9 +225,26 @@ impl Manifest {
 }
 
 impl Manifest {
-    /// The spec of one model.
-    pub fn model(&self, role: Role) -> &ModelSpec {
-        &self.models[role as usize]
+    /// The spec of one model: `None` for a split role of a bundle without the split.
+    pub fn model(&self, role: Role) -> Option<&ModelSpec> {
+        match role {
+            Role::DynamicsContext => self.split.as_ref().map(|s| &s[0]),
+            Role::DynamicsStep => self.split.as_ref().map(|s| &s[1]),
+            _ => self.models.get(role as usize),
+        }
+    }
+
+    /// Every model the bundle has: the four, then the split's two when present.
+    pub fn all_models(&self) -> impl Iterator<Item = &ModelSpec> {
+        self.models.iter().chain(self.split.iter().flatten())
+    }
+
+    /// Floats of one cache row of the split dynamics (0 without it).
+    pub fn cache_len(&self) -> usize {
+        if self.split.is_none() {
+            return 0;
+        }
+        self.cache_dims.iter().product()
     }
 
     /// Bytes of one frame (S·S·3).
@@ -230,7 +267,7 @@ impl Manifest {
         })?;
         // the version first: another version may have another schema
         let Obj(RawVersion { format_version }) = typed(&v, file)?;
-        if format_version != i64::from(FORMAT_VERSION) {
+        if !(1..=i64::from(FORMAT_VERSION)).contains(&format_version) {
             return Err(BundleError::UnsupportedVersion {
                 file: file.to_path_buf(),
                 found: format_version,
@@ -313,9 +350,57 @@ impl Manifest {
             m.barrier.0.spec(Role::Barrier),
             m.policy.0.spec(Role::Policy),
         ];
+        let version = format_version as u32; // in 1..=FORMAT_VERSION (checked above)
+        let split = match (m.dynamics_context, m.dynamics_step) {
+            (Some(Obj(c)), Some(Obj(s))) => {
+                let why = format!("the split dynamics needs format_version >= {SPLIT_VERSION}");
+                ensure!(version >= SPLIT_VERSION, "models.dynamics_context", "{why}");
+                let why = "the split dynamics needs history >= 2";
+                ensure!(history >= 2, "models.dynamics_context", "{why}, found {history}");
+                Some([c.spec(Role::DynamicsContext), s.spec(Role::DynamicsStep)])
+            }
+            (None, None) => {
+                let why = format!("format_version {version} requires the split dynamics");
+                ensure!(version < SPLIT_VERSION, "models.dynamics_context", "{why}");
+                None
+            }
+            (c, _) => {
+                let (file, field) = match c {
+                    Some(_) => (file.to_path_buf(), "models.dynamics_step".to_string()),
+                    None => (file.to_path_buf(), "models.dynamics_context".to_string()),
+                };
+                return Err(BundleError::MissingField { file, field });
+            }
+        };
+        // the cache's dims: the context model's declared `cache` output, all fixed
+        let mut cache_dims = Vec::new();
+        if let Some([ctx, _]) = &split {
+            let field = "models.dynamics_context.outputs";
+            let cache = ctx.outputs.iter().find(|t| t.name == "cache");
+            let dims = cache.and_then(|t| match t.shape.split_first() {
+                Some((Dim::Dynamic(_), rest)) => rest
+                    .iter()
+                    .map(|d| match d {
+                        Dim::Fixed(n) if *n >= 1 => Some(*n),
+                        _ => None,
+                    })
+                    .collect::<Option<Vec<usize>>>(),
+                _ => None,
+            });
+            let why = "must hold a tensor `cache` of shape [\"N\", d1, ...] with fixed dims >= 1";
+            ensure!(dims.as_ref().is_some_and(|d| !d.is_empty()), field, "{why}");
+            cache_dims = dims.unwrap_or_default();
+            let len = cache_dims
+                .iter()
+                .try_fold(1usize, |a, &d| a.checked_mul(d))
+                .filter(|&n| n <= MAX_CACHE_LEN);
+            let most = MAX_CACHE_LEN;
+            ensure!(len.is_some(), field, "the cache row must hold at most {most} floats");
+        }
         // the parity set and every model: a plain file name, listed in `files`
         let model_files = models
             .iter()
+            .chain(split.iter().flatten())
             .map(|m| (format!("models.{}.file", m.role.as_str()), &m.file));
         for (field, name) in std::iter::once(("parity".into(), &raw.parity)).chain(model_files) {
             ensure!(plain(name), &field, "{NOT_PLAIN}, found {name:?}");
@@ -347,7 +432,7 @@ impl Manifest {
             }
         };
         let m = Manifest {
-            format_version: FORMAT_VERSION,
+            format_version: version,
             name: raw.name,
             env,
             env_params: Value::Object(raw.env.0.params),
@@ -361,6 +446,8 @@ impl Manifest {
             history,
             alpha,
             models,
+            split,
+            cache_dims,
             parity: raw.parity,
             files,
             // the whole object, not only the two fields the schema requires
@@ -373,6 +460,7 @@ impl Manifest {
 
     /// The signatures the contract requires for `role`, given the declared dims.
     /// The barrier output may also be `[N]`; [`Manifest::parse`] accepts both.
+    /// The split roles' `cache` has [`Manifest::cache_dims`].
     pub fn expected(&self, role: Role) -> (Signature, Signature) {
         let (s, t, d, h, a, p) = (
             self.frame_size,
@@ -407,13 +495,36 @@ impl Manifest {
                 vec![("tokens", F32, vec![t, d]), ("proprio", F32, vec![p])],
                 vec![("action", F32, vec![a])],
             ),
+            Role::DynamicsContext => {
+                let c = h.saturating_sub(1);
+                (
+                    vec![
+                        ("tokens", F32, vec![c, t, d]),
+                        ("actions", F32, vec![c, a]),
+                        ("proprio", F32, vec![c, p]),
+                    ],
+                    vec![("cache", F32, self.cache_dims.clone())],
+                )
+            }
+            Role::DynamicsStep => (
+                vec![
+                    ("cache", F32, self.cache_dims.clone()),
+                    ("tokens", F32, vec![t, d]),
+                    ("actions", F32, vec![a]),
+                    ("proprio", F32, vec![p]),
+                ],
+                vec![
+                    ("next_tokens", F32, vec![t, d]),
+                    ("next_proprio", F32, vec![p]),
+                ],
+            ),
         }
     }
 
     /// Check the declared signatures against the contract (names, dtypes, dims; dynamic batch).
     fn check_contract(&self, file: &Path) -> Result<(), BundleError> {
-        for role in Role::ALL {
-            let spec = self.model(role);
+        for spec in self.all_models() {
+            let role = spec.role;
             let (ins, outs) = self.expected(role);
             for (kind, declared, expected) in [
                 ("inputs", &spec.inputs, ins),
@@ -638,6 +749,8 @@ struct RawModels {
     dynamics: Obj<RawModel>,
     barrier: Obj<RawModel>,
     policy: Obj<RawModel>,
+    dynamics_context: Option<Obj<RawModel>>,
+    dynamics_step: Option<Obj<RawModel>>,
 }
 
 #[derive(Deserialize)]
@@ -716,7 +829,8 @@ pub struct Bundle {
     pub dir: PathBuf,
     /// The checked manifest.
     pub manifest: Manifest,
-    model_bytes: [Vec<u8>; 4],
+    /// By role (`Role as usize`); empty for a role the bundle does not have.
+    model_bytes: [Vec<u8>; 6],
     parity_bytes: Vec<u8>,
 }
 
@@ -742,7 +856,7 @@ impl Bundle {
         }
         let manifest = Manifest::parse(&text, &mpath)?;
         let keep = |name: &str| {
-            name == manifest.parity.as_str() || manifest.models.iter().any(|m| m.file == name)
+            name == manifest.parity.as_str() || manifest.all_models().any(|m| m.file == name)
         };
         let mut blobs: BTreeMap<String, Vec<u8>> = BTreeMap::new();
         for (name, expected) in &manifest.files {
@@ -764,14 +878,20 @@ impl Bundle {
                 blobs.insert(name.clone(), bytes);
             }
         }
-        let take = |name: &str| blobs.get(name).cloned().unwrap_or_default();
+        let take = |role: Role| {
+            let file = manifest.model(role).map(|m| m.file.as_str());
+            file.and_then(|f| blobs.get(f)).cloned().unwrap_or_default()
+        };
         let model_bytes = [
-            take(&manifest.models[0].file),
-            take(&manifest.models[1].file),
-            take(&manifest.models[2].file),
-            take(&manifest.models[3].file),
-        ];
-        let parity_bytes = take(&manifest.parity);
+            Role::Encoder,
+            Role::Dynamics,
+            Role::Barrier,
+            Role::Policy,
+            Role::DynamicsContext,
+            Role::DynamicsStep,
+        ]
+        .map(take);
+        let parity_bytes = blobs.get(&manifest.parity).cloned().unwrap_or_default();
         drop(blobs);
         Ok(Bundle {
             dir,
@@ -786,9 +906,12 @@ impl Bundle {
         &self.model_bytes[role as usize]
     }
 
-    /// Path of one model file.
+    /// Path of one model file (the folder itself for a role the bundle does not have).
     pub fn model_path(&self, role: Role) -> PathBuf {
-        self.dir.join(&self.manifest.model(role).file)
+        match self.manifest.model(role) {
+            Some(m) => self.dir.join(&m.file),
+            None => self.dir.clone(),
+        }
     }
 
     /// Parse the parity set.
@@ -924,6 +1047,12 @@ pub struct ParitySet {
     pub barrier: ParityCase,
     /// Policy case.
     pub policy: ParityCase,
+    /// The split's context case (format version 2).
+    #[serde(default)]
+    pub dynamics_context: Option<ParityCase>,
+    /// The split's step case (format version 2).
+    #[serde(default)]
+    pub dynamics_step: Option<ParityCase>,
 }
 
 impl ParitySet {
@@ -936,12 +1065,20 @@ impl ParitySet {
             field: "<document>".into(),
             reason: e.to_string(),
         })?;
+        let split = [
+            ("dynamics_context", p.dynamics_context.as_ref()),
+            ("dynamics_step", p.dynamics_step.as_ref()),
+        ];
+        let split = split.into_iter().filter_map(|(r, c)| c.map(|c| (r, c)));
         for (role, case) in [
             ("encoder", &p.encoder),
             ("dynamics", &p.dynamics),
             ("barrier", &p.barrier),
             ("policy", &p.policy),
-        ] {
+        ]
+        .into_iter()
+        .chain(split)
+        {
             for (name, t) in case.inputs.iter().chain(case.outputs.iter()) {
                 let n = t.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
                 if n != Some(t.data.len()) || !(t.dtype == "uint8" || t.dtype == "float32") {
@@ -956,13 +1093,15 @@ impl ParitySet {
         Ok(p)
     }
 
-    /// The case of one role.
-    pub fn case(&self, role: Role) -> &ParityCase {
+    /// The case of one role (`None` for a split role the set does not have).
+    pub fn case(&self, role: Role) -> Option<&ParityCase> {
         match role {
-            Role::Encoder => &self.encoder,
-            Role::Dynamics => &self.dynamics,
-            Role::Barrier => &self.barrier,
-            Role::Policy => &self.policy,
+            Role::Encoder => Some(&self.encoder),
+            Role::Dynamics => Some(&self.dynamics),
+            Role::Barrier => Some(&self.barrier),
+            Role::Policy => Some(&self.policy),
+            Role::DynamicsContext => self.dynamics_context.as_ref(),
+            Role::DynamicsStep => self.dynamics_step.as_ref(),
         }
     }
 }

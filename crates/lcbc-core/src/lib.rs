@@ -34,7 +34,7 @@ pub mod runtime;
 pub use bundle::{Bundle, EnvId, Manifest, ParitySet, Robust, Role};
 pub use error::{BundleError, Error, Result, RuntimeError};
 pub use filter::Verdict;
-pub use models::{BatchEval, Models};
+pub use models::{BatchEval, Context, Models};
 pub use monitor::{
     Decision, DecisionKind, Monitor, MonitorConfig, Prediction, Reason, StepRecord, WarmUp,
 };

@@ -45,8 +45,12 @@ use crate::bundle::{fmt_shape, Bundle, DType, Dim, Manifest, Role, TensorSpec};
 use crate::error::{BundleError, Error, Result};
 use crate::runtime::{Runtime, SessionOptions};
 
-/// Rows of every session run (see the module docs, "Batch invariance").
+/// Rows of every session run (see the module docs, "Batch invariance"),
+/// except the split's context model's.
 pub const CHUNK_ROWS: usize = 4;
+/// Rows of every run of the split's context model: one history per run (a
+/// monitor step has one; the context's matrices still have (H-1)·T rows).
+pub const CONTEXT_CHUNK_ROWS: usize = 1;
 
 struct Model {
     session: Session,
@@ -63,9 +67,11 @@ pub struct Models {
     dynamics: Model,
     barrier: Model,
     policy: Model,
+    /// The split dynamics (format version 2): context and step models.
+    split: Option<[Model; 2]>,
     runtime: Runtime,
     pad_frames: Vec<u8>,
-    pad: [Vec<f32>; 3],
+    pad: [Vec<f32>; 4],
     clock: Clock,
 }
 
@@ -175,7 +181,10 @@ fn check_outlets(
 impl Model {
     fn load(rt: &Runtime, bundle: &Bundle, role: Role, opts: &SessionOptions) -> Result<Model> {
         let file = bundle.model_path(role);
-        let spec = bundle.manifest.model(role);
+        let spec = bundle.manifest.model(role).ok_or_else(|| BundleError::MissingField {
+            file: bundle.dir.join("manifest.json"),
+            field: format!("models.{}", role.as_str()),
+        })?;
         let mut builder = rt.builder(opts)?;
         let session = builder
             .commit_from_memory(bundle.model_bytes(role))
@@ -226,25 +235,28 @@ impl Model {
     }
 
     /// Runs the model on `n` rows of `ins` (bound to the contract's input
-    /// names, in order) in chunks of [`CHUNK_ROWS`] rows, the last padded;
-    /// `each` gets a chunk's outputs, the output names and its real rows.
+    /// names, in order) in chunks of `size` rows, the last padded; `each`
+    /// gets a chunk's outputs, the output names and its real rows.
+    #[allow(clippy::too_many_arguments)]
     fn run_chunks(
         &mut self,
         name: &'static str,
         ins: &[In<'_>],
         n: usize,
-        pads: &mut [Vec<f32>; 3],
+        size: usize,
+        pads: &mut [Vec<f32>; 4],
         clock: &mut Clock,
         mut each: impl FnMut(&SessionOutputs<'_>, &[&'static str], usize, &mut Clock) -> Result<()>,
     ) -> Result<()> {
         let e = ort_err(name);
-        for c in (0..n).step_by(CHUNK_ROWS) {
-            let r = CHUNK_ROWS.min(n - c);
+        for c in (0..n).step_by(size) {
+            let r = size.min(n - c);
             let mut values: Vec<(&'static str, SessionInputValue<'_>)> =
                 Vec::with_capacity(ins.len());
             for ((x, pad), key) in ins.iter().zip(pads.iter_mut()).zip(&self.inputs) {
-                let rows = chunk(x.data, x.len(), c, r, pad);
-                let t = TensorRef::from_array_view((chunk_shape(&x.dims), rows)).map_err(&e)?;
+                let rows = x.chunk(c, r, size, pad);
+                let t = TensorRef::from_array_view((chunk_shape(size, &x.dims), rows))
+                    .map_err(&e)?;
                 values.push((*key, t.into()));
             }
             let outs = clock.run(name, &mut self.session, values)?;
@@ -278,32 +290,33 @@ fn ort_err(model: &'static str) -> impl Fn(ort::Error) -> Error {
     }
 }
 
-/// Rows `c..c + r` of `data` (rows of `len` values), padded to
-/// [`CHUNK_ROWS`] rows by repeating the last one (in `pad`) when `r` is short.
+/// Rows `c..c + r` of `data` (rows of `len` values), padded to `size`
+/// rows by repeating the last one (in `pad`) when `r` is short.
 fn chunk<'b, T: Copy>(
     data: &'b [T],
     len: usize,
     c: usize,
     r: usize,
+    size: usize,
     pad: &'b mut Vec<T>,
 ) -> &'b [T] {
     let rows = &data[c * len..(c + r) * len];
-    if r == CHUNK_ROWS {
+    if r == size {
         return rows;
     }
     pad.clear();
     pad.extend_from_slice(rows);
     let last = &rows[(r - 1) * len..];
-    for _ in r..CHUNK_ROWS {
+    for _ in r..size {
         pad.extend_from_slice(last);
     }
     pad
 }
 
-/// `[CHUNK_ROWS, dims...]`.
-fn chunk_shape(dims: &[usize]) -> Vec<usize> {
+/// `[size, dims...]`.
+fn chunk_shape(size: usize, dims: &[usize]) -> Vec<usize> {
     let mut s = Vec::with_capacity(dims.len() + 1);
-    s.push(CHUNK_ROWS);
+    s.push(size);
     s.extend_from_slice(dims);
     s
 }
@@ -315,12 +328,23 @@ fn output<'o>(
     outs: &'o SessionOutputs<'_>,
     per_row: usize,
 ) -> Result<&'o [f32]> {
+    output_rows(model, name, outs, CHUNK_ROWS, per_row)
+}
+
+/// Output `name` of a chunk run of `rows` rows of `per_row` values.
+fn output_rows<'o>(
+    model: &'static str,
+    name: &str,
+    outs: &'o SessionOutputs<'_>,
+    rows: usize,
+    per_row: usize,
+) -> Result<&'o [f32]> {
     let v = outs.get(name).ok_or_else(|| Error::Inference {
         model,
         message: format!("output `{name}` missing"),
     })?;
     let (_, data) = v.try_extract_tensor::<f32>().map_err(ort_err(model))?;
-    let expected = CHUNK_ROWS * per_row;
+    let expected = rows * per_row;
     if data.len() != expected {
         return Err(Error::OutputShape {
             model,
@@ -332,15 +356,40 @@ fn output<'o>(
     Ok(data)
 }
 
-/// One f32 input of a chunk run: its rows and the dims of one row.
+/// One f32 input of a chunk run: its rows and the dims of one row; with
+/// `of`, run row `i` is `data`'s row `of[i]` (rows shared between run rows,
+/// such as one history's cache for every candidate action).
 struct In<'a> {
     data: &'a [f32],
     dims: Vec<usize>,
+    of: Option<&'a [usize]>,
 }
 
-impl In<'_> {
+impl<'a> In<'a> {
+    fn rows(data: &'a [f32], dims: Vec<usize>) -> In<'a> {
+        In {
+            data,
+            dims,
+            of: None,
+        }
+    }
+
     fn len(&self) -> usize {
         self.dims.iter().product()
+    }
+
+    /// Run rows `c..c + r`, padded to `size` rows (see [`chunk`]).
+    fn chunk<'b>(&'b self, c: usize, r: usize, size: usize, pad: &'b mut Vec<f32>) -> &'b [f32] {
+        let len = self.len();
+        let Some(of) = self.of else {
+            return chunk(self.data, len, c, r, size, pad);
+        };
+        pad.clear();
+        for i in (c..c + r).chain(std::iter::repeat_n(c + r - 1, size - r)) {
+            let j = of[i];
+            pad.extend_from_slice(&self.data[j * len..(j + 1) * len]);
+        }
+        pad
     }
 }
 
@@ -355,7 +404,14 @@ impl Models {
             policy: Model::load(runtime, bundle, Role::Policy, opts)?,
             runtime: runtime.clone(),
             pad_frames: Vec::new(),
-            pad: [Vec::new(), Vec::new(), Vec::new()],
+            split: match bundle.manifest.split {
+                Some(_) => Some([
+                    Model::load(runtime, bundle, Role::DynamicsContext, opts)?,
+                    Model::load(runtime, bundle, Role::DynamicsStep, opts)?,
+                ]),
+                None => None,
+            },
+            pad: Default::default(),
             clock: Clock::default(),
         })
     }
@@ -381,7 +437,7 @@ impl Models {
         let e = ort_err("encoder");
         for c in (0..n).step_by(CHUNK_ROWS) {
             let r = CHUNK_ROWS.min(n - c);
-            let x = chunk(frames, flen, c, r, &mut self.pad_frames);
+            let x = chunk(frames, flen, c, r, CHUNK_ROWS, &mut self.pad_frames);
             let t = TensorRef::from_array_view(([CHUNK_ROWS, s, s, 3], x)).map_err(&e)?;
             let outs = self
                 .clock
@@ -446,7 +502,27 @@ impl Models {
 
     /// One step of the latent dynamics for `n` rows: `tokens [n,H,T,D]`,
     /// `actions [n,H,A]`, `proprio [n,H,P]` → (`next_tokens [n,T,D]`, `next_proprio [n,P]`).
+    ///
+    /// With the split dynamics (format version 2) this is [`Models::context`]
+    /// of each row and [`Models::step_into`] with its last action, the path
+    /// every check takes; [`Models::dynamics_full_into`] runs the full graph.
     pub fn dynamics_into(
+        &mut self,
+        tokens: &[f32],
+        actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+        next_tokens: &mut Vec<f32>,
+        next_proprio: &mut Vec<f32>,
+    ) -> Result<()> {
+        let (ctx, last, of) = self.context_of_rows(tokens, actions, proprio, n)?;
+        self.step_into(&ctx, &of, &last, next_tokens, next_proprio)
+    }
+
+    /// The full graph `dynamics.onnx` on `n` rows (shapes as
+    /// [`Models::dynamics_into`]), whether or not the bundle has the split:
+    /// for parity and for comparisons with the split.
+    pub fn dynamics_full_into(
         &mut self,
         tokens: &[f32],
         actions: &[f32],
@@ -460,14 +536,21 @@ impl Models {
         next_tokens.clear();
         next_proprio.clear();
         let (pad, clock) = (&mut self.pad, &mut self.clock);
-        self.dynamics
-            .run_chunks("dynamics", &ins, n, pad, clock, |outs, names, r, _| {
+        self.dynamics.run_chunks(
+            "dynamics",
+            &ins,
+            n,
+            CHUNK_ROWS,
+            pad,
+            clock,
+            |outs, names, r, _| {
                 let zn = output("dynamics", names[0], outs, ld)?;
                 let pn = output("dynamics", names[1], outs, p)?;
                 next_tokens.extend_from_slice(&zn[..r * ld]);
                 next_proprio.extend_from_slice(&pn[..r * p]);
                 Ok(())
-            })
+            },
+        )
     }
 
     /// The dynamics inputs of `n` rows, checked for length.
@@ -487,23 +570,35 @@ impl Models {
             mf.proprio_dim,
         );
         let ins = [
-            In {
-                data: tokens,
-                dims: vec![h, t, d],
-            },
-            In {
-                data: actions,
-                dims: vec![h, a],
-            },
-            In {
-                data: proprio,
-                dims: vec![h, p],
-            },
+            In::rows(tokens, vec![h, t, d]),
+            In::rows(actions, vec![h, a]),
+            In::rows(proprio, vec![h, p]),
         ];
         for (name, x) in ["tokens", "actions", "proprio"].iter().zip(&ins) {
             need(name, x.data.len(), n, x.len())?;
         }
         Ok(ins)
+    }
+
+    /// [`Models::context`] of `n` full rows, their last actions and the
+    /// identity row map.
+    fn context_of_rows(
+        &mut self,
+        tokens: &[f32],
+        actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+    ) -> Result<(Context, Vec<f32>, Vec<usize>)> {
+        self.dynamics_inputs(tokens, actions, proprio, n)?;
+        let (h, a) = (self.manifest.history, self.manifest.action_dim);
+        let mut past = Vec::with_capacity(n * (h - 1) * a);
+        let mut last = Vec::with_capacity(n * a);
+        for row in actions.chunks_exact(h * a) {
+            past.extend_from_slice(&row[..(h - 1) * a]);
+            last.extend_from_slice(&row[(h - 1) * a..]);
+        }
+        let ctx = self.context(tokens, &past, proprio, n)?;
+        Ok((ctx, last, (0..n).collect()))
     }
 
     /// One step of the latent dynamics; returns (`next_tokens`, `next_proprio`).
@@ -519,9 +614,8 @@ impl Models {
         Ok((a, b))
     }
 
-    /// B at the dynamics' prediction for `n` rows (`[n]` into `out`): per
-    /// chunk one dynamics run and one barrier run, the dynamics outputs fed
-    /// to the barrier without a copy (the monitor's hot path).
+    /// B at the dynamics' prediction for `n` rows (`[n]` into `out`), the
+    /// rows as [`Models::dynamics_into`].
     pub fn dynamics_barrier_into(
         &mut self,
         tokens: &[f32],
@@ -530,30 +624,204 @@ impl Models {
         n: usize,
         out: &mut Vec<f32>,
     ) -> Result<()> {
-        let ins = self.dynamics_inputs(tokens, actions, proprio, n)?;
+        let (ctx, last, of) = self.context_of_rows(tokens, actions, proprio, n)?;
+        self.step_barrier_into(&ctx, &of, &last, out)
+    }
+
+    /// Whether the bundle has the split dynamics (format version 2).
+    pub fn has_split(&self) -> bool {
+        self.split.is_some()
+    }
+
+    /// The part of a world-model step that does not depend on the action
+    /// applied at the last frame, for `n` histories: `tokens [n,H,T,D]`,
+    /// `past_actions [n,H-1,A]` (the actions applied at the first H-1
+    /// frames), `proprio [n,H,P]`.
+    ///
+    /// With the split dynamics this runs the context model once per
+    /// history (chunks of [`CONTEXT_CHUNK_ROWS`]); without it the history is
+    /// kept for the full graph. Either way [`Models::step_into`] and
+    /// [`Models::step_barrier_into`] complete the step for any actions, and
+    /// every check (the monitor's and verify's) goes through this pair.
+    pub fn context(
+        &mut self,
+        tokens: &[f32],
+        past_actions: &[f32],
+        proprio: &[f32],
+        n: usize,
+    ) -> Result<Context> {
+        let mf = &self.manifest;
+        let (h, a, p, ld) = (mf.history, mf.action_dim, mf.proprio_dim, mf.latent_len());
+        need("tokens", tokens.len(), n, h * ld)?;
+        need("past_actions", past_actions.len(), n, (h - 1) * a)?;
+        need("proprio", proprio.len(), n, h * p)?;
+        let last = |x: &[f32], len: usize| -> Vec<f32> {
+            x.chunks_exact(h * len)
+                .flat_map(|row| &row[(h - 1) * len..])
+                .copied()
+                .collect()
+        };
+        let Some([cm, _]) = self.split.as_mut() else {
+            return Ok(Context {
+                n,
+                split: false,
+                cache: Vec::new(),
+                tokens: tokens.to_vec(),
+                proprio: proprio.to_vec(),
+                past: past_actions.to_vec(),
+            });
+        };
+        let first = |x: &[f32], len: usize| -> Vec<f32> {
+            x.chunks_exact(h * len)
+                .flat_map(|row| &row[..(h - 1) * len])
+                .copied()
+                .collect()
+        };
+        let (t, d, cl) = (mf.token_count, mf.token_dim, mf.cache_len());
+        let (z0, p0) = (first(tokens, ld), first(proprio, p));
+        let ins = [
+            In::rows(&z0, vec![h - 1, t, d]),
+            In::rows(past_actions, vec![h - 1, a]),
+            In::rows(&p0, vec![h - 1, p]),
+        ];
+        let mut cache = Vec::with_capacity(rows_len("cache", n, cl)?);
+        let (pad, clock) = (&mut self.pad, &mut self.clock);
+        let size = CONTEXT_CHUNK_ROWS;
+        cm.run_chunks("dynamics_context", &ins, n, size, pad, clock, |outs, names, r, _| {
+            let c = output_rows("dynamics_context", names[0], outs, size, cl)?;
+            cache.extend_from_slice(&c[..r * cl]);
+            Ok(())
+        })?;
+        Ok(Context {
+            n,
+            split: true,
+            cache,
+            tokens: last(tokens, ld),
+            proprio: last(proprio, p),
+            past: Vec::new(),
+        })
+    }
+
+    /// The world model's prediction for `k = of.len()` rows: row `i` is
+    /// history `of[i]` of `ctx` with `actions[i]` (`[k,A]`) at its last
+    /// frame → `next_tokens [k,T,D]`, `next_proprio [k,P]`.
+    pub fn step_into(
+        &mut self,
+        ctx: &Context,
+        of: &[usize],
+        actions: &[f32],
+        next_tokens: &mut Vec<f32>,
+        next_proprio: &mut Vec<f32>,
+    ) -> Result<()> {
+        let (ld, p) = (self.manifest.latent_len(), self.manifest.proprio_dim);
+        next_tokens.clear();
+        next_proprio.clear();
+        self.step_chunks(ctx, of, actions, |zn, pn, r, _, _| {
+            next_tokens.extend_from_slice(&zn[..r * ld]);
+            next_proprio.extend_from_slice(&pn[..r * p]);
+            Ok(())
+        })
+    }
+
+    /// B at the world model's prediction for the rows of
+    /// [`Models::step_into`] (`[k]` into `out`): per chunk one step run and
+    /// one barrier run, the step's outputs fed to the barrier without a copy
+    /// (the monitor's and verify's hot path).
+    pub fn step_barrier_into(
+        &mut self,
+        ctx: &Context,
+        of: &[usize],
+        actions: &[f32],
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
         let (t, d, p) = (
             self.manifest.token_count,
             self.manifest.token_dim,
             self.manifest.proprio_dim,
         );
         out.clear();
-        let (pad, clock, bm) = (&mut self.pad, &mut self.clock, &mut self.barrier);
         let eb = ort_err("barrier");
-        self.dynamics
-            .run_chunks("dynamics", &ins, n, pad, clock, |outs, names, r, clock| {
-                let zn = output("dynamics", names[0], outs, t * d)?;
-                let pn = output("dynamics", names[1], outs, p)?;
-                let bt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&eb)?;
-                let bp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&eb)?;
-                let bouts = clock.run(
-                    "barrier",
-                    &mut bm.session,
-                    ort::inputs![bm.inputs[0] => bt, bm.inputs[1] => bp],
-                )?;
-                let b = output("barrier", bm.outputs[0], &bouts, 1)?;
-                out.extend_from_slice(&b[..r]);
-                Ok(())
-            })
+        self.step_chunks(ctx, of, actions, |zn, pn, r, bm, clock| {
+            let bt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&eb)?;
+            let bp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&eb)?;
+            let bouts = clock.run(
+                "barrier",
+                &mut bm.session,
+                ort::inputs![bm.inputs[0] => bt, bm.inputs[1] => bp],
+            )?;
+            let b = output("barrier", bm.outputs[0], &bouts, 1)?;
+            out.extend_from_slice(&b[..r]);
+            Ok(())
+        })
+    }
+
+    /// The rows of [`Models::step_into`] in chunks of [`CHUNK_ROWS`]: `each`
+    /// gets a chunk's predicted tokens and proprio (all [`CHUNK_ROWS`] rows),
+    /// its real rows, the barrier model and the clock.
+    fn step_chunks(
+        &mut self,
+        ctx: &Context,
+        of: &[usize],
+        actions: &[f32],
+        mut each: impl FnMut(&[f32], &[f32], usize, &mut Model, &mut Clock) -> Result<()>,
+    ) -> Result<()> {
+        let mf = &self.manifest;
+        let (h, t, d, a, p) = (
+            mf.history,
+            mf.token_count,
+            mf.token_dim,
+            mf.action_dim,
+            mf.proprio_dim,
+        );
+        let k = of.len();
+        need("actions", actions.len(), k, a)?;
+        if ctx.split != self.split.is_some() || ctx.cache.len() != ctx.n * mf.cache_len() {
+            return Err(Error::input(
+                "context",
+                "comes from a bundle with another dynamics layout",
+            ));
+        }
+        if let Some(&bad) = of.iter().find(|&&j| j >= ctx.n) {
+            let n = ctx.n;
+            return Err(Error::input(
+                "of",
+                format!("names history {bad}, the context holds {n}"),
+            ));
+        }
+        let (ld, cdims) = (t * d, mf.cache_dims.clone());
+        let (pad, clock, bm) = (&mut self.pad, &mut self.clock, &mut self.barrier);
+        let mut full_actions = Vec::new();
+        let (name, model, ins) = match self.split.as_mut() {
+            Some([_, sm]) => {
+                let mut cache = In::rows(&ctx.cache, cdims);
+                cache.of = Some(of);
+                let mut z = In::rows(&ctx.tokens, vec![t, d]);
+                z.of = Some(of);
+                let mut pr = In::rows(&ctx.proprio, vec![p]);
+                pr.of = Some(of);
+                let ins = vec![cache, z, In::rows(actions, vec![a]), pr];
+                ("dynamics_step", sm, ins)
+            }
+            None => {
+                full_actions.reserve(k * h * a);
+                for (i, &j) in of.iter().enumerate() {
+                    let past = (h - 1) * a;
+                    full_actions.extend_from_slice(&ctx.past[j * past..(j + 1) * past]);
+                    full_actions.extend_from_slice(&actions[i * a..(i + 1) * a]);
+                }
+                let mut z = In::rows(&ctx.tokens, vec![h, t, d]);
+                z.of = Some(of);
+                let mut pr = In::rows(&ctx.proprio, vec![h, p]);
+                pr.of = Some(of);
+                let ins = vec![z, In::rows(&full_actions, vec![h, a]), pr];
+                ("dynamics", &mut self.dynamics, ins)
+            }
+        };
+        model.run_chunks(name, &ins, k, CHUNK_ROWS, pad, clock, |outs, names, r, clock| {
+            let zn = output(name, names[0], outs, ld)?;
+            let pn = output(name, names[1], outs, p)?;
+            each(zn, pn, r, bm, clock)
+        })
     }
 
     fn head_into(
@@ -567,16 +835,7 @@ impl Models {
     ) -> Result<()> {
         let mf = &self.manifest;
         let (t, d, p) = (mf.token_count, mf.token_dim, mf.proprio_dim);
-        let ins = [
-            In {
-                data: tokens,
-                dims: vec![t, d],
-            },
-            In {
-                data: proprio,
-                dims: vec![p],
-            },
-        ];
+        let ins = [In::rows(tokens, vec![t, d]), In::rows(proprio, vec![p])];
         for (name, x) in ["tokens", "proprio"].iter().zip(&ins) {
             need(name, x.data.len(), n, x.len())?;
         }
@@ -586,7 +845,7 @@ impl Models {
         };
         out.clear();
         let (pad, clock) = (&mut self.pad, &mut self.clock);
-        m.run_chunks(name, &ins, n, pad, clock, |outs, names, r, _| {
+        m.run_chunks(name, &ins, n, CHUNK_ROWS, pad, clock, |outs, names, r, _| {
             let o = output(name, names[0], outs, width)?;
             out.extend_from_slice(&o[..r * width]);
             Ok(())
@@ -670,6 +929,40 @@ impl Models {
             b_next,
             next_proprio: pn,
         })
+    }
+}
+
+/// The part of a world-model step that does not depend on the last
+/// frame's action, for `n` histories ([`Models::context`]).
+#[derive(Debug, Clone, Default)]
+pub struct Context {
+    n: usize,
+    /// Whether it came from the split dynamics.
+    split: bool,
+    /// Split: the cache rows, `[n, cache]`; otherwise empty.
+    cache: Vec<f32>,
+    /// Split: the last frame's tokens `[n,T,D]`; otherwise the history's `[n,H,T,D]`.
+    tokens: Vec<f32>,
+    /// Split: the last proprio `[n,P]`; otherwise the history's `[n,H,P]`.
+    proprio: Vec<f32>,
+    /// Without the split: the actions of the first H-1 frames, `[n,H-1,A]`.
+    past: Vec<f32>,
+}
+
+impl Context {
+    /// The number of histories.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether it holds no history.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The split's cache rows, `[n, cache]` (empty without the split).
+    pub fn cache(&self) -> &[f32] {
+        &self.cache
     }
 }
 

@@ -14,14 +14,15 @@ use std::time::{Duration, Instant};
 use crate::bundle::{Bundle, Manifest};
 use crate::error::{Error, Result};
 use crate::filter::{self, Verdict};
-use crate::models::{Models, CHUNK_ROWS};
+use crate::models::{Context, Models, CHUNK_ROWS};
 use crate::runtime::{Runtime, SessionOptions};
 
 /// Most actions of one [`Monitor::check_many`] call (the most candidates
 /// [`MonitorConfig::grid_points`] may give, too).
 pub const MAX_CHECK_ACTIONS: usize = 100_000;
 
-/// Floats of history copies one batched check builds at a time (64 MiB).
+/// Floats of history copies one batched check of a padded history builds at
+/// a time (64 MiB).
 const GROUP_FLOATS: usize = 1 << 24;
 
 /// What to do with fewer than H observations.
@@ -283,6 +284,11 @@ pub struct Monitor {
     /// The last single-action verdict for the current observation, keyed by
     /// the action's exact bits (`check(a)` then `filter(a)` evaluates once).
     memo: Option<(Vec<u32>, Verdict)>,
+    /// The world model's context of the current (full) history, computed at
+    /// the first check after an observation ([`Models::context`]).
+    context: Option<Context>,
+    /// Row map of the candidates onto the one history (all zeros).
+    rows: Vec<usize>,
     /// The margin ε in force.
     epsilon: f32,
     /// B(next) predicted for the action the last decision applied, until the
@@ -458,6 +464,8 @@ impl Monitor {
             out_b: Vec::new(),
             spare: Vec::new(),
             memo: None,
+            context: None,
+            rows: Vec::new(),
             epsilon,
             predicted: None,
             residual: f32::NAN,
@@ -521,6 +529,7 @@ impl Monitor {
         self.b_now = f32::NAN;
         self.policy_cache = None;
         self.memo = None;
+        self.context = None;
         self.obs_error = None;
         self.t_start = None;
         self.predicted = None;
@@ -535,6 +544,7 @@ impl Monitor {
     pub fn observe(&mut self, frame: &[u8], proprio: &[f32]) -> Result<()> {
         self.t_start = Some(Instant::now());
         self.memo = None;
+        self.context = None;
         let r = self.observe_inner(frame, proprio);
         self.obs_error = r
             .as_ref()
@@ -798,36 +808,77 @@ impl Monitor {
     }
 
     /// B at the world model's prediction for each of `k` candidate actions,
-    /// into `out_b`: batched dynamics + barrier calls over groups of a
-    /// multiple of [`CHUNK_ROWS`] actions (so every row sits where one call
-    /// would put it) whose copies of the history stay within a fixed budget.
+    /// into `out_b`.
+    ///
+    /// A full history goes through [`Models::context`] once per observation
+    /// and [`Models::step_barrier_into`] per batch: with the split dynamics
+    /// (format version 2) only the last frame runs per candidate. A padded
+    /// history (fewer than H observations) goes through the full graph,
+    /// because its padded slots may repeat the current observation, whose
+    /// action is the candidate (`docs/monitor.md`, "Warm-up").
     fn predict_barrier(&mut self, actions: &[f32], k: usize) -> Result<()> {
+        if self.hist.len() < self.models.manifest().history {
+            return self.predict_barrier_padded(actions, k);
+        }
+        self.ensure_context()?;
+        self.rows.resize(k, 0);
+        let Some(ctx) = &self.context else {
+            return Err(Error::input("observation", "no observation yet"));
+        };
+        self.models
+            .step_barrier_into(ctx, &self.rows[..k], actions, &mut self.out_b)
+    }
+
+    /// The context of the current full history, computed once per observation.
+    fn ensure_context(&mut self) -> Result<()> {
+        if self.context.is_some() {
+            return Ok(());
+        }
+        let m = self.models.manifest();
+        let (a, p, ld) = (m.action_dim, m.proprio_dim, m.latent_len());
+        self.buf_z.clear();
+        self.buf_a.clear();
+        self.buf_p.clear();
+        let n = self.hist.len();
+        for (i, e) in self.hist.iter().enumerate() {
+            self.buf_z.extend_from_slice(&e.z[..ld]);
+            self.buf_p.extend_from_slice(&e.p[..p]);
+            if i + 1 < n {
+                let act = e.a.as_deref().unwrap_or(&self.fallback);
+                self.buf_a.extend_from_slice(&act[..a]);
+            }
+        }
+        let ctx = self
+            .models
+            .context(&self.buf_z, &self.buf_a, &self.buf_p, 1)?;
+        self.context = Some(ctx);
+        Ok(())
+    }
+
+    /// [`Monitor::predict_barrier`] of a padded history: batched full-graph
+    /// runs over groups of a multiple of [`CHUNK_ROWS`] actions whose copies
+    /// of the history stay within a fixed budget.
+    fn predict_barrier_padded(&mut self, actions: &[f32], k: usize) -> Result<()> {
         let m = self.models.manifest();
         let ad = m.action_dim;
         let row = (m.history * m.latent_len()).max(1);
         let group = ((GROUP_FLOATS / row) / CHUNK_ROWS).max(1) * CHUNK_ROWS;
-        if k <= group {
-            self.build_batch(actions, k);
-            return self.models.dynamics_barrier_into(
-                &self.buf_z,
-                &self.buf_a,
-                &self.buf_p,
-                k,
-                &mut self.out_b,
-            );
-        }
         let mut all = Vec::with_capacity(k);
+        let mut b = Vec::new();
         for g in (0..k).step_by(group) {
             let r = group.min(k - g);
             self.build_batch(&actions[g * ad..(g + r) * ad], r);
-            self.models.dynamics_barrier_into(
+            let (mut zn, mut pn) = (Vec::new(), Vec::new());
+            self.models.dynamics_full_into(
                 &self.buf_z,
                 &self.buf_a,
                 &self.buf_p,
                 r,
-                &mut self.out_b,
+                &mut zn,
+                &mut pn,
             )?;
-            all.extend_from_slice(&self.out_b);
+            self.models.barrier_into(&zn, &pn, r, &mut b)?;
+            all.extend_from_slice(&b);
         }
         self.out_b = all;
         Ok(())
@@ -877,10 +928,17 @@ impl Monitor {
         // the caller's own input first, then the monitor's state
         self.check_action("action", action)?;
         self.require_observation()?;
-        self.build_batch(action, 1);
-        let (z, p) = self
-            .models
-            .dynamics(&self.buf_z, &self.buf_a, &self.buf_p, 1)?;
+        let (mut z, mut p) = (Vec::new(), Vec::new());
+        if self.hist.len() < self.models.manifest().history {
+            self.build_batch(action, 1);
+            let (bz, ba, bp) = (&self.buf_z, &self.buf_a, &self.buf_p);
+            self.models.dynamics_full_into(bz, ba, bp, 1, &mut z, &mut p)?;
+        } else {
+            self.ensure_context()?;
+            if let Some(ctx) = &self.context {
+                self.models.step_into(ctx, &[0], action, &mut z, &mut p)?;
+            }
+        }
         Ok(Prediction {
             tokens: z,
             proprio: p,

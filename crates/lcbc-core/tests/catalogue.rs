@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 
 use lcbc_core::{Bundle, BundleError, Error, Monitor, MonitorConfig, Reason};
-use serde_json::json;
+use serde_json::{json, Value};
 
 fn open_err(dir: &Path) -> BundleError {
     match Bundle::open(dir) {
@@ -208,11 +208,58 @@ fn c13_missing_manifest_fields() {
 #[test]
 fn c14_unsupported_version() {
     let d = common::scratch("tiny");
-    common::edit_manifest(&d, |v| v["format_version"] = json!(2));
+    common::edit_manifest(&d, |v| v["format_version"] = json!(3));
     assert!(matches!(
         open_err(&d),
-        BundleError::UnsupportedVersion { found: 2, .. }
+        BundleError::UnsupportedVersion { found: 3, .. }
     ));
+    common::edit_manifest(&d, |v| v["format_version"] = json!(0));
+    assert!(matches!(
+        open_err(&d),
+        BundleError::UnsupportedVersion { found: 0, .. }
+    ));
+}
+
+/// Format version 2 and the split dynamics come together: each without the
+/// other, half a split, and a cache that the two models declare differently
+/// are refused, naming the field.
+#[test]
+fn c14b_split_dynamics_and_version_agree() {
+    let cases: [(&str, fn(&mut Value), &str); 5] = [
+        (
+            "tiny",
+            |v| v["format_version"] = json!(2),
+            "models.dynamics_context",
+        ),
+        (
+            "split",
+            |v| v["format_version"] = json!(1),
+            "models.dynamics_context",
+        ),
+        (
+            "split",
+            |v| {
+                v["models"].as_object_mut().unwrap().remove("dynamics_step");
+            },
+            "models.dynamics_step",
+        ),
+        (
+            "split",
+            |v| v["models"]["dynamics_step"]["inputs"][0]["shape"] = json!(["N", 7]),
+            "models.dynamics_step.inputs[0].shape",
+        ),
+        (
+            "split",
+            |v| v["models"]["dynamics_context"]["outputs"][0]["shape"] = json!(["N", "C"]),
+            "models.dynamics_context.outputs",
+        ),
+    ];
+    for (fixture, edit, field) in cases {
+        let d = common::scratch(fixture);
+        common::edit_manifest(&d, edit);
+        let e = open_err(&d);
+        assert_eq!(field_of(&e), field, "{e}");
+    }
 }
 
 #[test]

@@ -20,14 +20,18 @@ fn close(got: &[f32], want: &[f32], atol: f64, rtol: f64, what: &str) {
 }
 
 fn check_bundle(name: &str) {
-    let b = Bundle::open(common::fixture(name)).unwrap();
+    check_dir(&common::fixture(name), name);
+}
+
+fn check_dir(dir: &std::path::Path, name: &str) {
+    let b = Bundle::open(dir).unwrap();
     let rt = common::runtime();
     let mut m = Models::load(&rt, &b, &SessionOptions::default()).unwrap();
     let ps = b.parity().unwrap();
     let (atol, rtol) = (ps.atol, ps.rtol);
     assert!(atol <= 1e-5 && rtol <= 1e-5);
 
-    let c = ps.case(Role::Encoder);
+    let c = ps.case(Role::Encoder).unwrap();
     let frames = c.inputs["frames"].u8();
     let n = c.inputs["frames"].shape[0];
     let z = m.encode(&frames, n).unwrap();
@@ -39,7 +43,7 @@ fn check_bundle(name: &str) {
         &format!("{name}/encoder"),
     );
 
-    let c = ps.case(Role::Dynamics);
+    let c = ps.case(Role::Dynamics).unwrap();
     let n = c.inputs["tokens"].shape[0];
     let (zn, pn) = m
         .dynamics(
@@ -64,7 +68,7 @@ fn check_bundle(name: &str) {
         &format!("{name}/dynamics.next_proprio"),
     );
 
-    let c = ps.case(Role::Barrier);
+    let c = ps.case(Role::Barrier).unwrap();
     let n = c.inputs["tokens"].shape[0];
     let b_ = m
         .barrier(&c.inputs["tokens"].f32(), &c.inputs["proprio"].f32(), n)
@@ -77,7 +81,7 @@ fn check_bundle(name: &str) {
         &format!("{name}/barrier"),
     );
 
-    let c = ps.case(Role::Policy);
+    let c = ps.case(Role::Policy).unwrap();
     let n = c.inputs["tokens"].shape[0];
     let a = m
         .policy(&c.inputs["tokens"].f32(), &c.inputs["proprio"].f32(), n)
@@ -88,6 +92,57 @@ fn check_bundle(name: &str) {
         atol,
         rtol,
         &format!("{name}/policy"),
+    );
+
+    // the split dynamics (format version 2): the context's cache, and the
+    // step on that cache with the step case's last frame
+    let (Some(cc), Some(sc)) = (
+        ps.case(Role::DynamicsContext),
+        ps.case(Role::DynamicsStep),
+    ) else {
+        assert!(!m.has_split(), "{name}: a split bundle without split parity cases");
+        return;
+    };
+    let mf = &b.manifest;
+    let (h, ld, a, p) = (mf.history, mf.latent_len(), mf.action_dim, mf.proprio_dim);
+    let n = cc.inputs["tokens"].shape[0];
+    let join = |ctx: &[f32], last: &[f32], len: usize| -> Vec<f32> {
+        (0..n)
+            .flat_map(|i| {
+                let c = &ctx[i * (h - 1) * len..(i + 1) * (h - 1) * len];
+                c.iter().chain(&last[i * len..(i + 1) * len]).copied()
+            })
+            .collect()
+    };
+    let tokens = join(&cc.inputs["tokens"].f32(), &sc.inputs["tokens"].f32(), ld);
+    let proprio = join(&cc.inputs["proprio"].f32(), &sc.inputs["proprio"].f32(), p);
+    let past = cc.inputs["actions"].f32();
+    assert_eq!(past.len(), n * (h - 1) * a);
+    let ctx = m.context(&tokens, &past, &proprio, n).unwrap();
+    close(
+        ctx.cache(),
+        &cc.outputs["cache"].f32(),
+        atol,
+        rtol,
+        &format!("{name}/dynamics_context.cache"),
+    );
+    let of: Vec<usize> = (0..n).collect();
+    let (mut zn, mut pn) = (Vec::new(), Vec::new());
+    m.step_into(&ctx, &of, &sc.inputs["actions"].f32(), &mut zn, &mut pn)
+        .unwrap();
+    close(
+        &zn,
+        &sc.outputs["next_tokens"].f32(),
+        atol,
+        rtol,
+        &format!("{name}/dynamics_step.next_tokens"),
+    );
+    close(
+        &pn,
+        &sc.outputs["next_proprio"].f32(),
+        atol,
+        rtol,
+        &format!("{name}/dynamics_step.next_proprio"),
     );
 }
 
@@ -104,6 +159,21 @@ fn analytic_reproduces_parity_set() {
 #[test]
 fn default_reproduces_parity_set() {
     check_bundle("default");
+}
+
+#[test]
+fn split_reproduces_parity_set() {
+    check_bundle("split");
+}
+
+/// The shipped bundles (format version 2) reproduce their parity sets,
+/// the split's cases included.
+#[test]
+fn shipped_bundles_reproduce_parity_sets() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    for name in ["pendulum", "dubins"] {
+        check_dir(&root.join(name), name);
+    }
 }
 
 /// The committed fixtures are exactly what `scripts/make_fixtures.py`
@@ -134,7 +204,7 @@ fn fixtures_are_reproduced_by_the_script() {
         }
     }
     for sub in [
-        "tiny", "analytic", "default", "variants", "dubins", "positive",
+        "tiny", "analytic", "default", "variants", "dubins", "positive", "split",
     ] {
         for e in std::fs::read_dir(common::fixture(sub)).unwrap() {
             let e = e.unwrap();

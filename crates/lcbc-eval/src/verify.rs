@@ -457,15 +457,15 @@ fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<
             lcbc_core::filter::clip(row, &mf.action_low, &mf.action_high);
         }
     }
-    let past = vec![ctx.prev_action as f32; (h - 1) * a];
-    let mut acts = Vec::with_capacity(m * h * a);
-    for j in 0..m {
-        acts.extend_from_slice(&past);
-        acts.extend_from_slice(&action[j * a..(j + 1) * a]);
-    }
-    let (zn, pn) = models.dynamics(&tokens, &acts, &proprio, m)?;
-    let b_next = models.barrier(&zn, &pn, m)?;
-    drop((zn, pn, acts));
+    // the world model's context of each cell's history, once: π's action and
+    // every candidate complete it (with the split dynamics only the last
+    // frame runs per action)
+    let past = vec![ctx.prev_action as f32; m * (h - 1) * a];
+    let wm = models.context(&tokens, &past, &proprio, m)?;
+    drop((tokens, proprio, past));
+    let cells: Vec<usize> = (0..m).collect();
+    let mut b_next = Vec::with_capacity(m);
+    models.step_barrier_into(&wm, &cells, &action, &mut b_next)?;
     // 4. the true next state
     let mut next_cells = Vec::with_capacity(m);
     let mut next_states = Vec::with_capacity(m * dim);
@@ -494,24 +494,15 @@ fn eval_batch(models: &mut Models, ctx: &Ctx, start: usize, n: usize) -> Result<
         return Ok(out);
     }
     let per_chunk = (CANDIDATE_ROWS / kk).max(1);
-    let tl = h * ld;
     let mut b_rows = Vec::new();
     for c0 in (0..m).step_by(per_chunk) {
         let c1 = (c0 + per_chunk).min(m);
         let rows = (c1 - c0) * kk;
-        let mut tok_rows = Vec::with_capacity(rows * tl);
-        let mut act_rows = Vec::with_capacity(rows * h * a);
-        let mut pro_rows = Vec::with_capacity(rows * h * p);
-        for j in c0..c1 {
-            for k in 0..kk {
-                tok_rows.extend_from_slice(&tokens[j * tl..(j + 1) * tl]);
-                act_rows.extend_from_slice(&past);
-                act_rows.extend_from_slice(&ctx.cands[k * a..(k + 1) * a]);
-                pro_rows.extend_from_slice(&proprio[j * h * p..(j + 1) * h * p]);
-            }
-        }
-        models.dynamics_barrier_into(&tok_rows, &act_rows, &pro_rows, rows, &mut b_rows)?;
-        drop((tok_rows, act_rows, pro_rows));
+        let of: Vec<usize> = (c0..c1).flat_map(|j| std::iter::repeat_n(j, kk)).collect();
+        let acts: Vec<f32> = (c0..c1)
+            .flat_map(|_| ctx.cands[..kk * a].iter().copied())
+            .collect();
+        models.step_barrier_into(&wm, &of, &acts, &mut b_rows)?;
         let mut slots = Vec::with_capacity(rows);
         let mut nexts = Vec::with_capacity(rows * dim);
         for (r, j) in (c0..c1)

@@ -1,0 +1,273 @@
+"""The context/candidate split of the dynamics (docs/bundle.md, format version 2).
+
+Under the frame-block causal mask only the last frame's tokens depend on the candidate
+action, so the world model's step is two graphs: ``dynamics_context.onnx`` runs the first
+H-1 frames once per history and returns every block's keys and values (the *cache*),
+``dynamics_step.onnx`` runs the last frame's T tokens against that cache, once per
+candidate. :func:`export_split` exports both from a torch :class:`LatentDynamics`, checks
+torch against onnxruntime for each (the parity cases), and proves on real inputs that
+``step(context(x[:, :H-1]), x[:, H-1])`` in onnxruntime equals the full graph
+``dynamics.onnx`` in onnxruntime to ``SPLIT_ATOL`` (the proof is written to the manifest).
+
+:func:`split_bundle` (``lcbc-train split-bundle``) upgrades a format-1 bundle written by
+``lcbc-train``: it rebuilds d in torch from the manifest's training config, lifts its weights
+out of ``dynamics.onnx`` (:func:`lift_dynamics`, checked against that graph), exports the
+split and writes a format-2 bundle. Every other file is copied unchanged.
+"""
+
+from __future__ import annotations
+
+import copy
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+from onnx import numpy_helper
+
+from .config import DynamicsConfig
+from .dynamics import DynamicsContext, DynamicsStep, LatentDynamics
+from .export import DYNAMICS_IO, ParityError, export_onnx, parity, session
+
+CONTEXT_IO = (["tokens", "actions", "proprio"], ["cache"])
+STEP_IO = (["cache", "tokens", "actions", "proprio"], ["next_tokens", "next_proprio"])
+SPLIT_FILES = ("dynamics_context.onnx", "dynamics_step.onnx")
+SPLIT_ATOL = 1e-5
+"""Largest |split - full| (onnxruntime against onnxruntime) an export may show."""
+PROOF_WINDOWS = 256
+"""Real windows (rendered, encoded, random actions) the proof runs on, besides the parity rows."""
+
+
+def split_inputs(feeds: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The full graph's ``tokens/actions/proprio [N,H,...]`` as the context's inputs (the first
+    H-1 frames) and the step's last-frame inputs (without the cache)."""
+    ctx = {k: np.ascontiguousarray(feeds[k][:, :-1]) for k in CONTEXT_IO[0]}
+    last = {k: np.ascontiguousarray(feeds[k][:, -1]) for k in CONTEXT_IO[0]}
+    return ctx, last
+
+
+def run_split(context: Path, step: Path, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """``step(context(...))`` in onnxruntime on full-graph ``feeds``."""
+    ctx, last = split_inputs(feeds)
+    (cache,) = session(context).run(CONTEXT_IO[1], ctx)
+    return session(step).run(STEP_IO[1], {"cache": cache, **last})
+
+
+def prove_split(full: Path, context: Path, step: Path, feeds: dict[str, np.ndarray],
+                barrier: Path | None = None) -> dict:
+    """Max |split - full| of both outputs (and of B at them, given ``barrier``) on ``feeds``;
+    raises :class:`ParityError` above :data:`SPLIT_ATOL`."""
+    want = session(full).run(DYNAMICS_IO[1], feeds)
+    got = run_split(context, step, feeds)
+    proof = {"rows": int(feeds["tokens"].shape[0]), "atol": SPLIT_ATOL}
+    for name, w, g in zip(DYNAMICS_IO[1], want, got):
+        proof[f"max_abs_{name}"] = float(np.abs(w - g).max())
+    if barrier is not None:
+        b = session(barrier)
+        bw, bg = (b.run(["barrier"], {"tokens": o[0], "proprio": o[1]})[0] for o in (want, got))
+        proof["max_abs_barrier"] = float(np.abs(bw - bg).max())
+    worst = max(v for k, v in proof.items() if k.startswith("max_abs_"))
+    if not np.isfinite(worst) or worst > SPLIT_ATOL:
+        raise ParityError(f"split vs full dynamics: max abs {worst:.3g} > {SPLIT_ATOL:g} on {proof['rows']} rows")
+    return proof
+
+
+def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray], opset: int, exporter: str,
+                 atol: float) -> dict:
+    """Export ``dynamics_context.onnx`` and ``dynamics_step.onnx`` into ``out`` with torch vs
+    onnxruntime parity on ``feeds`` (full-graph inputs, the parity rows) and at batch 1.
+
+    Returns ``{"dynamics_context": {max_abs, inputs, outputs}, "dynamics_step": {...}}``
+    (the layout :func:`export.parity_json` takes).
+    """
+    model = model.to("cpu").eval()
+    ctx_mod, step_mod = DynamicsContext(model), DynamicsStep(model)
+    ctx, last = split_inputs(feeds)
+    results = {}
+    path = out / SPLIT_FILES[0]
+    export_onnx(ctx_mod, tuple(torch.from_numpy(ctx[k][:2]) for k in CONTEXT_IO[0]), path, CONTEXT_IO,
+                opset, exporter)
+    worst, outs = parity(ctx_mod, path, ctx, CONTEXT_IO[1], atol)
+    worst1, _ = parity(ctx_mod, path, {k: v[:1] for k, v in ctx.items()}, CONTEXT_IO[1], atol)
+    results["dynamics_context"] = {"max_abs": max(worst, worst1), "inputs": ctx, "outputs": outs}
+    step_feeds = {"cache": np.ascontiguousarray(outs["cache"]), **last}
+    path = out / SPLIT_FILES[1]
+    export_onnx(step_mod, tuple(torch.from_numpy(step_feeds[k][:2]) for k in STEP_IO[0]), path, STEP_IO,
+                opset, exporter)
+    worst, outs = parity(step_mod, path, step_feeds, STEP_IO[1], atol)
+    worst1, _ = parity(step_mod, path, {k: v[:1] for k, v in step_feeds.items()}, STEP_IO[1], atol)
+    results["dynamics_step"] = {"max_abs": max(worst, worst1), "inputs": step_feeds, "outputs": outs}
+    return results
+
+
+def split_signatures(t: int, d: int, h: int, a: int, p: int, cache: list[int]) -> dict:
+    """The manifest entries of the two split models (docs/bundle.md)."""
+    def sig(name: str, shape: list) -> dict:
+        return {"name": name, "dtype": "float32", "shape": ["N", *shape]}
+    return {
+        "dynamics_context": {"file": SPLIT_FILES[0],
+                             "inputs": [sig("tokens", [h - 1, t, d]), sig("actions", [h - 1, a]),
+                                        sig("proprio", [h - 1, p])],
+                             "outputs": [sig("cache", cache)]},
+        "dynamics_step": {"file": SPLIT_FILES[1],
+                          "inputs": [sig("cache", cache), sig("tokens", [t, d]), sig("actions", [a]),
+                                     sig("proprio", [p])],
+                          "outputs": [sig("next_tokens", [t, d]), sig("next_proprio", [p])]},
+    }
+
+
+# ---- lifting d out of a format-1 bundle ----
+
+def _model_of(manifest: dict) -> LatentDynamics:
+    """An untrained d with the architecture the manifest's training config records."""
+    try:
+        mcfg = manifest["training"]["config"]["world_model"]["dynamics"]["model"]
+    except (KeyError, TypeError) as e:
+        raise ValueError("the manifest has no training.config.world_model.dynamics.model: "
+                         "only bundles written by lcbc-train can be split") from e
+    box = manifest["action_box"]
+    return LatentDynamics(DynamicsConfig.from_dict(mcfg), manifest["tokens"]["count"], manifest["tokens"]["dim"],
+                          manifest["action_dim"], manifest["proprio_dim"], box["low"], box["high"]).eval()
+
+
+def _initializer_map(model: LatentDynamics, exporter: str, opset: int, h: int) -> dict[str, tuple[str, bool]]:
+    """ONNX initializer name -> (state-dict key, transposed) for ``model``'s architecture: a
+    copy with distinct random weights is exported the same way and each initializer is matched
+    to the one parameter it equals (weights of a MatMul appear transposed and unnamed)."""
+    probe = copy.deepcopy(model)
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in probe.state_dict().values():
+            if p.dtype.is_floating_point:
+                p.copy_(torch.randn(p.shape, generator=gen))
+    state = {k: v.numpy() for k, v in probe.state_dict().items()}
+    t, d = probe.num_tokens, probe.token_dim
+    args = (torch.zeros(2, h, t, d), torch.zeros(2, h, probe.action_dim), torch.zeros(2, h, probe.proprio_dim))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "probe.onnx"
+        export_onnx(probe, args, path, DYNAMICS_IO, opset, exporter)
+        graph = onnx.load(str(path)).graph
+    out = {}
+    for init in graph.initializer:
+        value = numpy_helper.to_array(init)
+        if init.name in state and state[init.name].shape == value.shape and np.array_equal(state[init.name], value):
+            out[init.name] = (init.name, False)
+            continue
+        hits = [(k, tr) for k, v in state.items() for tr in (False, True)
+                if v.ndim == value.ndim and (v.T if tr else v).shape == value.shape
+                and np.array_equal(v.T if tr else v, value)]
+        if len(hits) == 1:
+            out[init.name] = hits[0]
+        elif not hits and value.size <= 8:
+            continue  # a constant of the graph (shapes, scales), not a parameter
+        else:
+            raise ValueError(f"initializer {init.name} {list(value.shape)} matches {len(hits)} parameters")
+    return out
+
+
+def lift_dynamics(bundle: Path, manifest: dict, exporter: str = "torchscript", opset: int = 18) -> LatentDynamics:
+    """d in torch with the weights of ``bundle/dynamics.onnx`` (see :func:`_initializer_map`);
+    every parameter and statistic must be found, and the lifted model must reproduce the graph
+    on the bundle's parity inputs (checked by the caller's proof)."""
+    model = _model_of(manifest)
+    names = _initializer_map(model, exporter, opset, manifest["history"])
+    graph = onnx.load(str(bundle / "dynamics.onnx")).graph
+    state = model.state_dict()
+    seen = set()
+    for init in graph.initializer:
+        if init.name not in names:
+            continue
+        key, tr = names[init.name]
+        value = torch.from_numpy(numpy_helper.to_array(init).copy())
+        value = value.T if tr else value
+        if value.shape != state[key].shape:
+            raise ValueError(f"{init.name}: shape {list(value.shape)}, {key} is {list(state[key].shape)}")
+        state[key] = value.contiguous()
+        seen.add(key)
+    missing = sorted(k for k in state if k not in seen and k != "mask")
+    if missing:
+        raise ValueError(f"dynamics.onnx does not hold {missing}: it was not exported from this architecture")
+    model.load_state_dict(state)
+    return model.eval()
+
+
+def proof_feeds(bundle: Path, manifest: dict, parity_inputs: dict[str, np.ndarray], windows: int,
+                seed: int = 12345) -> dict[str, np.ndarray]:
+    """Real full-graph inputs: the parity rows plus ``windows`` windows of rendered random-policy
+    episodes encoded by the bundle's own encoder."""
+    import lcbc
+    h = manifest["history"]
+    env, s = manifest["env"]["id"], manifest["frame_size"]
+    ep = lcbc.generate(env, policy="random", episodes=windows, steps=h, frame_size=s, seed=seed)
+    frames = np.ascontiguousarray(ep["frames"][:, :h].reshape(-1, s, s, 3))
+    (tok,) = session(bundle / "encoder.onnx").run(["tokens"], {"frames": frames})
+    t, d = manifest["tokens"]["count"], manifest["tokens"]["dim"]
+    acts = np.asarray(ep["actions"][:, :h], dtype=np.float32).reshape(windows, h, manifest["action_dim"])
+    prop = np.asarray(ep["proprio"][:, :h], dtype=np.float32).reshape(windows, h, manifest["proprio_dim"])
+    real = {"tokens": tok.reshape(windows, h, t, d), "actions": acts, "proprio": prop}
+    return {k: np.ascontiguousarray(np.concatenate([parity_inputs[k], real[k]]).astype(np.float32))
+            for k in DYNAMICS_IO[0]}
+
+
+def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynamics, opset: int, exporter: str,
+              atol: float, windows: int = PROOF_WINDOWS) -> dict:
+    """Export the split into ``bundle`` (which holds ``dynamics.onnx``, ``encoder.onnx`` and
+    ``barrier.onnx``), prove it against the full graph, and return the manifest with format
+    version 2, the two model entries and the proof (``training.metrics.split``); ``parity_set``
+    gains the two cases. Hashes are left to the caller."""
+    from .export import parity_json
+    ins = parity_set["dynamics"]["inputs"]
+    feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
+    results = export_split(model, bundle, feeds, opset, exporter, atol)
+    proof = prove_split(bundle / "dynamics.onnx", bundle / SPLIT_FILES[0], bundle / SPLIT_FILES[1],
+                        proof_feeds(bundle, manifest, feeds, windows), barrier=bundle / "barrier.onnx")
+    proof["parity_max_abs"] = {r: v["max_abs"] for r, v in results.items()}
+    parity_set.update(parity_json(results))
+    for k in ("format_version", "atol", "rtol"):
+        parity_set.setdefault(k, parity_json({})[k])
+    cache = list(results["dynamics_context"]["outputs"]["cache"].shape[1:])
+    man = copy.deepcopy(manifest)
+    man["format_version"] = 2
+    man["models"].update(split_signatures(man["tokens"]["count"], man["tokens"]["dim"], man["history"],
+                                          man["action_dim"], man["proprio_dim"], cache))
+    man.setdefault("training", {}).setdefault("metrics", {})["split"] = proof
+    return man
+
+
+def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
+    """``lcbc-train split-bundle``: the format-2 version of a format-1 bundle in ``out``."""
+    import lcbc
+
+    from .bundle import rehash
+    from .runs import read_json, write_json
+    bundle, out = Path(bundle), Path(out)
+    manifest = read_json(bundle / "manifest.json")
+    if manifest.get("format_version") != 1:
+        raise ValueError(f"{bundle}: format_version {manifest.get('format_version')!r}, expected 1")
+    lcbc.Monitor(bundle)  # hashes, signatures: the bundle is whole before it is upgraded
+    export_cfg = manifest.get("training", {}).get("config", {}).get("world_model", {}).get("export", {})
+    exporter, opset = export_cfg.get("exporter", "torchscript"), int(export_cfg.get("opset", 18))
+    model = lift_dynamics(bundle, manifest, exporter, opset)
+    if out.resolve() != bundle.resolve():
+        if out.exists():
+            raise ValueError(f"{out} exists: choose a new folder")
+        shutil.copytree(bundle, out)
+    par = read_json(out / manifest["parity"])
+    # the lifted d against the graph it came from (torch vs onnxruntime on the parity inputs)
+    ins = par["dynamics"]["inputs"]
+    feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
+    lifted, _ = parity(model, out / "dynamics.onnx", feeds, DYNAMICS_IO[1], SPLIT_ATOL)
+    man = add_split(out, manifest, par, model, opset, exporter, float(par.get("atol", 1e-5)))
+    man["training"]["metrics"]["split"]["lifted_max_abs"] = lifted
+    write_json(out / manifest["parity"], par)
+    man["files"] = {}
+    write_json(out / "manifest.json", man)
+    man = rehash(out)
+    lcbc.Monitor(out)
+    p = man["training"]["metrics"]["split"]
+    log(f"split-bundle: {out} (format 2): split vs full max abs next_tokens {p['max_abs_next_tokens']:.2e}, "
+        f"next_proprio {p['max_abs_next_proprio']:.2e}, B {p['max_abs_barrier']:.2e} on {p['rows']} rows; "
+        f"lifted d vs dynamics.onnx {lifted:.2e}")
+    return out
