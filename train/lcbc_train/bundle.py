@@ -4,8 +4,10 @@
 ``<run>/export/``), ``barrier.onnx`` and ``policy.onnx`` (exported here with the
 contract's names ``tokens``, ``proprio`` -> ``barrier [N,1]`` / ``action [N,A]``,
 batch ``N`` dynamic, single file, torch vs onnxruntime parity checked),
-``parity.json`` (the four roles' inputs and torch outputs) and
-``manifest.json`` (format version 1, env id and params, frame size, token shape,
+``dynamics_context.onnx`` and ``dynamics_step.onnx`` (the split dynamics, exported and
+proved equal to ``dynamics.onnx`` by :mod:`.split`; when H >= 2 and ``token_velocity`` is
+off), ``parity.json`` (every role's inputs and torch outputs) and ``manifest.json``
+(format version 2 with the split, else 1; env id and params, frame size, token shape,
 dims, action box, H, alpha, sha256 of every file, training config and metrics).
 The manifest itself is not hashed, so the evaluation stage can add its numbers.
 
@@ -32,6 +34,7 @@ from .export import DYNAMICS_IO, export_onnx, parity, parity_json
 from .runs import Timer, read_json, write_json
 
 FORMAT_VERSION = 1
+"""The format written before the split is added (:func:`.split.add_split` makes it 2)."""
 MODEL_FILES = ("encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx")
 BARRIER_IO = (["tokens", "proprio"], ["barrier"])
 POLICY_IO = (["tokens", "proprio"], ["action"])
@@ -99,9 +102,9 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     out.mkdir(parents=True)
     shutil.copyfile(exp / "encoder.onnx", out / "encoder.onnx")
     wm_parity = read_json(exp / "parity.json")
+    dyn = load_dynamics(run, run / "certify" / "dynamics.safetensors" if certified else None)
     if certified:
         # d fine-tuned for B-consistency: exported again, parity on the world model's own inputs
-        dyn = load_dynamics(run, run / "certify" / "dynamics.safetensors")
         ins = wm_parity["dynamics"]["inputs"]  # in the graph's input order (the JSON's is sorted)
         feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
         r_dyn = export_dynamics(dyn, out / "dynamics.onnx", RunConfig.from_dict(read_json(exp / "config.json")),
@@ -164,9 +167,15 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     if certified:
         manifest["training"]["metrics"]["certify"] = certify_metrics
         manifest["robust"] = robust
+    if h >= 2 and not dyn.cfg.token_velocity:
+        from .split import add_split
+        ec = RunConfig.from_dict(wm_cfg).export
+        manifest = add_split(out, manifest, par, dyn, ec.opset, ec.exporter, ec.atol)
+        write_json(out / "parity.json", par)
     write_json(out / "manifest.json", manifest)
     man = rehash(out)
-    man["training"]["metrics"]["bytes"] = {f: (out / f).stat().st_size for f in (*MODEL_FILES, "parity.json")}
+    files = [m["file"] for m in man["models"].values()]
+    man["training"]["metrics"]["bytes"] = {f: (out / f).stat().st_size for f in (*files, "parity.json")}
     man["training"]["metrics"]["bytes"]["total"] = sum(man["training"]["metrics"]["bytes"].values())
     write_json(out / "manifest.json", man)
     mon = lcbc.Monitor(out)  # checks hashes, signatures, and reproduces parity.json

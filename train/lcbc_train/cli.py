@@ -13,6 +13,7 @@
     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest (CPU)
     lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order
     lcbc-train safety-config   --env dubins [--doc]
+    lcbc-train split-bundle    BUNDLE --out DIR         # a format-1 bundle -> format 2 (the split dynamics)
 
 Common flags: ``--run DIR``, ``--set section.field=value`` (repeatable), ``--threads N``,
 ``--seed N``, ``--device cpu|cuda|auto`` (default auto: CUDA when torch sees a device, else
@@ -85,6 +86,11 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lcbc-train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
+    sp = sub.add_parser("split-bundle", help="write the format-2 version of a format-1 bundle (the context/"
+                        "candidate split of the dynamics, proved equal to the full graph); on the CPU")
+    sp.add_argument("bundle", type=Path, help="a format-1 bundle written by lcbc-train")
+    sp.add_argument("--out", type=Path, required=True, help="new folder for the format-2 bundle (the bundle "
+                    "itself to upgrade it in place)")
     for name, help_ in {**WORLD_MODEL_COMMANDS, **SAFETY_COMMANDS}.items():
         safety = name in SAFETY_COMMANDS
         p = sub.add_parser(name, help=help_)
@@ -145,6 +151,15 @@ def _safety_stage(stage: str, cfg: SafetyConfig, run: Path, args: argparse.Names
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.command == "split-bundle":
+        from .export import ParityError
+        from .split import split_bundle
+        try:
+            split_bundle(args.bundle, args.out, log=_log)
+        except (ValueError, FileNotFoundError, ParityError, RuntimeError) as e:
+            print(f"lcbc-train split-bundle: error: {e}", file=sys.stderr)
+            return 1
+        return 0
     safety = args.command in SAFETY_COMMANDS
     try:
         cfg = build_config(args)

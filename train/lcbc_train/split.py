@@ -135,7 +135,8 @@ def _model_of(manifest: dict) -> LatentDynamics:
 def _initializer_map(model: LatentDynamics, exporter: str, opset: int, h: int) -> dict[str, tuple[str, bool]]:
     """ONNX initializer name -> (state-dict key, transposed) for ``model``'s architecture: a
     copy with distinct random weights is exported the same way and each initializer is matched
-    to the one parameter it equals (weights of a MatMul appear transposed and unnamed)."""
+    to the one parameter it equals (weights of a MatMul appear transposed and unnamed; the
+    exporter numbers them the same way for the same architecture and torch)."""
     probe = copy.deepcopy(model)
     gen = torch.Generator().manual_seed(0)
     with torch.no_grad():
@@ -152,25 +153,23 @@ def _initializer_map(model: LatentDynamics, exporter: str, opset: int, h: int) -
     out = {}
     for init in graph.initializer:
         value = numpy_helper.to_array(init)
-        if init.name in state and state[init.name].shape == value.shape and np.array_equal(state[init.name], value):
-            out[init.name] = (init.name, False)
-            continue
         hits = [(k, tr) for k, v in state.items() for tr in (False, True)
                 if v.ndim == value.ndim and (v.T if tr else v).shape == value.shape
                 and np.array_equal(v.T if tr else v, value)]
+        hits = [h for h in hits if not (h[1] and (h[0], False) in hits)]  # a vector is its own transpose
         if len(hits) == 1:
             out[init.name] = hits[0]
-        elif not hits and value.size <= 8:
-            continue  # a constant of the graph (shapes, scales), not a parameter
-        else:
+        elif hits or value.size > 8:
             raise ValueError(f"initializer {init.name} {list(value.shape)} matches {len(hits)} parameters")
+        # else: a constant of the graph (shapes, scales), not a parameter
     return out
 
 
 def lift_dynamics(bundle: Path, manifest: dict, exporter: str = "torchscript", opset: int = 18) -> LatentDynamics:
-    """d in torch with the weights of ``bundle/dynamics.onnx`` (see :func:`_initializer_map`);
-    every parameter and statistic must be found, and the lifted model must reproduce the graph
-    on the bundle's parity inputs (checked by the caller's proof)."""
+    """d in torch with the weights of ``bundle/dynamics.onnx`` (see :func:`_initializer_map`).
+    Every parameter the graph uses must be found under its name: a graph whose exporter merged
+    two equal statistics, or renumbered its weights, is refused here, and whatever is lifted
+    must still reproduce the graph (the caller's parity check)."""
     model = _model_of(manifest)
     names = _initializer_map(model, exporter, opset, manifest["history"])
     graph = onnx.load(str(bundle / "dynamics.onnx")).graph
@@ -186,9 +185,12 @@ def lift_dynamics(bundle: Path, manifest: dict, exporter: str = "torchscript", o
             raise ValueError(f"{init.name}: shape {list(value.shape)}, {key} is {list(state[key].shape)}")
         state[key] = value.contiguous()
         seen.add(key)
-    missing = sorted(k for k in state if k not in seen and k != "mask")
+    # every parameter the graph uses (the probe's map) must be found; the others (Dubins'
+    # proprio_mean/std under the periodic embedding) reach no output and keep their values
+    missing = sorted({key for key, _ in names.values()} - seen)
     if missing:
-        raise ValueError(f"dynamics.onnx does not hold {missing}: it was not exported from this architecture")
+        raise ValueError(f"dynamics.onnx does not hold {missing} by name: it was not exported by this "
+                         "lcbc-train from this architecture")
     model.load_state_dict(state)
     return model.eval()
 

@@ -356,7 +356,11 @@ impl Manifest {
                 let why = format!("the split dynamics needs format_version >= {SPLIT_VERSION}");
                 ensure!(version >= SPLIT_VERSION, "models.dynamics_context", "{why}");
                 let why = "the split dynamics needs history >= 2";
-                ensure!(history >= 2, "models.dynamics_context", "{why}, found {history}");
+                ensure!(
+                    history >= 2,
+                    "models.dynamics_context",
+                    "{why}, found {history}"
+                );
                 Some([c.spec(Role::DynamicsContext), s.spec(Role::DynamicsStep)])
             }
             (None, None) => {
@@ -395,7 +399,11 @@ impl Manifest {
                 .try_fold(1usize, |a, &d| a.checked_mul(d))
                 .filter(|&n| n <= MAX_CACHE_LEN);
             let most = MAX_CACHE_LEN;
-            ensure!(len.is_some(), field, "the cache row must hold at most {most} floats");
+            ensure!(
+                len.is_some(),
+                field,
+                "the cache row must hold at most {most} floats"
+            );
         }
         // the parity set and every model: a plain file name, listed in `files`
         let model_files = models

@@ -181,10 +181,13 @@ fn check_outlets(
 impl Model {
     fn load(rt: &Runtime, bundle: &Bundle, role: Role, opts: &SessionOptions) -> Result<Model> {
         let file = bundle.model_path(role);
-        let spec = bundle.manifest.model(role).ok_or_else(|| BundleError::MissingField {
-            file: bundle.dir.join("manifest.json"),
-            field: format!("models.{}", role.as_str()),
-        })?;
+        let spec = bundle
+            .manifest
+            .model(role)
+            .ok_or_else(|| BundleError::MissingField {
+                file: bundle.dir.join("manifest.json"),
+                field: format!("models.{}", role.as_str()),
+            })?;
         let mut builder = rt.builder(opts)?;
         let session = builder
             .commit_from_memory(bundle.model_bytes(role))
@@ -255,8 +258,8 @@ impl Model {
                 Vec::with_capacity(ins.len());
             for ((x, pad), key) in ins.iter().zip(pads.iter_mut()).zip(&self.inputs) {
                 let rows = x.chunk(c, r, size, pad);
-                let t = TensorRef::from_array_view((chunk_shape(size, &x.dims), rows))
-                    .map_err(&e)?;
+                let t =
+                    TensorRef::from_array_view((chunk_shape(size, &x.dims), rows)).map_err(&e)?;
                 values.push((*key, t.into()));
             }
             let outs = clock.run(name, &mut self.session, values)?;
@@ -687,11 +690,19 @@ impl Models {
         let mut cache = Vec::with_capacity(rows_len("cache", n, cl)?);
         let (pad, clock) = (&mut self.pad, &mut self.clock);
         let size = CONTEXT_CHUNK_ROWS;
-        cm.run_chunks("dynamics_context", &ins, n, size, pad, clock, |outs, names, r, _| {
-            let c = output_rows("dynamics_context", names[0], outs, size, cl)?;
-            cache.extend_from_slice(&c[..r * cl]);
-            Ok(())
-        })?;
+        cm.run_chunks(
+            "dynamics_context",
+            &ins,
+            n,
+            size,
+            pad,
+            clock,
+            |outs, names, r, _| {
+                let c = output_rows("dynamics_context", names[0], outs, size, cl)?;
+                cache.extend_from_slice(&c[..r * cl]);
+                Ok(())
+            },
+        )?;
         Ok(Context {
             n,
             split: true,
@@ -817,11 +828,19 @@ impl Models {
                 ("dynamics", &mut self.dynamics, ins)
             }
         };
-        model.run_chunks(name, &ins, k, CHUNK_ROWS, pad, clock, |outs, names, r, clock| {
-            let zn = output(name, names[0], outs, ld)?;
-            let pn = output(name, names[1], outs, p)?;
-            each(zn, pn, r, bm, clock)
-        })
+        model.run_chunks(
+            name,
+            &ins,
+            k,
+            CHUNK_ROWS,
+            pad,
+            clock,
+            |outs, names, r, clock| {
+                let zn = output(name, names[0], outs, ld)?;
+                let pn = output(name, names[1], outs, p)?;
+                each(zn, pn, r, bm, clock)
+            },
+        )
     }
 
     fn head_into(
@@ -845,11 +864,19 @@ impl Models {
         };
         out.clear();
         let (pad, clock) = (&mut self.pad, &mut self.clock);
-        m.run_chunks(name, &ins, n, CHUNK_ROWS, pad, clock, |outs, names, r, _| {
-            let o = output(name, names[0], outs, width)?;
-            out.extend_from_slice(&o[..r * width]);
-            Ok(())
-        })
+        m.run_chunks(
+            name,
+            &ins,
+            n,
+            CHUNK_ROWS,
+            pad,
+            clock,
+            |outs, names, r, _| {
+                let o = output(name, names[0], outs, width)?;
+                out.extend_from_slice(&o[..r * width]);
+                Ok(())
+            },
+        )
     }
 
     /// Barrier values B(z, p) of `n` rows (`tokens [n,T,D]`, `proprio [n,P]`) → `[n]`.

@@ -932,7 +932,8 @@ impl Monitor {
         if self.hist.len() < self.models.manifest().history {
             self.build_batch(action, 1);
             let (bz, ba, bp) = (&self.buf_z, &self.buf_a, &self.buf_p);
-            self.models.dynamics_full_into(bz, ba, bp, 1, &mut z, &mut p)?;
+            self.models
+                .dynamics_full_into(bz, ba, bp, 1, &mut z, &mut p)?;
         } else {
             self.ensure_context()?;
             if let Some(ctx) = &self.context {

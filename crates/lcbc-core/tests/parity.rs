@@ -96,11 +96,11 @@ fn check_dir(dir: &std::path::Path, name: &str) {
 
     // the split dynamics (format version 2): the context's cache, and the
     // step on that cache with the step case's last frame
-    let (Some(cc), Some(sc)) = (
-        ps.case(Role::DynamicsContext),
-        ps.case(Role::DynamicsStep),
-    ) else {
-        assert!(!m.has_split(), "{name}: a split bundle without split parity cases");
+    let (Some(cc), Some(sc)) = (ps.case(Role::DynamicsContext), ps.case(Role::DynamicsStep)) else {
+        assert!(
+            !m.has_split(),
+            "{name}: a split bundle without split parity cases"
+        );
         return;
     };
     let mf = &b.manifest;

@@ -19,7 +19,9 @@ fn shipped(name: &str) -> std::path::PathBuf {
 
 /// Seeded values in `[lo, hi)`.
 fn values(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
-    let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut x = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     (0..n)
         .map(|_| {
             x = x
@@ -39,7 +41,8 @@ fn split_vs_full(m: &mut Models, n: usize, seed: u64) -> f32 {
     let acts = values(n * h * a, seed + 1, mf.action_low[0], mf.action_high[0]);
     let pro = values(n * h * p, seed + 2, -2.0, 2.0);
     let (mut z1, mut p1, mut z2, mut p2) = (vec![], vec![], vec![], vec![]);
-    m.dynamics_into(&z, &acts, &pro, n, &mut z1, &mut p1).unwrap();
+    m.dynamics_into(&z, &acts, &pro, n, &mut z1, &mut p1)
+        .unwrap();
     m.dynamics_full_into(&z, &acts, &pro, n, &mut z2, &mut p2)
         .unwrap();
     assert_eq!((z1.len(), p1.len()), (n * ld, n * p));
@@ -105,7 +108,11 @@ fn the_monitor_on_the_split_fixture_answers_like_the_full_graph() {
         let va = a.check_many(&cands, cands.len()).unwrap();
         let vb = b.check_many(&cands, cands.len()).unwrap();
         for (i, (x, y)) in va.iter().zip(&vb).enumerate() {
-            assert_eq!(x.b_next.to_bits(), y.b_next.to_bits(), "step {step} cand {i}");
+            assert_eq!(
+                x.b_next.to_bits(),
+                y.b_next.to_bits(),
+                "step {step} cand {i}"
+            );
             // check(a) is check_many's bits (batch invariance through the split)
             let one = a.check(&cands[i..i + 1]).unwrap();
             assert_eq!(one.b_next.to_bits(), x.b_next.to_bits());

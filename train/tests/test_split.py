@@ -1,0 +1,169 @@
+"""The context/candidate split of the dynamics (format version 2): torch, the export and its
+proof, lifting d out of a format-1 bundle, and ``lcbc-train split-bundle``."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from lcbc_train import cli
+from lcbc_train.config import DynamicsConfig
+from lcbc_train.dynamics import LatentDynamics
+from lcbc_train.export import DYNAMICS_IO, ParityError, export_onnx
+from lcbc_train.split import SPLIT_FILES, export_split, lift_dynamics, prove_split, run_split
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def tiny_model(periodic: bool = False, h: int = 3, velocity: bool = False, seed: int = 0) -> LatentDynamics:
+    torch.manual_seed(seed)
+    cfg = DynamicsConfig(history=h, width=16, depth=2, heads=2, action_embed=4, proprio_embed=4,
+                         proprio_periodic=periodic, token_velocity=velocity)
+    m = LatentDynamics(cfg, 4, 8, 1, 1, [-2.0], [2.0]).eval()
+    with torch.no_grad():  # trained-looking weights and statistics (zero heads would hide errors)
+        for p in m.parameters():
+            p.normal_(0.0, 0.3)
+        for name, b in m.named_buffers():
+            if name != "mask":
+                b.copy_(b + 0.1 * torch.rand(b.shape))
+    return m
+
+
+def feeds(m: LatentDynamics, n: int, seed: int = 1) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    h = m.history
+    return {"tokens": rng.standard_normal((n, h, m.num_tokens, m.token_dim)).astype(np.float32),
+            "actions": rng.uniform(-2, 2, (n, h, 1)).astype(np.float32),
+            "proprio": rng.uniform(-3, 3, (n, h, 1)).astype(np.float32)}
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("h", [2, 3, 4])
+def test_context_then_step_is_the_last_frames_prediction(periodic: bool, h: int):
+    m = tiny_model(periodic, h)
+    f = {k: torch.from_numpy(v) for k, v in feeds(m, 5).items()}
+    with torch.no_grad():
+        want = m(f["tokens"], f["actions"], f["proprio"])
+        cache = m.context(f["tokens"][:, :-1], f["actions"][:, :-1], f["proprio"][:, :-1])
+        got = m.step(cache, f["tokens"][:, -1], f["actions"][:, -1], f["proprio"][:, -1])
+        # the cache does not see the last frame: another last action changes nothing in it
+        f2 = f["actions"].clone()
+        f2[:, -1] += 1.0
+        again = m.context(f["tokens"][:, :-1], f2[:, :-1], f["proprio"][:, :-1])
+    assert cache.shape == (5, 2, 2, (h - 1) * 4, 16)
+    assert torch.equal(cache, again)
+    for w, g in zip(want, got):
+        assert float((w - g).abs().max()) <= 1e-5
+
+
+@pytest.mark.parametrize("h,velocity", [(1, False), (3, True)])
+def test_the_split_needs_two_frames_and_no_token_velocity(h: int, velocity: bool):
+    m = tiny_model(h=h, velocity=velocity)
+    with pytest.raises(ValueError, match="history >= 2 and token_velocity off"):
+        m.context(torch.zeros(1, max(h - 1, 1), 4, 8), torch.zeros(1, max(h - 1, 1), 1),
+                  torch.zeros(1, max(h - 1, 1), 1))
+
+
+def test_export_and_proof(tmp_path: Path):
+    m = tiny_model(periodic=True)
+    f = feeds(m, 4)
+    export_onnx(m, tuple(torch.from_numpy(v[:2]) for v in f.values()), tmp_path / "dynamics.onnx",
+                DYNAMICS_IO, 18, "torchscript")
+    res = export_split(m, tmp_path, f, 18, "torchscript", 1e-5)
+    assert set(res) == {"dynamics_context", "dynamics_step"}
+    assert res["dynamics_context"]["outputs"]["cache"].shape == (4, 2, 2, 8, 16)
+    proof = prove_split(tmp_path / "dynamics.onnx", *(tmp_path / f_ for f_ in SPLIT_FILES), feeds(m, 64, seed=2))
+    assert proof["rows"] == 64
+    assert proof["max_abs_next_tokens"] <= 1e-5 and proof["max_abs_next_proprio"] <= 1e-5
+
+
+def test_the_proof_fails_on_a_split_of_other_weights(tmp_path: Path):
+    m, other = tiny_model(seed=0), tiny_model(seed=5)
+    f = feeds(m, 4)
+    export_onnx(m, tuple(torch.from_numpy(v[:2]) for v in f.values()), tmp_path / "dynamics.onnx",
+                DYNAMICS_IO, 18, "torchscript")
+    export_split(other, tmp_path, f, 18, "torchscript", 1e-5)
+    with pytest.raises(ParityError, match="split vs full dynamics"):
+        prove_split(tmp_path / "dynamics.onnx", *(tmp_path / f_ for f_ in SPLIT_FILES), f)
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_lift_recovers_every_weight(tmp_path: Path, periodic: bool):
+    m = tiny_model(periodic)
+    f = feeds(m, 2)
+    export_onnx(m, tuple(torch.from_numpy(v) for v in f.values()), tmp_path / "dynamics.onnx", DYNAMICS_IO, 18,
+                "torchscript")
+    manifest = {"history": 3, "tokens": {"count": 4, "dim": 8}, "action_dim": 1, "proprio_dim": 1,
+                "action_box": {"low": [-2.0], "high": [2.0]},
+                "training": {"config": {"world_model": {"dynamics": {"model": m.cfg.to_dict()}}}}}
+    lifted = lift_dynamics(tmp_path, manifest)
+    want, got = m.state_dict(), lifted.state_dict()
+    used = [k for k in want if not (periodic and k in ("proprio_mean", "proprio_std"))]
+    for k in used:
+        assert torch.equal(want[k], got[k]), k
+
+
+def test_lift_refuses_a_bundle_without_its_architecture(tmp_path: Path):
+    with pytest.raises(ValueError, match="only bundles written by lcbc-train"):
+        lift_dynamics(tmp_path, {"history": 3, "training": {}})
+
+
+def test_lift_refuses_merged_statistics(tmp_path: Path):
+    """Two equal statistics are merged by the exporter: the lift says so instead of guessing."""
+    m = tiny_model()
+    with torch.no_grad():
+        m.token_delta_std.copy_(m.token_std)
+    f = feeds(m, 2)
+    export_onnx(m, tuple(torch.from_numpy(v) for v in f.values()), tmp_path / "dynamics.onnx", DYNAMICS_IO, 18,
+                "torchscript")
+    manifest = {"history": 3, "tokens": {"count": 4, "dim": 8}, "action_dim": 1, "proprio_dim": 1,
+                "action_box": {"low": [-2.0], "high": [2.0]},
+                "training": {"config": {"world_model": {"dynamics": {"model": m.cfg.to_dict()}}}}}
+    with pytest.raises(ValueError, match="does not hold"):
+        lift_dynamics(tmp_path, manifest)
+
+
+def test_split_bundle_reproduces_the_shipped_split(tmp_path: Path):
+    """The shipped pendulum bundle, taken back to format 1, upgrades to the same split files."""
+    src = ROOT / "models" / "pendulum"
+    v1 = tmp_path / "v1"
+    shutil.copytree(src, v1)
+    man = json.loads((v1 / "manifest.json").read_text())
+    for role in ("dynamics_context", "dynamics_step"):
+        (v1 / man["models"].pop(role)["file"]).unlink()
+    par = json.loads((v1 / "parity.json").read_text())
+    for role in ("dynamics_context", "dynamics_step"):
+        par.pop(role)
+    (v1 / "parity.json").write_text(json.dumps(par))
+    man["format_version"] = 1
+    man["training"]["metrics"].pop("split")
+    (v1 / "manifest.json").write_text(json.dumps(man))
+    from lcbc_train.bundle import rehash
+    rehash(v1)
+    assert cli.main(["split-bundle", str(v1), "--out", str(tmp_path / "v2")]) == 0
+    for f in SPLIT_FILES:
+        assert (tmp_path / "v2" / f).read_bytes() == (src / f).read_bytes(), f
+    got = json.loads((tmp_path / "v2" / "manifest.json").read_text())
+    assert got["format_version"] == 2 and got["models"]["dynamics_context"] == man_models(src)["dynamics_context"]
+    # a format-2 bundle is refused, and so is an existing output folder
+    assert cli.main(["split-bundle", str(src), "--out", str(tmp_path / "v3")]) == 1
+    assert cli.main(["split-bundle", str(v1), "--out", str(tmp_path / "v2")]) == 1
+
+
+def man_models(bundle: Path) -> dict:
+    return json.loads((bundle / "manifest.json").read_text())["models"]
+
+
+def test_run_split_reads_the_full_inputs(tmp_path: Path):
+    m = tiny_model()
+    f = feeds(m, 3)
+    export_onnx(m, tuple(torch.from_numpy(v[:2]) for v in f.values()), tmp_path / "dynamics.onnx",
+                DYNAMICS_IO, 18, "torchscript")
+    export_split(m, tmp_path, f, 18, "torchscript", 1e-5)
+    nt, npr = run_split(*(tmp_path / f_ for f_ in SPLIT_FILES), f)
+    assert nt.shape == (3, 4, 8) and npr.shape == (3, 1)
