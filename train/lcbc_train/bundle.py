@@ -35,7 +35,6 @@ from .runs import Timer, read_json, write_json
 
 FORMAT_VERSION = 1
 """The format written before the split is added (:func:`.split.add_split` makes it 2)."""
-MODEL_FILES = ("encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx")
 BARRIER_IO = (["tokens", "proprio"], ["barrier"])
 POLICY_IO = (["tokens", "proprio"], ["action"])
 

@@ -122,10 +122,13 @@ def test_manifest_hashes_and_contract(bundle):
     env, run = bundle
     b = run / "bundle"
     man = json.loads((b / "manifest.json").read_text())
-    assert man["format_version"] == 1 and man["env"]["id"] == env
+    assert man["format_version"] == 2 and man["env"]["id"] == env
     assert man["env"]["params"] == {k: (list(v) if isinstance(v, tuple) else v)
                                     for k, v in lcbc.env_info(env)["params"].items()}
-    assert set(man["files"]) == {"encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx", "parity.json"}
+    assert set(man["files"]) == {"encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx", "parity.json",
+                                 "dynamics_context.onnx", "dynamics_step.onnx"}
+    proof = man["training"]["metrics"]["split"]
+    assert proof["rows"] > 256 and max(proof[k] for k in proof if k.startswith("max_abs_")) <= 1e-5
     for name, digest in man["files"].items():
         assert hashlib.sha256((b / name).read_bytes()).hexdigest() == digest, name
     assert man["models"]["barrier"]["outputs"][0] == {"name": "barrier", "dtype": "float32", "shape": ["N", 1]}
@@ -141,7 +144,7 @@ def test_parity_through_onnxruntime(bundle):
     _, run = bundle
     b = run / "bundle"
     par = json.loads((b / "parity.json").read_text())
-    for role in ("encoder", "dynamics", "barrier", "policy"):
+    for role in ("encoder", "dynamics", "barrier", "policy", "dynamics_context", "dynamics_step"):
         sess = ort.InferenceSession(str(b / f"{role}.onnx"), providers=["CPUExecutionProvider"])
         feeds = {k: np.asarray(v["data"], dtype=v["dtype"]).reshape(v["shape"]) for k, v in par[role]["inputs"].items()}
         names = list(par[role]["outputs"])

@@ -26,9 +26,12 @@ NO_CUDA = not torch.cuda.is_available()
 
 
 def test_every_subcommand_is_covered():
-    # every registered subcommand (a new one must take --device too)
+    # every registered subcommand (a new one must take --device too), except split-bundle: a
+    # bundle tool with no configuration that only exports and checks ONNX on the CPU
     sub = next(a for a in cli.parser()._actions if a.dest == "command")
-    assert set(sub.choices) == set(COMMANDS) and len(COMMANDS) == 12
+    assert set(sub.choices) - {"split-bundle"} == set(COMMANDS) and len(COMMANDS) == 12
+    with pytest.raises(SystemExit):
+        cli.parser().parse_args(["split-bundle", "b", "--out", "o", "--device", "cuda"])
 
 
 @pytest.mark.parametrize("command", COMMANDS)

@@ -225,7 +225,8 @@ fn c14_unsupported_version() {
 /// are refused, naming the field.
 #[test]
 fn c14b_split_dynamics_and_version_agree() {
-    let cases: [(&str, fn(&mut Value), &str); 5] = [
+    type Edit = fn(&mut Value);
+    let cases: [(&str, Edit, &str); 5] = [
         (
             "tiny",
             |v| v["format_version"] = json!(2),
