@@ -83,22 +83,19 @@ def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray],
     (the layout :func:`export.parity_json` takes).
     """
     model = model.to("cpu").eval()
-    ctx_mod, step_mod = DynamicsContext(model), DynamicsStep(model)
     ctx, last = split_inputs(feeds)
     results = {}
-    path = out / SPLIT_FILES[0]
-    export_onnx(ctx_mod, tuple(torch.from_numpy(ctx[k][:2]) for k in CONTEXT_IO[0]), path, CONTEXT_IO,
-                opset, exporter)
-    worst, outs = parity(ctx_mod, path, ctx, CONTEXT_IO[1], atol)
-    worst1, _ = parity(ctx_mod, path, {k: v[:1] for k, v in ctx.items()}, CONTEXT_IO[1], atol)
-    results["dynamics_context"] = {"max_abs": max(worst, worst1), "inputs": ctx, "outputs": outs}
-    step_feeds = {"cache": np.ascontiguousarray(outs["cache"]), **last}
-    path = out / SPLIT_FILES[1]
-    export_onnx(step_mod, tuple(torch.from_numpy(step_feeds[k][:2]) for k in STEP_IO[0]), path, STEP_IO,
-                opset, exporter)
-    worst, outs = parity(step_mod, path, step_feeds, STEP_IO[1], atol)
-    worst1, _ = parity(step_mod, path, {k: v[:1] for k, v in step_feeds.items()}, STEP_IO[1], atol)
-    results["dynamics_step"] = {"max_abs": max(worst, worst1), "inputs": step_feeds, "outputs": outs}
+
+    def one(role: str, module: torch.nn.Module, io: tuple[list[str], list[str]], ins: dict) -> dict:
+        path = out / f"{role}.onnx"
+        export_onnx(module, tuple(torch.from_numpy(ins[k][:2]) for k in io[0]), path, io, opset, exporter)
+        worst, outs = parity(module, path, ins, io[1], atol)
+        worst1, _ = parity(module, path, {k: v[:1] for k, v in ins.items()}, io[1], atol)
+        return {"max_abs": max(worst, worst1), "inputs": ins, "outputs": outs}
+
+    results["dynamics_context"] = one("dynamics_context", DynamicsContext(model), CONTEXT_IO, ctx)
+    cache = np.ascontiguousarray(results["dynamics_context"]["outputs"]["cache"])
+    results["dynamics_step"] = one("dynamics_step", DynamicsStep(model), STEP_IO, {"cache": cache, **last})
     return results
 
 

@@ -34,6 +34,13 @@ def tiny_model(periodic: bool = False, h: int = 3, velocity: bool = False, seed:
     return m
 
 
+def manifest_of(m: LatentDynamics) -> dict:
+    """The manifest fields the lift reads, for ``tiny_model``'s architecture."""
+    return {"history": m.history, "tokens": {"count": 4, "dim": 8}, "action_dim": 1, "proprio_dim": 1,
+            "action_box": {"low": [-2.0], "high": [2.0]},
+            "training": {"config": {"world_model": {"dynamics": {"model": m.cfg.to_dict()}}}}}
+
+
 def feeds(m: LatentDynamics, n: int, seed: int = 1) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     h = m.history
@@ -98,9 +105,7 @@ def test_lift_recovers_every_weight(tmp_path: Path, periodic: bool):
     f = feeds(m, 2)
     export_onnx(m, tuple(torch.from_numpy(v) for v in f.values()), tmp_path / "dynamics.onnx", DYNAMICS_IO, 18,
                 "torchscript")
-    manifest = {"history": 3, "tokens": {"count": 4, "dim": 8}, "action_dim": 1, "proprio_dim": 1,
-                "action_box": {"low": [-2.0], "high": [2.0]},
-                "training": {"config": {"world_model": {"dynamics": {"model": m.cfg.to_dict()}}}}}
+    manifest = manifest_of(m)
     lifted = lift_dynamics(tmp_path, manifest)
     want, got = m.state_dict(), lifted.state_dict()
     used = [k for k in want if not (periodic and k in ("proprio_mean", "proprio_std"))]
@@ -121,9 +126,7 @@ def test_lift_refuses_merged_statistics(tmp_path: Path):
     f = feeds(m, 2)
     export_onnx(m, tuple(torch.from_numpy(v) for v in f.values()), tmp_path / "dynamics.onnx", DYNAMICS_IO, 18,
                 "torchscript")
-    manifest = {"history": 3, "tokens": {"count": 4, "dim": 8}, "action_dim": 1, "proprio_dim": 1,
-                "action_box": {"low": [-2.0], "high": [2.0]},
-                "training": {"config": {"world_model": {"dynamics": {"model": m.cfg.to_dict()}}}}}
+    manifest = manifest_of(m)
     with pytest.raises(ValueError, match="does not hold"):
         lift_dynamics(tmp_path, manifest)
 
