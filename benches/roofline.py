@@ -4,11 +4,19 @@ what that bounds the speed-ups of the monitor and of verify at.
     python benches/roofline.py [--bundle models/pendulum] [--reps 200]
         [--candidate-fraction F] [--torch-step-ms T] [--plain-cells-per-s P]
 
-For each model at the batch sizes the monitor and verify use, it counts the
-floating-point work of the graph (2·M·N·K per MatMul/Gemm, 2·out·K per Conv,
-with the shapes of an actual run), times one onnxruntime call on one thread
-(median of --reps) and reports the rate. The reference peak is a
-large single-threaded float32 GEMM in numpy's BLAS on the same core.
+For each model at the batch sizes lcbc-core actually runs (every session run has
+``CHUNK_ROWS`` = 4 rows, the split's context model 1), it counts the floating-point
+work of the graph (2·M·N·K per MatMul/Gemm, 2·out·K per Conv, with the shapes of an
+actual run), times one onnxruntime call on one thread (median of --reps) and reports
+the rate. The reference peak is a large single-threaded float32 GEMM in numpy's BLAS
+on the same core, with ``OPENBLAS_CORETYPE``/``OPENBLAS_L2_SIZE`` removed from the
+environment (they pick a slower kernel) and the BLAS that ran it named by threadpoolctl
+(``requirements-bench.txt``).
+
+A rejected monitor step is counted both ways: through the full graph (nominal and 21
+candidates in 7 dynamics runs) and, for a format-2 bundle, through the split (one
+context run and 7 step runs); "split step" is the split's own work (context and steps)
+with its own rate.
 
 From the counts it gives the arithmetic of one monitor step (an encode, B of
 the new latent, the nominal's dynamics + B, and, for the fraction of steps
@@ -39,9 +47,14 @@ from pathlib import Path
 # the BLAS reference must use one core, like the sessions; set before numpy
 # loads its BLAS, so only when run as a script (imported, e.g. by the tests,
 # the caller's thread settings stand)
+BLAS_TUNING = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
+REMOVED = {}
 if __name__ == "__main__":
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS"):
         os.environ[var] = "1"
+    for var in BLAS_TUNING:  # these force a kernel; the reference is the library's own choice
+        if var in os.environ:
+            REMOVED[var] = os.environ.pop(var)
 
 import numpy as np  # noqa: E402
 import onnx  # noqa: E402
@@ -101,6 +114,16 @@ def _median_s(fn, reps: int) -> float:
     return statistics.median(ts)
 
 
+def blas_info() -> list[dict] | str:
+    """The BLAS libraries numpy loaded (library, version, kernel, threads), by threadpoolctl."""
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return "unknown (threadpoolctl not installed: pip install -r requirements-bench.txt)"
+    keys = ("internal_api", "version", "architecture", "num_threads", "filepath")
+    return [{k: i.get(k) for k in keys} for i in threadpool_info() if i.get("user_api") == "blas"]
+
+
 def gemm_peak(reps: int, n: int = 768) -> float:
     """GFLOP/s of a single-threaded n×n×n float32 GEMM (numpy's BLAS)."""
     rng = np.random.default_rng(0)
@@ -152,16 +175,11 @@ def main(argv: list[str] | None = None) -> dict:
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     rng = np.random.default_rng(0)
-    vb = args.verify_batch
-    # the batch sizes each side runs: the monitor's rows, and verify's per call
-    # (frames: each cell's h - 1 past frames and its true next frame, plus the
-    # "now" frames; B: now, model next and true next)
-    batches = {
-        "encoder": sorted({1, vb * (h + 1)}),
-        "dynamics": sorted({1, k, vb}),
-        "barrier": sorted({1, k, vb, 3 * vb}),
-        "policy": sorted({1, vb}),
-    }
+    c = 4  # CHUNK_ROWS: the rows of every session run (lcbc-core's batch invariance)
+    split = "dynamics_context" in manifest["models"]
+    batches = {"encoder": [c], "dynamics": [c], "barrier": [c], "policy": [c]}
+    if split:
+        batches.update({"dynamics_context": [1], "dynamics_step": [c]})
     rows = {}
     for role, sizes in batches.items():
         model = onnx.load(str(args.bundle / manifest["models"][role]["file"]))
@@ -174,36 +192,52 @@ def main(argv: list[str] | None = None) -> dict:
                 "mflop_per_call": flops / 1e6,
                 "ms_per_call": s * 1e3,
                 "gflop_per_s": flops / s / 1e9,
+                "nodes": len(model.graph.node),
             }
     peak = gemm_peak(args.reps)
     for r in rows.values():
         r["fraction_of_peak"] = r["gflop_per_s"] / peak
 
-    f = lambda key: rows[key]["mflop_per_call"]  # noqa: E731
+    def total(calls: dict) -> dict:
+        mflop = sum(n * rows[k]["mflop_per_call"] for k, n in calls.items())
+        ms = sum(n * rows[k]["ms_per_call"] for k, n in calls.items())
+        return {"calls": calls, "mflop": mflop, "ms_sum_of_calls": ms, "gflop_per_s": mflop / ms,
+                "fraction_of_peak": mflop / ms / peak, "ms_at_peak_1_thread": mflop / peak}
+
+    runs = -(-(k + 1) // c)  # the nominal's run and the candidates' runs
+    cand_runs = -(-k // c)
+    base = {f"encoder@{c}": 1, f"barrier@{c}": 1}
+    rejected_full = total({**base, f"dynamics@{c}": 1 + cand_runs, f"barrier@{c}": 2 + cand_runs})
     frac = 1.0 if args.candidate_fraction is None else args.candidate_fraction
-    step_mflop = f("encoder@1") + 2 * f("barrier@1") + f("dynamics@1") + frac * (
-        f(f"dynamics@{k}") + f(f"barrier@{k}")
-    )
-    # a verify cell adds h - 1 past frames and one true next frame of its own;
-    # its "now" frame may be shared with the other cells of its θ in a batch,
-    # so it is not counted (a lower bound on the work, an upper bound on the
-    # rate)
-    per_frame = f(f"encoder@{vb * (h + 1)}") / (vb * (h + 1))
-    cell_mflop = (
-        h * per_frame
-        + f(f"dynamics@{vb}") / vb
-        + f(f"barrier@{3 * vb}") / vb
-        + f(f"policy@{vb}") / vb
-    )
+    steps = {"rejected_full_graph": rejected_full,
+             "kept_full_graph": total({**base, f"dynamics@{c}": 1, f"barrier@{c}": 2})}
+    if split:
+        steps["rejected_split"] = total({**base, "dynamics_context@1": 1, f"dynamics_step@{c}": 1 + cand_runs,
+                                         f"barrier@{c}": 2 + cand_runs})
+        steps["kept_split"] = total({**base, "dynamics_context@1": 1, f"dynamics_step@{c}": 1, f"barrier@{c}": 2})
+        steps["split_step"] = total({"dynamics_context@1": 1, f"dynamics_step@{c}": 1 + cand_runs})
+        steps["rejected_speedup_split_over_full"] = (rejected_full["ms_sum_of_calls"]
+                                                      / steps["rejected_split"]["ms_sum_of_calls"])
+    key = "split" if split else "full_graph"
+    step_mflop = (1 - frac) * steps[f"kept_{key}"]["mflop"] + frac * steps[f"rejected_{key}"]["mflop"]
+    # a verify cell: its H frames and one true next frame per checked action (π's here),
+    # B now, model next and true next, π, one dynamics row (per-row shares of the chunked runs)
+    per = lambda key_: rows[key_]["mflop_per_call"] / (1 if key_.endswith("@1") else c)  # noqa: E731
+    dyn_row = (per("dynamics_context@1") + per(f"dynamics_step@{c}")) if split else per(f"dynamics@{c}")
+    cell_mflop = (h + 1) * per(f"encoder@{c}") + 3 * per(f"barrier@{c}") + per(f"policy@{c}") + dyn_row
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     step_ms_at_peak = step_mflop / peak  # MFLOP / (GFLOP/s) = ms
     cell_rate_at_peak = peak * 1e3 / cell_mflop * cores
     out = {
         "bundle": str(args.bundle),
         "gemm_peak_gflop_per_s_1_thread": peak,
+        "blas": blas_info(),
+        "blas_variables_removed": REMOVED,
         "models": rows,
+        "steps": steps,
         "monitor_step": {
             "candidate_fraction": frac,
+            "path": key,
             "mflop": step_mflop,
             "ms_at_peak_1_thread": step_ms_at_peak,
         },

@@ -87,12 +87,19 @@ def test_roofline_counts_matmul_gemm_and_conv_flops():
 def test_roofline_runs_on_the_shipped_bundle():
     out = _roofline().main(["--reps", "3", "--candidate-fraction", "0.5", "--torch-step-ms", "10",
                             "--plain-cells-per-s", "100"])
-    step, cell = out["monitor_step"], out["verify_cell"]
-    # the step's work is its parts: an encode, two barriers, one dynamics row, half a candidate batch
+    step, cell, steps = out["monitor_step"], out["verify_cell"], out["steps"]
     m = {k: v["mflop_per_call"] for k, v in out["models"].items()}
-    assert step["mflop"] == pytest.approx(m["encoder@1"] + 2 * m["barrier@1"] + m["dynamics@1"]
-                                          + 0.5 * (m["dynamics@21"] + m["barrier@21"]))
+    # the runs lcbc-core makes: 4-row chunks, the split's context one history at a time
+    assert set(m) == {"encoder@4", "dynamics@4", "barrier@4", "policy@4", "dynamics_context@1", "dynamics_step@4"}
+    # a rejected step through the full graph: an encode, B now (1 barrier run), the nominal's and the 21
+    # candidates' dynamics (1 + 6 runs) and their B (1 + 6); through the split: one context, 7 steps
+    assert steps["rejected_full_graph"]["mflop"] == pytest.approx(
+        m["encoder@4"] + 8 * m["barrier@4"] + 7 * m["dynamics@4"])
+    assert steps["rejected_split"]["mflop"] == pytest.approx(
+        m["encoder@4"] + 8 * m["barrier@4"] + m["dynamics_context@1"] + 7 * m["dynamics_step@4"])
+    # the split does less work: the last frame per candidate
+    assert steps["rejected_split"]["mflop"] < 0.7 * steps["rejected_full_graph"]["mflop"]
+    assert step["mflop"] == pytest.approx(0.5 * steps["kept_split"]["mflop"] + 0.5 * steps["rejected_split"]["mflop"])
     assert step["ms_at_peak_1_thread"] == pytest.approx(step["mflop"] / out["gemm_peak_gflop_per_s_1_thread"])
     assert step["max_speedup_over_torch_eager"] == pytest.approx(10 / step["ms_at_peak_1_thread"])
     assert cell["max_speedup_over_plain_loop"] == pytest.approx(cell["cells_per_s_at_peak_all_cores"] / 100)
-    assert m["dynamics@21"] == pytest.approx(21 * m["dynamics@1"])

@@ -173,21 +173,34 @@ class LatentDynamics(nn.Module):
             raise ValueError(f"the context/candidate split needs history >= 2 and token_velocity off "
                              f"(history {self.history}, token_velocity {self.cfg.token_velocity})")
 
+    def _embed_frames(self, tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor,
+                      first: int, frames: int) -> torch.Tensor:
+        """:meth:`_embed` of ``frames`` frames (the history's ``first..first+frames``) with every
+        dim but the batch a Python constant (see :class:`Attention`'s split methods)."""
+        t, w = self.num_tokens, self.cfg.width
+        z = (tokens - self.token_mean) / self.token_std
+        a = self.action_embed((actions - self.action_center) / self.action_half)
+        p = self.proprio_embed(self._embed_proprio(proprio))
+        ap = torch.cat([a, p], dim=-1)[:, :, None, :].expand(-1, -1, t, -1)
+        x = self.token_in(torch.cat([z, ap], dim=-1))
+        x = x + self.pos_embed + self.frame_embed[:, first:first + frames]
+        return x.reshape(-1, frames * t, w)
+
     def context(self, tokens: torch.Tensor, actions: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """The cache of the first H-1 frames: ``tokens [N,H-1,T,D]``, ``actions [N,H-1,A]``,
         ``proprio [N,H-1,P]`` -> every block's keys and values of those frames,
-        ``[N,depth,2,(H-1)*T,W]``. Under the frame-block causal mask these frames never see
-        the last one, so they are the same whatever the candidate action is."""
+        ``[N,depth,2,heads,(H-1)*T,W/heads]``. Under the frame-block causal mask these frames
+        never see the last one, so they are the same whatever the candidate action is."""
         self.split_check()
-        t = tokens.shape[2]
-        x = self._embed(tokens, actions, proprio)
+        t, c = self.num_tokens, self.history - 1
+        x = self._embed_frames(tokens, actions, proprio, 0, c)
         caches = []
         for blk in self.blocks[:-1]:
-            x, kv = blk.context(x, t)
+            x, kv = blk.context(x, c * t, t)
             caches.append(kv)
         # the last block: only its keys and values (no query of these frames is used)
-        blk, (n, m, w) = self.blocks[-1], x.shape
-        caches.append(blk.attn.qkv(blk.norm1(x)).reshape(n, m, 3, w).permute(0, 2, 1, 3)[:, 1:])
+        blk = self.blocks[-1]
+        caches.append(blk.attn.kv(blk.norm1(x), c * t))
         return torch.stack(caches, dim=1)
 
     def step(self, cache: torch.Tensor, tokens: torch.Tensor, actions: torch.Tensor,
@@ -196,10 +209,10 @@ class LatentDynamics(nn.Module):
         ``actions [N,A]`` (the candidate), ``proprio [N,P]`` -> ``next_tokens [N,T,D]``,
         ``next_proprio [N,P]``: :meth:`next_step`'s numbers, to float rounding."""
         self.split_check()
-        h = self.history
-        x = self._embed(tokens[:, None], actions[:, None], proprio[:, None], first=h - 1)
+        h, t = self.history, self.num_tokens
+        x = self._embed_frames(tokens[:, None], actions[:, None], proprio[:, None], h - 1, 1)
         for i, blk in enumerate(self.blocks):
-            x = blk.step(x, cache[:, i])
+            x = blk.step(x, cache[:, i], t)
         return self._predict(self.norm(x), tokens, proprio)
 
 

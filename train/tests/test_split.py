@@ -62,7 +62,7 @@ def test_context_then_step_is_the_last_frames_prediction(periodic: bool, h: int)
         f2 = f["actions"].clone()
         f2[:, -1] += 1.0
         again = m.context(f["tokens"][:, :-1], f2[:, :-1], f["proprio"][:, :-1])
-    assert cache.shape == (5, 2, 2, (h - 1) * 4, 16)
+    assert cache.shape == (5, 2, 2, 2, (h - 1) * 4, 8)
     assert torch.equal(cache, again)
     for w, g in zip(want, got):
         assert float((w - g).abs().max()) <= 1e-5
@@ -83,7 +83,7 @@ def test_export_and_proof(tmp_path: Path):
                 DYNAMICS_IO, 18, "torchscript")
     res = export_split(m, tmp_path, f, 18, "torchscript", 1e-5)
     assert set(res) == {"dynamics_context", "dynamics_step"}
-    assert res["dynamics_context"]["outputs"]["cache"].shape == (4, 2, 2, 8, 16)
+    assert res["dynamics_context"]["outputs"]["cache"].shape == (4, 2, 2, 2, 8, 8)
     proof = prove_split(tmp_path / "dynamics.onnx", *(tmp_path / f_ for f_ in SPLIT_FILES), feeds(m, 64, seed=2))
     assert proof["rows"] == 64
     assert proof["max_abs_next_tokens"] <= 1e-5 and proof["max_abs_next_proprio"] <= 1e-5

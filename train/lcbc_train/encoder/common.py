@@ -53,33 +53,44 @@ class Attention(nn.Module):
         out = (att @ v).transpose(1, 2).reshape(b, q.shape[2], c)
         return self.proj(out)
 
-    def split_heads(self, x: torch.Tensor) -> torch.Tensor:
-        """``[B,N,C]`` -> ``[B,heads,N,C/heads]``."""
-        b, n, c = x.shape
-        return x.reshape(b, n, self.heads, c // self.heads).transpose(1, 2)
+    # The split's two methods keep every dim but the batch a Python constant (``-1`` for the
+    # batch): the exported graphs then hold no shape arithmetic, which at these sizes costs
+    # about as much as the matrix products. The arithmetic is forward's, row by row.
 
-    def context(self, x: torch.Tensor, frame_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Frame-block causal attention of ``x [B,N,C]`` (as ``frame_tokens``) and its keys and
-        values ``[B,2,N,C]`` (heads joined): what a later frame's queries attend to."""
-        b, n, c = x.shape
-        k_v = self.qkv(x).reshape(b, n, 3, c).permute(0, 2, 1, 3)
-        q, k, v = (self.split_heads(k_v[:, i]) for i in range(3))
+    def heads_of(self, x: torch.Tensor, n: int) -> torch.Tensor:
+        """``[B,n,C]`` -> ``[B,heads,n,C/heads]``."""
+        c = self.qkv.in_features
+        return x.reshape(-1, n, self.heads, c // self.heads).transpose(1, 2)
+
+    def context(self, x: torch.Tensor, n: int, frame_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Frame-block causal attention of the ``n`` tokens ``x [B,n,C]`` (frames of
+        ``frame_tokens``) and their keys and values ``[B,2,heads,n,C/heads]``: what a later
+        frame's queries attend to."""
+        c = self.qkv.in_features
+        qkv = self.qkv(x)
+        q, k, v = (self.heads_of(qkv[..., i * c:(i + 1) * c], n) for i in range(3))
         t = frame_tokens
         out = torch.cat([((q[:, :, i:i + t] * self.scale) @ k[:, :, :i + t].transpose(-2, -1))
                          .softmax(dim=-1) @ v[:, :, :i + t] for i in range(0, n, t)], dim=2)
-        return self.proj(out.transpose(1, 2).reshape(b, n, c)), k_v[:, 1:]
+        return self.proj(out.transpose(1, 2).reshape(-1, n, c)), torch.stack([k, v], dim=1)
 
-    def step(self, x: torch.Tensor, cache: torch.Tensor) -> torch.Tensor:
-        """The queries of one new frame ``x [B,T,C]`` against the cached keys and values of the
-        earlier frames ``cache [B,2,M,C]`` and the frame's own: the last frame block's rows of
-        frame-block causal attention."""
-        b, t, c = x.shape
-        q, k, v = self.qkv(x).reshape(b, t, 3, c).unbind(2)
-        k = torch.cat([cache[:, 0], k], dim=1)
-        v = torch.cat([cache[:, 1], v], dim=1)
-        q, k, v = self.split_heads(q), self.split_heads(k), self.split_heads(v)
+    def kv(self, x: torch.Tensor, n: int) -> torch.Tensor:
+        """The keys and values of ``x [B,n,C]``, ``[B,2,heads,n,C/heads]`` (no queries)."""
+        c = self.qkv.in_features
+        qkv = self.qkv(x)
+        return torch.stack([self.heads_of(qkv[..., i * c:(i + 1) * c], n) for i in (1, 2)], dim=1)
+
+    def step(self, x: torch.Tensor, cache: torch.Tensor, t: int) -> torch.Tensor:
+        """The queries of one new frame's ``t`` tokens ``x [B,t,C]`` against the cached keys and
+        values of the earlier frames ``cache [B,2,heads,M,C/heads]`` and the frame's own: the
+        last frame block's rows of frame-block causal attention."""
+        c = self.qkv.in_features
+        qkv = self.qkv(x)
+        q, k, v = (self.heads_of(qkv[..., i * c:(i + 1) * c], t) for i in range(3))
+        k = torch.cat([cache[:, 0], k], dim=2)
+        v = torch.cat([cache[:, 1], v], dim=2)
         att = ((q * self.scale) @ k.transpose(-2, -1)).softmax(dim=-1)
-        return self.proj((att @ v).transpose(1, 2).reshape(b, t, c))
+        return self.proj((att @ v).transpose(1, 2).reshape(-1, t, c))
 
 
 class Mlp(nn.Module):
@@ -123,15 +134,16 @@ class Block(nn.Module):
         y = y + self.ls1(self.attn(self.norm1(x), mask, last, frame_tokens))
         return y + self.ls2(self.mlp(self.norm2(y)))
 
-    def context(self, x: torch.Tensor, frame_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``forward(x, frame_tokens=...)`` and this block's keys and values ``[B,2,N,C]``."""
-        a, kv = self.attn.context(self.norm1(x), frame_tokens)
+    def context(self, x: torch.Tensor, n: int, frame_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward(x, frame_tokens=...)`` of ``n`` tokens and this block's keys and values
+        ``[B,2,heads,n,C/heads]``."""
+        a, kv = self.attn.context(self.norm1(x), n, frame_tokens)
         y = x + self.ls1(a)
         return y + self.ls2(self.mlp(self.norm2(y))), kv
 
-    def step(self, x: torch.Tensor, cache: torch.Tensor) -> torch.Tensor:
-        """One new frame ``x [B,T,C]`` through the block, attending to ``cache [B,2,M,C]``."""
-        y = x + self.ls1(self.attn.step(self.norm1(x), cache))
+    def step(self, x: torch.Tensor, cache: torch.Tensor, t: int) -> torch.Tensor:
+        """One new frame's ``t`` tokens ``x [B,t,C]`` through the block, attending to ``cache``."""
+        y = x + self.ls1(self.attn.step(self.norm1(x), cache, t))
         return y + self.ls2(self.mlp(self.norm2(y)))
 
 
