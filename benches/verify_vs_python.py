@@ -19,6 +19,12 @@ batching buys on these graphs; the Rust sweep's ratio to it is the rest (the
 second core and the Rust-side overhead). It must give the same counts too.
 
     python benches/verify_vs_python.py [--bundle DIR] [--grid 101x101] [--python-cells N] [--batch 8]
+        [--actions policy|grid]
+
+With ``--actions grid`` both sides also check every candidate of the monitor's grid per
+cell (the model's robust check and the true condition; the plain loop runs each candidate
+through the bundle's full dynamics graph as the obvious loop would) and the Python side's
+soundness counts must match the report's; the batched run is skipped.
 
 Prints a table and one JSON line; --json-out writes it to a file.
 """
@@ -96,6 +102,41 @@ def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[flo
     return time.perf_counter() - t0, counts
 
 
+def python_loop_grid(bundle: Path, hist: np.ndarray, states: np.ndarray, cands: list[float],
+                     eps: float) -> tuple[float, dict]:
+    """The plain loop with every candidate: per cell, B now and π; per candidate, the
+    dynamics and B (the robust check ``B_model + ε <= α·B_now`` in float32) and the true
+    next state, rendered, encoded and B again (the true condition). Counts the soundness
+    pairs of verify's report: inside {B <= 0}, robust pass, and whether the truth fails."""
+    (h, s, alpha), (enc, dyn, bar, pol) = bundle_sessions(bundle)
+    counts = {"checked": 0, "violation": 0}
+    zeros = np.zeros((1, h - 1, 1), np.float32)
+    eps32 = np.float32(eps)
+    t0 = time.perf_counter()
+    for i in range(states.shape[0]):
+        frames = lcbc.render("pendulum", hist[i], s)
+        (tok,) = enc.run(None, {"frames": frames})
+        p = hist[i, :, 1:2].astype(np.float32)[None]
+        z_now = tok[-1:]
+        (b_now,) = bar.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+        pol.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+        b0 = np.float32(b_now.reshape(-1)[0])
+        thr = np.float32(alpha * b0)
+        for c in cands:
+            acts = np.concatenate([zeros, np.full((1, 1, 1), c, np.float32)], axis=1)
+            nt, npr = dyn.run(None, {"tokens": tok[None], "actions": acts, "proprio": p})
+            (b_model,) = bar.run(None, {"tokens": nt, "proprio": npr})
+            nxt = lcbc.step("pendulum", states[i], float(c))
+            (zn,) = enc.run(None, {"frames": lcbc.render("pendulum", nxt[None], s)})
+            (b_true,) = bar.run(None, {"tokens": zn, "proprio": np.array([[nxt[1]]], np.float32)})
+            bm, bt = np.float32(b_model.reshape(-1)[0]), np.float32(b_true.reshape(-1)[0])
+            robust = np.isfinite(b0) and np.isfinite(bm) and np.float32(bm + eps32) <= thr
+            if np.isfinite(b0) and b0 <= 0 and robust:
+                counts["checked"] += 1
+                counts["violation"] += int(not (np.isfinite(bt) and bt <= thr))
+    return time.perf_counter() - t0, counts
+
+
 def batched_python(bundle: Path, hist: np.ndarray, states: np.ndarray, batch: int) -> tuple[float, dict]:
     """The same cells, batched as `lcbc verify` batches them, in one process.
 
@@ -154,6 +195,7 @@ def main() -> None:
     ap.add_argument("--threads", default=None)
     ap.add_argument("--batch", type=int, default=8, help="cells per call of the batched Python run (lcbc's default)")
     ap.add_argument("--json-out", default=None)
+    ap.add_argument("--actions", choices=("policy", "grid"), default="policy")
     args = ap.parse_args()
     if args.batch < 1:
         ap.error("--batch must be at least 1")
@@ -161,7 +203,8 @@ def main() -> None:
     nx, ny = (int(v) for v in args.grid.split("x"))
     n = nx * ny
 
-    cmd = [exe, "verify", "--env", "pendulum", "--bundle", args.bundle, "--grid", args.grid, "--json"]
+    cmd = [exe, "verify", "--env", "pendulum", "--bundle", args.bundle, "--grid", args.grid, "--json",
+           "--actions", args.actions]
     if args.threads:
         cmd += ["--threads", args.threads]
     t0 = time.perf_counter()
@@ -182,6 +225,23 @@ def main() -> None:
     man = json.loads((Path(args.bundle) / "manifest.json").read_text())
     hist = pendulum_history(states, man["history"])
     m = args.python_cells or n
+    if args.actions == "grid":
+        act = rep["actions"]
+        py_s, counts = python_loop_grid(Path(args.bundle), hist[:m], states[:m], act["candidate_actions"],
+                                        act["epsilon"])
+        result = {"bundle": args.bundle, "grid": args.grid, "cells": n, "actions": "grid",
+                  "lcbc_verify": {"wall_seconds": wall, "cells_per_second": n / wall,
+                                  "threads": rep["timing"]["threads"], "exit_code": r.returncode},
+                  "python_loop": {"cells": m, "seconds": py_s, "cells_per_second": m / py_s,
+                                  "extrapolated_seconds_all_cells": n / (m / py_s), "soundness": counts},
+                  "speedup_cells_per_second": (n / wall) / (m / py_s)}
+        if m == n:
+            snd = rep["candidates"]["soundness"]
+            result["same_counts"] = counts == {"checked": snd["checked"], "violation": snd["violation"]}
+        print(json.dumps(result))
+        if args.json_out:
+            Path(args.json_out).write_text(json.dumps(result, indent=2) + "\n")
+        return
     py_s, counts = python_loop(Path(args.bundle), hist[:m], states[:m])
     bt_s, bt_counts = batched_python(Path(args.bundle), hist[:m], states[:m], args.batch)
 

@@ -200,20 +200,28 @@ class OrtModels:
             return call
 
         self.encoder, self.barrier, self.next_step = fn("encoder"), fn("barrier"), fn("dynamics")
+        self.policy = fn("policy")
 
 
 class PythonMonitor:
     """The same step as lcbc_core::Monitor::step, in Python, batch 1: the models are
-    lcbc_train's torch modules in eager mode, or (``OrtModels``) the bundle's graphs
-    in onnxruntime-Python, with the same glue."""
+    lcbc_train's torch modules in eager mode (or compiled), or (``OrtModels``) the bundle's
+    graphs in onnxruntime-Python, with the same glue. The step is the monitor's Simplex
+    switch (docs/monitor.md): while the history is padded, π's action; else the nominal if
+    its robust check ``B(next) + ε <= α·B(now)`` passes, else the nearest candidate that
+    passes, else π's action (clipped); π's action is checked too, as the monitor records
+    its verdict. ε is the bundle's (``robust.epsilon``, rounded up into float32)."""
 
-    def __init__(self, enc, bar, dyn, man: dict, grid_points: int = 21) -> None:
+    def __init__(self, enc, bar, dyn, pol, man: dict, grid_points: int = 21) -> None:
         # dyn: for torch, LatentDynamics.next_step, the computation the exported dynamics
         # graph does (block-wise frame-causal attention, the last block for the last frame
         # only), so that every side does the same arithmetic
-        self.enc, self.bar, self.dyn = enc, bar, dyn
+        self.enc, self.bar, self.dyn, self.pol = enc, bar, dyn, pol
         self.h = man["history"]
         self.alpha = np.float32(man["alpha"])
+        eps = float(man.get("robust", {}).get("epsilon", 0.0))
+        e32 = np.float32(eps)
+        self.eps = e32 if float(e32) >= eps else np.nextafter(e32, np.float32(np.inf))
         lo, hi = man["action_box"]["low"][0], man["action_box"]["high"][0]
         self.lo, self.hi = lo, hi
         g = lo + (np.arange(grid_points, dtype=np.float64) / (grid_points - 1)) * (hi - lo)  # as filter::grid
@@ -223,6 +231,22 @@ class PythonMonitor:
 
     def reset(self) -> None:
         self.z, self.p, self.a = [], [], []
+
+    def passes(self, b_now: float, b_next: torch.Tensor) -> torch.Tensor:
+        thr = np.float32(self.alpha * np.float32(b_now))  # alpha * b_now in f32, as in Rust
+        bn = b_next.to(torch.float32)
+        return torch.isfinite(bn) & ((bn + torch.tensor(self.eps)) <= torch.tensor(thr))
+
+    def predict(self, zs, ps, past_slots, acts_last: torch.Tensor) -> torch.Tensor:
+        """B at the prediction for each row of ``acts_last [k,1]`` (padded slots of the current
+        entry take the candidate, as the monitor's full-graph path)."""
+        k = acts_last.shape[0]
+        acts = torch.empty(k, self.h, acts_last.shape[1])
+        for j, a in enumerate(past_slots):
+            acts[:, j] = acts_last if a is None else a
+        acts[:, -1] = acts_last
+        zn, pn = self.dyn(zs.expand(k, -1, -1, -1), acts, ps.expand(k, -1, -1))
+        return self.bar(zn, pn)[:, 0]
 
     def step(self, frame: torch.Tensor, proprio: torch.Tensor, nominal: float):
         z = self.enc(frame[None])  # [1,T,D]
@@ -239,27 +263,22 @@ class PythonMonitor:
         ps = torch.stack([self.p[0]] * pad + self.p)[None]
         nom = torch.tensor([min(max(nominal, self.lo), self.hi)], dtype=torch.float32)
         past_slots = ([self.a[0]] * pad + self.a)[:-1]
-        past = [nom if a is None else a for a in past_slots]  # padding of the current entry: the candidate
-        acts = torch.stack(past + [nom])[None]
-        zn, pn = self.dyn(zs, acts, ps)
-        b_next = float(self.bar(zn, pn)[0, 0])
-        thr = float(np.float32(self.alpha) * np.float32(b_now))  # alpha * b_now in f32, as in Rust
-        if np.isfinite(b_now) and np.isfinite(b_next) and b_next <= thr:
+        if not np.isfinite(b_now):
+            action, reason = self.fallback, "non_finite_output"
+        elif pad == 0 and bool(self.passes(b_now, self.predict(zs, ps, past_slots, nom[None]))[0]):
             action, reason = nom, "nominal_ok"
         else:
-            k = self.cands.shape[0]
-            acts = torch.empty(k, self.h, self.cands.shape[1])
-            for j, a in enumerate(past_slots):
-                acts[:, j] = self.cands if a is None else a  # a padded slot of the current entry: the candidate
-            acts[:, -1] = self.cands
-            zn, pn = self.dyn(zs.expand(k, -1, -1, -1), acts, ps.expand(k, -1, -1))
-            bn = self.bar(zn, pn)[:, 0]
-            ok = torch.isfinite(bn) & (bn <= thr)
-            if bool(ok.any()) and np.isfinite(b_now):
-                dist = torch.where(ok, (self.cands[:, 0] - nom[0]).abs(), torch.full_like(bn, float("inf")))
+            ok = torch.zeros(0, dtype=torch.bool)
+            if pad == 0:
+                ok = self.passes(b_now, self.predict(zs, ps, past_slots, self.cands))
+            if bool(ok.any()):
+                dist = torch.where(ok, (self.cands[:, 0] - nom[0]).abs(), torch.full_like(ok, float("inf"),
+                                                                                      dtype=torch.float32))
                 action, reason = self.cands[int(dist.argmin())], "nominal_unsafe"
             else:
-                action, reason = self.cands[int(torch.nan_to_num(bn, nan=float("inf")).argmin())], "no_certified_action"
+                a = self.pol(z, p)[0].clamp(self.lo, self.hi)
+                self.predict(zs, ps, past_slots, a[None])  # the monitor records π's verdict
+                action, reason = a, "backup_policy"
         self.a[-1] = action
         return action, reason
 
@@ -318,6 +337,7 @@ def main() -> None:
     ap.add_argument("--torch-steps", type=int, default=100_000, help="steps of each Python side (torch, onnxruntime)")
     ap.add_argument("--warm-up", type=int, default=1000)
     ap.add_argument("--json-out", default=None)
+    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile side")
     args = ap.parse_args()
     bundle = Path(args.bundle).resolve()
     man = json.loads((bundle / "manifest.json").read_text())
@@ -341,13 +361,28 @@ def main() -> None:
 
     frames = [torch.from_numpy(f.copy()) for f in frames_np]
     proprio = [torch.from_numpy(p.copy()) for p in prop_np]
-    torch_mon = PythonMonitor(mods["encoder"], mods["barrier"], mods["dynamics"].next_step, man)
+    torch_mon = PythonMonitor(mods["encoder"], mods["barrier"], mods["dynamics"].next_step, mods["policy"], man)
     ortm = OrtModels(bundle)
-    ort_mon = PythonMonitor(ortm.encoder, ortm.barrier, ortm.next_step, man)
+    ort_mon = PythonMonitor(ortm.encoder, ortm.barrier, ortm.next_step, ortm.policy, man)
     res = {"bundle": str(bundle), "torch": torch.__version__, "torch_weights": source,
            "torch_parity_max_abs_err": perr, "rust": rust, "torch_eager": {}, "ort_python": {}}
     for stream in ["zero", "mixed"]:
         res["torch_eager"][stream] = python_bench(torch_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
+    sides = [("rust+ort", "rust"), ("torch eager", "torch_eager"), ("python+ort", "ort_python")]
+    if not args.no_compile:
+        # torch.compile (inductor, static shapes: batch 1 and the candidate batch) of the same
+        # modules and the same full-graph next_step; compilation happens in the warm-up steps
+        t0 = time.perf_counter()
+        compiled = PythonMonitor(torch.compile(mods["encoder"], dynamic=False),
+                                 torch.compile(mods["barrier"], dynamic=False),
+                                 torch.compile(mods["dynamics"].next_step, dynamic=False),
+                                 torch.compile(mods["policy"], dynamic=False), man)
+        res["torch_compile"] = {}
+        for stream in ["zero", "mixed"]:
+            res["torch_compile"][stream] = python_bench(compiled, frames, proprio, args.torch_steps, stream, hi,
+                                                        args.warm_up)
+        res["torch_compile_seconds_with_warm_up"] = time.perf_counter() - t0
+        sides.append(("torch.compile", "torch_compile"))
     load_torch = loadavg()
     for stream in ["zero", "mixed"]:
         res["ort_python"][stream] = python_bench(ort_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
@@ -365,6 +400,12 @@ def main() -> None:
         # same Python step) and the driver (that Python step -> lcbc-core)
         res[f"{stream}_runtime_factor_mean"] = t["mean_us"] / o["mean_us"]
         res[f"{stream}_driver_factor_mean"] = o["mean_us"] / r["mean_us"]
+        if "torch_compile" in res:
+            c = res["torch_compile"][stream]
+            ct = c.pop("trace")
+            same = sum(1 for (ta, tr), (ra, rr) in zip(ct, rt) if tr == rr and abs(ta - ra) <= 1e-6)
+            res[f"{stream}_torch_compile_trace_agreement"] = same / max(1, min(len(ct), len(rt)))
+            res[f"{stream}_speedup_mean_over_torch_compile"] = c["mean_us"] / r["mean_us"]
     print(json.dumps(res, indent=2))
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(res, indent=2) + "\n")
@@ -372,8 +413,8 @@ def main() -> None:
     print(f"\nbundle {bundle}; per monitor step (observe + check + filter), one thread, µs", file=e)
     print(f"{'stream':8} {'side':12} {'steps':>7} {'p50':>9} {'p99':>9} {'p99.9':>9} {'mean':>9} {'not kept':>9}", file=e)
     for stream in ["zero", "mixed"]:
-        for side, r in [("rust+ort", rust[stream]), ("torch eager", res["torch_eager"][stream]),
-                        ("python+ort", res["ort_python"][stream])]:
+        for side, key in sides:
+            r = rust[stream] if key == "rust" else res[key][stream]
             print(f"{stream:8} {side:12} {r['steps']:7d} {r['p50_us']:9.1f} {r['p99_us']:9.1f} {r['p999_us']:9.1f} "
                   f"{r['mean_us']:9.1f} {r['not_kept_fraction']:9.3f}", file=e)
         r = rust[stream]
