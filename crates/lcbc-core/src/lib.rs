@@ -2,7 +2,8 @@
 //!
 //! A learned control barrier certificate lives in the latent space of a world
 //! model (a frozen vision encoder plus a latent transition model). This crate
-//! loads a trained *bundle* (four ONNX models and a manifest, see [`bundle`]),
+//! loads a trained *bundle* (four ONNX models, six with the split dynamics of
+//! format version 2, and a manifest, see [`bundle`]),
 //! runs it through ONNX Runtime (`ort`, loaded dynamically from the PyPI
 //! `onnxruntime` wheel, see [`runtime`]), and enforces the certificate at run
 //! time with the [`Monitor`]: history of latents, B, π, d, the robust ΔB check

@@ -1,5 +1,5 @@
-//! The four ONNX models of a bundle as ONNX Runtime sessions, with batched
-//! evaluation over flat row-major buffers.
+//! The ONNX models of a bundle (four, six with the split dynamics) as ONNX
+//! Runtime sessions, with batched evaluation over flat row-major buffers.
 //!
 //! [`Models::load`] builds one session per model from the hash-checked bytes
 //! and checks each session's inputs and outputs (names, dtypes, shapes)

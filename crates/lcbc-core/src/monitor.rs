@@ -1077,12 +1077,29 @@ impl Monitor {
     }
 
     /// The candidate nearest `nom` whose robust check passes (one batched call).
+    ///
+    /// When the batch's last chunk has room, π's action rides along as one
+    /// more row and its verdict is memoised, so a backup that follows costs
+    /// no run of its own (the verdict is the same bits either way: batch
+    /// invariance).
     fn nearest_candidate(&mut self, nom: &[f32]) -> std::result::Result<Option<Chosen>, Fail> {
         let ad = self.models.manifest().action_dim.max(1);
-        let cands = std::mem::take(&mut self.candidates);
+        let mut cands = std::mem::take(&mut self.candidates);
         let k = cands.len() / ad;
-        let res = self.eval(&cands, k).map(|vs| {
-            filter::nearest_passing(nom, &cands, &vs).map(|i| Chosen {
+        let pi = match k % CHUNK_ROWS {
+            0 => None,
+            _ => self.backup_action().ok(),
+        };
+        if let Some(a) = &pi {
+            cands.extend_from_slice(a);
+        }
+        let res = self.eval(&cands, k + usize::from(pi.is_some()));
+        cands.truncate(k * ad);
+        let res = res.map(|vs| {
+            if let (Some(a), Some(v)) = (&pi, vs.get(k)) {
+                self.memo = Some((a.iter().map(|x| x.to_bits()).collect(), *v));
+            }
+            filter::nearest_passing(nom, &cands, &vs[..k.min(vs.len())]).map(|i| Chosen {
                 action: cands[i * ad..(i + 1) * ad].to_vec(),
                 verdict: vs[i],
                 reason: Reason::NominalUnsafe,
@@ -1092,9 +1109,9 @@ impl Monitor {
         res.map_err(|e| Fail::inference(&e))
     }
 
-    /// π's action at the latest observation (clipped into the box) and its
-    /// verdict; applied whatever the verdict says.
-    fn backup(&mut self) -> std::result::Result<Chosen, Fail> {
+    /// π's action at the latest observation, clipped into the box (the
+    /// action the backup applies).
+    fn backup_action(&mut self) -> std::result::Result<Vec<f32>, Fail> {
         let mut a = self
             .policy_action()
             .map_err(|e| Fail::new(Reason::of_error(&e), e.to_string()))?;
@@ -1106,6 +1123,13 @@ impl Monitor {
         }
         let m = self.models.manifest();
         filter::clip(&mut a, &m.action_low, &m.action_high);
+        Ok(a)
+    }
+
+    /// π's action at the latest observation (clipped into the box) and its
+    /// verdict; applied whatever the verdict says.
+    fn backup(&mut self) -> std::result::Result<Chosen, Fail> {
+        let a = self.backup_action()?;
         let v = self.eval_one(&a).map_err(|e| Fail::inference(&e))?;
         Ok(Chosen {
             action: a,

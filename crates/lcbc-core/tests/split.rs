@@ -153,3 +153,31 @@ fn the_shipped_bundles_split_equals_their_full_graph() {
         }
     }
 }
+
+/// π's action rides along in the candidate batch: the verdict a backup
+/// decision records is the bits a separate check of that action gives.
+#[test]
+fn a_backup_verdict_is_the_bits_of_its_own_check() {
+    let mut a = Monitor::load(shipped("pendulum")).unwrap();
+    let mut b = Monitor::load(shipped("pendulum")).unwrap();
+    let s = a.manifest().frame_size;
+    let mut backups = 0;
+    for step in 0..40u64 {
+        let frame = common::frame(s, step % 7);
+        let pro = [0.4 * (step % 5) as f32 - 1.0];
+        a.observe(&frame, &pro).unwrap();
+        b.observe(&frame, &pro).unwrap();
+        let d = a.filter(&[6.0]);
+        if d.reason == lcbc_core::Reason::BackupPolicy && !d.warming_up {
+            let v = b.check(&d.action).unwrap();
+            assert_eq!(
+                d.verdict.unwrap().b_next.to_bits(),
+                v.b_next.to_bits(),
+                "step {step}"
+            );
+            backups += 1;
+        }
+        b.commit(&d.action).unwrap();
+    }
+    assert!(backups > 0, "no backup decision to compare");
+}
