@@ -36,6 +36,8 @@ STEP_IO = (["cache", "tokens", "actions", "proprio"], ["next_tokens", "next_prop
 SPLIT_FILES = ("dynamics_context.onnx", "dynamics_step.onnx")
 SPLIT_ATOL = 1e-5
 """Largest |split - full| (onnxruntime against onnxruntime) an export may show."""
+PARITY_SPLIT_ROWS = 1
+"""Rows of the split's two cases in ``parity.json`` (see :func:`add_split`)."""
 PROOF_WINDOWS = 256
 """Real windows (rendered, encoded, random actions) the proof runs on, besides the parity rows."""
 
@@ -223,10 +225,15 @@ def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynam
     proof = prove_split(bundle / "dynamics.onnx", bundle / SPLIT_FILES[0], bundle / SPLIT_FILES[1],
                         proof_feeds(bundle, manifest, feeds, windows), barrier=bundle / "barrier.onnx")
     proof["parity_max_abs"] = {r: v["max_abs"] for r, v in results.items()}
-    parity_set.update(parity_json(results))
-    for k in ("format_version", "atol", "rtol"):
-        parity_set.setdefault(k, parity_json({})[k])
     cache = list(results["dynamics_context"]["outputs"]["cache"].shape[1:])
+    # the stored cases keep PARITY_SPLIT_ROWS rows: a cache row is (H-1)·T·W floats twice
+    # (the context's output is the step's input), four rows would triple the parity file;
+    # the export checked parity on all rows and at batch 1 already
+    rows = {r: {"inputs": {k: x[:PARITY_SPLIT_ROWS] for k, x in v["inputs"].items()},
+                "outputs": {k: x[:PARITY_SPLIT_ROWS] for k, x in v["outputs"].items()}}
+            for r, v in results.items()}
+    cases = parity_json(rows)
+    parity_set.update({r: cases[r] for r in rows})  # the set's own tolerances stay
     man = copy.deepcopy(manifest)
     man["format_version"] = 2
     man["models"].update(split_signatures(man["tokens"]["count"], man["tokens"]["dim"], man["history"],
