@@ -72,6 +72,17 @@ def bundle_sessions(bundle: Path) -> tuple[tuple, tuple]:
     return (man["history"], man["frame_size"], np.float32(man["alpha"])), tuple(ss)
 
 
+def cell_now(hist: np.ndarray, s: int, enc, bar, pol) -> tuple:
+    """One cell's history rendered and encoded, B now and π's action, as the plain loop runs
+    them: (tokens [H,T,D], proprio [1,H,1], B now [1,1], action [1,1])."""
+    (tok,) = enc.run(None, {"frames": lcbc.render("pendulum", hist, s)})
+    p = hist[:, 1:2].astype(np.float32)[None]
+    z_now = tok[-1:]
+    (b_now,) = bar.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+    (a,) = pol.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+    return tok, p, b_now, a
+
+
 def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[float, dict]:
     (h, s, alpha), (enc, dyn, bar, pol) = bundle_sessions(bundle)
     counts = {"model": [0, 0, 0], "true": [0, 0, 0]}
@@ -84,12 +95,7 @@ def python_loop(bundle: Path, hist: np.ndarray, states: np.ndarray) -> tuple[flo
 
     t0 = time.perf_counter()
     for i in range(states.shape[0]):
-        frames = lcbc.render("pendulum", hist[i], s)
-        (tok,) = enc.run(None, {"frames": frames})
-        p = hist[i, :, 1:2].astype(np.float32)[None]
-        z_now = tok[-1:]
-        (b_now,) = bar.run(None, {"tokens": z_now, "proprio": p[:, -1]})
-        (a,) = pol.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+        tok, p, b_now, a = cell_now(hist[i], s, enc, bar, pol)
         acts = np.concatenate([zeros, a[:, None, :]], axis=1)
         nt, npr = dyn.run(None, {"tokens": tok[None], "actions": acts, "proprio": p})
         (b_model,) = bar.run(None, {"tokens": nt, "proprio": npr})
@@ -114,12 +120,7 @@ def python_loop_grid(bundle: Path, hist: np.ndarray, states: np.ndarray, cands: 
     eps32 = np.float32(eps)
     t0 = time.perf_counter()
     for i in range(states.shape[0]):
-        frames = lcbc.render("pendulum", hist[i], s)
-        (tok,) = enc.run(None, {"frames": frames})
-        p = hist[i, :, 1:2].astype(np.float32)[None]
-        z_now = tok[-1:]
-        (b_now,) = bar.run(None, {"tokens": z_now, "proprio": p[:, -1]})
-        pol.run(None, {"tokens": z_now, "proprio": p[:, -1]})
+        tok, p, b_now, _ = cell_now(hist[i], s, enc, bar, pol)
         b0 = np.float32(b_now.reshape(-1)[0])
         thr = np.float32(alpha * b0)
         for c in cands:
