@@ -5,7 +5,8 @@ what that bounds the speed-ups of the monitor and of verify at.
         [--candidate-fraction F] [--torch-step-ms T] [--plain-cells-per-s P]
 
 For each model at the batch sizes lcbc-core actually runs (every session run has
-``CHUNK_ROWS`` = 4 rows, the split's context model 1), it counts the floating-point
+``CHUNK_ROWS`` = 4 rows, the encoder one frame, the split's context model one history),
+it counts the floating-point
 work of the graph (2·M·N·K per MatMul/Gemm, 2·out·K per Conv, with the shapes of an
 actual run), times one onnxruntime call on one thread (median of --reps) and reports
 the rate. The reference peak is a large single-threaded float32 GEMM in numpy's BLAS
@@ -13,10 +14,12 @@ on the same core, with ``OPENBLAS_CORETYPE``/``OPENBLAS_L2_SIZE`` removed from t
 environment (they pick a slower kernel) and the BLAS that ran it named by threadpoolctl
 (``requirements-bench.txt``).
 
-A rejected monitor step is counted both ways: through the full graph (nominal and 21
-candidates in 7 dynamics runs) and, for a format-2 bundle, through the split (one
-context run and 7 step runs); "split step" is the split's own work (context and steps)
-with its own rate.
+A rejected monitor step is counted both ways: through the full graph and, for a
+format-2 bundle, through the split (one context run, then the step runs). After a
+refusal (``rejected_*``, most steps of a refused stream) the nominal, the 21 candidates
+and π's action fill 6 chunks; the first refusal after a kept step (``first_rejected_*``)
+is the nominal's own chunk and 6 more. "split step" is the split's own work (context and
+steps) of a rejected step, with its own rate.
 
 From the counts it gives the arithmetic of one monitor step (an encode, B of
 the new latent, the nominal's dynamics + B, and, for the fraction of steps
@@ -63,12 +66,13 @@ import onnxruntime as ort  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def graph_flops(model: onnx.ModelProto, feed: dict) -> float:
+def graph_flops(model: onnx.ModelProto, feed: dict, matmuls: list | None = None) -> float:
     """Floating-point operations of one run of `model` on `feed`: 2·M·N·K for
     each MatMul and Gemm, 2·out·K for each Conv, with the shapes taken from
     a run of onnxruntime on a copy of the graph that also outputs each such
     node's first input and its output. Element-wise work is not counted (a
-    lower bound)."""
+    lower bound). With `matmuls`, each MatMul's (A shape, B shape) is appended
+    to it."""
     m = onnx.ModelProto()
     m.CopyFrom(model)
     nodes = [n for n in m.graph.node if n.op_type in ("MatMul", "Gemm", "Conv")]
@@ -76,8 +80,9 @@ def graph_flops(model: onnx.ModelProto, feed: dict) -> float:
     inits = {i.name: list(i.dims) for i in m.graph.initializer}
     extra = []
     for n in nodes:
-        # a Conv's weight may be computed (a Constant, a cast) rather than stored
-        wanted = (n.input[0], n.output[0]) + ((n.input[1],) if n.op_type == "Conv" else ())
+        # a Conv's weight may be computed (a Constant, a cast) rather than stored; a MatMul's
+        # second operand's shape is kept for numpy_matmuls_ms
+        wanted = (n.input[0], n.output[0]) + ((n.input[1],) if n.op_type in ("Conv", "MatMul") else ())
         for name in wanted:
             if name not in known and name not in inits and name not in extra:
                 extra.append(name)
@@ -95,6 +100,8 @@ def graph_flops(model: onnx.ModelProto, feed: dict) -> float:
         a, out = shapes[node.input[0]], shapes[node.output[0]]
         if node.op_type == "MatMul":
             k = a[-1]
+            if matmuls is not None:
+                matmuls.append((list(a), list(shapes[node.input[1]])))
         elif node.op_type == "Gemm":
             trans_a = next((at.i for at in node.attribute if at.name == "transA"), 0)
             k = a[0] if trans_a else a[-1]
@@ -131,6 +138,16 @@ def gemm_peak(reps: int, n: int = 768) -> float:
     b = rng.standard_normal((n, n), dtype=np.float32)
     s = _median_s(lambda: a @ b, max(5, reps // 20))
     return 2.0 * n**3 / s / 1e9
+
+
+def numpy_matmuls_ms(matmuls: list, reps: int) -> float:
+    """Milliseconds numpy's BLAS takes for the same MatMuls one after the other, on one
+    thread (median of `reps`): the time the graph's matrix products need at their own,
+    small, shapes, as against the large-GEMM peak."""
+    rng = np.random.default_rng(1)
+    pairs = [(rng.standard_normal(a).astype(np.float32), rng.standard_normal(b).astype(np.float32))
+             for a, b in matmuls]
+    return _median_s(lambda: [x @ y for x, y in pairs], reps) * 1e3
 
 
 def _feed(sess: ort.InferenceSession, batch: int, rng: np.random.Generator) -> dict:
@@ -176,8 +193,9 @@ def main(argv: list[str] | None = None) -> dict:
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     rng = np.random.default_rng(0)
     c = 4  # CHUNK_ROWS: the rows of every session run (lcbc-core's batch invariance)
+    e = 1  # ENCODER_CHUNK_ROWS: the encoder runs one frame at a time
     split = "dynamics_context" in manifest["models"]
-    batches = {"encoder": [c], "dynamics": [c], "barrier": [c], "policy": [c]}
+    batches = {"encoder": [e], "dynamics": [c], "barrier": [c], "policy": [c]}
     if split:
         batches.update({"dynamics_context": [1], "dynamics_step": [c]})
     rows = {}
@@ -186,13 +204,15 @@ def main(argv: list[str] | None = None) -> dict:
         sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
         for n in sizes:
             feed = _feed(sess, n, rng)
-            flops = graph_flops(model, feed)
+            mm: list = []
+            flops = graph_flops(model, feed, mm)
             s = _median_s(lambda: sess.run(None, feed), args.reps)
             rows[f"{role}@{n}"] = {
                 "mflop_per_call": flops / 1e6,
                 "ms_per_call": s * 1e3,
                 "gflop_per_s": flops / s / 1e9,
                 "nodes": len(model.graph.node),
+                "numpy_same_matmuls_ms": numpy_matmuls_ms(mm, args.reps),
             }
     peak = gemm_peak(args.reps)
     for r in rows.values():
@@ -201,21 +221,36 @@ def main(argv: list[str] | None = None) -> dict:
     def total(calls: dict) -> dict:
         mflop = sum(n * rows[k]["mflop_per_call"] for k, n in calls.items())
         ms = sum(n * rows[k]["ms_per_call"] for k, n in calls.items())
+        np_ms = sum(n * rows[k]["numpy_same_matmuls_ms"] for k, n in calls.items())
         return {"calls": calls, "mflop": mflop, "ms_sum_of_calls": ms, "gflop_per_s": mflop / ms,
-                "fraction_of_peak": mflop / ms / peak, "ms_at_peak_1_thread": mflop / peak}
+                "fraction_of_peak": mflop / ms / peak, "ms_at_peak_1_thread": mflop / peak,
+                # the same MatMuls at their own shapes in numpy: what the small shapes allow
+                "numpy_same_matmuls_ms": np_ms, "numpy_same_matmuls_gflop_per_s": mflop / np_ms}
 
-    runs = -(-(k + 1) // c)  # the nominal's run and the candidates' runs
-    cand_runs = -(-k // c)
-    base = {f"encoder@{c}": 1, f"barrier@{c}": 1}
-    rejected_full = total({**base, f"dynamics@{c}": 1 + cand_runs, f"barrier@{c}": 2 + cand_runs})
+    def batch_runs(first: int) -> int:
+        # the candidate batch: the nominal's row when it rides along (`first`), the k
+        # candidates and, when the last chunk has room, pi's action (Monitor::candidate_batch)
+        rows_ = first + k + (1 if (first + k) % c else 0)
+        return -(-rows_ // c)
+
+    after_refusal = batch_runs(1)  # the nominal checked inside the batch
+    first_refusal = 1 + batch_runs(0)  # the nominal's own chunk, then the batch
+    base = {f"encoder@{e}": 1, f"barrier@{c}": 1}
+    refused = {f"policy@{c}": 1}  # pi's action, which rides along in the batch
+    rejected_full = total({**base, **refused, f"dynamics@{c}": after_refusal, f"barrier@{c}": 1 + after_refusal})
     frac = 1.0 if args.candidate_fraction is None else args.candidate_fraction
     steps = {"rejected_full_graph": rejected_full,
+             "first_rejected_full_graph": total({**base, **refused, f"dynamics@{c}": first_refusal,
+                                                 f"barrier@{c}": 1 + first_refusal}),
              "kept_full_graph": total({**base, f"dynamics@{c}": 1, f"barrier@{c}": 2})}
     if split:
-        steps["rejected_split"] = total({**base, "dynamics_context@1": 1, f"dynamics_step@{c}": 1 + cand_runs,
-                                         f"barrier@{c}": 2 + cand_runs})
+        steps["rejected_split"] = total({**base, **refused, "dynamics_context@1": 1,
+                                         f"dynamics_step@{c}": after_refusal, f"barrier@{c}": 1 + after_refusal})
+        steps["first_rejected_split"] = total({**base, **refused, "dynamics_context@1": 1,
+                                               f"dynamics_step@{c}": first_refusal,
+                                               f"barrier@{c}": 1 + first_refusal})
         steps["kept_split"] = total({**base, "dynamics_context@1": 1, f"dynamics_step@{c}": 1, f"barrier@{c}": 2})
-        steps["split_step"] = total({"dynamics_context@1": 1, f"dynamics_step@{c}": 1 + cand_runs})
+        steps["split_step"] = total({"dynamics_context@1": 1, f"dynamics_step@{c}": after_refusal})
         steps["rejected_speedup_split_over_full"] = (rejected_full["ms_sum_of_calls"]
                                                       / steps["rejected_split"]["ms_sum_of_calls"])
     key = "split" if split else "full_graph"
@@ -224,7 +259,7 @@ def main(argv: list[str] | None = None) -> dict:
     # B now, model next and true next, π, one dynamics row (per-row shares of the chunked runs)
     per = lambda key_: rows[key_]["mflop_per_call"] / (1 if key_.endswith("@1") else c)  # noqa: E731
     dyn_row = (per("dynamics_context@1") + per(f"dynamics_step@{c}")) if split else per(f"dynamics@{c}")
-    cell_mflop = (h + 1) * per(f"encoder@{c}") + 3 * per(f"barrier@{c}") + per(f"policy@{c}") + dyn_row
+    cell_mflop = (h + 1) * per(f"encoder@{e}") + 3 * per(f"barrier@{c}") + per(f"policy@{c}") + dyn_row
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     step_ms_at_peak = step_mflop / peak  # MFLOP / (GFLOP/s) = ms
     cell_rate_at_peak = peak * 1e3 / cell_mflop * cores

@@ -89,14 +89,17 @@ def test_roofline_runs_on_the_shipped_bundle():
                             "--plain-cells-per-s", "100"])
     step, cell, steps = out["monitor_step"], out["verify_cell"], out["steps"]
     m = {k: v["mflop_per_call"] for k, v in out["models"].items()}
-    # the runs lcbc-core makes: 4-row chunks, the split's context one history at a time
-    assert set(m) == {"encoder@4", "dynamics@4", "barrier@4", "policy@4", "dynamics_context@1", "dynamics_step@4"}
-    # a rejected step through the full graph: an encode, B now (1 barrier run), the nominal's and the 21
-    # candidates' dynamics (1 + 6 runs) and their B (1 + 6); through the split: one context, 7 steps
+    # the runs lcbc-core makes: 4-row chunks, the encoder one frame, the split's context one history
+    assert set(m) == {"encoder@1", "dynamics@4", "barrier@4", "policy@4", "dynamics_context@1", "dynamics_step@4"}
+    # a step refused after a refusal: an encode, B now (1 barrier run), pi, and the nominal, the 21 candidates
+    # and pi's action in 6 chunks (dynamics and B each); the first refusal: the nominal's own chunk and 6 more
     assert steps["rejected_full_graph"]["mflop"] == pytest.approx(
-        m["encoder@4"] + 8 * m["barrier@4"] + 7 * m["dynamics@4"])
+        m["encoder@1"] + 7 * m["barrier@4"] + m["policy@4"] + 6 * m["dynamics@4"])
+    assert steps["first_rejected_full_graph"]["mflop"] == pytest.approx(
+        m["encoder@1"] + 8 * m["barrier@4"] + m["policy@4"] + 7 * m["dynamics@4"])
     assert steps["rejected_split"]["mflop"] == pytest.approx(
-        m["encoder@4"] + 8 * m["barrier@4"] + m["dynamics_context@1"] + 7 * m["dynamics_step@4"])
+        m["encoder@1"] + 7 * m["barrier@4"] + m["policy@4"] + m["dynamics_context@1"] + 6 * m["dynamics_step@4"])
+    assert steps["split_step"]["mflop"] == pytest.approx(m["dynamics_context@1"] + 6 * m["dynamics_step@4"])
     # the split does less work: the last frame per candidate
     assert steps["rejected_split"]["mflop"] < 0.7 * steps["rejected_full_graph"]["mflop"]
     assert step["mflop"] == pytest.approx(0.5 * steps["kept_split"]["mflop"] + 0.5 * steps["rejected_split"]["mflop"])

@@ -99,7 +99,7 @@ def from_manifest(man: dict, seed: int = 0) -> dict:
     from lcbc_train.config import DynamicsConfig, EncoderConfig
     from lcbc_train.dynamics import LatentDynamics
     from lcbc_train.encoder import build_encoder, freeze
-    from lcbc_train.safety_config import SafetyConfig
+    from lcbc_train.config import SafetyConfig
 
     torch.manual_seed(seed)
     cfg = man["training"]["config"]
@@ -216,7 +216,9 @@ class PythonMonitor:
     switch (docs/monitor.md): while the history is padded, π's action; else the nominal if
     its robust check ``B(next) + ε <= α·B(now)`` passes, else the nearest candidate that
     passes, else π's action (clipped); π's action is checked too, as the monitor records
-    its verdict. ε is the bundle's (``robust.epsilon``, rounded up into float32)."""
+    its verdict. ε is the bundle's (``robust.epsilon``, rounded up into float32). The calls
+    are the monitor's: π's action rides in the candidate batch, and after a refusal the
+    nominal is checked inside that batch instead of on its own (``Monitor::choose``)."""
 
     def __init__(self, enc, bar, dyn, pol, man: dict, grid_points: int = 21) -> None:
         # dyn: for torch, LatentDynamics.next_step, the computation the exported dynamics
@@ -237,6 +239,7 @@ class PythonMonitor:
 
     def reset(self) -> None:
         self.z, self.p, self.a = [], [], []
+        self.rejected_last = False
 
     def passes(self, b_now: float, b_next: torch.Tensor) -> torch.Tensor:
         thr = np.float32(self.alpha * np.float32(b_now))  # alpha * b_now in f32, as in Rust
@@ -270,21 +273,36 @@ class PythonMonitor:
         nom = torch.tensor([min(max(nominal, self.lo), self.hi)], dtype=torch.float32)
         past_slots = ([self.a[0]] * pad + self.a)[:-1]
         if not np.isfinite(b_now):
-            action, reason = self.fallback, "non_finite_output"
-        elif pad == 0 and bool(self.passes(b_now, self.predict(zs, ps, past_slots, nom[None]))[0]):
-            action, reason = nom, "nominal_ok"
+            self.a[-1], self.rejected_last = self.fallback, False
+            return self.fallback, "non_finite_output"
+        if pad:
+            # warm-up: pi's action (its verdict recorded)
+            a = self.pol(z, p)[0].clamp(self.lo, self.hi)
+            self.predict(zs, ps, past_slots, a[None])
+            self.a[-1], self.rejected_last = a, False
+            return a, "backup_policy"
+        # as Monitor::choose: after a refusal the nominal rides in the candidate batch;
+        # pi's action rides along in the batch (its last chunk has room for it)
+        pi = None
+        if self.rejected_last:
+            pi = self.pol(z, p)[0].clamp(self.lo, self.hi)
+            ok = self.passes(b_now, self.predict(zs, ps, past_slots, torch.cat([nom[None], self.cands, pi[None]])))
+            nom_ok, cand_ok = bool(ok[0]), ok[1:-1]
         else:
-            ok = torch.zeros(0, dtype=torch.bool)
-            if pad == 0:
-                ok = self.passes(b_now, self.predict(zs, ps, past_slots, self.cands))
-            if bool(ok.any()):
-                dist = torch.where(ok, (self.cands[:, 0] - nom[0]).abs(), torch.full_like(ok, float("inf"),
-                                                                                      dtype=torch.float32))
-                action, reason = self.cands[int(dist.argmin())], "nominal_unsafe"
-            else:
-                a = self.pol(z, p)[0].clamp(self.lo, self.hi)
-                self.predict(zs, ps, past_slots, a[None])  # the monitor records π's verdict
-                action, reason = a, "backup_policy"
+            nom_ok = bool(self.passes(b_now, self.predict(zs, ps, past_slots, nom[None]))[0])
+            cand_ok = None
+            if not nom_ok:
+                pi = self.pol(z, p)[0].clamp(self.lo, self.hi)
+                cand_ok = self.passes(b_now, self.predict(zs, ps, past_slots, torch.cat([self.cands, pi[None]])))[:-1]
+        if nom_ok:
+            action, reason = nom, "nominal_ok"
+        elif bool(cand_ok.any()):
+            dist = torch.where(cand_ok, (self.cands[:, 0] - nom[0]).abs(),
+                               torch.full_like(cand_ok, float("inf"), dtype=torch.float32))
+            action, reason = self.cands[int(dist.argmin())], "nominal_unsafe"
+        else:
+            action, reason = pi, "backup_policy"
+        self.rejected_last = reason != "nominal_ok"
         self.a[-1] = action
         return action, reason
 

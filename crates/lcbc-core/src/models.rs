@@ -21,7 +21,8 @@
 //! # Batch invariance
 //!
 //! Results are bit-identical whatever the batch size, by construction: every
-//! session run has exactly [`CHUNK_ROWS`] rows. A call of `n` rows runs
+//! session run of a model has one fixed number of rows ([`CHUNK_ROWS`]; the
+//! encoder [`ENCODER_CHUNK_ROWS`], the split's context [`CONTEXT_CHUNK_ROWS`]). A call of `n` rows runs
 //! `ceil(n / CHUNK_ROWS)` times, the last chunk padded to the full size by
 //! repeating its last row (the padding's outputs are dropped). A row's result
 //! therefore comes from the same graph at the same shape whatever `n` is, so
@@ -31,10 +32,12 @@
 //! own, which the contract requires (no op mixes rows) and which the tests
 //! check to the bit: every position in a chunk, and batch sizes 1 to 64, for
 //! each model, `Monitor::check`, `check_many` and `filter`, and `verify
-//! --batch`. The encoder is chunked the same way.
+//! --batch`.
 //!
 //! The cost is that a single row pays for [`CHUNK_ROWS`] rows; for the
-//! shipped models one chunk costs about as much as two single-row runs.
+//! shipped models one chunk costs about as much as two single-row runs. The
+//! encoder runs one frame at a time: a monitor step observes one frame, and a
+//! frame is already T rows of the encoder's matrices.
 
 use std::time::Instant;
 
@@ -51,6 +54,9 @@ pub const CHUNK_ROWS: usize = 4;
 /// Rows of every run of the split's context model: one history per run (a
 /// monitor step has one; the context's matrices still have (H-1)·T rows).
 pub const CONTEXT_CHUNK_ROWS: usize = 1;
+/// Frames of every encoder run: one (a monitor step observes one frame; the
+/// encoder's matrices still have T rows per frame).
+pub const ENCODER_CHUNK_ROWS: usize = 1;
 
 struct Model {
     session: Session,
@@ -438,14 +444,15 @@ impl Models {
         out.clear();
         let m = &mut self.encoder;
         let e = ort_err("encoder");
-        for c in (0..n).step_by(CHUNK_ROWS) {
-            let r = CHUNK_ROWS.min(n - c);
-            let x = chunk(frames, flen, c, r, CHUNK_ROWS, &mut self.pad_frames);
-            let t = TensorRef::from_array_view(([CHUNK_ROWS, s, s, 3], x)).map_err(&e)?;
+        let size = ENCODER_CHUNK_ROWS;
+        for c in (0..n).step_by(size) {
+            let r = size.min(n - c);
+            let x = chunk(frames, flen, c, r, size, &mut self.pad_frames);
+            let t = TensorRef::from_array_view(([size, s, s, 3], x)).map_err(&e)?;
             let outs = self
                 .clock
                 .run("encoder", &mut m.session, ort::inputs![m.inputs[0] => t])?;
-            let z = output("encoder", m.outputs[0], &outs, ld)?;
+            let z = output_rows("encoder", m.outputs[0], &outs, size, ld)?;
             out.extend_from_slice(&z[..r * ld]);
         }
         Ok(())

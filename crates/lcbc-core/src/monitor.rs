@@ -280,6 +280,8 @@ pub struct Monitor {
     buf_a: Vec<f32>,
     buf_p: Vec<f32>,
     out_b: Vec<f32>,
+    /// The rows of the candidate batch (nominal, candidates, π).
+    batch: Vec<f32>,
     spare: Vec<Entry>,
     /// The last single-action verdict for the current observation, keyed by
     /// the action's exact bits (`check(a)` then `filter(a)` evaluates once).
@@ -298,6 +300,10 @@ pub struct Monitor {
     residual: f32,
     /// Consecutive observations whose residual exceeded ε.
     residual_run: usize,
+    /// The last decision applied an action other than the nominal (a
+    /// candidate or π's), so the next filter checks the nominal inside the
+    /// candidate batch ([`Monitor::choose`]).
+    rejected_last: bool,
 }
 
 /// A failed step: the fallback's reason and detail.
@@ -462,6 +468,7 @@ impl Monitor {
             buf_a: Vec::new(),
             buf_p: Vec::new(),
             out_b: Vec::new(),
+            batch: Vec::new(),
             spare: Vec::new(),
             memo: None,
             context: None,
@@ -470,6 +477,7 @@ impl Monitor {
             predicted: None,
             residual: f32::NAN,
             residual_run: 0,
+            rejected_last: false,
             cfg,
         })
     }
@@ -535,6 +543,7 @@ impl Monitor {
         self.predicted = None;
         self.residual = f32::NAN;
         self.residual_run = 0;
+        self.rejected_last = false;
     }
 
     /// Observe a frame (`uint8 [S,S,3]`, row-major RGB) and the proprioception (`[P]`).
@@ -996,6 +1005,8 @@ impl Monitor {
     }
 
     fn finish(&mut self, d: Decision) -> Decision {
+        self.rejected_last =
+            !d.warming_up && matches!(d.reason, Reason::NominalUnsafe | Reason::BackupPolicy);
         self.step += 1;
         self.t_start = None;
         d
@@ -1059,54 +1070,84 @@ impl Monitor {
             self.deadline("before the backup policy")?;
             return self.backup();
         }
-        self.deadline("before the nominal's check")?;
-        let v = self.eval_one(nom).map_err(|e| Fail::inference(&e))?;
-        if v.ok {
-            return Ok(Chosen {
-                action: nom.to_vec(),
-                verdict: v,
-                reason: Reason::NominalOk,
-            });
-        }
-        self.deadline("before the candidate batch")?;
-        if let Some(c) = self.nearest_candidate(nom)? {
-            return Ok(c);
+        if self.rejected_last {
+            // the nominal was refused at the last observation: check it inside
+            // the candidate batch, which it will probably need (one run fewer
+            // when it fails again, the same verdicts either way)
+            self.deadline("before the candidate batch")?;
+            let (v, c) = self.candidate_batch(nom, true)?;
+            if let Some(v) = v.filter(|v| v.ok) {
+                return Ok(Self::nominal(nom, v));
+            }
+            if let Some(c) = c {
+                return Ok(c);
+            }
+        } else {
+            self.deadline("before the nominal's check")?;
+            let v = self.eval_one(nom).map_err(|e| Fail::inference(&e))?;
+            if v.ok {
+                return Ok(Self::nominal(nom, v));
+            }
+            self.deadline("before the candidate batch")?;
+            if let Some(c) = self.candidate_batch(nom, false)?.1 {
+                return Ok(c);
+            }
         }
         self.deadline("before the backup policy")?;
         self.backup()
     }
 
-    /// The candidate nearest `nom` whose robust check passes (one batched call).
+    fn nominal(nom: &[f32], verdict: Verdict) -> Chosen {
+        Chosen {
+            action: nom.to_vec(),
+            verdict,
+            reason: Reason::NominalOk,
+        }
+    }
+
+    /// One batched call over the candidates: the nearest passing one, and,
+    /// with `with_nominal`, the nominal's verdict (its row goes first).
     ///
     /// When the batch's last chunk has room, π's action rides along as one
     /// more row and its verdict is memoised, so a backup that follows costs
-    /// no run of its own (the verdict is the same bits either way: batch
-    /// invariance).
-    fn nearest_candidate(&mut self, nom: &[f32]) -> std::result::Result<Option<Chosen>, Fail> {
+    /// no run of its own. Every verdict is the same bits as the action's
+    /// verdict asked alone (batch invariance, [`crate::models`]).
+    fn candidate_batch(
+        &mut self,
+        nom: &[f32],
+        with_nominal: bool,
+    ) -> std::result::Result<(Option<Verdict>, Option<Chosen>), Fail> {
         let ad = self.models.manifest().action_dim.max(1);
-        let mut cands = std::mem::take(&mut self.candidates);
-        let k = cands.len() / ad;
-        let pi = match k % CHUNK_ROWS {
+        let k = self.candidates.len() / ad;
+        let first = usize::from(with_nominal);
+        let mut rows = std::mem::take(&mut self.batch);
+        rows.clear();
+        if with_nominal {
+            rows.extend_from_slice(nom);
+        }
+        rows.extend_from_slice(&self.candidates);
+        let pi = match (first + k) % CHUNK_ROWS {
             0 => None,
             _ => self.backup_action().ok(),
         };
         if let Some(a) = &pi {
-            cands.extend_from_slice(a);
+            rows.extend_from_slice(a);
         }
-        let res = self.eval(&cands, k + usize::from(pi.is_some()));
-        cands.truncate(k * ad);
-        let res = res.map(|vs| {
-            if let (Some(a), Some(v)) = (&pi, vs.get(k)) {
-                self.memo = Some((a.iter().map(|x| x.to_bits()).collect(), *v));
-            }
-            filter::nearest_passing(nom, &cands, &vs[..k.min(vs.len())]).map(|i| Chosen {
+        let res = self.eval(&rows, first + k + usize::from(pi.is_some()));
+        self.batch = rows;
+        let vs = res.map_err(|e| Fail::inference(&e))?;
+        if let (Some(a), Some(v)) = (&pi, vs.get(first + k)) {
+            self.memo = Some((a.iter().map(|x| x.to_bits()).collect(), *v));
+        }
+        let cands = &self.candidates;
+        let chosen = vs.get(first..first + k).and_then(|cv| {
+            filter::nearest_passing(nom, cands, cv).map(|i| Chosen {
                 action: cands[i * ad..(i + 1) * ad].to_vec(),
-                verdict: vs[i],
+                verdict: cv[i],
                 reason: Reason::NominalUnsafe,
             })
         });
-        self.candidates = cands;
-        res.map_err(|e| Fail::inference(&e))
+        Ok((vs.first().copied().filter(|_| with_nominal), chosen))
     }
 
     /// π's action at the latest observation, clipped into the box (the

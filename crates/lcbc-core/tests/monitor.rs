@@ -315,8 +315,8 @@ fn check_then_filter_evaluates_the_nominal_once() {
     assert!(m.models_mut().session_time().1 > runs);
 }
 
-/// The shipped bundle (if present): its models are probed at load and may run
-/// single rows as they are; a single check must still equal its batch row.
+/// The shipped bundle (if present): a single check equals its batch row, and
+/// a single barrier row its row in a batch of two.
 #[test]
 fn shipped_bundle_single_rows_equal_batch_rows() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/pendulum");
@@ -366,4 +366,91 @@ fn every_session_run_has_the_chunk_size() {
         assert_eq!(out.len(), n);
         assert_eq!(m.session_time().1 - before, n.div_ceil(c) as u64, "n = {n}");
     }
+    // the encoder: one frame per run
+    assert_eq!(lcbc_core::models::ENCODER_CHUNK_ROWS, 1);
+    let s = b.manifest.frame_size;
+    for n in [1, 3, c + 1] {
+        let frames: Vec<u8> = (0..n).flat_map(|i| common::frame(s, i as u64)).collect();
+        let before = m.session_time().1;
+        let z = m.encode(&frames, n).unwrap();
+        assert_eq!(z.len(), n * b.manifest.latent_len());
+        assert_eq!(m.session_time().1 - before, n as u64, "encoder, n = {n}");
+    }
+}
+
+/// The decision the documented order gives, asked through `check`,
+/// `check_many` and `policy_action` (one action at a time where it can).
+fn reference_decision(m: &mut Monitor, nominal: f32) -> (Reason, u32, u32) {
+    let v = m.check(&[nominal]).unwrap();
+    if v.ok {
+        return (Reason::NominalOk, nominal.to_bits(), v.b_next.to_bits());
+    }
+    let cands = m.candidates().to_vec();
+    let vs = m.check_many(&cands, cands.len()).unwrap();
+    let best = (0..cands.len()).filter(|&i| vs[i].ok).min_by(|&i, &j| {
+        (cands[i] - nominal)
+            .abs()
+            .total_cmp(&(cands[j] - nominal).abs())
+    });
+    if let Some(i) = best {
+        return (
+            Reason::NominalUnsafe,
+            cands[i].to_bits(),
+            vs[i].b_next.to_bits(),
+        );
+    }
+    let a = m.policy_action().unwrap()[0].clamp(-6.0, 6.0);
+    let v = m.check(&[a]).unwrap();
+    (Reason::BackupPolicy, a.to_bits(), v.b_next.to_bits())
+}
+
+#[test]
+fn a_refused_nominal_is_checked_inside_the_next_candidate_batch() {
+    // after a decision that refused the nominal, the next filter checks the nominal
+    // in the candidate batch: the same decisions (bits) as the documented order asked
+    // one action at a time, and one chunk fewer when the nominal fails again
+    let (mut a, mut r) = (
+        analytic(MonitorConfig::default()),
+        analytic(MonitorConfig::default()),
+    );
+    for m in [&mut a, &mut r] {
+        warm(m, 0.5, 3);
+    }
+    let f = common::frame(16, 2);
+    // (proprio, nominal): kept, refused, refused again, kept after a refusal, backups
+    let steps = [
+        (0.5, 1.0),
+        (0.5, 6.0),
+        (0.5, 6.0),
+        (0.5, 1.0),
+        (0.5, 6.0),
+        (5.0, 3.0),
+        (5.0, 3.0),
+        (0.5, 0.0),
+    ];
+    let (mut runs, mut reasons) = (Vec::new(), Vec::new());
+    for (i, &(p, nom)) in steps.iter().enumerate() {
+        a.observe(&f, &[p]).unwrap();
+        r.observe(&f, &[p]).unwrap();
+        let before = a.models_mut().session_time().1;
+        let d = a.filter(&[nom]);
+        runs.push(a.models_mut().session_time().1 - before);
+        reasons.push(d.reason);
+        let want = reference_decision(&mut r, nom);
+        let v = d.verdict.unwrap();
+        assert_eq!(
+            (d.reason, d.action[0].to_bits(), v.b_next.to_bits()),
+            want,
+            "step {i}"
+        );
+        r.commit(&d.action).unwrap();
+    }
+    use Reason::{BackupPolicy as B, NominalOk as K, NominalUnsafe as O};
+    assert_eq!(reasons, [K, O, O, K, O, B, B, K]);
+    // the refusal after a kept step: the nominal's chunk, then the batch (21 candidates
+    // and pi: 6 chunks); after a refusal: nominal, 21 candidates and pi in 6 chunks
+    assert_eq!(runs[2] + 2, runs[1], "{runs:?} ({reasons:?})");
+    assert_eq!(runs[6], runs[2], "{runs:?}");
+    // a kept nominal after a refusal costs the batch; after a kept step, one chunk
+    assert!(runs[3] > runs[0], "{runs:?}");
 }
