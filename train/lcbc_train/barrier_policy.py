@@ -62,7 +62,7 @@ from .data import at_goal, closed_loop_starts, encode_frames, env_dims, module_d
 from .losses import approach_loss, barrier_loss, lie_loss, policy_loss, synthesis_loss
 from .runs import (Timer, environment, load_checkpoint, save_checkpoint, seed_everything, setup_torch, stage_dir,
                    write_json)
-from .safety_config import MLPConfig, SafetyConfig
+from .config import MLPConfig, SafetyConfig
 
 
 class LatentMLP(nn.Module):

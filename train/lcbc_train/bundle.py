@@ -133,6 +133,8 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
            "barrier": par["barrier"], "policy": par["policy"]}
     write_json(out / "parity.json", par)
     wm_cfg = read_json(run / "export" / "config.json")
+    # the safety section is recorded once, resolved, under "barrier_policy"
+    wm_cfg.pop("safety", None)
     wm_metrics = {stage: read_json(run / stage / "metrics.json") for stage in ("encoder", "dynamics", "export")
                   if (run / stage / "metrics.json").is_file()}
     for m in wm_metrics.values():

@@ -14,7 +14,7 @@
 The order matters: d is tuned to the final B, epsilon to that d; any change to B
 repeats the chain. The true state labels and steps the training data only; B, pi
 and d still read frames (encoded) and proprio. Configuration:
-:class:`lcbc_train.safety_config.CertifyConfig`.
+:class:`lcbc_train.config.CertifyConfig`.
 
 Outputs ``<run>/certify/{barrier,policy,dynamics}.safetensors``, ``robust.json``
 (the manifest's ``robust`` section), ``config.json``, ``metrics.json``; the bundle
@@ -36,7 +36,7 @@ import lcbc
 from .data import encode_frames, env_dims, module_device
 from .losses import barrier_loss, latent_consistency_loss, proprio_loss
 from .runs import Timer, environment, save_checkpoint, seed_everything, setup_torch, stage_dir, write_json
-from .safety_config import SafetyConfig
+from .config import SafetyConfig
 
 Encode = Callable[[np.ndarray], tuple[torch.Tensor, torch.Tensor]]
 

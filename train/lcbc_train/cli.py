@@ -9,23 +9,22 @@
 
     lcbc-train barrier-policy  --env pendulum [--run DIR]   # stage 4: B and pi on the run's frozen world model
     lcbc-train certify         --env pendulum [--run DIR]   # stage 4b: B on true transitions, d for B, epsilon
-    lcbc-train bundle          --env pendulum [--run DIR]   # stage 5: <run>/bundle (4 ONNX, parity, manifest; CPU)
+    lcbc-train bundle          --env pendulum [--run DIR]   # stage 5: <run>/bundle (6 ONNX, parity, manifest; CPU)
     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest (CPU)
     lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order
-    lcbc-train safety-config   --env dubins [--doc]
     lcbc-train split-bundle    BUNDLE --out DIR         # a format-1 bundle -> format 2 (the split dynamics)
 
-Common flags: ``--run DIR``, ``--set section.field=value`` (repeatable), ``--threads N``,
-``--seed N``, ``--device cpu|cuda|auto`` (default auto: CUDA when torch sees a device, else
-the CPU; ``cuda`` without one exits with code 2 and a one-line error). The world-model
-commands (the first six) configure a ``RunConfig`` (lcbc_train/config.py; ``--set
-dynamics.steps=200``) and also take ``--config cpu|paper`` (named configuration, default
-cpu; the run defaults to ``runs/<env>-<config>``) and ``--dinov2-weights FILE``; every
-stage must get the same configuration flags. The others configure a ``SafetyConfig``
-(lcbc_train/safety_config.py; ``--set train.max_steps=500``), the run defaults to
-``runs/<env>-cpu``. ``export``, ``bundle`` and ``evaluate-bundle`` run on the CPU whatever
-``--device`` says (ONNX export, onnxruntime); ``barrier-policy`` and ``certify`` train on
-it. Each stage writes its config.json and metrics.json.
+Every stage command takes ``--env``, ``--config cpu|paper`` (the named configuration, default
+cpu; the run defaults to ``runs/<env>-<config>``), ``--run DIR``, ``--set section.field=value``
+(repeatable), ``--threads N``, ``--seed N``, ``--device cpu|cuda|auto`` (default auto: CUDA when
+torch sees a device, else the CPU; ``cuda`` without one exits with code 2 and a one-line error)
+and ``--dinov2-weights FILE``. They all configure one ``RunConfig`` (lcbc_train/config.py): the
+world-model sections (``--set dynamics.steps=200``) and the ``safety`` section of the safety
+stages (``--set safety.train.max_steps=500``), which run with ``RunConfig.safety_config()``: the
+run's env, seed, threads and device with that section. Give every stage the same configuration
+flags. ``export``, ``bundle`` and ``evaluate-bundle`` run on the CPU whatever ``--device`` says
+(ONNX export, onnxruntime); ``barrier-policy`` and ``certify`` train on it. Each stage writes its
+config.json and metrics.json.
 """
 
 from __future__ import annotations
@@ -36,8 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from .config import DEVICES, ENVS, PRESETS, RunConfig, apply_overrides, describe, preset
-from .safety_config import SafetyConfig, safety_preset
+from .config import DEVICES, ENVS, PRESETS, RunConfig, SafetyConfig, apply_overrides, describe, preset
 
 STAGES = ("pretrain-encoder", "train-dynamics", "evaluate", "export")
 WORLD_MODEL_COMMANDS = {
@@ -53,8 +51,7 @@ SAFETY_COMMANDS = {
     "certify": "stage 4b: B on true transitions, d fine-tuned for B, the margin epsilon",
     "bundle": "stage 5: export B and pi, write <run>/bundle (manifest, parity, 4 ONNX); on the CPU",
     "evaluate-bundle": "stage 6: closed-loop and classification metrics into the manifest; on the CPU",
-    "safety": "stages 4, 4b, 5, 6 in order (4b when certify.enabled)",
-    "safety-config": "print the resolved SafetyConfig (JSON) or, with --doc, every field",
+    "safety": "stages 4, 4b, 5, 6 in order (4b when safety.certify.enabled)",
 }
 SAFETY_STAGES = ("barrier-policy", "certify", "bundle", "evaluate-bundle")
 DEVICE_HELP = {
@@ -66,20 +63,18 @@ DEVICE_HELP = {
     "safety": "cpu|cuda|auto, default auto (CUDA when present): barrier-policy and certify train on it; "
               "bundle and evaluate-bundle run on the CPU",
     "config": "cpu|cuda|auto, default auto: the configuration's device",
-    "safety-config": "cpu|cuda|auto, default auto: the configuration's device",
 }
 
 
-def build_config(args: argparse.Namespace) -> RunConfig | SafetyConfig:
+def build_config(args: argparse.Namespace) -> RunConfig:
     """The command's configuration: its preset, then the flags and ``--set`` overrides."""
-    safety = args.command in SAFETY_COMMANDS
     sets = list(args.set or [])
     flags = (("threads", "threads"), ("seed", "seed"), ("device", "device"),
              ("dinov2_weights", "encoder.dinov2.weights"))
     for flag, key in flags:
         if getattr(args, flag, None) is not None:
             sets.append(f"{key}={getattr(args, flag)}")
-    return apply_overrides(safety_preset(args.env) if safety else preset(args.env, args.config), sets)
+    return apply_overrides(preset(args.env, args.config), sets)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -95,25 +90,23 @@ def parser() -> argparse.ArgumentParser:
         safety = name in SAFETY_COMMANDS
         p = sub.add_parser(name, help=help_)
         p.add_argument("--env", choices=ENVS, default="pendulum")
+        p.add_argument("--config", choices=PRESETS, default="cpu", help="named configuration (default cpu)")
+        p.add_argument("--run", type=Path, default=None,
+                       help="run directory (default runs/<env>-<config>)" + (", holding the world model" if safety
+                                                                              else ""))
         if safety:
-            p.add_argument("--run", type=Path, default=None,
-                           help="run directory holding the world model (default runs/<env>-cpu)")
             p.add_argument("--bundle", type=Path, default=None, help="bundle to evaluate (default <run>/bundle)")
-        else:
-            p.add_argument("--config", choices=PRESETS, default="cpu", help="named configuration (default cpu)")
-            p.add_argument("--run", type=Path, default=None, help="run directory (default runs/<env>-<config>)")
         p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                       help="override a SafetyConfig field" if safety else "override a config field")
+                       help="override a config field (the safety stages' own under safety.)")
         p.add_argument("--threads", type=int, default=None, help="torch CPU threads (0 = torch default)")
         p.add_argument("--seed", type=int, default=None)
         p.add_argument("--device", choices=DEVICES, default=None,
                        help=DEVICE_HELP.get(name, "cpu|cuda|auto, default auto: CUDA when torch sees a device, "
                                                   "else the CPU; cuda without one is an error (exit code 2)"))
+        p.add_argument("--dinov2-weights", default=None, help="local ViT-S/14 state dict (.safetensors/.pth)")
         if safety:
             p.add_argument("--name", default=None, help="bundle name in the manifest")
-        else:
-            p.add_argument("--dinov2-weights", default=None, help="local ViT-S/14 state dict (.safetensors/.pth)")
-        if name in ("config", "safety-config"):
+        if name == "config":
             p.add_argument("--doc", action="store_true", help="list every field with its docstring")
     return ap
 
@@ -137,9 +130,9 @@ def _safety_stage(stage: str, cfg: SafetyConfig, run: Path, args: argparse.Names
         if cfg.certify.enabled:
             certify.certify_run(cfg, run, log=_log)
         elif args.command == "certify":
-            raise ValueError("certify.enabled is false for this configuration")
+            raise ValueError("safety.certify.enabled is false for this configuration")
         else:
-            _log("certify: off (certify.enabled = false): the bundle gets the paper's B, pi and d, "
+            _log("certify: off (safety.certify.enabled = false): the bundle gets the paper's B, pi and d, "
                  "and no robust margin")
     elif stage == "bundle":
         bundle.write_bundle(run, log=_log, name=args.name)
@@ -172,13 +165,14 @@ def main(argv: list[str] | None = None) -> int:
         if why:
             print(f"lcbc-train {args.command}: error: {why}", file=sys.stderr)
             return 2
-    if args.command in ("config", "safety-config"):
+    if args.command == "config":
         print("\n".join(describe(type(cfg))) if args.doc else json.dumps(cfg.to_dict(), indent=2, sort_keys=True))
         return 0
-    run = args.run or Path("runs") / f"{args.env}-{'cpu' if safety else args.config}"
+    run = args.run or Path("runs") / f"{args.env}-{args.config}"
     if safety:
         stages = SAFETY_STAGES if args.command == "safety" else (args.command,)
         run_stage, errors = _safety_stage, (ValueError, FileNotFoundError, RuntimeError)
+        cfg = cfg.safety_config()
     else:
         from .export import ParityError
         stages = STAGES if args.command == "world-model" else (args.command,)

@@ -12,6 +12,12 @@ per environment (``preset(env, name)``):
 
 Configs round-trip through JSON (``to_dict`` / ``from_dict``) and take
 command-line overrides ``section.field=value`` (``apply_overrides``).
+
+One tree for every stage: ``RunConfig`` holds the world model's sections and the
+``safety`` section (paper §III-B–E: data, B and π, losses, the certificate, the
+bundle's evaluation). A safety stage runs with ``RunConfig.safety_config()``, a
+``SafetyConfig``: the run's env, seed, threads and device with that section, the
+form its ``config.json`` and a manifest's ``training.config.barrier_policy`` keep.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from typing import Any
 ENVS = ("pendulum", "dubins")
 PRESETS = ("cpu", "paper")
 ENCODERS = ("small", "dinov2")
-DEVICES = ("cpu", "cuda", "auto")  # --device / RunConfig.device / SafetyConfig.device (auto: CUDA when present)
+DEVICES = ("cpu", "cuda", "auto")  # --device / RunConfig.device (auto: CUDA when present)
 
 
 def _fail(path: str, msg: str) -> None:
@@ -380,8 +386,430 @@ class ExportConfig(_Config):
 
 
 @dataclass
+class SafetyDataConfig(_Config):
+    """The data sets C, U, D of the barrier/policy stage, encoded once by the frozen encoder."""
+
+    reference_episodes: int = 250
+    """Reference-policy trajectories from random initial states in D (paper: about 250)."""
+    reference_steps: int = 100
+    """Transitions per reference trajectory."""
+    random_episodes: int = 250
+    """Random-action trajectories from D, added to D for L_syn and L_pi (they cover
+    headings and speeds the reference never shows; the reference action is known
+    for every state, so L_pi applies to them too)."""
+    random_steps: int = 30
+    """Transitions per random-action trajectory."""
+    predicted_episodes: int = 2000
+    """Random-action histories rolled out open loop through the frozen d (no
+    gradient) for ``predicted_steps`` steps under their recorded actions; every
+    predicted latent whose true state is in C or U joins that set for L_barrier,
+    labelled by the true state it predicts. B then reads the world model's own
+    outputs as it reads encoded frames (0 = off, the paper's data)."""
+    predicted_reference_episodes: int = 1000
+    """The same with reference-policy histories (they drive into U: predicted
+    approaches to U get their true label)."""
+    predicted_steps: int = 3
+    """Open-loop horizon of those rollouts (1 = one-step predictions only)."""
+    held_out_predicted_episodes: int = 300
+    """Reference-policy histories (another seed) whose open-loop predictions score B
+    on d's outputs, by horizon (metrics only)."""
+    samples_per_set: int = 4000
+    """Uniform samples of each of C, U and D (rendered, encoded) for L_barrier."""
+    held_out_per_set: int = 2000
+    """Separate held-out samples of C and U (another seed) for the classification metrics."""
+    seed: int = 100
+    """Seed of all the data above (trajectories seed, seed+1; samples seed+2..; held out seed+10..;
+    predicted rollouts seed+20, seed+21; held-out predictions seed+22)."""
+
+    def validate(self, path: str) -> None:
+        for name in ("reference_episodes", "reference_steps", "samples_per_set", "held_out_per_set"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.random_episodes", self.random_episodes, 0)
+        _check_int(f"{path}.random_steps", self.random_steps, 1)
+        _check_int(f"{path}.predicted_episodes", self.predicted_episodes, 0)
+        _check_int(f"{path}.predicted_reference_episodes", self.predicted_reference_episodes, 0)
+        _check_int(f"{path}.held_out_predicted_episodes", self.held_out_predicted_episodes, 0)
+        _check_int(f"{path}.predicted_steps", self.predicted_steps, 1, 64)
+        _check_int(f"{path}.seed", self.seed, 0)
+
+
+@dataclass
+class MLPConfig(_Config):
+    """A tanh MLP over (flattened normalised tokens, proprio features)."""
+
+    hidden: int = 128
+    """Width of each hidden layer."""
+    layers: int = 2
+    """Number of hidden (tanh) layers."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.hidden", self.hidden, 1)
+        _check_int(f"{path}.layers", self.layers, 1)
+
+
+@dataclass
+class SafetyLossConfig(_Config):
+    """Weights and margins of the paper's four losses (all means over their sets)."""
+
+    xi1: float = 1.0
+    """xi_1: weight of max(0, B + margin_c) on C (L_barrier)."""
+    xi2: float = 1.0
+    """xi_2: weight of max(0, margin_u - B) on U (L_barrier)."""
+    margin_c: float = 0.1
+    """Hinge margin on C (paper: 0); > 0 keeps held-out safe samples strictly below 0."""
+    margin_u: float = 0.1
+    """Hinge margin on U (paper: 0); > 0 keeps held-out unsafe samples strictly above 0."""
+    alpha: float = 0.9
+    """alpha of L_lie and of the monitor's condition B(next) <= alpha * B(now) (in (0, 1])."""
+    w_lie: float = 1.0
+    """Weight of L_lie (consecutive trajectory frames, by the label of the later one)."""
+    w_syn: float = 1.0
+    """Weight of L_syn = max(0, B(d(z, pi(z), p)) - B(z) + margin_syn) on D, through the frozen d."""
+    margin_syn: float = 0.0
+    """Margin of L_syn (paper: 0)."""
+    w_pi: float = 1.0
+    """Weight of L_pi = ||pi - pi_user||^2, on the action box normalised to [-1, 1]."""
+    w_approach: float = 0.0
+    """Weight of L_approach, our addition to the paper's losses (0 = the paper's
+    four losses): on every training trajectory that enters U, over its last
+    ``approach_steps`` transitions before the first U frame,
+    max(0, B(z_i) - B(z_{i+1}) + margin_approach), with z_{i+1} both the encoded
+    next frame and d's one-step prediction of it (recorded action), plus the
+    directional pairs of ``escape_steps``. B must rise along paths that run into U
+    while they are still in C, so that L_syn (and the monitor's condition) warn a
+    turning distance ahead; the one-step conditions alone only see the narrow band
+    between C and U (Dubins: 0.2 wide, the car needs about 0.5 to turn)."""
+    approach_steps: int = 20
+    """Transitions before the first U frame that L_approach covers."""
+    margin_approach: float = 0.02
+    """Rise of B per transition that L_approach asks for."""
+    escape_steps: int = 20
+    """L_approach's directional pairs (0 = none): at the last frame of every L_syn
+    window where, of the two bounds of the action box held this many steps in the
+    true dynamics, one keeps out of U and the other does not, B after the escaping
+    bound must be lower by margin_approach than after the other (on d's predictions
+    and on the true next frames). A B that only rises with closeness gives the
+    one-step condition no say over the action (Dubins: the turn rate moves the
+    heading, not the position, in one step)."""
+
+    shield_steps: int = 0
+    """Our addition to L_pi (0 = off: the paper's target, the reference action). With n > 0,
+    wherever the reference controller, run closed loop for n steps of the true dynamics
+    from a training state, enters U (or leaves C, ``shield_stay_in_c``), L_pi's target
+    there is the action-box bound that escapes U instead (``shield_escape_steps``). The one-step conditions cannot teach
+    pi to turn a turning distance ahead when C itself holds states from which U cannot
+    be avoided (Dubins: 0.5 turning radius, 0.2 band); the simulator can, at training
+    time. The policy still sees only frames and proprio."""
+    shield_escape_steps: int = 20
+    """Steps the escaping bound is held when the shielded target is chosen."""
+    shield_stay_in_c: bool = False
+    """The shield takes over as soon as the reference's rollout leaves C (the band
+    between C and U included), not only when it enters U: the escape starts a little
+    earlier, which leaves the imitating policy room for small errors."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.shield_steps", self.shield_steps, 0)
+        _check_int(f"{path}.shield_escape_steps", self.shield_escape_steps, 1)
+        if not isinstance(self.shield_stay_in_c, bool):
+            _fail(f"{path}.shield_stay_in_c", "must be true or false")
+        for name in ("xi1", "xi2", "w_lie", "w_syn", "w_pi", "w_approach"):
+            _check_float(f"{path}.{name}", getattr(self, name), 0.0)
+        _check_int(f"{path}.approach_steps", self.approach_steps, 1)
+        _check_int(f"{path}.escape_steps", self.escape_steps, 0)
+        for name in ("margin_c", "margin_u", "margin_syn", "margin_approach"):
+            _check_float(f"{path}.{name}", getattr(self, name), 0.0)
+        _check_float(f"{path}.alpha", self.alpha, 0.0, 1.0, lo_open=True)
+        if self.xi1 <= 0 or self.xi2 <= 0:
+            _fail(f"{path}.xi1", "xi1 and xi2 must be > 0")
+
+
+@dataclass
+class SafetyTrainConfig(_Config):
+    """Optimisation and the two stopping rules (paper §III-E)."""
+
+    max_steps: int = 4000
+    """Hard cap on optimiser steps (policy phase included)."""
+    batch_size: int = 256
+    """Samples per set (C, U, lie pairs, D windows) per step."""
+    lr: float = 1e-3
+    """Adam learning rate (barrier and policy)."""
+    eval_every: int = 50
+    """Steps between convergence checks (and progress lines)."""
+    barrier_patience: int = 8
+    """The barrier stops when its loss (L_barrier + L_lie + L_syn + L_approach) has not improved
+    by barrier_tol (relative) over this many checks; then only the policy trains."""
+    barrier_tol: float = 0.02
+    """Relative improvement of the barrier's smoothed loss that counts as progress."""
+    barrier_min_steps: int = 500
+    """The barrier trains at least this many steps."""
+    policy_patience: int = 10
+    """The policy stops when its loss (L_syn + L_pi) has not improved by policy_tol over this many checks."""
+    policy_tol: float = 0.02
+    """Relative improvement of the policy's smoothed loss that counts as progress."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip (0 = off)."""
+    policy_lr_factor: float = 0.3
+    """When the barrier stops, the policy's learning rate is multiplied by this (finer imitation)."""
+
+    def validate(self, path: str) -> None:
+        _check_float(f"{path}.policy_lr_factor", self.policy_lr_factor, 0.0, 1.0, lo_open=True)
+        for name in ("max_steps", "batch_size", "eval_every", "barrier_patience", "policy_patience"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.barrier_min_steps", self.barrier_min_steps, 0)
+        _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
+        _check_float(f"{path}.barrier_tol", self.barrier_tol, 0.0)
+        _check_float(f"{path}.policy_tol", self.policy_tol, 0.0)
+        _check_float(f"{path}.grad_clip", self.grad_clip, 0.0)
+
+
+@dataclass
+class SafetyDaggerConfig(_Config):
+    """Our addition after the joint phase (0 rounds = off, the paper): the policy
+    imitates its targets on the states its own closed loop visits (DAgger).
+
+    Each round runs the current pi in the true simulator from ``episodes`` starts of
+    the evaluation's kind (pendulum: D; Dubins: C with the straight line to the goal
+    through the obstacle; other seeds than the evaluation's), frames rendered by
+    lcbc and encoded, for ``steps`` steps; every state an episode visits in D
+    before it enters U or reaches the goal joins L_pi's samples with its target
+    (the shielded reference when ``loss.shield_steps`` > 0); then pi alone (B
+    frozen) trains ``train_steps`` steps on L_syn + L_pi. Imitating on the reference's states alone
+    leaves pi unseen states on its own paths, where small errors grow into U."""
+
+    rounds: int = 0
+    """Rounds (0 = off)."""
+    episodes: int = 200
+    """Closed-loop episodes per round."""
+    steps: int = 120
+    """Steps per episode."""
+    train_steps: int = 400
+    """Policy optimiser steps per round."""
+    seed: int = 1000
+    """Seed of the starts of round r: seed + r."""
+    final_lr_factor: float = 1.0
+    """The rounds' learning rate (train.lr x train.policy_lr_factor) falls geometrically
+    to this fraction of itself by the last round (1 = constant): later rounds refine on
+    a growing pool instead of chasing the newest states."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.rounds", self.rounds, 0)
+        for name in ("episodes", "steps", "train_steps"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.seed", self.seed, 0)
+        _check_float(f"{path}.final_lr_factor", self.final_lr_factor, 0.0, 1.0, lo_open=True)
+
+
+@dataclass
+class SafetyEvalConfig(_Config):
+    """Closed-loop evaluation in the true simulator (frames rendered by lcbc, encoded by the bundle)."""
+
+    episodes: int = 120
+    """Closed-loop episodes (pendulum: starts drawn from D; Dubins: starts in C whose
+    straight segment to the goal crosses the obstacle)."""
+    steps: int = 200
+    """Steps per episode (Dubins episodes end at the goal)."""
+    settle_steps: int = 50
+    """Pendulum: 'reached C and stayed' = in C for each of the last settle_steps states."""
+    seed: int = 7
+    """Seed of the initial states."""
+    filtered: bool = True
+    """Dubins: also run the same starts with lcbc.Monitor's filter in the loop (nominal = pi)."""
+    nominal_episodes: int = 100
+    """Pendulum: episodes from C per nominal (zero, random, adversarial, reference) run
+    through the filter by ``lcbc.simulate`` (0 = skip)."""
+    verify_grid: list[int] = field(default_factory=lambda: [21, 21])
+    """Grid of the small lcbc.verify run recorded in the metrics (empty: skip)."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.episodes", self.episodes, 1)
+        _check_int(f"{path}.steps", self.steps, 1)
+        _check_int(f"{path}.settle_steps", self.settle_steps, 1)
+        _check_int(f"{path}.nominal_episodes", self.nominal_episodes, 0)
+        _check_int(f"{path}.seed", self.seed, 0)
+        if not isinstance(self.filtered, bool):
+            _fail(f"{path}.filtered", "must be true or false")
+        if not isinstance(self.verify_grid, list) or not all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 2 for v in self.verify_grid):
+            _fail(f"{path}.verify_grid", f"must be a list of integers >= 2, got {self.verify_grid!r}")
+
+
+@dataclass
+class CertifyConfig(_Config):
+    """Stage ``certify`` (our addition to the paper, ARCHITECTURE.md "The certificate"):
+    after the paper's joint phase, B is fine-tuned on **true** transitions, then d is
+    fine-tuned for B-consistency, then the run-time margin epsilon is calibrated.
+
+    1. B (pi and d frozen), counterexample-guided rounds: each round draws ``pool`` fresh
+       states uniformly in D, keeps those with B <= ``band`` plus the previous rounds'
+       counterexamples, steps them through the simulator under pi's action (rendered,
+       encoded) and trains ``steps_per_round`` steps on the hinge
+       max(0, B(x') - alpha B(x) + margin) over the pairs with B(x) <= ``band``, with
+       L_barrier on C and U and max(0, B_0 - B) outside C (a falling B is penalised there, so
+       the certified set shrinks rather than grows into U).
+    2. d (B frozen): H-frame windows near {B <= 0} under candidate actions, latent and
+       proprio loss plus ``dyn_w_barrier`` (B(d(h, a)) - B(enc(o')))^2.
+    3. epsilon: split-conformal (1 - ``delta``) quantile of the one-sided residual
+       B_true(next) - B_model(next) over ``calib_windows`` further windows inside
+       {B <= 0}, candidates from the monitor's action grid (seeds disjoint from 1 and 2)."""
+
+    enabled: bool = True
+    """Run the stage (false: the bundle is the paper's, with no robust margin)."""
+    alpha: float = 0.5
+    """The certificate's alpha (the manifest's): B(next) <= alpha B(now). Any alpha in (0, 1)
+    makes {B <= 0} invariant; a smaller one leaves more room for epsilon inside."""
+    margin: float = 0.03
+    """Margin gamma of the true Lie hinge."""
+    rounds: int = 24
+    """Counterexample rounds of step 1 (the learning rate falls geometrically to
+    ``final_lr_factor`` x ``lr`` by the last one)."""
+    final_lr_factor: float = 0.1
+    """Learning rate of the last round of step 1, as a fraction of ``lr``."""
+    pool: int = 40000
+    """Fresh uniform states of D per round."""
+    band: float = 0.05
+    """States with B <= band join the round's pairs (and the hinge's mask)."""
+    keep: int = 4000
+    """Worst counterexamples carried into later rounds."""
+    jitter: int = 6
+    """Jittered copies of each state with B <= band (and each counterexample) per round:
+    Gaussian, ``jitter_scale`` x the spread of those states per state dim. The boundary of
+    {B <= 0} is where the condition is hardest and a uniform pool puts few states there."""
+    jitter_scale: float = 0.1
+    """Standard deviation of the jitter, as a fraction of the near states' spread."""
+    steps_per_round: int = 400
+    """B optimiser steps per round."""
+    batch_size: int = 512
+    """Pairs (and C, U, outside-C samples) per step."""
+    lr: float = 3e-4
+    """Adam learning rate of steps 1 and 2."""
+    w_shrink: float = 10.0
+    """Weight of max(0, B_0 - B) outside C."""
+    w_class: float = 1.0
+    """Weight of L_barrier (C and U, the barrier stage's margins)."""
+    dyn_windows: int = 24000
+    """Training windows of step 2."""
+    dyn_steps: int = 1500
+    """d optimiser steps of step 2 (0: d unchanged)."""
+    dyn_batch: int = 128
+    """Windows per d step."""
+    dyn_w_barrier: float = 100.0
+    """Weight of the B-consistency term."""
+    dyn_band: float = 0.1
+    """Windows whose current state has B <= dyn_band (near and inside the certified set)."""
+    calib_windows: int = 20000
+    """Calibration windows of step 3 (inside {B <= 0})."""
+    delta: float = 0.001
+    """Miscoverage of epsilon."""
+    grid_points: int = 21
+    """The monitor's candidate grid per action dim (calibration candidates)."""
+    check_states: int = 100000
+    """Held-out uniform states of D on which pi's true condition is counted before and
+    after step 1 (metrics only; ``lcbc verify --samples`` is the judge)."""
+    seed: int = 500
+    """Seed of the stage's data: rounds seed + r, windows seed + 100, calibration seed + 200,
+    held-out check seed + 300."""
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.enabled, bool):
+            _fail(f"{path}.enabled", "must be true or false")
+        _check_float(f"{path}.alpha", self.alpha, 0.0, 1.0, lo_open=True)
+        _check_float(f"{path}.delta", self.delta, 0.0, 1.0, lo_open=True, hi_open=True)
+        _check_float(f"{path}.final_lr_factor", self.final_lr_factor, 0.0, 1.0, lo_open=True)
+        for name in ("margin", "band", "w_shrink", "w_class", "dyn_w_barrier", "dyn_band"):
+            _check_float(f"{path}.{name}", getattr(self, name), 0.0)
+        _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
+        _check_int(f"{path}.jitter", self.jitter, 0)
+        _check_float(f"{path}.jitter_scale", self.jitter_scale, 0.0)
+        for name in ("rounds", "pool", "keep", "steps_per_round", "batch_size", "dyn_windows", "dyn_batch",
+                     "calib_windows", "grid_points", "check_states"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.dyn_steps", self.dyn_steps, 0)
+        _check_int(f"{path}.seed", self.seed, 0)
+
+
+@dataclass
+class SafetySection(_Config):
+    """The safety stages (paper §III-B–E): the barrier/policy stage, the certificate, the
+    bundle and its evaluation. ``RunConfig.safety``; a stage runs with it as a
+    :class:`SafetyConfig` (``RunConfig.safety_config``)."""
+
+    data: SafetyDataConfig = field(default_factory=SafetyDataConfig)
+    """C, U, D data."""
+    barrier: MLPConfig = field(default_factory=MLPConfig)
+    """Barrier B(z, p): tanh MLP, unbounded linear output."""
+    policy: MLPConfig = field(default_factory=MLPConfig)
+    """Policy pi(z, p): tanh MLP, sigmoid output scaled to the action box (see policy_overshoot)."""
+    policy_overshoot: float = 0.05
+    """The policy's sigmoid spans the action box widened by this fraction of its
+    half-width on each side, then is clipped to the box: a plain sigmoid only
+    approaches the bounds (its gradient vanishes there), so saturated reference
+    actions (the clipped PD's ±6 N·m) would be missed by a little, which decides
+    recoveries at the edge of the torque limit. 0 = the plain sigmoid."""
+    loss: SafetyLossConfig = field(default_factory=SafetyLossConfig)
+    """Loss weights, margins and alpha."""
+    train: SafetyTrainConfig = field(default_factory=SafetyTrainConfig)
+    """Optimiser and stopping rules."""
+    dagger: SafetyDaggerConfig = field(default_factory=SafetyDaggerConfig)
+    """The policy's closed-loop imitation rounds after the joint phase (off by default)."""
+    certify: CertifyConfig = field(default_factory=CertifyConfig)
+    """The certificate on true transitions, d for B-consistency, the calibrated margin."""
+    eval: SafetyEvalConfig = field(default_factory=SafetyEvalConfig)
+    """Closed-loop evaluation written into the manifest."""
+    parity_batch: int = 4
+    """Samples of each model's parity set in parity.json."""
+    atol: float = 1e-4
+    """Maximum torch/onnxruntime difference accepted at export (max abs)."""
+
+    def validate(self, path: str) -> None:
+        _check_int(f"{path}.parity_batch", self.parity_batch, 1)
+        _check_float(f"{path}.policy_overshoot", self.policy_overshoot, 0.0, 1.0)
+        _check_float(f"{path}.atol", self.atol, 0.0, lo_open=True)
+
+
+@dataclass
+class SafetyConfig(SafetySection):
+    """What a safety stage runs with: the run's ``env``, ``seed``, ``threads`` and ``device``
+    joined with its safety section (``RunConfig.safety_config``). It is the form a safety
+    stage's ``config.json`` and the manifest's ``training.config.barrier_policy`` record."""
+
+    env: str = "pendulum"
+    """Environment id."""
+    seed: int = 0
+    """Seed of torch and numpy (weights, batches)."""
+    threads: int = 1
+    """torch intra-op CPU threads (0 = torch's default)."""
+    device: str = "auto"
+    """Where ``barrier-policy`` and ``certify`` train: ``cpu``, ``cuda`` or ``auto`` (CUDA when
+    torch sees a device, else the CPU). ``bundle`` and ``evaluate-bundle`` always run on the CPU
+    (ONNX export, onnxruntime); weights are saved from CPU copies. ``cuda`` without a CUDA device
+    is an error (``lcbc-train``: exit code 2). Configs written before this field load as ``auto``."""
+
+    def validate(self, path: str) -> None:
+        super().validate(path)
+        _check_choice(f"{path}.env", self.env, ENVS)
+        _check_int(f"{path}.seed", self.seed, 0)
+        _check_int(f"{path}.threads", self.threads, 0, 1024)
+        _check_choice(f"{path}.device", self.device, DEVICES)
+
+
+def safety_section(env: str) -> SafetySection:
+    """The safety section of the shipped bundle of ``env`` (both named configurations)."""
+    _check_choice("env", env, ENVS)
+    if env == "pendulum":
+        return SafetySection(data=SafetyDataConfig(samples_per_set=8000))
+    return SafetySection(data=SafetyDataConfig(reference_steps=60, random_episodes=400),
+                         loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20, shield_stay_in_c=True),
+                         train=SafetyTrainConfig(max_steps=2000, policy_lr_factor=1.0),
+                         dagger=SafetyDaggerConfig(rounds=10, final_lr_factor=0.3),
+                         # Not yet for Dubins: its small encoder does not resolve the state at the
+                         # scale of one step (ARCHITECTURE.md, "The certificate"), so B cannot be
+                         # fine-tuned to the true one-step condition on it.
+                         certify=CertifyConfig(enabled=False))
+
+
+@dataclass
 class RunConfig(_Config):
-    """One world-model run: encoder, pretraining, dynamics, export."""
+    """One training run: encoder, pretraining, dynamics, export, and the safety stages."""
 
     name: str = "pendulum-cpu"
     """Run name (recorded; the run directory is chosen on the command line)."""
@@ -402,6 +830,15 @@ class RunConfig(_Config):
     """The transition model and its training."""
     export: ExportConfig = field(default_factory=ExportConfig)
     """ONNX export and parity check."""
+    safety: SafetySection = field(default_factory=SafetySection)
+    """The safety stages on the run's world model: B and pi, the certificate, the bundle.
+    Configs written before this section load with its defaults."""
+
+    def safety_config(self) -> SafetyConfig:
+        """The configuration a safety stage runs with: this run's env, seed, threads and
+        device, and its safety section."""
+        fields = {f.name: getattr(self.safety, f.name) for f in dataclasses.fields(SafetySection)}
+        return SafetyConfig(env=self.env, seed=self.seed, threads=self.threads, device=self.device, **fields)
 
     def validate(self, path: str) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -426,7 +863,7 @@ def preset(env: str, name: str = "cpu") -> RunConfig:
     periodic = env == "dubins"
     if name == "cpu":
         return RunConfig(
-            name=f"{env}-cpu", env=env,
+            name=f"{env}-cpu", env=env, safety=safety_section(env),
             encoder=EncoderConfig(kind="small"),
             pretrain=PretrainConfig(data=DataConfig(env=env, episodes=200, seed=1000)),
             dynamics=TrainDynamicsConfig(
@@ -438,7 +875,7 @@ def preset(env: str, name: str = "cpu") -> RunConfig:
         )
     size = 224
     return RunConfig(
-        name=f"{env}-paper", env=env, threads=0,
+        name=f"{env}-paper", env=env, threads=0, safety=safety_section(env),
         encoder=EncoderConfig(kind="dinov2", dinov2=Dinov2Config(frame_size=size)),
         pretrain=PretrainConfig(data=DataConfig(env=env, episodes=2, frame_size=size, seed=1000), steps=1),
         dynamics=TrainDynamicsConfig(
@@ -449,6 +886,11 @@ def preset(env: str, name: str = "cpu") -> RunConfig:
         ),
         export=ExportConfig(parity_batch=2),
     )
+
+
+def safety_preset(env: str) -> SafetyConfig:
+    """The safety stages' configuration of the shipped bundle of ``env`` (the ``cpu`` preset's)."""
+    return preset(env).safety_config()
 
 
 def _coerce(path: str, hint: Any, text: str) -> Any:
@@ -506,15 +948,15 @@ def apply_overrides(cfg: Any, overrides: list[str]) -> Any:
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The docstring of each field of dataclass ``cls`` (from its source)."""
-    src = textwrap.dedent(inspect.getsource(cls))
-    body = ast.parse(src).body[0].body  # type: ignore[attr-defined]
+    """The docstring of each field of dataclass ``cls`` (from its source and its bases')."""
     docs: dict[str, str] = {}
-    for prev, node in zip(body, body[1:]):
-        if isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) \
-                and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) \
-                and isinstance(node.value.value, str):
-            docs[prev.target.id] = " ".join(node.value.value.split())
+    for c in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):
+        body = ast.parse(textwrap.dedent(inspect.getsource(c))).body[0].body  # type: ignore[attr-defined]
+        for prev, node in zip(body, body[1:]):
+            if isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) \
+                    and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) \
+                    and isinstance(node.value.value, str):
+                docs[prev.target.id] = " ".join(node.value.value.split())
     return docs
 
 

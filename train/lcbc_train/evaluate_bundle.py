@@ -37,7 +37,7 @@ import lcbc
 from .data import at_goal, closed_loop_starts
 from .data import dubins_starts, segment_hits_disc  # noqa: F401 - re-exported: the evaluation's starts
 from .runs import Timer, environment, read_json, write_json
-from .safety_config import SafetyConfig
+from .config import SafetyConfig
 
 
 def observer(mon: lcbc.Monitor) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:

@@ -16,30 +16,30 @@ from lcbc_train import cli
 from lcbc_train.evaluate_bundle import dubins_starts, pendulum_comparison, segment_hits_disc
 from lcbc_train.barrier_policy import approach_pairs, escape_actions
 from lcbc_train.losses import approach_loss, barrier_loss, lie_loss, policy_loss
-from lcbc_train.safety_config import (SafetyConfig, SafetyDaggerConfig, SafetyLossConfig, apply_safety_overrides,
-                                     safety_preset)
+from lcbc_train.config import (RunConfig, SafetyConfig, SafetyDaggerConfig, SafetyLossConfig, SafetySection,
+                               apply_overrides, preset, safety_preset)
 
 WM_TINY = ["--set", "pretrain.steps=4", "--set", "pretrain.batch_size=16", "--set", "pretrain.data.episodes=4",
            "--set", "pretrain.data.steps=10", "--set", "pretrain.warmup_steps=1",
            "--set", "dynamics.data.episodes=6", "--set", "dynamics.data.steps=12", "--set", "dynamics.steps=4",
            "--set", "dynamics.batch_size=8", "--set", "dynamics.warmup_steps=1", "--set", "dynamics.eval_windows=16",
            "--set", "dynamics.model.depth=1", "--set", "export.parity_batch=2"]
-SAFE_TINY = ["--set", "data.reference_episodes=6", "--set", "data.reference_steps=12",
-             "--set", "data.random_episodes=4", "--set", "data.random_steps=8",
-             "--set", "data.samples_per_set=64",
-             "--set", "data.predicted_episodes=4", "--set", "data.predicted_reference_episodes=4",
-             "--set", "data.held_out_predicted_episodes=4", "--set", "data.held_out_per_set=64",
-             "--set", "barrier.hidden=16", "--set", "policy.hidden=16",
-             "--set", "train.max_steps=30", "--set", "train.batch_size=16", "--set", "train.eval_every=5",
-             "--set", "train.barrier_min_steps=5", "--set", "train.barrier_patience=1",
-             "--set", "eval.episodes=6", "--set", "eval.steps=10", "--set", "eval.settle_steps=3",
-             "--set", "eval.verify_grid=3,3", "--set", "parity_batch=2", "--set", "eval.nominal_episodes=2",
-             "--set", "dagger.episodes=3", "--set", "dagger.steps=5", "--set", "dagger.train_steps=3",
-             "--set", "certify.rounds=2", "--set", "certify.pool=512", "--set", "certify.keep=16",
-             "--set", "certify.steps_per_round=3", "--set", "certify.batch_size=16", "--set", "certify.jitter=1",
-             "--set", "certify.dyn_windows=64", "--set", "certify.dyn_steps=3", "--set", "certify.dyn_batch=8",
-             "--set", "certify.calib_windows=64", "--set", "certify.delta=0.1", "--set", "certify.band=1.0",
-             "--set", "certify.dyn_band=1.0", "--set", "certify.check_states=256"]
+SAFE_TINY = ["--set", "safety.data.reference_episodes=6", "--set", "safety.data.reference_steps=12",
+             "--set", "safety.data.random_episodes=4", "--set", "safety.data.random_steps=8",
+             "--set", "safety.data.samples_per_set=64",
+             "--set", "safety.data.predicted_episodes=4", "--set", "safety.data.predicted_reference_episodes=4",
+             "--set", "safety.data.held_out_predicted_episodes=4", "--set", "safety.data.held_out_per_set=64",
+             "--set", "safety.barrier.hidden=16", "--set", "safety.policy.hidden=16",
+             "--set", "safety.train.max_steps=30", "--set", "safety.train.batch_size=16", "--set", "safety.train.eval_every=5",
+             "--set", "safety.train.barrier_min_steps=5", "--set", "safety.train.barrier_patience=1",
+             "--set", "safety.eval.episodes=6", "--set", "safety.eval.steps=10", "--set", "safety.eval.settle_steps=3",
+             "--set", "safety.eval.verify_grid=3,3", "--set", "safety.parity_batch=2", "--set", "safety.eval.nominal_episodes=2",
+             "--set", "safety.dagger.episodes=3", "--set", "safety.dagger.steps=5", "--set", "safety.dagger.train_steps=3",
+             "--set", "safety.certify.rounds=2", "--set", "safety.certify.pool=512", "--set", "safety.certify.keep=16",
+             "--set", "safety.certify.steps_per_round=3", "--set", "safety.certify.batch_size=16", "--set", "safety.certify.jitter=1",
+             "--set", "safety.certify.dyn_windows=64", "--set", "safety.certify.dyn_steps=3", "--set", "safety.certify.dyn_batch=8",
+             "--set", "safety.certify.calib_windows=64", "--set", "safety.certify.delta=0.1", "--set", "safety.certify.band=1.0",
+             "--set", "safety.certify.dyn_band=1.0", "--set", "safety.certify.check_states=256"]
 
 
 @pytest.fixture(scope="module", params=["pendulum", "dubins"])
@@ -274,10 +274,35 @@ def test_config_validation_and_docs():
     with pytest.raises(ValueError, match="SafetyLossConfig.alpha"):
         SafetyLossConfig(alpha=0.0)
     with pytest.raises(ValueError, match="SafetyConfig.train.nope"):
-        apply_safety_overrides(safety_preset("pendulum"), ["train.nope=1"])
-    assert apply_safety_overrides(safety_preset("dubins"), ["eval.verify_grid=5,5,2"]).eval.verify_grid == [5, 5, 2]
-    assert cli.main(["safety-config", "--env", "dubins", "--doc"]) == 0
-    assert cli.main(["safety", "--env", "pendulum", "--set", "loss.xi1=-1"]) == 2
+        apply_overrides(safety_preset("pendulum"), ["train.nope=1"])
+    assert apply_overrides(safety_preset("dubins"), ["eval.verify_grid=5,5,2"]).eval.verify_grid == [5, 5, 2]
+    assert cli.main(["config", "--env", "dubins", "--doc"]) == 0
+    assert cli.main(["safety", "--env", "pendulum", "--set", "safety.loss.xi1=-1"]) == 2
+    # one tree: the safety stages' fields live under safety.
+    assert cli.main(["safety", "--env", "pendulum", "--set", "loss.xi1=1"]) == 2
+
+
+def test_one_config_tree_with_a_safety_section(capsys):
+    # the run's env, seed, threads and device are the safety stages' too, stated once
+    cfg = apply_overrides(preset("dubins", "paper"), ["seed=7", "threads=2", "safety.train.max_steps=9"])
+    sc = cfg.safety_config()
+    assert (sc.env, sc.seed, sc.threads, sc.device, sc.train.max_steps) == ("dubins", 7, 2, "auto", 9)
+    assert sc.dagger == safety_preset("dubins").dagger and sc.loss == cfg.safety.loss
+    # the resolved form a safety stage records round-trips and still reads an earlier config.json
+    assert SafetyConfig.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc
+    assert "safety" not in SafetyConfig().to_dict() and "env" not in cfg.to_dict()["safety"]
+    # a world-model config written before the section existed loads with its defaults
+    old = preset("pendulum").to_dict()
+    del old["safety"]
+    assert RunConfig.from_dict(old).safety == SafetySection()
+    with pytest.raises(ValueError, match="RunConfig.safety.env: unknown field"):
+        apply_overrides(preset("pendulum"), ["safety.env=dubins"])
+    assert cli.main(["config", "--env", "pendulum", "--set", "safety.eval.episodes=3"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["safety"]["eval"]["episodes"] == 3 and printed["dynamics"]["steps"] == 1500
+    assert cli.main(["config", "--doc"]) == 0
+    doc = capsys.readouterr().out
+    assert "safety.certify.alpha (float" in doc and "dynamics.steps (int" in doc
 
 
 def test_dubins_start_set_crosses_obstacle():
@@ -304,7 +329,7 @@ def test_pendulum_comparison_counts():
 
 def test_policy_reaches_the_box_bounds_exactly():
     from lcbc_train.barrier_policy import Policy
-    from lcbc_train.safety_config import MLPConfig
+    from lcbc_train.config import MLPConfig
     torch.manual_seed(0)
     for overshoot in (0.0, 0.05):
         pol = Policy(MLPConfig(hidden=4, layers=1), 2, 3, 1, False, [-6.0], [6.0], overshoot)

@@ -16,9 +16,8 @@ from safetensors.torch import load_file
 
 import lcbc
 from lcbc_train import cli
-from lcbc_train.config import DEVICES, RunConfig, apply_overrides, preset
+from lcbc_train.config import DEVICES, RunConfig, SafetyConfig, apply_overrides, preset, safety_preset
 from lcbc_train.runs import DeviceUnavailable, resolve_device, setup_torch
-from lcbc_train.safety_config import SafetyConfig, safety_preset
 from test_barrier_policy import SAFE_TINY, WM_TINY
 
 COMMANDS = (*cli.WORLD_MODEL_COMMANDS, *cli.SAFETY_COMMANDS)
@@ -29,7 +28,7 @@ def test_every_subcommand_is_covered():
     # every registered subcommand (a new one must take --device too), except split-bundle: a
     # bundle tool with no configuration that only exports and checks ONNX on the CPU
     sub = next(a for a in cli.parser()._actions if a.dest == "command")
-    assert set(sub.choices) - {"split-bundle"} == set(COMMANDS) and len(COMMANDS) == 12
+    assert set(sub.choices) - {"split-bundle"} == set(COMMANDS) and len(COMMANDS) == 11
     with pytest.raises(SystemExit):
         cli.parser().parse_args(["split-bundle", "b", "--out", "o", "--device", "cuda"])
 
@@ -62,11 +61,13 @@ def test_device_field_validated_and_old_configs_load():
     assert apply_overrides(preset("pendulum"), ["device=cpu"]).device == "cpu"
 
 
-def test_safety_config_prints_device(capsys):
-    assert cli.main(["safety-config", "--device", "cpu"]) == 0
+def test_config_prints_device(capsys):
+    assert cli.main(["config", "--device", "cpu"]) == 0
     assert json.loads(capsys.readouterr().out)["device"] == "cpu"
-    assert cli.main(["safety-config", "--doc"]) == 0
+    assert cli.main(["config", "--doc"]) == 0
     assert any(ln.startswith("device (str, default 'auto'): ") for ln in capsys.readouterr().out.splitlines())
+    # the safety stages run on the run's device (their config is derived from it)
+    assert cli.build_config(cli.parser().parse_args(["certify", "--device", "cpu"])).safety_config().device == "cpu"
 
 
 def test_cpu_and_auto_resolve():
