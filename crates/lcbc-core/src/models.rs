@@ -21,10 +21,11 @@
 //! # Batch invariance
 //!
 //! Results are bit-identical whatever the batch size, by construction: every
-//! session run of a model has one fixed number of rows ([`CHUNK_ROWS`]; the
-//! encoder [`ENCODER_CHUNK_ROWS`], the split's context [`CONTEXT_CHUNK_ROWS`]). A call of `n` rows runs
-//! `ceil(n / CHUNK_ROWS)` times, the last chunk padded to the full size by
-//! repeating its last row (the padding's outputs are dropped). A row's result
+//! session run of a model has one fixed number of rows, its chunk
+//! ([`CHUNK_ROWS`]; the encoder's [`ENCODER_CHUNK_ROWS`], the split's
+//! context's [`CONTEXT_CHUNK_ROWS`]). A call of `n` rows runs `ceil(n /
+//! chunk)` times, the last chunk padded to the full size by repeating its
+//! last row (the padding's outputs are dropped). A row's result
 //! therefore comes from the same graph at the same shape whatever `n` is, so
 //! ONNX Runtime picks the same kernels (its MLAS library has, for instance, a
 //! one-row GEMV path whose rounding differs from its GEMM) and the same

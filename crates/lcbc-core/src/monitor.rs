@@ -898,11 +898,8 @@ impl Monitor {
     /// [`crate::models`], so the value is the one a batch would give and
     /// reuse changes nothing).
     fn eval_one(&mut self, action: &[f32]) -> Result<Verdict> {
-        if let Some((bits, v)) = &self.memo {
-            if bits.len() == action.len() && bits.iter().zip(action).all(|(b, a)| *b == a.to_bits())
-            {
-                return Ok(*v);
-            }
+        if let Some(v) = self.memoised(action) {
+            return Ok(v);
         }
         self.predict_barrier(action, 1)?;
         let b = self.out_b.first().copied().unwrap_or(f32::NAN);
@@ -917,6 +914,14 @@ impl Monitor {
         };
         self.memo = Some((bits, v));
         Ok(v)
+    }
+
+    /// The memoised verdict of `action` at the current observation, if any.
+    fn memoised(&self, action: &[f32]) -> Option<Verdict> {
+        let (bits, v) = self.memo.as_ref()?;
+        let same =
+            bits.len() == action.len() && bits.iter().zip(action).all(|(b, a)| *b == a.to_bits());
+        same.then_some(*v)
     }
 
     /// The verdict of one action.
@@ -1070,10 +1075,11 @@ impl Monitor {
             self.deadline("before the backup policy")?;
             return self.backup();
         }
-        if self.rejected_last {
-            // the nominal was refused at the last observation: check it inside
-            // the candidate batch, which it will probably need (one run fewer
-            // when it fails again, the same verdicts either way)
+        if self.rejected_last && self.memoised(nom).is_none() {
+            // the nominal was refused at the last observation (and not checked
+            // yet at this one): check it inside the candidate batch, which it
+            // will probably need (one run fewer when it fails again, the same
+            // verdicts either way)
             self.deadline("before the candidate batch")?;
             let (v, c) = self.candidate_batch(nom, true)?;
             if let Some(v) = v.filter(|v| v.ok) {

@@ -445,12 +445,29 @@ fn a_refused_nominal_is_checked_inside_the_next_candidate_batch() {
         );
         r.commit(&d.action).unwrap();
     }
-    use Reason::{BackupPolicy as B, NominalOk as K, NominalUnsafe as O};
-    assert_eq!(reasons, [K, O, O, K, O, B, B, K]);
+    let (k, o, b) = (
+        Reason::NominalOk,
+        Reason::NominalUnsafe,
+        Reason::BackupPolicy,
+    );
+    assert_eq!(reasons, [k, o, o, k, o, b, b, k]);
     // the refusal after a kept step: the nominal's chunk, then the batch (21 candidates
     // and pi: 6 chunks); after a refusal: nominal, 21 candidates and pi in 6 chunks
     assert_eq!(runs[2] + 2, runs[1], "{runs:?} ({reasons:?})");
     assert_eq!(runs[6], runs[2], "{runs:?}");
     // a kept nominal after a refusal costs the batch; after a kept step, one chunk
     assert!(runs[3] > runs[0], "{runs:?}");
+    // after a refusal, a nominal the caller has just checked is not run again
+    a.observe(&f, &[0.5]).unwrap();
+    assert_eq!(a.filter(&[6.0]).reason, Reason::NominalUnsafe);
+    a.observe(&f, &[0.5]).unwrap();
+    let v = a.check(&[1.0]).unwrap();
+    let before = a.models_mut().session_time().1;
+    let d = a.filter(&[1.0]);
+    assert_eq!((d.reason, d.verdict), (Reason::NominalOk, Some(v)));
+    assert_eq!(
+        a.models_mut().session_time().1,
+        before,
+        "filter re-ran the nominal"
+    );
 }
