@@ -49,7 +49,7 @@ WORLD_MODEL_COMMANDS = {
 SAFETY_COMMANDS = {
     "barrier-policy": "stage 4: train B(z, p) and pi(z, p) jointly on the frozen world model",
     "certify": "stage 4b: B on true transitions, d fine-tuned for B, the margin epsilon",
-    "bundle": "stage 5: export B and pi, write <run>/bundle (manifest, parity, 4 ONNX); on the CPU",
+    "bundle": "stage 5: export B and pi, write <run>/bundle (manifest, parity, 6 ONNX); on the CPU",
     "evaluate-bundle": "stage 6: closed-loop and classification metrics into the manifest; on the CPU",
     "safety": "stages 4, 4b, 5, 6 in order (4b when safety.certify.enabled)",
 }
