@@ -1075,29 +1075,24 @@ impl Monitor {
             self.deadline("before the backup policy")?;
             return self.backup();
         }
-        if self.rejected_last && self.memoised(nom).is_none() {
-            // the nominal was refused at the last observation (and not checked
-            // yet at this one): check it inside the candidate batch, which it
-            // will probably need (one run fewer when it fails again, the same
-            // verdicts either way)
-            self.deadline("before the candidate batch")?;
-            let (v, c) = self.candidate_batch(nom, true)?;
-            if let Some(v) = v.filter(|v| v.ok) {
-                return Ok(Self::nominal(nom, v));
-            }
-            if let Some(c) = c {
-                return Ok(c);
-            }
-        } else {
+        // after a refusal the nominal rides in the candidate batch, which it will
+        // probably need (one run fewer when it fails again, the same verdicts
+        // either way), unless it was already checked at this observation
+        let in_batch = self.rejected_last && self.memoised(nom).is_none();
+        if !in_batch {
             self.deadline("before the nominal's check")?;
             let v = self.eval_one(nom).map_err(|e| Fail::inference(&e))?;
             if v.ok {
                 return Ok(Self::nominal(nom, v));
             }
-            self.deadline("before the candidate batch")?;
-            if let Some(c) = self.candidate_batch(nom, false)?.1 {
-                return Ok(c);
-            }
+        }
+        self.deadline("before the candidate batch")?;
+        let (v, c) = self.candidate_batch(nom, in_batch)?;
+        if let Some(v) = v.filter(|v| v.ok) {
+            return Ok(Self::nominal(nom, v));
+        }
+        if let Some(c) = c {
+            return Ok(c);
         }
         self.deadline("before the backup policy")?;
         self.backup()
