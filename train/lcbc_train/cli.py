@@ -12,7 +12,7 @@
     lcbc-train bundle          --env pendulum [--run DIR]   # stage 5: <run>/bundle (6 ONNX, parity, manifest; CPU)
     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest (CPU)
     lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order
-    lcbc-train split-bundle    BUNDLE --out DIR         # a format-1 bundle -> format 2 (the split dynamics)
+    lcbc-train split-bundle    BUNDLE --out DIR         # a bundle -> format 2 (the split dynamics, exported anew)
 
 Every stage command takes ``--env``, ``--config cpu|paper`` (the named configuration, default
 cpu; the run defaults to ``runs/<env>-<config>``), ``--run DIR``, ``--set section.field=value``
@@ -81,9 +81,9 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lcbc-train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
-    sp = sub.add_parser("split-bundle", help="write the format-2 version of a format-1 bundle (the context/"
-                        "candidate split of the dynamics, proved equal to the full graph); on the CPU")
-    sp.add_argument("bundle", type=Path, help="a format-1 bundle written by lcbc-train")
+    sp = sub.add_parser("split-bundle", help="write the format-2 version of a bundle (the context/candidate "
+                        "split of the dynamics, exported anew and proved equal to the full graph); on the CPU")
+    sp.add_argument("bundle", type=Path, help="a format-1 or format-2 bundle written by lcbc-train")
     sp.add_argument("--out", type=Path, required=True, help="new folder for the format-2 bundle (the bundle "
                     "itself to upgrade it in place)")
     for name, help_ in {**WORLD_MODEL_COMMANDS, **SAFETY_COMMANDS}.items():

@@ -10,9 +10,10 @@ torch against onnxruntime for each (the parity cases), and proves on real inputs
 ``dynamics.onnx`` in onnxruntime to ``SPLIT_ATOL`` (the proof is written to the manifest).
 
 :func:`split_bundle` (``lcbc-train split-bundle``) upgrades a format-1 bundle written by
-``lcbc-train``: it rebuilds d in torch from the manifest's training config, lifts its weights
-out of ``dynamics.onnx`` (:func:`lift_dynamics`, checked against that graph), exports the
-split and writes a format-2 bundle. Every other file is copied unchanged.
+``lcbc-train`` (or exports a format-2 bundle's split again, e.g. after the exporter improved):
+it rebuilds d in torch from the manifest's training config, lifts its weights out of
+``dynamics.onnx`` (:func:`lift_dynamics`, checked against that graph), exports the split and
+writes a format-2 bundle. Every other file is copied unchanged.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from onnx import numpy_helper
 from .config import DynamicsConfig
 from .dynamics import DynamicsContext, DynamicsStep, LatentDynamics
 from .export import DYNAMICS_IO, ParityError, export_onnx, parity, session
+from .step_graph import step_graph
 
 CONTEXT_IO = (["tokens", "actions", "proprio"], ["cache"])
 STEP_IO = (["cache", "tokens", "actions", "proprio"], ["next_tokens", "next_proprio"])
@@ -78,8 +80,9 @@ def prove_split(full: Path, context: Path, step: Path, feeds: dict[str, np.ndarr
 
 def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray], opset: int, exporter: str,
                  atol: float) -> dict:
-    """Export ``dynamics_context.onnx`` and ``dynamics_step.onnx`` into ``out`` with torch vs
-    onnxruntime parity on ``feeds`` (full-graph inputs, the parity rows) and at batch 1.
+    """Export ``dynamics_context.onnx`` (torch's exporter) and ``dynamics_step.onnx``
+    (:func:`step_graph.step_graph`) into ``out`` with torch vs onnxruntime parity on ``feeds``
+    (full-graph inputs, the parity rows) and at batch 1.
 
     Returns ``{"dynamics_context": {max_abs, inputs, outputs}, "dynamics_step": {...}}``
     (the layout :func:`export.parity_json` takes).
@@ -90,7 +93,10 @@ def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray],
 
     def one(role: str, module: torch.nn.Module, io: tuple[list[str], list[str]], ins: dict) -> dict:
         path = out / f"{role}.onnx"
-        export_onnx(module, tuple(torch.from_numpy(ins[k][:2]) for k in io[0]), path, io, opset, exporter)
+        if role == "dynamics_step":  # written node by node (step_graph's module doc says why)
+            onnx.save(step_graph(model, opset), str(path))
+        else:
+            export_onnx(module, tuple(torch.from_numpy(ins[k][:2]) for k in io[0]), path, io, opset, exporter)
         worst, outs = parity(module, path, ins, io[1], atol)
         worst1, _ = parity(module, path, {k: v[:1] for k, v in ins.items()}, io[1], atol)
         return {"max_abs": max(worst, worst1), "inputs": ins, "outputs": outs}
@@ -243,15 +249,16 @@ def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynam
 
 
 def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
-    """``lcbc-train split-bundle``: the format-2 version of a format-1 bundle in ``out``."""
+    """``lcbc-train split-bundle``: the format-2 version of a format-1 bundle in ``out``; a
+    format-2 bundle gets its split exported again (by this exporter)."""
     import lcbc
 
     from .bundle import rehash
     from .runs import read_json, write_json
     bundle, out = Path(bundle), Path(out)
     manifest = read_json(bundle / "manifest.json")
-    if manifest.get("format_version") != 1:
-        raise ValueError(f"{bundle}: format_version {manifest.get('format_version')!r}, expected 1")
+    if manifest.get("format_version") not in (1, 2):
+        raise ValueError(f"{bundle}: format_version {manifest.get('format_version')!r}, expected 1 or 2")
     lcbc.Monitor(bundle)  # hashes, signatures: the bundle is whole before it is upgraded
     export_cfg = manifest.get("training", {}).get("config", {}).get("world_model", {}).get("export", {})
     exporter, opset = export_cfg.get("exporter", "torchscript"), int(export_cfg.get("opset", 18))

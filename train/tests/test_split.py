@@ -1,5 +1,6 @@
-"""The context/candidate split of the dynamics (format version 2): torch, the export and its
-proof, lifting d out of a format-1 bundle, and ``lcbc-train split-bundle``."""
+"""The context/candidate split of the dynamics (format version 2): torch, the written step
+graph, the export and its proof, lifting d out of a format-1 bundle, and ``lcbc-train
+split-bundle``."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 import pytest
 import torch
 
@@ -15,7 +17,9 @@ from lcbc_train import cli
 from lcbc_train.config import DynamicsConfig
 from lcbc_train.dynamics import LatentDynamics
 from lcbc_train.export import DYNAMICS_IO, ParityError, export_onnx
+from lcbc_train.encoder.common import LayerScale
 from lcbc_train.split import SPLIT_FILES, export_split, lift_dynamics, prove_split, run_split
+from lcbc_train.step_graph import step_graph
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -68,6 +72,33 @@ def test_context_then_step_is_the_last_frames_prediction(periodic: bool, h: int)
         assert float((w - g).abs().max()) <= 1e-5
 
 
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("n", [1, 3, 8])
+def test_the_written_step_graph_is_torchs_step(periodic: bool, n: int):
+    """step_graph's plain-ONNX graph against torch's step, without the export's checks around it."""
+    m = tiny_model(periodic)
+    f = {k: torch.from_numpy(v) for k, v in feeds(m, n, seed=n).items()}
+    with torch.no_grad():
+        cache = m.context(f["tokens"][:, :-1], f["actions"][:, :-1], f["proprio"][:, :-1])
+        want = m.step(cache, f["tokens"][:, -1], f["actions"][:, -1], f["proprio"][:, -1])
+    proto = step_graph(m, 18)
+    assert [(o.domain, o.version) for o in proto.opset_import] == [("", 18)]
+    sess = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
+    got = sess.run(["next_tokens", "next_proprio"], {
+        "cache": cache.numpy(), "tokens": f["tokens"][:, -1].numpy(), "actions": f["actions"][:, -1].numpy(),
+        "proprio": f["proprio"][:, -1].numpy()})
+    for w, g in zip(want, got):
+        assert g.shape == tuple(w.shape)
+        assert float(np.abs(w.numpy() - g).max()) <= 1e-5
+
+
+def test_the_step_graph_refuses_a_block_it_does_not_write():
+    m = tiny_model()
+    m.blocks[0].ls1 = LayerScale(m.cfg.width)
+    with pytest.raises(ValueError, match="layer scale"):
+        step_graph(m, 18)
+
+
 @pytest.mark.parametrize("h,velocity", [(1, False), (3, True)])
 def test_the_split_needs_two_frames_and_no_token_velocity(h: int, velocity: bool):
     m = tiny_model(h=h, velocity=velocity)
@@ -76,8 +107,9 @@ def test_the_split_needs_two_frames_and_no_token_velocity(h: int, velocity: bool
                   torch.zeros(1, max(h - 1, 1), 1))
 
 
-def test_export_and_proof(tmp_path: Path):
-    m = tiny_model(periodic=True)
+@pytest.mark.parametrize("periodic", [False, True])
+def test_export_and_proof(tmp_path: Path, periodic: bool):
+    m = tiny_model(periodic=periodic)
     f = feeds(m, 4)
     export_onnx(m, tuple(torch.from_numpy(v[:2]) for v in f.values()), tmp_path / "dynamics.onnx",
                 DYNAMICS_IO, 18, "torchscript")
@@ -153,9 +185,16 @@ def test_split_bundle_reproduces_the_shipped_split(tmp_path: Path):
         assert (tmp_path / "v2" / f).read_bytes() == (src / f).read_bytes(), f
     got = json.loads((tmp_path / "v2" / "manifest.json").read_text())
     assert got["format_version"] == 2 and got["models"]["dynamics_context"] == man_models(src)["dynamics_context"]
-    # a format-2 bundle is refused, and so is an existing output folder
-    assert cli.main(["split-bundle", str(src), "--out", str(tmp_path / "v3")]) == 1
+    # a format-2 bundle gets its split exported again: the shipped one is what this exporter writes
+    assert cli.main(["split-bundle", str(src), "--out", str(tmp_path / "v3")]) == 0
+    for f in SPLIT_FILES:
+        assert (tmp_path / "v3" / f).read_bytes() == (src / f).read_bytes(), f
+    # an existing output folder is refused, and so is another format
     assert cli.main(["split-bundle", str(v1), "--out", str(tmp_path / "v2")]) == 1
+    man["format_version"] = 3
+    (v1 / "manifest.json").write_text(json.dumps(man))
+    rehash(v1)
+    assert cli.main(["split-bundle", str(v1), "--out", str(tmp_path / "v4")]) == 1
 
 
 def man_models(bundle: Path) -> dict:
