@@ -171,7 +171,7 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     if h >= 2 and not dyn.cfg.token_velocity:
         from .split import add_split
         ec = RunConfig.from_dict(wm_cfg).export
-        manifest = add_split(out, manifest, par, dyn, ec.opset, ec.exporter, ec.atol)
+        manifest = add_split(out, manifest, par, dyn, ec.opset, ec.atol)
         write_json(out / "parity.json", par)
     write_json(out / "manifest.json", manifest)
     man = rehash(out)

@@ -31,7 +31,7 @@ from onnx import numpy_helper
 from .config import DynamicsConfig
 from .dynamics import DynamicsContext, DynamicsStep, LatentDynamics
 from .export import DYNAMICS_IO, ParityError, export_onnx, parity, session
-from .step_graph import step_graph
+from .split_graphs import context_graph, step_graph
 
 CONTEXT_IO = (["tokens", "actions", "proprio"], ["cache"])
 STEP_IO = (["cache", "tokens", "actions", "proprio"], ["next_tokens", "next_proprio"])
@@ -78,11 +78,11 @@ def prove_split(full: Path, context: Path, step: Path, feeds: dict[str, np.ndarr
     return proof
 
 
-def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray], opset: int, exporter: str,
+def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray], opset: int,
                  atol: float) -> dict:
-    """Export ``dynamics_context.onnx`` (torch's exporter) and ``dynamics_step.onnx``
-    (:func:`step_graph.step_graph`) into ``out`` with torch vs onnxruntime parity on ``feeds``
-    (full-graph inputs, the parity rows) and at batch 1.
+    """Write ``dynamics_context.onnx`` and ``dynamics_step.onnx`` (:mod:`split_graphs`) into
+    ``out`` with torch vs onnxruntime parity on ``feeds`` (full-graph inputs, the parity rows)
+    and at batch 1.
 
     Returns ``{"dynamics_context": {max_abs, inputs, outputs}, "dynamics_step": {...}}``
     (the layout :func:`export.parity_json` takes).
@@ -91,19 +91,17 @@ def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray],
     ctx, last = split_inputs(feeds)
     results = {}
 
-    def one(role: str, module: torch.nn.Module, io: tuple[list[str], list[str]], ins: dict) -> dict:
+    def one(role: str, graph, module: torch.nn.Module, io: tuple[list[str], list[str]], ins: dict) -> dict:
         path = out / f"{role}.onnx"
-        if role == "dynamics_step":  # written node by node (step_graph's module doc says why)
-            onnx.save(step_graph(model, opset), str(path))
-        else:
-            export_onnx(module, tuple(torch.from_numpy(ins[k][:2]) for k in io[0]), path, io, opset, exporter)
+        onnx.save(graph(model, opset), str(path))
         worst, outs = parity(module, path, ins, io[1], atol)
         worst1, _ = parity(module, path, {k: v[:1] for k, v in ins.items()}, io[1], atol)
         return {"max_abs": max(worst, worst1), "inputs": ins, "outputs": outs}
 
-    results["dynamics_context"] = one("dynamics_context", DynamicsContext(model), CONTEXT_IO, ctx)
+    results["dynamics_context"] = one("dynamics_context", context_graph, DynamicsContext(model), CONTEXT_IO, ctx)
     cache = np.ascontiguousarray(results["dynamics_context"]["outputs"]["cache"])
-    results["dynamics_step"] = one("dynamics_step", DynamicsStep(model), STEP_IO, {"cache": cache, **last})
+    results["dynamics_step"] = one("dynamics_step", step_graph, DynamicsStep(model), STEP_IO,
+                                    {"cache": cache, **last})
     return results
 
 
@@ -218,8 +216,8 @@ def proof_feeds(bundle: Path, manifest: dict, parity_inputs: dict[str, np.ndarra
             for k in DYNAMICS_IO[0]}
 
 
-def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynamics, opset: int, exporter: str,
-              atol: float, windows: int = PROOF_WINDOWS) -> dict:
+def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynamics, opset: int, atol: float,
+              windows: int = PROOF_WINDOWS) -> dict:
     """Export the split into ``bundle`` (which holds ``dynamics.onnx``, ``encoder.onnx`` and
     ``barrier.onnx``), prove it against the full graph, and return the manifest with format
     version 2, the two model entries and the proof (``training.metrics.split``); ``parity_set``
@@ -227,7 +225,7 @@ def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynam
     from .export import parity_json
     ins = parity_set["dynamics"]["inputs"]
     feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
-    results = export_split(model, bundle, feeds, opset, exporter, atol)
+    results = export_split(model, bundle, feeds, opset, atol)
     proof = prove_split(bundle / "dynamics.onnx", bundle / SPLIT_FILES[0], bundle / SPLIT_FILES[1],
                         proof_feeds(bundle, manifest, feeds, windows), barrier=bundle / "barrier.onnx")
     proof["parity_max_abs"] = {r: v["max_abs"] for r, v in results.items()}
@@ -272,7 +270,7 @@ def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
     ins = par["dynamics"]["inputs"]
     feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
     lifted, _ = parity(model, out / "dynamics.onnx", feeds, DYNAMICS_IO[1], SPLIT_ATOL)
-    man = add_split(out, manifest, par, model, opset, exporter, float(par.get("atol", 1e-5)))
+    man = add_split(out, manifest, par, model, opset, float(par.get("atol", 1e-5)))
     man["training"]["metrics"]["split"]["lifted_max_abs"] = lifted
     write_json(out / manifest["parity"], par)
     man["files"] = {}

@@ -19,7 +19,7 @@ from lcbc_train.dynamics import LatentDynamics
 from lcbc_train.export import DYNAMICS_IO, ParityError, export_onnx
 from lcbc_train.encoder.common import LayerScale
 from lcbc_train.split import SPLIT_FILES, export_split, lift_dynamics, prove_split, run_split
-from lcbc_train.step_graph import step_graph
+from lcbc_train.split_graphs import context_graph, step_graph
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -73,30 +73,38 @@ def test_context_then_step_is_the_last_frames_prediction(periodic: bool, h: int)
 
 
 @pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("h", [2, 3])
 @pytest.mark.parametrize("n", [1, 3, 8])
-def test_the_written_step_graph_is_torchs_step(periodic: bool, n: int):
-    """step_graph's plain-ONNX graph against torch's step, without the export's checks around it."""
-    m = tiny_model(periodic)
+def test_the_written_graphs_are_torchs_context_and_step(periodic: bool, h: int, n: int):
+    """split_graphs' plain-ONNX graphs against torch's context and step, without the export's
+    checks around them."""
+    m = tiny_model(periodic, h)
     f = {k: torch.from_numpy(v) for k, v in feeds(m, n, seed=n).items()}
+    first = {k: v[:, :-1].numpy() for k, v in f.items()}
+    last = {k: v[:, -1].numpy() for k, v in f.items()}
     with torch.no_grad():
-        cache = m.context(f["tokens"][:, :-1], f["actions"][:, :-1], f["proprio"][:, :-1])
-        want = m.step(cache, f["tokens"][:, -1], f["actions"][:, -1], f["proprio"][:, -1])
-    proto = step_graph(m, 18)
-    assert [(o.domain, o.version) for o in proto.opset_import] == [("", 18)]
-    sess = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
-    got = sess.run(["next_tokens", "next_proprio"], {
-        "cache": cache.numpy(), "tokens": f["tokens"][:, -1].numpy(), "actions": f["actions"][:, -1].numpy(),
-        "proprio": f["proprio"][:, -1].numpy()})
+        cache = m.context(*(torch.from_numpy(first[k]) for k in ("tokens", "actions", "proprio")))
+        want = m.step(cache, *(torch.from_numpy(last[k]) for k in ("tokens", "actions", "proprio")))
+
+    def run(proto, outs, ins):
+        assert [(o.domain, o.version) for o in proto.opset_import] == [("", 18)]
+        return ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"]).run(outs, ins)
+
+    (got_cache,) = run(context_graph(m, 18), ["cache"], first)
+    assert got_cache.shape == tuple(cache.shape)
+    assert float(np.abs(got_cache - cache.numpy()).max()) <= 1e-5
+    got = run(step_graph(m, 18), ["next_tokens", "next_proprio"], {"cache": got_cache, **last})
     for w, g in zip(want, got):
         assert g.shape == tuple(w.shape)
         assert float(np.abs(w.numpy() - g).max()) <= 1e-5
 
 
-def test_the_step_graph_refuses_a_block_it_does_not_write():
+@pytest.mark.parametrize("graph", [context_graph, step_graph])
+def test_the_split_graphs_refuse_a_block_they_do_not_write(graph):
     m = tiny_model()
     m.blocks[0].ls1 = LayerScale(m.cfg.width)
     with pytest.raises(ValueError, match="layer scale"):
-        step_graph(m, 18)
+        graph(m, 18)
 
 
 @pytest.mark.parametrize("h,velocity", [(1, False), (3, True)])
@@ -113,7 +121,7 @@ def test_export_and_proof(tmp_path: Path, periodic: bool):
     f = feeds(m, 4)
     export_onnx(m, tuple(torch.from_numpy(v[:2]) for v in f.values()), tmp_path / "dynamics.onnx",
                 DYNAMICS_IO, 18, "torchscript")
-    res = export_split(m, tmp_path, f, 18, "torchscript", 1e-5)
+    res = export_split(m, tmp_path, f, 18, 1e-5)
     assert set(res) == {"dynamics_context", "dynamics_step"}
     assert res["dynamics_context"]["outputs"]["cache"].shape == (4, 2, 2, 2, 8, 8)
     proof = prove_split(tmp_path / "dynamics.onnx", *(tmp_path / f_ for f_ in SPLIT_FILES), feeds(m, 64, seed=2))
@@ -126,7 +134,7 @@ def test_the_proof_fails_on_a_split_of_other_weights(tmp_path: Path):
     f = feeds(m, 4)
     export_onnx(m, tuple(torch.from_numpy(v[:2]) for v in f.values()), tmp_path / "dynamics.onnx",
                 DYNAMICS_IO, 18, "torchscript")
-    export_split(other, tmp_path, f, 18, "torchscript", 1e-5)
+    export_split(other, tmp_path, f, 18, 1e-5)
     with pytest.raises(ParityError, match="split vs full dynamics"):
         prove_split(tmp_path / "dynamics.onnx", *(tmp_path / f_ for f_ in SPLIT_FILES), f)
 
@@ -206,6 +214,6 @@ def test_run_split_reads_the_full_inputs(tmp_path: Path):
     f = feeds(m, 3)
     export_onnx(m, tuple(torch.from_numpy(v[:2]) for v in f.values()), tmp_path / "dynamics.onnx",
                 DYNAMICS_IO, 18, "torchscript")
-    export_split(m, tmp_path, f, 18, "torchscript", 1e-5)
+    export_split(m, tmp_path, f, 18, 1e-5)
     nt, npr = run_split(*(tmp_path / f_ for f_ in SPLIT_FILES), f)
     assert nt.shape == (3, 4, 8) and npr.shape == (3, 1)

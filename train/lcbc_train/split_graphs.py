@@ -1,0 +1,239 @@
+"""The split's two graphs written node by node from d's weights (docs/bundle.md, format 2).
+
+``dynamics_context.onnx`` runs once per history and ``dynamics_step.onnx`` once per candidate
+chunk: the monitor's and verify's hot path. At their sizes (16 tokens of width 64 a frame) the
+time goes to the number of nodes and the copies between them more than to the matrix
+products. The torch exporter's graphs of :meth:`LatentDynamics.context` and
+:meth:`LatentDynamics.step` have 135 and 155 nodes besides their constants (reshapes, slices,
+squeezes and a concatenation per head split, the scale as its own multiply, the input
+normalisations one by one, attention frame block by frame block); :func:`context_graph` and
+:func:`step_graph` write the same functions in 77 and 119 nodes of plain ONNX (default
+domain; ONNX Runtime fuses the GELU and the transposed products itself), with:
+
+- the input side as two products: ``token_in(cat(z, a_emb, p_emb))`` with the affine
+  action and proprio embeddings is ``z @ Wz + u @ Wu + c`` with ``z`` the normalised tokens,
+  ``u`` the normalised ``(actions, proprio)`` (``(sin p, cos p)`` under the periodic
+  embedding), ``Wu`` the embeddings' products with ``token_in`` and the biases, position and
+  frame embeddings in ``c``;
+- the attention scale folded into the query weights (a power of two for the shipped
+  widths, so exact there), queries, keys and values split by one reshape, one transpose and
+  one split; the context's frame-block causal attention as one product with an additive
+  mask (the masked weights are exactly 0, as in the full graph), its cache one
+  concatenation of every block's keys and values;
+- the heads' output scale ``token_delta_std`` / ``proprio_delta_std`` folded into their
+  weights.
+
+The folds reassociate a few sums, so the graphs equal torch's functions to float rounding,
+not to the bit; the export's parity checks (torch against onnxruntime) and the split proof
+(split against the full graph, ``SPLIT_ATOL``) hold them to that.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+from torch import nn
+
+from .dynamics import LatentDynamics
+
+
+class _Graph:
+    """Nodes and initializers under construction."""
+
+    def __init__(self) -> None:
+        self.nodes: list[onnx.NodeProto] = []
+        self.inits: list[onnx.TensorProto] = []
+
+    def const(self, name: str, x, dtype=np.float32) -> str:
+        self.inits.append(numpy_helper.from_array(np.array(x, dtype=dtype, order="C"), name))
+        return name
+
+    def op(self, op: str, ins: list[str], out: str | list[str], **attrs) -> str | list[str]:
+        outs = [out] if isinstance(out, str) else out
+        self.nodes.append(helper.make_node(op, ins, outs, name=f"{op}_{len(self.nodes)}", **attrs))
+        return out
+
+    def linear(self, x: str, w: np.ndarray, b: np.ndarray | None, name: str) -> str:
+        """``x @ w (+ b)``, ``w`` as ``[in, out]``."""
+        y = self.op("MatMul", [x, self.const(f"{name}.w", w)], f"{name}.mm")
+        return y if b is None else self.op("Add", [y, self.const(f"{name}.b", b)], name)
+
+    def layer_norm(self, x: str, norm: nn.LayerNorm, name: str) -> str:
+        g, b = (p.detach().numpy() for p in (norm.weight, norm.bias))
+        return self.op("LayerNormalization", [x, self.const(f"{name}.g", g), self.const(f"{name}.b", b)], name,
+                       axis=-1, epsilon=float(norm.eps))
+
+    def gelu(self, x: str, name: str) -> str:
+        """torch's exact GELU, ``x · (1 + erf(x / √2)) / 2``."""
+        e = self.op("Erf", [self.op("Div", [x, self.const(f"{name}.r2", np.sqrt(2.0))], f"{name}.d")], f"{name}.e")
+        one = self.op("Add", [e, self.const(f"{name}.one", 1.0)], f"{name}.a")
+        return self.op("Mul", [self.op("Mul", [x, one], f"{name}.m"), self.const(f"{name}.h", 0.5)], name)
+
+
+def _np(t) -> np.ndarray:
+    return t.detach().double().numpy()
+
+
+def _check(model: LatentDynamics) -> None:
+    model.split_check()
+    for blk in model.blocks:
+        if not (isinstance(blk.ls1, nn.Identity) and isinstance(blk.ls2, nn.Identity)
+                and isinstance(blk.mlp.act, nn.GELU) and blk.mlp.act.approximate == "none"):
+            raise ValueError("split graphs: a block with layer scale or another activation than exact GELU")
+
+
+def _embed(g: _Graph, model: LatentDynamics, first: int, frames: int | None) -> str:
+    """The blocks' input ``[N,F·T,W]`` for the history's frames ``first..first+F`` from the
+    graph inputs ``tokens [N,F,T,D]``, ``actions [N,F,A]``, ``proprio [N,F,P]``; with
+    ``frames=None`` one frame without the frame axis (``[N,T,D]`` and so on: the step's)."""
+    cfg, d = model.cfg, model.token_dim
+    wt, bt = _np(model.token_in.weight), _np(model.token_in.bias)
+    ea = model.action_embed.out_features
+    wz, wa, wp = wt[:, :d], wt[:, d:d + ea], wt[:, d + ea:]
+    wae, bae = _np(model.action_embed.weight), _np(model.action_embed.bias)
+    wpe, bpe = _np(model.proprio_embed.weight), _np(model.proprio_embed.bias)
+    # the normalisations stay ahead of the products (folded into the weights they would
+    # cancel against the bias where a statistic's mean/std is large)
+    center, spread = [_np(model.action_center)], [_np(model.action_half)]
+    if cfg.proprio_periodic:
+        pin = g.op("Concat", [g.op("Sin", ["proprio"], "p.sin"), g.op("Cos", ["proprio"], "p.cos")], "p.in", axis=-1)
+        center.append(np.zeros(wpe.shape[1]))
+        spread.append(np.ones(wpe.shape[1]))
+    else:
+        pin = "proprio"
+        center.append(_np(model.proprio_mean))
+        spread.append(_np(model.proprio_std))
+    u = g.op("Concat", ["actions", pin], "u", axis=-1)
+    u = g.op("Div", [g.op("Sub", [u, g.const("u.center", np.concatenate(center))], "u.c"),
+                     g.const("u.spread", np.concatenate(spread))], "u.n")
+    z = g.op("Div", [g.op("Sub", ["tokens", g.const("z.mean", _np(model.token_mean))], "z.c"),
+                     g.const("z.std", _np(model.token_std))], "z.n")
+    frame = _np(model.frame_embed)[0, first:first + (frames or 1)]             # [F,1,W]
+    c = bt + bae @ wa.T + bpe @ wp.T + _np(model.pos_embed)[0] + frame          # [F,T,W]
+    xu = g.linear(u, np.concatenate([wae.T @ wa.T, wpe.T @ wp.T]), None, "emb.u")
+    xu = g.op("Unsqueeze", [xu, g.const("emb.axis", [-2], np.int64)], "emb.u1")
+    x = g.op("Add", [g.op("Add", [g.linear(z, wz.T, None, "emb.z"), xu], "emb.zu"),
+                     g.const("emb.c", c if frames else c[0])], "emb")
+    if frames is None:
+        return x
+    w = cfg.width
+    return g.op("Reshape", [x, g.const("emb.shape", [-1, frames * model.num_tokens, w], np.int64)], "x0")
+
+
+def _heads(g: _Graph, model: LatentDynamics, blk, x: str, n: int, name: str, kv_only: bool = False) -> str:
+    """``norm1`` and the qkv projection of ``x [N,n,W]`` as ``[N,3·heads,n,dh]`` (queries
+    scaled), or with ``kv_only`` the keys and values alone, ``[N,2·heads,n,dh]``."""
+    w, heads = model.cfg.width, model.cfg.heads
+    dh, parts = w // heads, 2 if kv_only else 3
+    wq, bq = _np(blk.attn.qkv.weight).T, _np(blk.attn.qkv.bias)
+    scale = np.ones(3 * w)
+    scale[:w] = dh ** -0.5
+    wq, bq = wq * scale[None, :], bq * scale
+    if kv_only:
+        wq, bq = wq[:, w:], bq[w:]
+    y = g.linear(g.layer_norm(x, blk.norm1, f"{name}.ln1"), wq, bq, f"{name}.qkv")
+    y = g.op("Reshape", [y, g.const(f"{name}.s5", [-1, n, parts, heads, dh], np.int64)], f"{name}.qkv5")
+    y = g.op("Transpose", [y], f"{name}.qkvt", perm=[0, 2, 3, 1, 4])
+    return g.op("Reshape", [y, g.const(f"{name}.s4", [-1, parts * heads, n, dh], np.int64)], f"{name}.qkv4")
+
+
+def _rest(g: _Graph, model: LatentDynamics, blk, x: str, q: str, k: str, v: str, mask: str | None, n: int,
+          name: str) -> str:
+    """Attention of ``q`` against ``k``, ``v`` (``[N,heads,·,dh]``; ``mask`` additive), the
+    projection, the residual and the MLP: the block's output ``[N,n,W]`` for ``x [N,n,W]``."""
+    s = g.op("MatMul", [q, g.op("Transpose", [k], f"{name}.KT", perm=[0, 1, 3, 2])], f"{name}.s")
+    if mask is not None:
+        s = g.op("Add", [s, mask], f"{name}.sm")
+    o = g.op("MatMul", [g.op("Softmax", [s], f"{name}.p", axis=-1), v], f"{name}.o")
+    o = g.op("Transpose", [o], f"{name}.ot", perm=[0, 2, 1, 3])
+    o = g.op("Reshape", [o, g.const(f"{name}.s3", [-1, n, model.cfg.width], np.int64)], f"{name}.o3")
+    at, mlp = blk.attn, blk.mlp
+    y = g.op("Add", [x, g.linear(o, _np(at.proj.weight).T, _np(at.proj.bias), f"{name}.proj")], f"{name}.y")
+    hid = g.gelu(g.linear(g.layer_norm(y, blk.norm2, f"{name}.ln2"), _np(mlp.fc1.weight).T, _np(mlp.fc1.bias),
+                          f"{name}.fc1"), f"{name}.gelu")
+    return g.op("Add", [y, g.linear(hid, _np(mlp.fc2.weight).T, _np(mlp.fc2.bias), f"{name}.fc2")], f"{name}.out")
+
+
+def _model(g: _Graph, name: str, inputs: list[tuple[str, list[int]]], outputs: list[tuple[str, list[int]]],
+           opset: int) -> onnx.ModelProto:
+    def io(n: str, shape: list[int]) -> onnx.ValueInfoProto:
+        return helper.make_tensor_value_info(n, TensorProto.FLOAT, ["N", *shape])
+    graph = helper.make_graph(g.nodes, name, [io(*i) for i in inputs], [io(*o) for o in outputs], g.inits)
+    proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)], producer_name="lcbc-train",
+                              ir_version=8)  # what the torch exporter writes for opset 18
+    onnx.checker.check_model(proto, full_check=True)
+    return proto
+
+
+def context_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
+    """The ONNX graph of ``model.context`` (inputs ``tokens, actions, proprio`` of the first
+    H-1 frames, output ``cache [N,depth,2,heads,(H-1)·T,dh]``). See the module doc."""
+    _check(model)
+    cfg, t, d = model.cfg, model.num_tokens, model.token_dim
+    c, heads, depth = model.history - 1, cfg.heads, cfg.depth
+    n, dh = c * t, cfg.width // heads
+    g = _Graph()
+    x = _embed(g, model, 0, c)
+    frame = np.arange(c).repeat(t)
+    mask = g.const("mask", np.where(frame[:, None] >= frame[None, :], 0.0, -1e9))  # frame_causal_mask
+    kvs = []
+    for i, blk in enumerate(model.blocks[:-1]):
+        qkv = _heads(g, model, blk, x, n, f"b{i}")
+        q, kv = g.op("Split", [qkv, g.const(f"b{i}.sizes", [heads, 2 * heads], np.int64)], [f"b{i}.q", f"b{i}.kv"],
+                     axis=1)
+        k, v = g.op("Split", [kv], [f"b{i}.k", f"b{i}.v"], axis=1, num_outputs=2)
+        kvs.append(kv)
+        x = _rest(g, model, blk, x, q, k, v, mask, n, f"b{i}")
+    kvs.append(_heads(g, model, model.blocks[-1], x, n, f"b{depth - 1}", kv_only=True))
+    cache = g.op("Concat", kvs, "cache.flat", axis=1)
+    g.op("Reshape", [cache, g.const("cache.shape", [-1, depth, 2, heads, n, dh], np.int64)], "cache")
+    p = model.proprio_dim
+    return _model(g, "dynamics_context",
+                  [("tokens", [c, t, d]), ("actions", [c, model.action_dim]), ("proprio", [c, p])],
+                  [("cache", [depth, 2, heads, n, dh])], opset)
+
+
+def step_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
+    """The ONNX graph of ``model.step`` (inputs ``cache, tokens, actions, proprio``, outputs
+    ``next_tokens, next_proprio``). See the module doc."""
+    _check(model)
+    cfg, t, d = model.cfg, model.num_tokens, model.token_dim
+    heads, depth = cfg.heads, cfg.depth
+    m, dh = (model.history - 1) * t, cfg.width // heads
+    g = _Graph()
+    x = _embed(g, model, model.history - 1, None)
+    # the cache's keys and values: [N, depth·2, heads, M, dh], one gather per block and kind
+    cache = g.op("Reshape", ["cache", g.const("cache.shape", [-1, 2 * depth, heads, m, dh], np.int64)], "cache.r")
+    past = [g.op("Gather", [cache, g.const(f"cache.i{j}", j, np.int64)], f"cache.{j}", axis=1)
+            for j in range(2 * depth)]
+    for i, blk in enumerate(model.blocks):
+        q, k, v = g.op("Split", [_heads(g, model, blk, x, t, f"b{i}")], [f"b{i}.q", f"b{i}.k", f"b{i}.v"], axis=1,
+                       num_outputs=3)
+        k = g.op("Concat", [past[2 * i], k], f"b{i}.K", axis=2)
+        v = g.op("Concat", [past[2 * i + 1], v], f"b{i}.V", axis=2)
+        x = _rest(g, model, blk, x, q, k, v, None, t, f"b{i}")
+
+    # the heads, their output scale folded in
+    xn = g.layer_norm(x, model.norm, "norm")
+    zs = _np(model.token_delta_std)
+    dz = g.linear(xn, _np(model.token_head.weight).T * zs[None, :], _np(model.token_head.bias) * zs, "head.z")
+    g.op("Add", ["tokens", dz], "next_tokens")
+    ph = model.proprio_head
+    pm = g.op("ReduceMean", [xn, g.const("axis1", [1], np.int64)], "head.mean", keepdims=0)
+    ph1 = g.gelu(g.linear(pm, _np(ph[0].weight).T, _np(ph[0].bias), "head.p0"), "head.pgelu")
+    ps = _np(model.proprio_delta_std)
+    dp = g.linear(ph1, _np(ph[2].weight).T * ps[None, :], _np(ph[2].bias) * ps, "head.p2")
+    if cfg.proprio_periodic:  # wrap_angle, op for op
+        raw = g.op("Add", ["proprio", dp], "p.raw")
+        two_pi = 2.0 * np.pi
+        k = g.op("Floor", [g.op("Div", [g.op("Add", [raw, g.const("pi", np.pi)], "p.shift"),
+                                        g.const("two_pi", two_pi)], "p.turns")], "p.k")
+        g.op("Sub", [raw, g.op("Mul", [g.const("two_pi.m", two_pi), k], "p.wrap")], "next_proprio")
+    else:
+        g.op("Add", ["proprio", dp], "next_proprio")
+    p = model.proprio_dim
+    return _model(g, "dynamics_step",
+                  [("cache", [depth, 2, heads, m, dh]), ("tokens", [t, d]), ("actions", [model.action_dim]),
+                   ("proprio", [p])],
+                  [("next_tokens", [t, d]), ("next_proprio", [p])], opset)
