@@ -30,8 +30,12 @@ onnxruntime-Python (one thread). It splits the speed-up into the runtime
 (torch eager -> onnxruntime, same Python glue) and the driver (the Python step
 -> lcbc-core); its decisions are compared with Rust's as well.
 
+With ``--rounds R`` the sides alternate R times (each runs its steps / R per round) and
+every speed-up is the median of the R rounds' ratios, so a machine whose speed drifts
+within the run does not favour the side that ran first.
+
 Usage: monitor_vs_torch.py RUST_LATENCY_BINARY [--bundle DIR] [--run DIR]
-       [--rust-steps N] [--torch-steps N] [--json-out FILE]
+       [--rust-steps N] [--torch-steps N] [--rounds R] [--json-out FILE]
 """
 
 from __future__ import annotations
@@ -345,6 +349,19 @@ def python_bench(mon: PythonMonitor, frames, proprio, steps: int, stream: str, h
     }
 
 
+def merged(rounds: list[dict]) -> dict:
+    """One side's stats over the rounds: steps summed, the mean of the means (equal steps per
+    round), the median of the quantiles, the largest max; the first round's trace."""
+    out = {"steps": sum(r["steps"] for r in rounds), "mean_us": float(np.mean([r["mean_us"] for r in rounds])),
+           "max_us": max(r.get("max_us", 0.0) for r in rounds)}
+    for k in ("p50_us", "p99_us", "p999_us", "not_kept_fraction"):
+        out[k] = float(np.median([r[k] for r in rounds]))
+    for k, v in rounds[0].items():
+        out.setdefault(k, v)
+    out.pop("trace", None)
+    return out
+
+
 def loadavg() -> list[float]:
     try:
         return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
@@ -362,7 +379,12 @@ def main() -> None:
     ap.add_argument("--warm-up", type=int, default=1000)
     ap.add_argument("--json-out", default=None)
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile side")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="alternate the sides this many times, each running its steps / rounds per round; the "
+                         "speed-ups are the medians of the rounds' ratios")
     args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     bundle = Path(args.bundle).resolve()
     man = json.loads((bundle / "manifest.json").read_text())
     env = man["env"]["id"]
@@ -374,62 +396,66 @@ def main() -> None:
     frames_np = np.ascontiguousarray(lcbc.render(env, states, man["frame_size"]), dtype=np.uint8)
     prop_np = np.ascontiguousarray(np.asarray(lcbc.proprio(env, states), dtype=np.float32).reshape(STATES, -1))
     hi = float(man["action_box"]["high"][0])
-    load_before = loadavg()
+    frames = [torch.from_numpy(f.copy()) for f in frames_np]
+    proprio = [torch.from_numpy(p.copy()) for p in prop_np]
+    monitors = {"torch_eager": PythonMonitor(mods["encoder"], mods["barrier"], mods["dynamics"].next_step,
+                                             mods["policy"], man)}
+    sides = [("rust+ort", "rust"), ("torch eager", "torch_eager"), ("python+ort", "ort_python")]
+    if not args.no_compile:
+        # torch.compile (inductor, static shapes: batch 1 and the candidate batch) of the same
+        # modules and the same full-graph next_step; compilation happens in the first warm-up
+        monitors["torch_compile"] = PythonMonitor(torch.compile(mods["encoder"], dynamic=False),
+                                                  torch.compile(mods["barrier"], dynamic=False),
+                                                  torch.compile(mods["dynamics"].next_step, dynamic=False),
+                                                  torch.compile(mods["policy"], dynamic=False), man)
+        sides.append(("torch.compile", "torch_compile"))
+    ortm = OrtModels(bundle)
+    monitors["ort_python"] = PythonMonitor(ortm.encoder, ortm.barrier, ortm.next_step, ortm.policy, man)
+    res = {"bundle": str(bundle), "torch": torch.__version__, "torch_weights": source,
+           "torch_parity_max_abs_err": perr, "rounds": args.rounds}
+    keys = [k for _, k in sides]
+    per_round = {k: {s: [] for s in ("zero", "mixed")} for k in keys}
+    loads = [loadavg()]
+    rust_steps, py_steps = max(1, args.rust_steps // args.rounds), max(1, args.torch_steps // args.rounds)
     with tempfile.TemporaryDirectory() as tmp:
         fpath, ppath = Path(tmp) / "frames.u8", Path(tmp) / "proprio.f32"
         frames_np.tofile(fpath)
         prop_np.astype("<f4").tofile(ppath)
-        cmd = [args.binary, str(bundle), str(args.rust_steps), "1", str(fpath), str(ppath), str(args.warm_up), str(TRACE)]
-        rust = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
-    load_mid = loadavg()
-
-    frames = [torch.from_numpy(f.copy()) for f in frames_np]
-    proprio = [torch.from_numpy(p.copy()) for p in prop_np]
-    torch_mon = PythonMonitor(mods["encoder"], mods["barrier"], mods["dynamics"].next_step, mods["policy"], man)
-    ortm = OrtModels(bundle)
-    ort_mon = PythonMonitor(ortm.encoder, ortm.barrier, ortm.next_step, ortm.policy, man)
-    res = {"bundle": str(bundle), "torch": torch.__version__, "torch_weights": source,
-           "torch_parity_max_abs_err": perr, "rust": rust, "torch_eager": {}, "ort_python": {}}
-    for stream in ["zero", "mixed"]:
-        res["torch_eager"][stream] = python_bench(torch_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
-    sides = [("rust+ort", "rust"), ("torch eager", "torch_eager"), ("python+ort", "ort_python")]
-    if not args.no_compile:
-        # torch.compile (inductor, static shapes: batch 1 and the candidate batch) of the same
-        # modules and the same full-graph next_step; compilation happens in the warm-up steps
-        t0 = time.perf_counter()
-        compiled = PythonMonitor(torch.compile(mods["encoder"], dynamic=False),
-                                 torch.compile(mods["barrier"], dynamic=False),
-                                 torch.compile(mods["dynamics"].next_step, dynamic=False),
-                                 torch.compile(mods["policy"], dynamic=False), man)
-        res["torch_compile"] = {}
-        for stream in ["zero", "mixed"]:
-            res["torch_compile"][stream] = python_bench(compiled, frames, proprio, args.torch_steps, stream, hi,
-                                                        args.warm_up)
-        res["torch_compile_seconds_with_warm_up"] = time.perf_counter() - t0
-        sides.append(("torch.compile", "torch_compile"))
-    load_torch = loadavg()
-    for stream in ["zero", "mixed"]:
-        res["ort_python"][stream] = python_bench(ort_mon, frames, proprio, args.torch_steps, stream, hi, args.warm_up)
-    res["loadavg"] = {"before": load_before, "after_rust": load_mid, "after_torch": load_torch,
-                      "after_ort_python": loadavg()}
-    for stream in ["zero", "mixed"]:
-        t, o, r = res["torch_eager"][stream], res["ort_python"][stream], rust[stream]
-        tt, ot, rt = t.pop("trace"), o.pop("trace"), r.pop("trace", [])
-        for key, trace in [("trace_agreement", tt), ("ort_python_trace_agreement", ot)]:
-            same = sum(1 for (ta, tr), (ra, rr) in zip(trace, rt) if tr == rr and abs(ta - ra) <= 1e-6)
-            res[f"{stream}_{key}"] = same / max(1, min(len(trace), len(rt)))
-        res[f"{stream}_speedup_p50"] = t["p50_us"] / r["p50_us"]
-        res[f"{stream}_speedup_mean"] = t["mean_us"] / r["mean_us"]
+        cmd = [args.binary, str(bundle), str(rust_steps), "1", str(fpath), str(ppath), str(args.warm_up), str(TRACE)]
+        for r in range(args.rounds):  # the sides alternate, so a drift of the machine hits them alike
+            t0 = time.perf_counter()
+            rust = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+            for stream in ("zero", "mixed"):
+                per_round["rust"][stream].append(rust[stream])
+            for key in keys[1:]:
+                for stream in ("zero", "mixed"):
+                    per_round[key][stream].append(python_bench(monitors[key], frames, proprio, py_steps, stream, hi,
+                                                               args.warm_up))
+            loads.append(loadavg())
+            print(f"round {r + 1}/{args.rounds}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    res["loadavg"] = loads
+    ratios = {"speedup_p50": ("torch_eager", "rust", "p50_us"), "speedup_mean": ("torch_eager", "rust", "mean_us"),
+              "runtime_factor_mean": ("torch_eager", "ort_python", "mean_us"),
+              "driver_factor_mean": ("ort_python", "rust", "mean_us")}
+    if "torch_compile" in monitors:
+        ratios["speedup_mean_over_torch_compile"] = ("torch_compile", "rust", "mean_us")
+    for stream in ("zero", "mixed"):
         # the speed-up, split: the runtime (torch eager -> onnxruntime, both driven by the
-        # same Python step) and the driver (that Python step -> lcbc-core)
-        res[f"{stream}_runtime_factor_mean"] = t["mean_us"] / o["mean_us"]
-        res[f"{stream}_driver_factor_mean"] = o["mean_us"] / r["mean_us"]
-        if "torch_compile" in res:
-            c = res["torch_compile"][stream]
-            ct = c.pop("trace")
-            same = sum(1 for (ta, tr), (ra, rr) in zip(ct, rt) if tr == rr and abs(ta - ra) <= 1e-6)
-            res[f"{stream}_torch_compile_trace_agreement"] = same / max(1, min(len(ct), len(rt)))
-            res[f"{stream}_speedup_mean_over_torch_compile"] = c["mean_us"] / r["mean_us"]
+        # same Python step) and the driver (that Python step -> lcbc-core); each the median
+        # of the rounds' ratios
+        for name, (num, den, field) in ratios.items():
+            each = [n[field] / d[field] for n, d in zip(per_round[num][stream], per_round[den][stream])]
+            res[f"{stream}_{name}"] = float(np.median(each))
+            res[f"{stream}_{name}_rounds"] = each
+        rt = per_round["rust"][stream][0].get("trace", [])
+        for key in keys[1:]:
+            trace = per_round[key][stream][0]["trace"]
+            same = sum(1 for (ta, tr), (ra, rr) in zip(trace, rt) if tr == rr and abs(ta - ra) <= 1e-6)
+            name = {"torch_eager": "trace_agreement"}.get(key, f"{key}_trace_agreement")
+            res[f"{stream}_{name}"] = same / max(1, min(len(trace), len(rt)))
+    for key in keys:
+        res[key] = {stream: merged(per_round[key][stream]) for stream in ("zero", "mixed")}
+    rust = res["rust"]
     print(json.dumps(res, indent=2))
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(res, indent=2) + "\n")
@@ -450,9 +476,12 @@ def main() -> None:
               f"{res[f'{stream}_runtime_factor_mean']:.2f}x, Python step -> lcbc-core "
               f"{res[f'{stream}_driver_factor_mean']:.2f}x; python+ort same decisions as rust: "
               f"{100 * res[f'{stream}_ort_python_trace_agreement']:.1f} %", file=e)
-    la = res["loadavg"]
-    print(f"load average before/after rust/after torch/after python+ort: {load_before} {load_mid} "
-          f"{la['after_torch']} {la['after_ort_python']}", file=e)
+    if args.rounds > 1:
+        for stream in ("zero", "mixed"):
+            each = ", ".join(f"{x:.2f}" for x in res[f"{stream}_speedup_mean_rounds"])
+            print(f"{stream:8} mean speed-up over torch eager by round: {each} (median {res[f'{stream}_speedup_mean']:.2f}x)",
+                  file=e)
+    print(f"load average before and after each round: {res['loadavg']}", file=e)
 
 
 if __name__ == "__main__":
