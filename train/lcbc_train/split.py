@@ -19,6 +19,7 @@ writes a format-2 bundle. Every other file is copied unchanged.
 from __future__ import annotations
 
 import copy
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -248,7 +249,9 @@ def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynam
 
 def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
     """``lcbc-train split-bundle``: the format-2 version of a format-1 bundle in ``out``; a
-    format-2 bundle gets its split exported again (by this exporter)."""
+    format-2 bundle gets its split exported again (by this exporter). The new bundle is built
+    and checked in a temporary folder next to ``out`` first, so a failed export or proof
+    leaves ``bundle`` (also when ``out`` is ``bundle``) as it was."""
     import lcbc
 
     from .bundle import rehash
@@ -257,26 +260,34 @@ def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
     manifest = read_json(bundle / "manifest.json")
     if manifest.get("format_version") not in (1, 2):
         raise ValueError(f"{bundle}: format_version {manifest.get('format_version')!r}, expected 1 or 2")
+    in_place = out.resolve() == bundle.resolve()
+    if not in_place and out.exists():
+        raise ValueError(f"{out} exists: choose a new folder")
     lcbc.Monitor(bundle)  # hashes, signatures: the bundle is whole before it is upgraded
     export_cfg = manifest.get("training", {}).get("config", {}).get("world_model", {}).get("export", {})
     exporter, opset = export_cfg.get("exporter", "torchscript"), int(export_cfg.get("opset", 18))
     model = lift_dynamics(bundle, manifest, exporter, opset)
-    if out.resolve() != bundle.resolve():
-        if out.exists():
-            raise ValueError(f"{out} exists: choose a new folder")
-        shutil.copytree(bundle, out)
-    par = read_json(out / manifest["parity"])
-    # the lifted d against the graph it came from (torch vs onnxruntime on the parity inputs)
-    ins = par["dynamics"]["inputs"]
-    feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
-    lifted, _ = parity(model, out / "dynamics.onnx", feeds, DYNAMICS_IO[1], SPLIT_ATOL)
-    man = add_split(out, manifest, par, model, opset, float(par.get("atol", 1e-5)))
-    man["training"]["metrics"]["split"]["lifted_max_abs"] = lifted
-    write_json(out / manifest["parity"], par)
-    man["files"] = {}
-    write_json(out / "manifest.json", man)
-    man = rehash(out)
-    lcbc.Monitor(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.split-", dir=out.parent) as tmp:
+        work = Path(tmp) / "bundle"
+        shutil.copytree(bundle, work)
+        par = read_json(work / manifest["parity"])
+        # the lifted d against the graph it came from (torch vs onnxruntime on the parity inputs)
+        ins = par["dynamics"]["inputs"]
+        feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
+        lifted, _ = parity(model, work / "dynamics.onnx", feeds, DYNAMICS_IO[1], SPLIT_ATOL)
+        man = add_split(work, manifest, par, model, opset, float(par.get("atol", 1e-5)))
+        man["training"]["metrics"]["split"]["lifted_max_abs"] = lifted
+        write_json(work / manifest["parity"], par)
+        man["files"] = {}
+        write_json(work / "manifest.json", man)
+        man = rehash(work)
+        lcbc.Monitor(work)
+        if in_place:  # the changed files, the manifest (which hashes them) last
+            for name in (*SPLIT_FILES, manifest["parity"], "manifest.json"):
+                os.replace(work / name, out / name)
+        else:
+            os.replace(work, out)
     p = man["training"]["metrics"]["split"]
     log(f"split-bundle: {out} (format 2): split vs full max abs next_tokens {p['max_abs_next_tokens']:.2e}, "
         f"next_proprio {p['max_abs_next_proprio']:.2e}, B {p['max_abs_barrier']:.2e} on {p['rows']} rows; "

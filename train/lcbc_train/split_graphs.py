@@ -7,8 +7,9 @@ products. The torch exporter's graphs of :meth:`LatentDynamics.context` and
 :meth:`LatentDynamics.step` have 135 and 155 nodes besides their constants (reshapes, slices,
 squeezes and a concatenation per head split, the scale as its own multiply, the input
 normalisations one by one, attention frame block by frame block); :func:`context_graph` and
-:func:`step_graph` write the same functions in 77 and 119 nodes of plain ONNX (default
-domain; ONNX Runtime fuses the GELU and the transposed products itself), with:
+:func:`step_graph` write the same functions in 77 and 119 nodes of plain ONNX for the
+pendulum bundle (80 and 127 with Dubins' periodic embedding; default domain; ONNX Runtime
+fuses the GELU and the transposed products itself), with:
 
 - the input side as two products: ``token_in(cat(z, a_emb, p_emb))`` with the affine
   action and proprio embeddings is ``z @ Wz + u @ Wu + c`` with ``z`` the normalised tokens,
@@ -75,7 +76,14 @@ def _np(t) -> np.ndarray:
     return t.detach().double().numpy()
 
 
-def _check(model: LatentDynamics) -> None:
+MIN_OPSET = 17
+"""LayerNormalization's first opset; the graphs write Split with its sizes as an input and
+ReduceMean's axes the way the opset wants them."""
+
+
+def _check(model: LatentDynamics, opset: int) -> None:
+    if opset < MIN_OPSET:
+        raise ValueError(f"split graphs: opset {opset} < {MIN_OPSET} (LayerNormalization)")
     model.split_check()
     for blk in model.blocks:
         if not (isinstance(blk.ls1, nn.Identity) and isinstance(blk.ls2, nn.Identity)
@@ -160,8 +168,9 @@ def _model(g: _Graph, name: str, inputs: list[tuple[str, list[int]]], outputs: l
     def io(n: str, shape: list[int]) -> onnx.ValueInfoProto:
         return helper.make_tensor_value_info(n, TensorProto.FLOAT, ["N", *shape])
     graph = helper.make_graph(g.nodes, name, [io(*i) for i in inputs], [io(*o) for o in outputs], g.inits)
-    proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)], producer_name="lcbc-train",
-                              ir_version=8)  # what the torch exporter writes for opset 18
+    ops = [helper.make_opsetid("", opset)]
+    proto = helper.make_model(graph, opset_imports=ops, producer_name="lcbc-train",
+                              ir_version=helper.find_min_ir_version_for(ops))
     onnx.checker.check_model(proto, full_check=True)
     return proto
 
@@ -169,20 +178,23 @@ def _model(g: _Graph, name: str, inputs: list[tuple[str, list[int]]], outputs: l
 def context_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
     """The ONNX graph of ``model.context`` (inputs ``tokens, actions, proprio`` of the first
     H-1 frames, output ``cache [N,depth,2,heads,(H-1)·T,dh]``). See the module doc."""
-    _check(model)
+    _check(model, opset)
     cfg, t, d = model.cfg, model.num_tokens, model.token_dim
     c, heads, depth = model.history - 1, cfg.heads, cfg.depth
     n, dh = c * t, cfg.width // heads
     g = _Graph()
     x = _embed(g, model, 0, c)
     frame = np.arange(c).repeat(t)
-    mask = g.const("mask", np.where(frame[:, None] >= frame[None, :], 0.0, -1e9))  # frame_causal_mask
+    mask = None  # frame_causal_mask, where it masks something and a block attends
+    if c > 1 and depth > 1:
+        mask = g.const("mask", np.where(frame[:, None] >= frame[None, :], 0.0, -1e9))
     kvs = []
     for i, blk in enumerate(model.blocks[:-1]):
         qkv = _heads(g, model, blk, x, n, f"b{i}")
         q, kv = g.op("Split", [qkv, g.const(f"b{i}.sizes", [heads, 2 * heads], np.int64)], [f"b{i}.q", f"b{i}.kv"],
                      axis=1)
-        k, v = g.op("Split", [kv], [f"b{i}.k", f"b{i}.v"], axis=1, num_outputs=2)
+        k, v = g.op("Split", [kv, g.const(f"b{i}.kv.sizes", [heads, heads], np.int64)], [f"b{i}.k", f"b{i}.v"],
+                    axis=1)
         kvs.append(kv)
         x = _rest(g, model, blk, x, q, k, v, mask, n, f"b{i}")
     kvs.append(_heads(g, model, model.blocks[-1], x, n, f"b{depth - 1}", kv_only=True))
@@ -197,7 +209,7 @@ def context_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
 def step_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
     """The ONNX graph of ``model.step`` (inputs ``cache, tokens, actions, proprio``, outputs
     ``next_tokens, next_proprio``). See the module doc."""
-    _check(model)
+    _check(model, opset)
     cfg, t, d = model.cfg, model.num_tokens, model.token_dim
     heads, depth = cfg.heads, cfg.depth
     m, dh = (model.history - 1) * t, cfg.width // heads
@@ -208,8 +220,8 @@ def step_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
     past = [g.op("Gather", [cache, g.const(f"cache.i{j}", j, np.int64)], f"cache.{j}", axis=1)
             for j in range(2 * depth)]
     for i, blk in enumerate(model.blocks):
-        q, k, v = g.op("Split", [_heads(g, model, blk, x, t, f"b{i}")], [f"b{i}.q", f"b{i}.k", f"b{i}.v"], axis=1,
-                       num_outputs=3)
+        q, k, v = g.op("Split", [_heads(g, model, blk, x, t, f"b{i}"), g.const(f"b{i}.sizes", [heads] * 3, np.int64)],
+                       [f"b{i}.q", f"b{i}.k", f"b{i}.v"], axis=1)
         k = g.op("Concat", [past[2 * i], k], f"b{i}.K", axis=2)
         v = g.op("Concat", [past[2 * i + 1], v], f"b{i}.V", axis=2)
         x = _rest(g, model, blk, x, q, k, v, None, t, f"b{i}")
@@ -220,7 +232,10 @@ def step_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
     dz = g.linear(xn, _np(model.token_head.weight).T * zs[None, :], _np(model.token_head.bias) * zs, "head.z")
     g.op("Add", ["tokens", dz], "next_tokens")
     ph = model.proprio_head
-    pm = g.op("ReduceMean", [xn, g.const("axis1", [1], np.int64)], "head.mean", keepdims=0)
+    if opset >= 18:  # ReduceMean's axes became an input
+        pm = g.op("ReduceMean", [xn, g.const("axis1", [1], np.int64)], "head.mean", keepdims=0)
+    else:
+        pm = g.op("ReduceMean", [xn], "head.mean", axes=[1], keepdims=0)
     ph1 = g.gelu(g.linear(pm, _np(ph[0].weight).T, _np(ph[0].bias), "head.p0"), "head.pgelu")
     ps = _np(model.proprio_delta_std)
     dp = g.linear(ph1, _np(ph[2].weight).T * ps[None, :], _np(ph[2].bias) * ps, "head.p2")

@@ -13,7 +13,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from lcbc_train import cli
+from lcbc_train import cli, split
 from lcbc_train.config import DynamicsConfig
 from lcbc_train.dynamics import LatentDynamics
 from lcbc_train.export import DYNAMICS_IO, ParityError, export_onnx
@@ -24,11 +24,12 @@ from lcbc_train.split_graphs import context_graph, step_graph
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def tiny_model(periodic: bool = False, h: int = 3, velocity: bool = False, seed: int = 0) -> LatentDynamics:
+def tiny_model(periodic: bool = False, h: int = 3, velocity: bool = False, seed: int = 0, depth: int = 2,
+               heads: int = 2, a: int = 1, p: int = 1) -> LatentDynamics:
     torch.manual_seed(seed)
-    cfg = DynamicsConfig(history=h, width=16, depth=2, heads=2, action_embed=4, proprio_embed=4,
-                         proprio_periodic=periodic, token_velocity=velocity)
-    m = LatentDynamics(cfg, 4, 8, 1, 1, [-2.0], [2.0]).eval()
+    cfg = DynamicsConfig(history=h, width=24 if heads == 3 else 16, depth=depth, heads=heads, action_embed=4,
+                         proprio_embed=4, proprio_periodic=periodic, token_velocity=velocity)
+    m = LatentDynamics(cfg, 4, 8, a, p, [-2.0] * a, [2.0] * a).eval()
     with torch.no_grad():  # trained-looking weights and statistics (zero heads would hide errors)
         for p in m.parameters():
             p.normal_(0.0, 0.3)
@@ -49,8 +50,8 @@ def feeds(m: LatentDynamics, n: int, seed: int = 1) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     h = m.history
     return {"tokens": rng.standard_normal((n, h, m.num_tokens, m.token_dim)).astype(np.float32),
-            "actions": rng.uniform(-2, 2, (n, h, 1)).astype(np.float32),
-            "proprio": rng.uniform(-3, 3, (n, h, 1)).astype(np.float32)}
+            "actions": rng.uniform(-2, 2, (n, h, m.action_dim)).astype(np.float32),
+            "proprio": rng.uniform(-3, 3, (n, h, m.proprio_dim)).astype(np.float32)}
 
 
 @pytest.mark.parametrize("periodic", [False, True])
@@ -75,10 +76,14 @@ def test_context_then_step_is_the_last_frames_prediction(periodic: bool, h: int)
 @pytest.mark.parametrize("periodic", [False, True])
 @pytest.mark.parametrize("h", [2, 3])
 @pytest.mark.parametrize("n", [1, 3, 8])
-def test_the_written_graphs_are_torchs_context_and_step(periodic: bool, h: int, n: int):
+@pytest.mark.parametrize("shape", [{}, {"depth": 1}, {"depth": 3, "heads": 3, "a": 2, "p": 3}, {"opset": 17}])
+def test_the_written_graphs_are_torchs_context_and_step(periodic: bool, h: int, n: int, shape: dict):
     """split_graphs' plain-ONNX graphs against torch's context and step, without the export's
-    checks around them."""
-    m = tiny_model(periodic, h)
+    checks around them: one and three blocks, three heads, several action and proprio dims,
+    opset 17."""
+    shape = dict(shape)
+    opset = shape.pop("opset", 18)
+    m = tiny_model(periodic, h, **shape)
     f = {k: torch.from_numpy(v) for k, v in feeds(m, n, seed=n).items()}
     first = {k: v[:, :-1].numpy() for k, v in f.items()}
     last = {k: v[:, -1].numpy() for k, v in f.items()}
@@ -87,13 +92,13 @@ def test_the_written_graphs_are_torchs_context_and_step(periodic: bool, h: int, 
         want = m.step(cache, *(torch.from_numpy(last[k]) for k in ("tokens", "actions", "proprio")))
 
     def run(proto, outs, ins):
-        assert [(o.domain, o.version) for o in proto.opset_import] == [("", 18)]
+        assert [(o.domain, o.version) for o in proto.opset_import] == [("", opset)]
         return ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"]).run(outs, ins)
 
-    (got_cache,) = run(context_graph(m, 18), ["cache"], first)
+    (got_cache,) = run(context_graph(m, opset), ["cache"], first)
     assert got_cache.shape == tuple(cache.shape)
     assert float(np.abs(got_cache - cache.numpy()).max()) <= 1e-5
-    got = run(step_graph(m, 18), ["next_tokens", "next_proprio"], {"cache": got_cache, **last})
+    got = run(step_graph(m, opset), ["next_tokens", "next_proprio"], {"cache": got_cache, **last})
     for w, g in zip(want, got):
         assert g.shape == tuple(w.shape)
         assert float(np.abs(w.numpy() - g).max()) <= 1e-5
@@ -102,6 +107,8 @@ def test_the_written_graphs_are_torchs_context_and_step(periodic: bool, h: int, 
 @pytest.mark.parametrize("graph", [context_graph, step_graph])
 def test_the_split_graphs_refuse_a_block_they_do_not_write(graph):
     m = tiny_model()
+    with pytest.raises(ValueError, match="opset 16"):
+        graph(m, 16)
     m.blocks[0].ls1 = LayerScale(m.cfg.width)
     with pytest.raises(ValueError, match="layer scale"):
         graph(m, 18)
@@ -203,6 +210,19 @@ def test_split_bundle_reproduces_the_shipped_split(tmp_path: Path):
     (v1 / "manifest.json").write_text(json.dumps(man))
     rehash(v1)
     assert cli.main(["split-bundle", str(v1), "--out", str(tmp_path / "v4")]) == 1
+
+
+def test_a_failed_split_in_place_leaves_the_bundle_as_it_was(tmp_path: Path, monkeypatch):
+    b = tmp_path / "pendulum"
+    shutil.copytree(ROOT / "models" / "pendulum", b)
+    before = {f.name: f.read_bytes() for f in b.iterdir()}
+
+    def fail(*args, **kwargs):
+        raise ParityError("split vs full dynamics: injected")
+    monkeypatch.setattr(split, "prove_split", fail)
+    assert cli.main(["split-bundle", str(b), "--out", str(b)]) == 1
+    assert {f.name: f.read_bytes() for f in b.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pendulum"]  # no temporary folder left
 
 
 def man_models(bundle: Path) -> dict:

@@ -30,9 +30,11 @@ onnxruntime-Python (one thread). It splits the speed-up into the runtime
 (torch eager -> onnxruntime, same Python glue) and the driver (the Python step
 -> lcbc-core); its decisions are compared with Rust's as well.
 
-With ``--rounds R`` the sides alternate R times (each runs its steps / R per round) and
-every speed-up is the median of the R rounds' ratios, so a machine whose speed drifts
-within the run does not favour the side that ran first.
+With ``--rounds R`` the sides alternate R times, in reverse order every other round, each
+running its steps / R per round (every round replays the streams' first steps / R steps),
+and every speed-up is the median of the R rounds' ratios, so a machine whose speed drifts
+within the run does not favour the side that ran first. The decisions compared are those
+of the first round (at most 2000 a stream).
 
 Usage: monitor_vs_torch.py RUST_LATENCY_BINARY [--bundle DIR] [--run DIR]
        [--rust-steps N] [--torch-steps N] [--rounds R] [--json-out FILE]
@@ -350,15 +352,15 @@ def python_bench(mon: PythonMonitor, frames, proprio, steps: int, stream: str, h
 
 
 def merged(rounds: list[dict]) -> dict:
-    """One side's stats over the rounds: steps summed, the mean of the means (equal steps per
-    round), the median of the quantiles, the largest max; the first round's trace."""
+    """One side's stats over the rounds: steps and wall time summed, the mean of the means
+    (equal steps per round), the largest max, the median of every other number."""
     out = {"steps": sum(r["steps"] for r in rounds), "mean_us": float(np.mean([r["mean_us"] for r in rounds])),
            "max_us": max(r.get("max_us", 0.0) for r in rounds)}
-    for k in ("p50_us", "p99_us", "p999_us", "not_kept_fraction"):
-        out[k] = float(np.median([r[k] for r in rounds]))
+    if "wall_s" in rounds[0]:
+        out["wall_s"] = sum(r["wall_s"] for r in rounds)
     for k, v in rounds[0].items():
-        out.setdefault(k, v)
-    out.pop("trace", None)
+        if k not in out and isinstance(v, (int, float)):
+            out[k] = float(np.median([r[k] for r in rounds]))
     return out
 
 
@@ -380,8 +382,8 @@ def main() -> None:
     ap.add_argument("--json-out", default=None)
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile side")
     ap.add_argument("--rounds", type=int, default=1,
-                    help="alternate the sides this many times, each running its steps / rounds per round; the "
-                         "speed-ups are the medians of the rounds' ratios")
+                    help="alternate the sides this many times (in reverse order every other round), each running "
+                         "its steps / rounds per round; the speed-ups are the medians of the rounds' ratios")
     args = ap.parse_args()
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
@@ -422,15 +424,23 @@ def main() -> None:
         frames_np.tofile(fpath)
         prop_np.astype("<f4").tofile(ppath)
         cmd = [args.binary, str(bundle), str(rust_steps), "1", str(fpath), str(ppath), str(args.warm_up), str(TRACE)]
-        for r in range(args.rounds):  # the sides alternate, so a drift of the machine hits them alike
+        for r in range(args.rounds):
+            # the sides alternate, in reverse order every other round (A B C D, D C B A, ...),
+            # so a drift of the machine, within a round or across, hits them alike
             t0 = time.perf_counter()
-            rust = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
-            for stream in ("zero", "mixed"):
-                per_round["rust"][stream].append(rust[stream])
-            for key in keys[1:]:
+            for key in keys if r % 2 == 0 else keys[::-1]:
+                t1 = time.perf_counter()
+                if key == "rust":
+                    rust = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+                    res.setdefault("rust_run", {k: v for k, v in rust.items() if k not in ("zero", "mixed")})
+                    for stream in ("zero", "mixed"):
+                        per_round["rust"][stream].append(rust[stream])
+                    continue
                 for stream in ("zero", "mixed"):
                     per_round[key][stream].append(python_bench(monitors[key], frames, proprio, py_steps, stream, hi,
                                                                args.warm_up))
+                if key == "torch_compile" and r == 0:
+                    res["torch_compile_seconds_with_warm_up"] = time.perf_counter() - t1
             loads.append(loadavg())
             print(f"round {r + 1}/{args.rounds}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     res["loadavg"] = loads
@@ -453,8 +463,10 @@ def main() -> None:
             same = sum(1 for (ta, tr), (ra, rr) in zip(trace, rt) if tr == rr and abs(ta - ra) <= 1e-6)
             name = {"torch_eager": "trace_agreement"}.get(key, f"{key}_trace_agreement")
             res[f"{stream}_{name}"] = same / max(1, min(len(trace), len(rt)))
+        res[f"{stream}_trace_compared"] = min(len(per_round["torch_eager"][stream][0]["trace"]), len(rt))
     for key in keys:
         res[key] = {stream: merged(per_round[key][stream]) for stream in ("zero", "mixed")}
+    res["rust"].update(res.pop("rust_run"))  # the Rust run's own fields (library, threads, chunks)
     rust = res["rust"]
     print(json.dumps(res, indent=2))
     if args.json_out:
@@ -470,7 +482,8 @@ def main() -> None:
         r = rust[stream]
         print(f"{stream:8} speed-up p50 {res[f'{stream}_speedup_p50']:.1f}x, mean {res[f'{stream}_speedup_mean']:.1f}x; "
               f"rust overhead over its ORT session runs {100 * r['overhead_over_session_runs']:.1f} % "
-              f"({r['session_runs_per_step']:.2f} runs/step); same decisions in the first {TRACE}: "
+              f"({r['session_runs_per_step']:.2f} runs/step); same decisions in the first "
+              f"{res[f'{stream}_trace_compared']}: "
               f"{100 * res[f'{stream}_trace_agreement']:.1f} %", file=e)
         print(f"{stream:8} mean split: torch eager -> onnxruntime (same Python step) "
               f"{res[f'{stream}_runtime_factor_mean']:.2f}x, Python step -> lcbc-core "
