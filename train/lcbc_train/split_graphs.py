@@ -36,7 +36,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
-from .dynamics import LatentDynamics
+from .dynamics import LatentDynamics, frame_causal_mask
 
 
 class _Graph:
@@ -184,10 +184,9 @@ def context_graph(model: LatentDynamics, opset: int) -> onnx.ModelProto:
     n, dh = c * t, cfg.width // heads
     g = _Graph()
     x = _embed(g, model, 0, c)
-    frame = np.arange(c).repeat(t)
-    mask = None  # frame_causal_mask, where it masks something and a block attends
+    mask = None  # where it masks something and a block attends
     if c > 1 and depth > 1:
-        mask = g.const("mask", np.where(frame[:, None] >= frame[None, :], 0.0, -1e9))
+        mask = g.const("mask", frame_causal_mask(c, t).numpy())
     kvs = []
     for i, blk in enumerate(model.blocks[:-1]):
         qkv = _heads(g, model, blk, x, n, f"b{i}")

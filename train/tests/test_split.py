@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def tiny_model(periodic: bool = False, h: int = 3, velocity: bool = False, seed: int = 0, depth: int = 2,
                heads: int = 2, a: int = 1, p: int = 1) -> LatentDynamics:
     torch.manual_seed(seed)
-    cfg = DynamicsConfig(history=h, width=24 if heads == 3 else 16, depth=depth, heads=heads, action_embed=4,
+    cfg = DynamicsConfig(history=h, width=8 * heads, depth=depth, heads=heads, action_embed=4,
                          proprio_embed=4, proprio_periodic=periodic, token_velocity=velocity)
     m = LatentDynamics(cfg, 4, 8, a, p, [-2.0] * a, [2.0] * a).eval()
     with torch.no_grad():  # trained-looking weights and statistics (zero heads would hide errors)
