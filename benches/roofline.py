@@ -71,8 +71,9 @@ def graph_flops(model: onnx.ModelProto, feed: dict, matmuls: list | None = None)
     each MatMul and Gemm, 2·out·K for each Conv, with the shapes taken from
     a run of onnxruntime on a copy of the graph that also outputs each such
     node's first input and its output. Element-wise work is not counted (a
-    lower bound). With `matmuls`, each MatMul's (A shape, B shape) is appended
-    to it."""
+    lower bound). With `matmuls`, each MatMul's and Gemm's (A shape, B shape) is
+    appended to it (a Gemm's as the product it computes: transposes applied, its bias
+    not counted)."""
     m = onnx.ModelProto()
     m.CopyFrom(model)
     nodes = [n for n in m.graph.node if n.op_type in ("MatMul", "Gemm", "Conv")]
@@ -82,7 +83,7 @@ def graph_flops(model: onnx.ModelProto, feed: dict, matmuls: list | None = None)
     for n in nodes:
         # a Conv's weight may be computed (a Constant, a cast) rather than stored; a MatMul's
         # second operand's shape is kept for numpy_matmuls_ms
-        wanted = (n.input[0], n.output[0]) + ((n.input[1],) if n.op_type in ("Conv", "MatMul") else ())
+        wanted = (n.input[0], n.output[0]) + ((n.input[1],) if n.op_type in ("Conv", "MatMul", "Gemm") else ())
         for name in wanted:
             if name not in known and name not in inits and name not in extra:
                 extra.append(name)
@@ -104,7 +105,11 @@ def graph_flops(model: onnx.ModelProto, feed: dict, matmuls: list | None = None)
                 matmuls.append((list(a), list(shapes[node.input[1]])))
         elif node.op_type == "Gemm":
             trans_a = next((at.i for at in node.attribute if at.name == "transA"), 0)
+            trans_b = next((at.i for at in node.attribute if at.name == "transB"), 0)
             k = a[0] if trans_a else a[-1]
+            if matmuls is not None:
+                b = shapes[node.input[1]]
+                matmuls.append((a[::-1] if trans_a else list(a), b[::-1] if trans_b else list(b)))
         else:
             k = int(np.prod(shapes[node.input[1]][1:]))
         total += 2.0 * float(np.prod(out)) * k

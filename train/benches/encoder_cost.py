@@ -1,12 +1,15 @@
 """Encoder cost per frame through onnxruntime (CPU), batch 1 and batch 256.
 
-    python train/benches/encoder_cost.py [--run runs/pendulum-cpu] [--threads 1] [--out FILE]
+    python train/benches/encoder_cost.py [--run runs/pendulum-cpu] [--bundle models/pendulum]
+                                         [--threads 1] [--rounds 5] [--out FILE]
 
-Exports the ``small`` encoder (the trained one from ``--run``, else randomly
-initialised: the cost does not depend on the weights) and DINOv2 ViT-S/14 at
-224 px with random weights of the official layout, then times
-``InferenceSession.run`` on uint8 frames. Reports medians over repeats, in
-milliseconds per frame, as JSON.
+The ``small`` encoder (the trained one from ``--run``, else lifted out of ``--bundle``, else
+randomly initialised: the cost does not depend on the weights) in both of its graphs, the
+one ``export`` writes node by node (``graphs.encoder_graph``) and torch's export of the
+same module, timed in alternation (``--rounds`` rounds, the order reversed every other one;
+each ratio the median of the rounds' ratios); then DINOv2 ViT-S/14 at 224 px with random
+weights of the official layout (torch's export). Times ``InferenceSession.run`` on uint8
+frames and reports medians in milliseconds per frame, as JSON.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import onnx
 import onnxruntime as ort
 import torch
 
@@ -27,6 +31,7 @@ from lcbc_train.config import Dinov2Config, SmallEncoderConfig, preset
 from lcbc_train.encoder.dinov2 import DinoV2ViTS14, official_random_state
 from lcbc_train.encoder.small import SmallViT
 from lcbc_train.export import ENCODER_IO, export_onnx
+from lcbc_train.graphs import encoder_graph
 
 
 def time_session(path: Path, size: int, batch: int, repeats: int, threads: int) -> float:
@@ -47,6 +52,8 @@ def time_session(path: Path, size: int, batch: int, repeats: int, threads: int) 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", type=Path, default=None, help="run directory with a trained small encoder")
+    ap.add_argument("--bundle", type=Path, default=None, help="a bundle to lift the small encoder out of")
+    ap.add_argument("--rounds", type=int, default=5, help="alternations of the small encoder's two graphs")
     ap.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads")
     ap.add_argument("--repeats-1", type=int, default=200)
     ap.add_argument("--repeats-256-small", type=int, default=20)
@@ -61,16 +68,31 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         if args.run:
             from lcbc_train.pretrain_encoder import load_encoder
-            small = load_encoder(args.run)
+            small, source = load_encoder(args.run), str(args.run)
+        elif args.bundle:
+            from lcbc_train.split import lift_encoder
+            small = lift_encoder(args.bundle, json.loads((args.bundle / "manifest.json").read_text()))
+            source = str(args.bundle)
         else:
-            small = SmallViT(SmallEncoderConfig()).eval()
-        p = Path(tmp) / "small.onnx"
+            small, source = SmallViT(SmallEncoderConfig()).eval(), "random weights"
         s = small.frame_size
-        export_onnx(small, (torch.zeros(2, s, s, 3, dtype=torch.uint8),), p, ENCODER_IO, 18, "torchscript")
-        results["small"] = {"frame_size": s, "tokens": [small.num_tokens, small.dim],
-                            "batch_1": time_session(p, s, 1, args.repeats_1, args.threads),
-                            "batch_256": time_session(p, s, 256, args.repeats_256_small, args.threads)}
-        print(json.dumps({"small": results["small"]}), flush=True)
+        paths = {"written": Path(tmp) / "small_written.onnx", "torch_export": Path(tmp) / "small_torch.onnx"}
+        onnx.save(encoder_graph(small, 18), str(paths["written"]))
+        export_onnx(small, (torch.zeros(2, s, s, 3, dtype=torch.uint8),), paths["torch_export"], ENCODER_IO, 18,
+                    "torchscript")
+        rounds: dict = {k: {"batch_1": [], "batch_256": []} for k in paths}
+        for r in range(args.rounds):
+            for k in (list(paths) if r % 2 == 0 else list(paths)[::-1]):
+                rounds[k]["batch_1"].append(time_session(paths[k], s, 1, args.repeats_1, args.threads))
+                rounds[k]["batch_256"].append(time_session(paths[k], s, 256, args.repeats_256_small, args.threads))
+        results["small"] = {"frame_size": s, "tokens": [small.num_tokens, small.dim], "weights": source,
+                            "nodes": {k: len(onnx.load(str(p)).graph.node) for k, p in paths.items()},
+                            **{k: {b: statistics.median(v) for b, v in rounds[k].items()} for k in paths},
+                            "speed_up_written": {b: statistics.median(t / w for t, w in zip(rounds["torch_export"][b],
+                                                                                          rounds["written"][b]))
+                                                 for b in ("batch_1", "batch_256")},
+                            "rounds": rounds}
+        print(json.dumps({"small": {k: v for k, v in results["small"].items() if k != "rounds"}}), flush=True)
         if not args.skip_dinov2:
             dino = DinoV2ViTS14(Dinov2Config())
             dino.load_official(official_random_state(0))

@@ -13,6 +13,7 @@
     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest (CPU)
     lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order
     lcbc-train split-bundle    BUNDLE --out DIR         # a bundle -> format 2 (the split dynamics, exported anew)
+    lcbc-train encoder-graph   BUNDLE --out DIR         # the small encoder's graph written anew, node by node
 
 Every stage command takes ``--env``, ``--config cpu|paper`` (the named configuration, default
 cpu; the run defaults to ``runs/<env>-<config>``), ``--run DIR``, ``--set section.field=value``
@@ -86,6 +87,11 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("bundle", type=Path, help="a format-1 or format-2 bundle written by lcbc-train")
     sp.add_argument("--out", type=Path, required=True, help="new folder for the format-2 bundle (the bundle "
                     "itself to upgrade it in place)")
+    ep = sub.add_parser("encoder-graph", help="write a bundle's small-encoder graph anew, node by node (checked "
+                        "against the parity set and proved equal to the previous graph); on the CPU")
+    ep.add_argument("bundle", type=Path, help="a bundle written by lcbc-train with the small encoder")
+    ep.add_argument("--out", type=Path, required=True, help="new folder for the bundle (the bundle itself to "
+                    "rewrite it in place)")
     for name, help_ in {**WORLD_MODEL_COMMANDS, **SAFETY_COMMANDS}.items():
         safety = name in SAFETY_COMMANDS
         p = sub.add_parser(name, help=help_)
@@ -144,13 +150,13 @@ def _safety_stage(stage: str, cfg: SafetyConfig, run: Path, args: argparse.Names
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    if args.command == "split-bundle":
+    if args.command in ("split-bundle", "encoder-graph"):
         from .export import ParityError
-        from .split import split_bundle
+        from .split import encoder_bundle, split_bundle
         try:
-            split_bundle(args.bundle, args.out, log=_log)
+            (split_bundle if args.command == "split-bundle" else encoder_bundle)(args.bundle, args.out, log=_log)
         except (ValueError, FileNotFoundError, ParityError, RuntimeError) as e:
-            print(f"lcbc-train split-bundle: error: {e}", file=sys.stderr)
+            print(f"lcbc-train {args.command}: error: {e}", file=sys.stderr)
             return 1
         return 0
     safety = args.command in SAFETY_COMMANDS

@@ -1,7 +1,8 @@
 """Stage 3: single-file ONNX of the encoder and the dynamics, with parity.
 
 ``encoder.onnx``: ``frames`` uint8 ``[N,S,S,3]`` -> ``tokens`` float32 ``[N,T,D]``
-(normalisation inside the graph). ``dynamics.onnx``: ``tokens`` ``[N,H,T,D]``,
+(normalisation inside the graph; the ``small`` encoder's graph written node by node by
+:func:`graphs.encoder_graph`, DINOv2's by the torch exporter). ``dynamics.onnx``: ``tokens`` ``[N,H,T,D]``,
 ``actions`` ``[N,H,A]``, ``proprio`` ``[N,H,P]`` -> ``next_tokens`` ``[N,T,D]``,
 ``next_proprio`` ``[N,P]``. The batch dim is dynamic (checked at two batch
 sizes); every export runs torch and onnxruntime on the same inputs and fails if
@@ -113,7 +114,11 @@ def export_encoder(enc: torch.nn.Module, path: Path, cfg: RunConfig, frames: np.
     if frames is None:
         frames = rng.integers(0, 256, size=(ec.parity_batch, s, s, 3), dtype=np.uint8)
     frames = np.ascontiguousarray(frames[: ec.parity_batch])
-    export_onnx(enc, (torch.from_numpy(frames[:2]),), path, ENCODER_IO, ec.opset, ec.exporter)
+    if getattr(enc, "kind", None) == "small":  # written node by node (graphs.encoder_graph)
+        from .graphs import encoder_graph
+        onnx.save(encoder_graph(enc.to("cpu").eval(), ec.opset), str(path))
+    else:
+        export_onnx(enc, (torch.from_numpy(frames[:2]),), path, ENCODER_IO, ec.opset, ec.exporter)
     worst, outs = parity(enc, path, {"frames": frames}, ENCODER_IO[1], ec.atol)
     worst1, _ = parity(enc, path, {"frames": frames[:1]}, ENCODER_IO[1], ec.atol)
     return {"max_abs": max(worst, worst1), "inputs": {"frames": frames}, "outputs": outs}

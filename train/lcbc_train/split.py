@@ -14,6 +14,10 @@ torch against onnxruntime for each (the parity cases), and proves on real inputs
 it rebuilds d in torch from the manifest's training config, lifts its weights out of
 ``dynamics.onnx`` (:func:`lift_dynamics`, checked against that graph), exports the split and
 writes a format-2 bundle. Every other file is copied unchanged.
+
+:func:`encoder_bundle` (``lcbc-train encoder-graph``) writes a bundle's small-encoder graph
+anew (:func:`graphs.encoder_graph`), lifted by :func:`lift_encoder` and proved against the
+previous graph. Both rewrite a bundle through :func:`rewrite_bundle`, atomically.
 """
 
 from __future__ import annotations
@@ -23,16 +27,18 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import onnx
 import torch
 from onnx import numpy_helper
 
-from .config import DynamicsConfig
+from .config import DynamicsConfig, EncoderConfig
 from .dynamics import DynamicsContext, DynamicsStep, LatentDynamics
-from .export import DYNAMICS_IO, ParityError, export_onnx, parity, session
-from .split_graphs import context_graph, step_graph
+from .encoder import SmallViT, build_encoder
+from .export import DYNAMICS_IO, ENCODER_IO, ParityError, export_onnx, parity, session
+from .graphs import context_graph, encoder_from_graph, encoder_graph, step_graph
 
 CONTEXT_IO = (["tokens", "actions", "proprio"], ["cache"])
 STEP_IO = (["cache", "tokens", "actions", "proprio"], ["next_tokens", "next_proprio"])
@@ -81,7 +87,7 @@ def prove_split(full: Path, context: Path, step: Path, feeds: dict[str, np.ndarr
 
 def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray], opset: int,
                  atol: float) -> dict:
-    """Write ``dynamics_context.onnx`` and ``dynamics_step.onnx`` (:mod:`split_graphs`) into
+    """Write ``dynamics_context.onnx`` and ``dynamics_step.onnx`` (:mod:`graphs`) into
     ``out`` with torch vs onnxruntime parity on ``feeds`` (full-graph inputs, the parity rows)
     and at batch 1.
 
@@ -136,23 +142,23 @@ def _model_of(manifest: dict) -> LatentDynamics:
                           manifest["action_dim"], manifest["proprio_dim"], box["low"], box["high"]).eval()
 
 
-def _initializer_map(model: LatentDynamics, exporter: str, opset: int, h: int) -> dict[str, tuple[str, bool]]:
-    """ONNX initializer name -> (state-dict key, transposed) for ``model``'s architecture: a
-    copy with distinct random weights is exported the same way and each initializer is matched
-    to the one parameter it equals (weights of a MatMul appear transposed and unnamed; the
-    exporter numbers them the same way for the same architecture and torch)."""
-    probe = copy.deepcopy(model)
+def _initializer_map(module: torch.nn.Module, args: tuple[torch.Tensor, ...], io: tuple[list[str], list[str]],
+                     exporter: str, opset: int) -> dict[str, tuple[str, bool]]:
+    """ONNX initializer name -> (state-dict key, transposed) for ``module``'s architecture: a
+    copy with distinct random weights is exported the same way (on ``args``) and each
+    initializer is matched to the one parameter it equals (weights of a MatMul appear
+    transposed and unnamed; the exporter numbers them the same way for the same architecture
+    and torch)."""
+    probe = copy.deepcopy(module)
     gen = torch.Generator().manual_seed(0)
     with torch.no_grad():
         for p in probe.state_dict().values():
             if p.dtype.is_floating_point:
                 p.copy_(torch.randn(p.shape, generator=gen))
     state = {k: v.numpy() for k, v in probe.state_dict().items()}
-    t, d = probe.num_tokens, probe.token_dim
-    args = (torch.zeros(2, h, t, d), torch.zeros(2, h, probe.action_dim), torch.zeros(2, h, probe.proprio_dim))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "probe.onnx"
-        export_onnx(probe, args, path, DYNAMICS_IO, opset, exporter)
+        export_onnx(probe, args, path, io, opset, exporter)
         graph = onnx.load(str(path)).graph
     out = {}
     for init in graph.initializer:
@@ -169,15 +175,15 @@ def _initializer_map(model: LatentDynamics, exporter: str, opset: int, h: int) -
     return out
 
 
-def lift_dynamics(bundle: Path, manifest: dict, exporter: str = "torchscript", opset: int = 18) -> LatentDynamics:
-    """d in torch with the weights of ``bundle/dynamics.onnx`` (see :func:`_initializer_map`).
-    Every parameter the graph uses must be found under its name: a graph whose exporter merged
-    two equal statistics, or renumbered its weights, is refused here, and whatever is lifted
-    must still reproduce the graph (the caller's parity check)."""
-    model = _model_of(manifest)
-    names = _initializer_map(model, exporter, opset, manifest["history"])
-    graph = onnx.load(str(bundle / "dynamics.onnx")).graph
-    state = model.state_dict()
+def _lift(module: torch.nn.Module, args: tuple[torch.Tensor, ...], io: tuple[list[str], list[str]], path: Path,
+          exporter: str, opset: int) -> torch.nn.Module:
+    """``module`` with the weights of the graph ``path`` (see :func:`_initializer_map`). Every
+    parameter the graph uses must be found under its name: a graph whose exporter merged two
+    equal statistics, or renumbered its weights, is refused here, and whatever is lifted must
+    still reproduce the graph (the caller's parity check)."""
+    names = _initializer_map(module, args, io, exporter, opset)
+    graph = onnx.load(str(path)).graph
+    state = module.state_dict()
     seen = set()
     for init in graph.initializer:
         if init.name not in names:
@@ -193,10 +199,39 @@ def lift_dynamics(bundle: Path, manifest: dict, exporter: str = "torchscript", o
     # proprio_mean/std under the periodic embedding) reach no output and keep their values
     missing = sorted({key for key, _ in names.values()} - seen)
     if missing:
-        raise ValueError(f"dynamics.onnx does not hold {missing} by name: it was not exported by this "
+        raise ValueError(f"{path.name} does not hold {missing} by name: it was not exported by this "
                          "lcbc-train from this architecture")
-    model.load_state_dict(state)
-    return model.eval()
+    module.load_state_dict(state)
+    return module.eval()
+
+
+def lift_dynamics(bundle: Path, manifest: dict, exporter: str = "torchscript", opset: int = 18) -> LatentDynamics:
+    """d in torch with the weights of ``bundle/dynamics.onnx`` (:func:`_lift`)."""
+    model = _model_of(manifest)
+    h, t, d = manifest["history"], model.num_tokens, model.token_dim
+    args = (torch.zeros(2, h, t, d), torch.zeros(2, h, model.action_dim), torch.zeros(2, h, model.proprio_dim))
+    return _lift(model, args, DYNAMICS_IO, bundle / "dynamics.onnx", exporter, opset)
+
+
+def lift_encoder(bundle: Path, manifest: dict, exporter: str = "torchscript", opset: int = 18) -> SmallViT:
+    """The ``small`` encoder in torch with the weights of ``bundle/encoder.onnx``: the torch
+    exporter's graph by :func:`_lift`, one written by :func:`graphs.encoder_graph` by its inverse
+    :func:`graphs.encoder_from_graph`."""
+    try:
+        ecfg = EncoderConfig.from_dict(manifest["training"]["config"]["world_model"]["encoder"])
+    except (KeyError, TypeError) as e:
+        raise ValueError("the manifest has no training.config.world_model.encoder: only bundles written by "
+                         "lcbc-train can be rewritten") from e
+    if ecfg.kind != "small":
+        raise ValueError(f"the bundle's encoder is {ecfg.kind!r}: only the small encoder's graph is written node "
+                         "by node")
+    enc = build_encoder(ecfg, load_weights=False)
+    proto = onnx.load(str(bundle / "encoder.onnx"))
+    if proto.producer_name == "lcbc-train" and proto.graph.name == "encoder":  # written by encoder_graph
+        return encoder_from_graph(proto.graph, enc)
+    s = enc.frame_size
+    return _lift(enc, (torch.zeros(2, s, s, 3, dtype=torch.uint8),), ENCODER_IO, bundle / "encoder.onnx",
+                 exporter, opset)
 
 
 def proof_feeds(bundle: Path, manifest: dict, parity_inputs: dict[str, np.ndarray], windows: int,
@@ -247,11 +282,14 @@ def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynam
     return man
 
 
-def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
-    """``lcbc-train split-bundle``: the format-2 version of a format-1 bundle in ``out``; a
-    format-2 bundle gets its split exported again (by this exporter). The new bundle is built
-    and checked in a temporary folder next to ``out`` first, so a failed export or proof
-    leaves ``bundle`` (also when ``out`` is ``bundle``) as it was."""
+def rewrite_bundle(bundle: str | Path, out: str | Path, label: str,
+                   change: Callable[[Path, dict, dict], tuple[dict, tuple[str, ...]]]) -> dict:
+    """Write ``bundle`` changed by ``change`` into ``out`` (a new folder, or ``bundle`` itself).
+    ``change(work, manifest, parity_set)`` rewrites files of the copy ``work`` and returns the
+    new manifest and the names of the files it changed (``parity_set`` may be changed in place;
+    it is written back). The copy is hashed and loaded by ``lcbc.Monitor`` in a temporary
+    folder next to ``out`` before anything is replaced, so a failed export or proof leaves
+    ``bundle`` (also when ``out`` is ``bundle``) as it was. Returns the new manifest."""
     import lcbc
 
     from .bundle import rehash
@@ -263,33 +301,121 @@ def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
     in_place = out.resolve() == bundle.resolve()
     if not in_place and out.exists():
         raise ValueError(f"{out} exists: choose a new folder")
-    lcbc.Monitor(bundle)  # hashes, signatures: the bundle is whole before it is upgraded
-    export_cfg = manifest.get("training", {}).get("config", {}).get("world_model", {}).get("export", {})
-    exporter, opset = export_cfg.get("exporter", "torchscript"), int(export_cfg.get("opset", 18))
-    model = lift_dynamics(bundle, manifest, exporter, opset)
+    lcbc.Monitor(bundle)  # hashes, signatures: the bundle is whole before it is changed
     out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=f".{out.name}.split-", dir=out.parent) as tmp:
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.{label}-", dir=out.parent) as tmp:
         work = Path(tmp) / "bundle"
         shutil.copytree(bundle, work)
         par = read_json(work / manifest["parity"])
-        # the lifted d against the graph it came from (torch vs onnxruntime on the parity inputs)
-        ins = par["dynamics"]["inputs"]
-        feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
-        lifted, _ = parity(model, work / "dynamics.onnx", feeds, DYNAMICS_IO[1], SPLIT_ATOL)
-        man = add_split(work, manifest, par, model, opset, float(par.get("atol", 1e-5)))
-        man["training"]["metrics"]["split"]["lifted_max_abs"] = lifted
+        man, changed = change(work, manifest, par)
         write_json(work / manifest["parity"], par)
         man["files"] = {}
         write_json(work / "manifest.json", man)
         man = rehash(work)
         lcbc.Monitor(work)
         if in_place:  # the changed files, the manifest (which hashes them) last
-            for name in (*SPLIT_FILES, manifest["parity"], "manifest.json"):
+            for name in (*changed, manifest["parity"], "manifest.json"):
                 os.replace(work / name, out / name)
         else:
             os.replace(work, out)
+    return man
+
+
+def _export_config(manifest: dict) -> tuple[str, int]:
+    export_cfg = manifest.get("training", {}).get("config", {}).get("world_model", {}).get("export", {})
+    return export_cfg.get("exporter", "torchscript"), int(export_cfg.get("opset", 18))
+
+
+def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
+    """``lcbc-train split-bundle``: the format-2 version of a format-1 bundle in ``out``; a
+    format-2 bundle gets its split exported again (by this exporter). Atomic as
+    :func:`rewrite_bundle` says."""
+    def change(work: Path, manifest: dict, par: dict) -> tuple[dict, tuple[str, ...]]:
+        exporter, opset = _export_config(manifest)
+        model = lift_dynamics(work, manifest, exporter, opset)
+        # the lifted d against the graph it came from (torch vs onnxruntime on the parity inputs)
+        ins = par["dynamics"]["inputs"]
+        feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
+        lifted, _ = parity(model, work / "dynamics.onnx", feeds, DYNAMICS_IO[1], SPLIT_ATOL)
+        man = add_split(work, manifest, par, model, opset, float(par.get("atol", 1e-5)))
+        man["training"]["metrics"]["split"]["lifted_max_abs"] = lifted
+        return man, SPLIT_FILES
+
+    man = rewrite_bundle(bundle, out, "split", change)
     p = man["training"]["metrics"]["split"]
     log(f"split-bundle: {out} (format 2): split vs full max abs next_tokens {p['max_abs_next_tokens']:.2e}, "
         f"next_proprio {p['max_abs_next_proprio']:.2e}, B {p['max_abs_barrier']:.2e} on {p['rows']} rows; "
-        f"lifted d vs dynamics.onnx {lifted:.2e}")
-    return out
+        f"lifted d vs dynamics.onnx {p['lifted_max_abs']:.2e}")
+    return Path(out)
+
+
+ENCODER_PROOF_FRAMES = 1024
+"""Rendered frames of states drawn in D on which :func:`encoder_bundle` compares the graphs."""
+ENCODER_B_ATOL = 1e-3
+"""Largest |B(new tokens) - B(previous tokens)| :func:`encoder_bundle` accepts. B amplifies the
+tokens' float rounding about a hundredfold on the shipped bundles: on the pendulum proof's
+frames the exporter's own graph is 3.3e-4 off torch in B, for 3e-6 in the tokens."""
+
+
+def encoder_bundle(bundle: str | Path, out: str | Path, frames: int = ENCODER_PROOF_FRAMES, log=print) -> Path:
+    """``lcbc-train encoder-graph``: ``bundle`` with its ``small`` encoder's graph written anew
+    by :func:`graphs.encoder_graph` (what ``export`` now writes), in ``out``. The encoder is
+    lifted out of ``encoder.onnx`` (:func:`lift_encoder`, checked against that graph), the new
+    graph is checked against the parity set (torch's outputs, the set's ``atol``) and proved
+    equal to the previous graph on ``frames`` rendered frames of states drawn in D, to
+    :data:`SPLIT_ATOL` in the tokens and :data:`ENCODER_B_ATOL` in B at them (B's distance from
+    B at torch's tokens is recorded for both graphs); the proof is
+    ``training.metrics.encoder_graph``.
+    Every other file but the manifest is kept. Atomic as :func:`rewrite_bundle` says."""
+    import lcbc
+
+    def change(work: Path, manifest: dict, par: dict) -> tuple[dict, tuple[str, ...]]:
+        exporter, opset = _export_config(manifest)
+        enc = lift_encoder(work, manifest, exporter, opset)
+        ins = par["encoder"]["inputs"]["frames"]
+        fr = np.asarray(ins["data"], dtype=np.uint8).reshape(ins["shape"])
+        atol = float(par.get("atol", 1e-5))
+        lifted, _ = parity(enc, work / "encoder.onnx", {"frames": fr}, ENCODER_IO[1], atol)
+        env, s = manifest["env"]["id"], manifest["frame_size"]
+        states = np.asarray(lcbc.sample(env, "D", frames, seed=4321), dtype=np.float64)
+        real = np.ascontiguousarray(lcbc.render(env, states, s), dtype=np.uint8)
+        prop = np.asarray(lcbc.proprio(env, states), dtype=np.float32).reshape(frames, -1)
+        (before,) = session(work / "encoder.onnx").run(ENCODER_IO[1], {"frames": real})
+        nodes_before = len(onnx.load(str(work / "encoder.onnx")).graph.node)
+        proto = encoder_graph(enc, opset)
+        onnx.save(proto, str(work / "encoder.onnx"))
+        worst, _ = parity(enc, work / "encoder.onnx", {"frames": fr}, ENCODER_IO[1], atol)
+        worst1, _ = parity(enc, work / "encoder.onnx", {"frames": fr[:1]}, ENCODER_IO[1], atol)
+        stored = np.asarray(par["encoder"]["outputs"]["tokens"]["data"], dtype=np.float32)
+        (got,) = session(work / "encoder.onnx").run(ENCODER_IO[1], {"frames": fr})
+        stored_err = float(np.abs(got.reshape(-1) - stored).max())
+        (after,) = session(work / "encoder.onnx").run(ENCODER_IO[1], {"frames": real})
+        b = session(work / "barrier.onnx")
+        bb, ba = (b.run(["barrier"], {"tokens": x, "proprio": prop})[0] for x in (before, after))
+        with torch.no_grad():
+            bt = b.run(["barrier"], {"tokens": enc(torch.from_numpy(real)).numpy(), "proprio": prop})[0]
+        proof = {"frames": frames, "atol_tokens": SPLIT_ATOL, "atol_barrier": ENCODER_B_ATOL,
+                 "nodes_before": nodes_before, "nodes": len(proto.graph.node),
+                 "max_abs_tokens": float(np.abs(after - before).max()), "max_abs_barrier": float(np.abs(ba - bb).max()),
+                 "torch_max_abs_barrier": {"before": float(np.abs(bb - bt).max()), "after": float(np.abs(ba - bt).max())},
+                 "parity_max_abs": max(worst, worst1), "stored_parity_max_abs": stored_err, "lifted_max_abs": lifted}
+        for key, tol in (("max_abs_tokens", SPLIT_ATOL), ("max_abs_barrier", ENCODER_B_ATOL)):
+            if not np.isfinite(proof[key]) or proof[key] > tol:
+                raise ParityError(f"encoder graph vs the bundle's: {key} {proof[key]:.3g} > {tol:g} on {frames} frames")
+        if not np.isfinite(stored_err) or stored_err > atol:
+            raise ParityError(f"encoder graph vs the parity set's tokens: max abs {stored_err:.3g} > {atol:g}")
+        man = copy.deepcopy(manifest)
+        metrics = man.setdefault("training", {}).setdefault("metrics", {})
+        metrics["encoder_graph"] = proof
+        if "encoder.onnx" in metrics.get("bytes", {}):
+            size = (work / "encoder.onnx").stat().st_size
+            metrics["bytes"]["total"] += size - metrics["bytes"]["encoder.onnx"]
+            metrics["bytes"]["encoder.onnx"] = size
+        return man, ("encoder.onnx",)
+
+    man = rewrite_bundle(bundle, out, "encoder", change)
+    p = man["training"]["metrics"]["encoder_graph"]
+    log(f"encoder-graph: {out}: {p['nodes_before']} -> {p['nodes']} nodes; new vs previous graph max abs tokens "
+        f"{p['max_abs_tokens']:.2e}, B {p['max_abs_barrier']:.2e} on {p['frames']} frames; parity "
+        f"{p['parity_max_abs']:.2e}; lifted encoder vs encoder.onnx {p['lifted_max_abs']:.2e}")
+    return Path(out)

@@ -19,7 +19,7 @@ from lcbc_train.dynamics import LatentDynamics
 from lcbc_train.export import DYNAMICS_IO, ParityError, export_onnx
 from lcbc_train.encoder.common import LayerScale
 from lcbc_train.split import SPLIT_FILES, export_split, lift_dynamics, prove_split, run_split
-from lcbc_train.split_graphs import context_graph, step_graph
+from lcbc_train.graphs import context_graph, step_graph
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -78,7 +78,7 @@ def test_context_then_step_is_the_last_frames_prediction(periodic: bool, h: int)
 @pytest.mark.parametrize("n", [1, 3, 8])
 @pytest.mark.parametrize("shape", [{}, {"depth": 1}, {"depth": 3, "heads": 3, "a": 2, "p": 3}, {"opset": 17}])
 def test_the_written_graphs_are_torchs_context_and_step(periodic: bool, h: int, n: int, shape: dict):
-    """split_graphs' plain-ONNX graphs against torch's context and step, without the export's
+    """graphs' plain-ONNX graphs against torch's context and step, without the export's
     checks around them: one and three blocks, three heads, several action and proprio dims,
     opset 17."""
     shape = dict(shape)

@@ -10,10 +10,10 @@ preference, from
    ``load_encoder``, ``load_dynamics``, ``load_safety``), if its modules
    reproduce the bundle's parity set;
 2. the bundle's own ONNX initializers, mapped onto the modules built from the
-   manifest's ``training.config`` (d by ``lcbc_train.split.lift_dynamics``; the
-   others: named initializers by name, the exporter's unnamed transposed
-   ``MatMul`` weights in graph order onto the Linear weights that have no named
-   initializer), if that reproduces the parity set;
+   manifest's ``training.config`` (d by ``lcbc_train.split.lift_dynamics``, the
+   encoder by ``lift_encoder``; the others: named initializers by name, the
+   exporter's unnamed transposed ``MatMul`` weights in graph order onto the Linear
+   weights that have no named initializer), if that reproduces the parity set;
 3. a seeded random initialisation of the same architectures (same cost, other
    numbers; the decision traces are then not compared).
 
@@ -122,11 +122,13 @@ def load_onnx_weights(mods: dict, bundle: Path) -> None:
     import onnx
     from onnx import numpy_helper
 
-    from lcbc_train.split import lift_dynamics
+    from lcbc_train.split import lift_dynamics, lift_encoder
 
+    lifts = {"dynamics": lift_dynamics, "encoder": lift_encoder}
     for role, mod in mods.items():
-        if role == "dynamics":  # the project's own lift of d (checked by value against a probe export)
-            mod.load_state_dict(lift_dynamics(bundle, json.loads((bundle / "manifest.json").read_text())).state_dict())
+        if role in lifts:  # the project's own lifts (d by value against a probe export, the encoder
+            # by the written graph's inverse)
+            mod.load_state_dict(lifts[role](bundle, json.loads((bundle / "manifest.json").read_text())).state_dict())
             continue
         g = onnx.load(str(bundle / f"{role}.onnx")).graph
         init = {i.name: numpy_helper.to_array(i) for i in g.initializer}

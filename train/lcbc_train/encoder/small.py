@@ -1,8 +1,8 @@
 """The ``small`` encoder: a compact ViT pretrained in-project by masked
 auto-encoding (MAE) on frames rendered by ``lcbc``, then frozen.
 
-Sized for the CPU: at 64 px with 8-px patches it yields 64 tokens of dim 64
-from 3 blocks (about 10 MFLOP per frame), because it runs inside every monitor
+Sized for the CPU: at 64 px with 16-px patches it yields 16 tokens of dim 64
+from 3 blocks (about 5 MFLOP per frame), because it runs inside every monitor
 step and every verify cell. The MAE decoder exists only during pretraining.
 """
 
