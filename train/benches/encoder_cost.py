@@ -61,6 +61,8 @@ def main() -> None:
     ap.add_argument("--skip-dinov2", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     torch.set_num_threads(1)
     cfg = preset("pendulum", "cpu")
     results = {"threads": args.threads, "cpus": os.cpu_count(), "load_average_before": list(os.getloadavg()),
@@ -75,6 +77,9 @@ def main() -> None:
             source = str(args.bundle)
         else:
             small, source = SmallViT(SmallEncoderConfig()).eval(), "random weights"
+        if getattr(small, "kind", None) != "small":
+            raise SystemExit(f"encoder_cost.py: {source} holds a {small.kind} encoder; the written graph is the "
+                             "small encoder's")
         s = small.frame_size
         paths = {"written": Path(tmp) / "small_written.onnx", "torch_export": Path(tmp) / "small_torch.onnx"}
         onnx.save(encoder_graph(small, 18), str(paths["written"]))

@@ -372,7 +372,9 @@ class ExportConfig(_Config):
     exporter: str = "torchscript"
     """``torchscript`` (``torch.onnx.export(..., dynamo=False)``: still in torch
     2.15, though deprecated; seconds per model) or ``dynamo`` (torch.export-based,
-    ``external_data=False``; 10-60 s per model). Both write one file and pass parity."""
+    ``external_data=False``; 10-60 s per model). Both write one file and pass parity. The
+    exporter writes the dynamics' full graph and DINOv2's encoder; the small encoder's graph
+    is written node by node (``graphs.encoder_graph``) whichever is chosen."""
     parity_batch: int = 4
     """Samples in the parity set checked (torch vs onnxruntime) and stored."""
     atol: float = 1e-4

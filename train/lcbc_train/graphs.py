@@ -317,7 +317,8 @@ def encoder_from_graph(graph: onnx.GraphProto, enc: SmallViT) -> SmallViT:
     """``enc`` (the architecture) with the weights of a graph :func:`encoder_graph` wrote: its
     inverse, initializer by initializer (the patch bias is the patch constant less the position
     table, to float rounding; the queries' scale is divided out). Raises ``ValueError`` when a
-    weight is missing or has another shape."""
+    weight is missing or has another shape, or when the graph's blocks, heads or position table
+    are not the architecture's."""
     w = {i.name: numpy_helper.to_array(i).astype(np.float64) for i in graph.initializer}
     p, d = enc.cfg.patch, enc.dim
 
@@ -327,11 +328,20 @@ def encoder_from_graph(graph: onnx.GraphProto, enc: SmallViT) -> SmallViT:
             raise ValueError(f"encoder graph: initializer {name}: {got}, expected {list(shape)}")
         return w[name]
 
-    t = enc.num_tokens
+    t, depth = enc.num_tokens, len(enc.blocks)
+    bias = get("patch.c", (t, d)) - _np(enc.pos_embed)[0]  # every row: the patch bias
+    if np.abs(bias - bias.mean(0)).max() > 1e-5:
+        raise ValueError("encoder graph: the patch constant is not this encoder's position table plus a bias "
+                         "(another frame size, patch or dim)")
+    if f"b{depth}.qkv.w" in w or f"b{depth - 1}.qkv.w" not in w:
+        raise ValueError(f"encoder graph: its blocks are not the architecture's {depth}")
     sd = {"patch_embed.weight": get("patch.w", (p * p * 3, d)).reshape(p, p, 3, d).transpose(3, 2, 0, 1),
-          "patch_embed.bias": (get("patch.c", (t, d)) - _np(enc.pos_embed)[0]).mean(0),
-          "norm.weight": get("norm.g", (d,)), "norm.bias": get("norm.b", (d,))}
+          "patch_embed.bias": bias.mean(0), "norm.weight": get("norm.g", (d,)), "norm.bias": get("norm.b", (d,))}
     for i, blk in enumerate(enc.blocks):
+        heads = blk.attn.heads
+        if not np.array_equal(get(f"b{i}.s5", (5,)), [-1, t, 3, heads, d // heads]):
+            raise ValueError(f"encoder graph: block {i} splits {int(w[f'b{i}.s5'][3])} heads, the architecture "
+                             f"{heads}")
         scale = np.ones(3 * d)
         scale[:d] = (d // blk.attn.heads) ** -0.5
         hid = blk.mlp.fc1.out_features

@@ -17,7 +17,8 @@ writes a format-2 bundle. Every other file is copied unchanged.
 
 :func:`encoder_bundle` (``lcbc-train encoder-graph``) writes a bundle's small-encoder graph
 anew (:func:`graphs.encoder_graph`), lifted by :func:`lift_encoder` and proved against the
-previous graph. Both rewrite a bundle through :func:`rewrite_bundle`, atomically.
+previous graph. Both rewrite a bundle through :func:`rewrite_bundle` (a failed run changes
+nothing).
 """
 
 from __future__ import annotations
@@ -175,6 +176,13 @@ def _initializer_map(module: torch.nn.Module, args: tuple[torch.Tensor, ...], io
     return out
 
 
+def _export_config(manifest: dict, exporter: str | None = None, opset: int | None = None) -> tuple[str, int]:
+    """The exporter and opset the manifest's training config records (torch's defaults of this
+    lcbc-train where it records none), unless given."""
+    cfg = manifest.get("training", {}).get("config", {}).get("world_model", {}).get("export", {})
+    return exporter or cfg.get("exporter", "torchscript"), int(opset or cfg.get("opset", 18))
+
+
 def _lift(module: torch.nn.Module, args: tuple[torch.Tensor, ...], io: tuple[list[str], list[str]], path: Path,
           exporter: str, opset: int) -> torch.nn.Module:
     """``module`` with the weights of the graph ``path`` (see :func:`_initializer_map`). Every
@@ -205,18 +213,23 @@ def _lift(module: torch.nn.Module, args: tuple[torch.Tensor, ...], io: tuple[lis
     return module.eval()
 
 
-def lift_dynamics(bundle: Path, manifest: dict, exporter: str = "torchscript", opset: int = 18) -> LatentDynamics:
-    """d in torch with the weights of ``bundle/dynamics.onnx`` (:func:`_lift`)."""
+def lift_dynamics(bundle: Path, manifest: dict, exporter: str | None = None, opset: int | None = None
+                  ) -> LatentDynamics:
+    """d in torch with the weights of ``bundle/dynamics.onnx`` (:func:`_lift`; the exporter
+    and opset the manifest's training config records unless given)."""
+    exporter, opset = _export_config(manifest, exporter, opset)
     model = _model_of(manifest)
     h, t, d = manifest["history"], model.num_tokens, model.token_dim
     args = (torch.zeros(2, h, t, d), torch.zeros(2, h, model.action_dim), torch.zeros(2, h, model.proprio_dim))
     return _lift(model, args, DYNAMICS_IO, bundle / "dynamics.onnx", exporter, opset)
 
 
-def lift_encoder(bundle: Path, manifest: dict, exporter: str = "torchscript", opset: int = 18) -> SmallViT:
+def lift_encoder(bundle: Path, manifest: dict, exporter: str | None = None, opset: int | None = None) -> SmallViT:
     """The ``small`` encoder in torch with the weights of ``bundle/encoder.onnx``: the torch
-    exporter's graph by :func:`_lift`, one written by :func:`graphs.encoder_graph` by its inverse
+    exporter's graph by :func:`_lift` (the exporter and opset the manifest records unless
+    given), one written by :func:`graphs.encoder_graph` by its inverse
     :func:`graphs.encoder_from_graph`."""
+    exporter, opset = _export_config(manifest, exporter, opset)
     try:
         ecfg = EncoderConfig.from_dict(manifest["training"]["config"]["world_model"]["encoder"])
     except (KeyError, TypeError) as e:
@@ -288,19 +301,23 @@ def rewrite_bundle(bundle: str | Path, out: str | Path, label: str,
     ``change(work, manifest, parity_set)`` rewrites files of the copy ``work`` and returns the
     new manifest and the names of the files it changed (``parity_set`` may be changed in place;
     it is written back). The copy is hashed and loaded by ``lcbc.Monitor`` in a temporary
-    folder next to ``out`` before anything is replaced, so a failed export or proof leaves
-    ``bundle`` (also when ``out`` is ``bundle``) as it was. Returns the new manifest."""
+    folder next to ``out`` before anything is replaced, so a failed export or proof changes
+    nothing (also when ``out`` is ``bundle``; an in-place rewrite interrupted while the files
+    are moved in may leave hashes that fail to load, never a bundle that loads wrong).
+    ``out`` may not lie inside ``bundle`` unless it is ``bundle``. Returns the new manifest."""
     import lcbc
 
     from .bundle import rehash
     from .runs import read_json, write_json
-    bundle, out = Path(bundle), Path(out)
+    bundle, out = Path(bundle).resolve(), Path(out).resolve()
     manifest = read_json(bundle / "manifest.json")
     if manifest.get("format_version") not in (1, 2):
         raise ValueError(f"{bundle}: format_version {manifest.get('format_version')!r}, expected 1 or 2")
-    in_place = out.resolve() == bundle.resolve()
+    in_place = out == bundle
     if not in_place and out.exists():
         raise ValueError(f"{out} exists: choose a new folder")
+    if not in_place and bundle in out.parents:
+        raise ValueError(f"{out} is inside the bundle {bundle}: choose a folder outside it (or the bundle itself)")
     lcbc.Monitor(bundle)  # hashes, signatures: the bundle is whole before it is changed
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f".{out.name}.{label}-", dir=out.parent) as tmp:
@@ -318,21 +335,19 @@ def rewrite_bundle(bundle: str | Path, out: str | Path, label: str,
                 os.replace(work / name, out / name)
         else:
             os.replace(work, out)
+    lcbc.Monitor(out)  # what was moved into place is whole
     return man
 
 
-def _export_config(manifest: dict) -> tuple[str, int]:
-    export_cfg = manifest.get("training", {}).get("config", {}).get("world_model", {}).get("export", {})
-    return export_cfg.get("exporter", "torchscript"), int(export_cfg.get("opset", 18))
 
 
 def split_bundle(bundle: str | Path, out: str | Path, log=print) -> Path:
     """``lcbc-train split-bundle``: the format-2 version of a format-1 bundle in ``out``; a
-    format-2 bundle gets its split exported again (by this exporter). Atomic as
-    :func:`rewrite_bundle` says."""
+    format-2 bundle gets its split exported again (by this exporter). A failed export or proof
+    changes nothing (:func:`rewrite_bundle`)."""
     def change(work: Path, manifest: dict, par: dict) -> tuple[dict, tuple[str, ...]]:
-        exporter, opset = _export_config(manifest)
-        model = lift_dynamics(work, manifest, exporter, opset)
+        _, opset = _export_config(manifest)
+        model = lift_dynamics(work, manifest)
         # the lifted d against the graph it came from (torch vs onnxruntime on the parity inputs)
         ins = par["dynamics"]["inputs"]
         feeds = {k: np.asarray(ins[k]["data"], dtype=np.float32).reshape(ins[k]["shape"]) for k in DYNAMICS_IO[0]}
@@ -366,12 +381,13 @@ def encoder_bundle(bundle: str | Path, out: str | Path, frames: int = ENCODER_PR
     :data:`SPLIT_ATOL` in the tokens and :data:`ENCODER_B_ATOL` in B at them (B's distance from
     B at torch's tokens is recorded for both graphs); the proof is
     ``training.metrics.encoder_graph``.
-    Every other file but the manifest is kept. Atomic as :func:`rewrite_bundle` says."""
+    Every other file but the manifest is kept; a failed lift, check or proof changes nothing
+    (:func:`rewrite_bundle`)."""
     import lcbc
 
     def change(work: Path, manifest: dict, par: dict) -> tuple[dict, tuple[str, ...]]:
-        exporter, opset = _export_config(manifest)
-        enc = lift_encoder(work, manifest, exporter, opset)
+        _, opset = _export_config(manifest)
+        enc = lift_encoder(work, manifest)
         ins = par["encoder"]["inputs"]["frames"]
         fr = np.asarray(ins["data"], dtype=np.uint8).reshape(ins["shape"])
         atol = float(par.get("atol", 1e-5))

@@ -69,12 +69,25 @@ def test_the_graph_refuses_what_it_does_not_write():
         encoder_graph(enc, 18)
 
 
-def test_the_inverse_recovers_every_weight(tmp_path: Path):
-    enc = tiny_encoder(seed=3)
-    back = encoder_from_graph(encoder_graph(enc, 18).graph, tiny_encoder(seed=4))
+@pytest.mark.parametrize("shape", [{}, {"heads": 4}, {"depth": 3, "mlp_ratio": 2.5, "dim": 24, "heads": 3},
+                                   {"patch": 16, "frame_size": 64}])
+def test_the_inverse_recovers_every_weight(shape: dict):
+    enc = tiny_encoder(seed=3, **shape)
+    back = encoder_from_graph(encoder_graph(enc, 18).graph, tiny_encoder(seed=4, **shape))
     for k, v in enc.state_dict().items():
         assert float((back.state_dict()[k] - v).abs().max()) <= 1e-6, k
-    graph = encoder_graph(enc, 18).graph
+
+
+def test_the_inverse_refuses_another_architecture():
+    graph = encoder_graph(tiny_encoder(seed=3), 18).graph
+    with pytest.raises(ValueError, match="block 0 splits 2 heads, the architecture 4"):
+        encoder_from_graph(graph, tiny_encoder(heads=4))
+    with pytest.raises(ValueError, match="blocks are not the architecture's 1"):
+        encoder_from_graph(graph, tiny_encoder(depth=1))
+    with pytest.raises(ValueError, match="blocks are not the architecture's 3"):
+        encoder_from_graph(graph, tiny_encoder(depth=3))
+    with pytest.raises(ValueError, match="patch.c: \\[16, 16\\], expected \\[64, 16\\]"):
+        encoder_from_graph(encoder_graph(tiny_encoder(patch=16, frame_size=64), 18).graph, tiny_encoder(frame_size=64))
     graph.initializer.remove(next(i for i in graph.initializer if i.name == "b1.fc2.w"))
     with pytest.raises(ValueError, match="b1.fc2.w: missing"):
         encoder_from_graph(graph, tiny_encoder())
@@ -123,7 +136,7 @@ def test_encoder_graph_rewrites_a_bundle_with_its_proof(tmp_path: Path):
     assert cli.main(["encoder-graph", str(src), "--out", str(out)]) == 1  # an existing folder is refused
 
 
-def test_a_failed_rewrite_in_place_leaves_the_bundle_as_it_was(tmp_path: Path, monkeypatch):
+def test_a_failed_rewrite_in_place_leaves_the_bundle_as_it_was(tmp_path: Path, monkeypatch, capsys):
     b = tmp_path / "pendulum"
     shutil.copytree(ROOT / "models" / "pendulum", b)
     before = {f.name: f.read_bytes() for f in b.iterdir()}
@@ -135,7 +148,33 @@ def test_a_failed_rewrite_in_place_leaves_the_bundle_as_it_was(tmp_path: Path, m
         return real(enc, opset)
     monkeypatch.setattr(split, "encoder_graph", off)
     assert cli.main(["encoder-graph", str(b), "--out", str(b)]) == 1
+    assert "encoder graph vs the bundle's: max_abs_tokens" in capsys.readouterr().err
     assert {f.name: f.read_bytes() for f in b.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pendulum"]  # no temporary folder left
-    with pytest.raises(ParityError):
+    # the bound in B on its own (the real graph, a bound it cannot meet)
+    monkeypatch.setattr(split, "encoder_graph", real)
+    monkeypatch.setattr(split, "ENCODER_B_ATOL", 1e-12)
+    with pytest.raises(ParityError, match="max_abs_barrier"):
         split.encoder_bundle(b, tmp_path / "other")
+    assert {f.name: f.read_bytes() for f in b.iterdir()} == before
+    # an output inside the bundle is refused before anything is written
+    assert cli.main(["encoder-graph", str(b), "--out", str(b / "inner")]) == 1
+    assert "inside the bundle" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pendulum"]
+
+
+def test_a_rewrite_in_place_and_the_export_write_the_same_graph(tmp_path: Path):
+    b = tmp_path / "pendulum"
+    shutil.copytree(ROOT / "models" / "pendulum", b)
+    assert cli.main(["encoder-graph", str(b), "--out", str(b)]) == 0
+    lcbc.Monitor(b)
+    man = json.loads((b / "manifest.json").read_text())
+    assert man["training"]["metrics"]["encoder_graph"]["max_abs_tokens"] <= split.SPLIT_ATOL
+    # the export stage writes the small encoder's graph the same way
+    from lcbc_train.config import preset
+    from lcbc_train.export import export_encoder
+    enc = lift_encoder(b, man)
+    export_encoder(enc, tmp_path / "exported.onnx", preset("pendulum"), frames=frames(4, 64))
+    proto = onnx.load(str(tmp_path / "exported.onnx"))
+    assert proto.producer_name == "lcbc-train" and proto.graph.name == "encoder"
+    assert proto.SerializeToString() == encoder_graph(enc, 18).SerializeToString()

@@ -175,7 +175,9 @@ def init_weights(module: nn.Module) -> None:
 
 
 def frames_to_float(frames: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
-    """uint8 ``[N,S,S,3]`` -> normalised float ``[N,3,S,S]`` (inside the graph).
+    """uint8 ``[N,S,S,3]`` -> normalised float ``[N,3,S,S]`` (torch's; inside DINOv2's exported
+    graph; the small encoder's written graph normalises the patches instead, to the same
+    values: ``graphs.encoder_graph``).
 
     The layout changes first and the per-channel statistics broadcast as ``[3,1,1]``: the
     values are the same, element by element, as normalising ``[N,S,S,3]`` against a
