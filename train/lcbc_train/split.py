@@ -304,7 +304,8 @@ def rewrite_bundle(bundle: str | Path, out: str | Path, label: str,
     folder next to ``out`` before anything is replaced, so a failed export or proof changes
     nothing (also when ``out`` is ``bundle``; an in-place rewrite interrupted while the files
     are moved in may leave hashes that fail to load, never a bundle that loads wrong).
-    ``out`` may not lie inside ``bundle`` unless it is ``bundle``. Returns the new manifest."""
+    ``out`` may not lie inside ``bundle`` unless it is ``bundle``. ``training.metrics.bytes``, where
+    the manifest has it, is set to the files' sizes. Returns the new manifest."""
     import lcbc
 
     from .bundle import rehash
@@ -326,6 +327,11 @@ def rewrite_bundle(bundle: str | Path, out: str | Path, label: str,
         par = read_json(work / manifest["parity"])
         man, changed = change(work, manifest, par)
         write_json(work / manifest["parity"], par)
+        metrics = man.get("training", {}).get("metrics", {})
+        if "bytes" in metrics:  # the sizes of every model file and the parity file, as they are now
+            names = (*[m["file"] for m in man["models"].values()], man["parity"])
+            metrics["bytes"] = {name: (work / name).stat().st_size for name in names}
+            metrics["bytes"]["total"] = sum(metrics["bytes"].values())
         man["files"] = {}
         write_json(work / "manifest.json", man)
         man = rehash(work)
@@ -423,10 +429,6 @@ def encoder_bundle(bundle: str | Path, out: str | Path, frames: int = ENCODER_PR
         man = copy.deepcopy(manifest)
         metrics = man.setdefault("training", {}).setdefault("metrics", {})
         metrics["encoder_graph"] = proof
-        if "encoder.onnx" in metrics.get("bytes", {}):
-            size = (work / "encoder.onnx").stat().st_size
-            metrics["bytes"]["total"] += size - metrics["bytes"]["encoder.onnx"]
-            metrics["bytes"]["encoder.onnx"] = size
         return man, ("encoder.onnx",)
 
     man = rewrite_bundle(bundle, out, "encoder", change)
