@@ -151,11 +151,13 @@ def _safety_stage(stage: str, cfg: SafetyConfig, run: Path, args: argparse.Names
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.command in ("split-bundle", "encoder-graph"):
+        import lcbc
+
         from .export import ParityError
         from .split import encoder_bundle, split_bundle
         try:
             (split_bundle if args.command == "split-bundle" else encoder_bundle)(args.bundle, args.out, log=_log)
-        except (ValueError, FileNotFoundError, ParityError, RuntimeError) as e:
+        except (ValueError, FileNotFoundError, ParityError, RuntimeError, lcbc.LcbcError) as e:  # a damaged bundle too
             print(f"lcbc-train {args.command}: error: {e}", file=sys.stderr)
             return 1
         return 0

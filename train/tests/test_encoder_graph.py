@@ -161,6 +161,13 @@ def test_a_failed_rewrite_in_place_leaves_the_bundle_as_it_was(tmp_path: Path, m
     assert cli.main(["encoder-graph", str(b), "--out", str(b / "inner")]) == 1
     assert "inside the bundle" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pendulum"]
+    # so is a damaged bundle, with the loader's message (both tools)
+    with open(b / "policy.onnx", "ab") as f:
+        f.write(b"x")
+    for tool in ("encoder-graph", "split-bundle"):
+        assert cli.main([tool, str(b), "--out", str(tmp_path / "other")]) == 1
+        assert "does not match manifest field `files.policy.onnx`" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pendulum"]
 
 
 def test_a_rewrite_in_place_and_the_export_write_the_same_graph(tmp_path: Path):
