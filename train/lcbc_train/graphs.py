@@ -150,14 +150,21 @@ def _embed(g: _Graph, model: LatentDynamics, first: int, frames: int | None) -> 
     return g.op("Reshape", [x, g.const("emb.shape", [-1, cfg.width], np.int64)], "x0")
 
 
+def _qkv_scale(w: int, heads: int) -> np.ndarray:
+    """The factor each qkv output column is scaled by in the written graphs: the attention
+    scale on the queries, 1 on the keys and values (``encoder_from_graph`` divides it out)."""
+    scale = np.ones(3 * w)
+    scale[:w] = (w // heads) ** -0.5
+    return scale
+
+
 def _heads(g: _Graph, blk, x: str, n: int, name: str, kv_only: bool = False) -> str:
     """``norm1`` and the qkv projection of ``x [N·n,W]`` as ``[N,3·heads,n,dh]`` (queries
     scaled), or with ``kv_only`` the keys and values alone, ``[N,2·heads,n,dh]``."""
     w, heads = blk.attn.qkv.in_features, blk.attn.heads
     dh, parts = w // heads, 2 if kv_only else 3
     wq, bq = _np(blk.attn.qkv.weight).T, _np(blk.attn.qkv.bias)
-    scale = np.ones(3 * w)
-    scale[:w] = dh ** -0.5
+    scale = _qkv_scale(w, heads)
     wq, bq = wq * scale[None, :], bq * scale
     if kv_only:
         wq, bq = wq[:, w:], bq[w:]
@@ -342,8 +349,7 @@ def encoder_from_graph(graph: onnx.GraphProto, enc: SmallViT) -> SmallViT:
         if not np.array_equal(get(f"b{i}.s5", (5,)), [-1, t, 3, heads, d // heads]):
             raise ValueError(f"encoder graph: block {i} splits {int(w[f'b{i}.s5'][3])} heads, the architecture "
                              f"{heads}")
-        scale = np.ones(3 * d)
-        scale[:d] = (d // blk.attn.heads) ** -0.5
+        scale = _qkv_scale(d, heads)
         hid = blk.mlp.fc1.out_features
         sd.update({f"blocks.{i}.norm1.weight": get(f"b{i}.ln1.g", (d,)), f"blocks.{i}.norm1.bias": get(f"b{i}.ln1.b", (d,)),
                    f"blocks.{i}.attn.qkv.weight": (get(f"b{i}.qkv.w", (d, 3 * d)) / scale[None, :]).T,
