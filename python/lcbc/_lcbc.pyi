@@ -309,6 +309,7 @@ def simulate(
     progress: bool = False,
     nominal: str | None = None,
     heading_to_goal: float | None = None,
+    viable: bool = False,
     params: Params | None = None,
     allow_params_mismatch: bool = False,
     provider: str = "cpu",
@@ -324,6 +325,8 @@ def simulate(
     ``ValueError``): ``"zero"``, ``"random"``, ``"adversarial"``, ``"reference"``
     or ``"policy"`` (the default). ``init="crossing"`` (Dubins): starts in C whose
     straight segment to the goal crosses the obstacle; ``heading_to_goal`` (radians)
-    keeps their headings within that much of the direction to the goal. The true
+    keeps their headings within that much of the direction to the goal, and
+    ``viable`` keeps only starts from which some control stays out of U (the
+    simulator's conservative viability test; ``--viable``). The true
     system is lcbc-sim's, or ``params``; a bundle trained with other parameters
     raises ``ValueError`` unless ``allow_params_mismatch`` (as ``verify``)."""

@@ -134,3 +134,14 @@ def test_simulate_crossing_starts():
         lcbc.simulate("pendulum", controller="reference", init="crossing")
     with pytest.raises(ValueError, match="crossing"):
         lcbc.simulate("dubins", controller="reference", init="C", heading_to_goal=0.2)
+
+
+def test_simulate_viable_crossing_starts():
+    kw = dict(controller="reference", init="crossing", episodes=300, steps=1, seed=4)
+    starts = lambda r: np.array([ep["initial_state"] for ep in r["per_episode"]])  # noqa: E731
+    plain = lcbc.simulate("dubins", **kw)
+    assert "viable_starts" not in plain and not lcbc.viable("dubins", starts(plain)).all()
+    r = lcbc.simulate("dubins", viable=True, **kw)
+    assert r["viable_starts"] is True and lcbc.viable("dubins", starts(r)).all()
+    with pytest.raises(ValueError, match="crossing"):
+        lcbc.simulate("dubins", controller="reference", init="C", viable=True)

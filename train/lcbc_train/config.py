@@ -235,7 +235,12 @@ class PretrainConfig(_Config):
     """Frames to pretrain on (random-action episodes; a different seed than the
     world-model data)."""
     mask_ratio: float = 0.75
-    """Fraction of patches hidden from the encoder."""
+    """Fraction of patches hidden from the encoder. 0 = a plain auto-encoder: every
+    patch is seen and every patch is reconstructed (the loss covers all of them).
+    With a small moving object (the Dubins car lies in one or two of 16 patches)
+    masked auto-encoding gives the encoder no reason to encode where the object is
+    (a hidden car patch cannot be predicted from the others, a seen one is not a
+    target); reconstructing the seen car's anti-aliased edges does."""
     decoder_dim: int = 64
     """Width of the (discarded) MAE decoder."""
     decoder_depth: int = 1
@@ -263,8 +268,19 @@ class PretrainConfig(_Config):
     one step (ARCHITECTURE.md, "The certificate"). The true state labels pretraining
     frames only; the frozen encoder still reads frames."""
 
+    probe_states: int = 20000
+    """Uniform states of D the resolution probe reads after pretraining (a seventh held
+    out; 0 = no probe): an MLP from the tokens and proprio to the state, and the move test
+    (``lcbc_train.probe``; metrics only, the encoder is not changed)."""
+    probe_steps: int = 3000
+    """Adam steps of the resolution probe's MLP."""
+
     def validate(self, path: str) -> None:
         _check_float(f"{path}.probe_weight", self.probe_weight, 0.0)
+        _check_int(f"{path}.probe_states", self.probe_states, 0)
+        if 0 < self.probe_states < 14:
+            _fail(f"{path}.probe_states", f"must be 0 or at least 14, got {self.probe_states}")
+        _check_int(f"{path}.probe_steps", self.probe_steps, 1)
         _check_float(f"{path}.mask_ratio", self.mask_ratio, 0.0, 1.0, hi_open=True)
         _check_int(f"{path}.decoder_dim", self.decoder_dim, 4)
         _check_int(f"{path}.decoder_depth", self.decoder_depth, 1)
@@ -803,10 +819,10 @@ def safety_section(env: str) -> SafetySection:
                          loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20, shield_stay_in_c=True),
                          train=SafetyTrainConfig(max_steps=2000, policy_lr_factor=1.0),
                          dagger=SafetyDaggerConfig(rounds=10, final_lr_factor=0.3),
-                         # Not yet for Dubins: its small encoder does not resolve the state at the
-                         # scale of one step (ARCHITECTURE.md, "The certificate"), so B cannot be
-                         # fine-tuned to the true one-step condition on it.
-                         certify=CertifyConfig(enabled=False))
+                         # Dubins' certified set is most of D (the pendulum's is a sliver), so a
+                         # uniform pool already covers it: fewer, smaller rounds with one jittered
+                         # copy (24 rounds of 40 000 with 6 copies took 169 s a round here)
+                         certify=CertifyConfig(rounds=12, pool=20000, jitter=1))
 
 
 @dataclass
@@ -867,7 +883,11 @@ def preset(env: str, name: str = "cpu") -> RunConfig:
         return RunConfig(
             name=f"{env}-cpu", env=env, safety=safety_section(env),
             encoder=EncoderConfig(kind="small"),
-            pretrain=PretrainConfig(data=DataConfig(env=env, episodes=200, seed=1000)),
+            pretrain=(PretrainConfig(data=DataConfig(env=env, episodes=200, seed=1000)) if env == "pendulum"
+                      # Dubins: the car must be resolved at the scale of one step (ARCHITECTURE.md,
+                      # "The certificate"): a plain auto-encoder with the state probe, longer
+                      else PretrainConfig(data=DataConfig(env=env, episodes=600, seed=1000), mask_ratio=0.0,
+                                          steps=2000, probe_weight=10.0)),
             dynamics=TrainDynamicsConfig(
                 data=DataConfig(env=env, episodes=1000, steps=50, seed=0),
                 model=DynamicsConfig(proprio_periodic=periodic),

@@ -19,9 +19,10 @@ from .dynamics import LatentDynamics, wrap_angle
 
 def mae_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
              foreground: torch.Tensor | None = None, foreground_weight: float = 1.0) -> torch.Tensor:
-    """Weighted MSE on the hidden patches only.
+    """Weighted MSE on the patches in the loss (the hidden ones; every patch for a
+    plain auto-encoder).
 
-    pred, target ``[N,T,K]`` (K pixels per patch), mask ``[N,T]`` (1 = hidden),
+    pred, target ``[N,T,K]`` (K pixels per patch), mask ``[N,T]`` (1 = in the loss),
     foreground ``[N,T,K]`` bool: pixels that are not background get
     ``foreground_weight`` (frames are mostly background).
     """

@@ -1,6 +1,7 @@
 """Stage 1: the frozen encoder.
 
-``small``: masked auto-encoding on random-action frames rendered by ``lcbc``
+``small``: masked auto-encoding (or, with ``mask_ratio = 0``, plain
+auto-encoding) on random-action frames rendered by ``lcbc``
 (a different seed than the world-model data), then frozen. ``dinov2``: the
 local ViT-S/14 weights are loaded, the position table resampled to the input
 grid, and the result stored in the same checkpoint format (no training).
@@ -20,6 +21,7 @@ from .config import EncoderConfig, RunConfig
 from .data import encode_frames, linear_probe, pretrain_frames, state_features
 from .encoder import MaskedAutoencoder, SmallViT, build_encoder, freeze
 from .losses import mae_loss
+from .probe import resolution_probe
 from .runs import (Timer, environment, load_checkpoint, lr_at, save_checkpoint, seed_everything,
                    setup_torch, stage_dir, write_json)
 
@@ -64,15 +66,22 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
         gen = torch.Generator(device=device).manual_seed(cfg.seed)
         p = cfg.encoder.small.patch
 
-        def loss_on(batch: np.ndarray, generator: torch.Generator) -> torch.Tensor:
+        def loss_on(batch: np.ndarray, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor | None]:
+            """The reconstruction loss, and the whole frame's tokens when it computed them."""
             x = torch.from_numpy(batch).to(device)
-            pred, mask = mae(x, pc.mask_ratio, generator)
+            tokens = None
+            if pc.mask_ratio == 0.0:  # a plain auto-encoder: every patch seen and reconstructed
+                tokens = enc(x)
+                pred = mae.decode(tokens)
+                mask = torch.ones(pred.shape[:2], device=device)
+            else:
+                pred, mask = mae(x, pc.mask_ratio, generator)
             target = mae.patchify(x)
             fg = (x.to(torch.int16) - bg.to(device)).abs().amax(dim=-1) > 8  # [N,S,S]
             n, g = fg.shape[0], enc.grid
             fg = fg.reshape(n, g, p, g, p).permute(0, 1, 3, 2, 4).reshape(n, g * g, p * p)
             fg = fg.repeat_interleave(3, dim=-1)
-            return mae_loss(pred, target, mask, fg, pc.foreground_weight)
+            return mae_loss(pred, target, mask, fg, pc.foreground_weight), tokens
 
         history = []
         mae.train()
@@ -81,9 +90,11 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
                 group["lr"] = lr_at(step, pc.steps, pc.lr, pc.warmup_steps)
             idx = rng.integers(0, len(train), size=pc.batch_size)
             batch = train[idx]
-            loss = loss_on(batch, gen)
+            loss, tokens = loss_on(batch, gen)
             if pc.probe_weight > 0:
-                z = enc(torch.from_numpy(batch).to(device)).reshape(len(idx), -1)
+                if tokens is None:
+                    tokens = enc(torch.from_numpy(batch).to(device))
+                z = tokens.reshape(len(idx), -1)
                 ti = torch.from_numpy(idx)
                 w = in_d[ti].float()[:, None]
                 err = ((probe(z) - feats[ti]) ** 2 * w).sum() / (w.sum() * feats.shape[1]).clamp_min(1.0)
@@ -97,7 +108,7 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
         mae.eval()
         with torch.no_grad():
             vgen = torch.Generator(device=device).manual_seed(999)
-            vals = [float(loss_on(val[i:i + 256], vgen)) for i in range(0, len(val), 256)]
+            vals = [float(loss_on(val[i:i + 256], vgen)[0]) for i in range(0, len(val), 256)]
         enc = mae.encoder.to("cpu")
         # the probe: the state read linearly from the frozen tokens, fitted on training
         # frames and scored on the held-out ones (never the head trained above)
@@ -108,9 +119,15 @@ def pretrain_encoder(cfg: RunConfig, run: str | Path, log=print) -> dict:
                                          encode_frames(enc, val, torch.device("cpu")).numpy(),
                                          states[-n_val:], pc.data.env)
         log(f"pretrain-encoder: linear probe on held-out frames {probe_metrics}")
+        resolution = None
+        if pc.probe_states > 0:
+            held = pc.probe_states // 7
+            resolution = resolution_probe(enc, pc.data.env, seed=cfg.seed, states=pc.probe_states, held_out=held,
+                                          steps=pc.probe_steps, moves=min(1000, held), log=log)
         metrics = {"kind": "small", "trained": True,
-                   "objective": "masked auto-encoding" + (" + state probe" if pc.probe_weight > 0 else ""),
-                   "probe": probe_metrics,
+                   "objective": ("masked auto-encoding" if pc.mask_ratio > 0 else "auto-encoding")
+                   + (" + state probe" if pc.probe_weight > 0 else ""),
+                   "probe": probe_metrics, "resolution_probe": resolution,
                    "frames": int(len(train)), "held_out_frames": int(n_val),
                    "final_loss": history[-1]["loss"], "held_out_loss": float(np.mean(vals)),
                    "history": history, "seconds": timer(), "environment": environment()}

@@ -21,6 +21,7 @@ from lcbc_train.config import (RunConfig, SafetyConfig, SafetyDaggerConfig, Safe
 
 WM_TINY = ["--set", "pretrain.steps=4", "--set", "pretrain.batch_size=16", "--set", "pretrain.data.episodes=4",
            "--set", "pretrain.data.steps=10", "--set", "pretrain.warmup_steps=1",
+           "--set", "pretrain.probe_states=140", "--set", "pretrain.probe_steps=5",
            "--set", "dynamics.data.episodes=6", "--set", "dynamics.data.steps=12", "--set", "dynamics.steps=4",
            "--set", "dynamics.batch_size=8", "--set", "dynamics.warmup_steps=1", "--set", "dynamics.eval_windows=16",
            "--set", "dynamics.model.depth=1", "--set", "export.parity_batch=2"]

@@ -11,6 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+import lcbc
 from lcbc_train import cli
 from lcbc_train.config import (DataConfig, DynamicsConfig, RunConfig, SmallEncoderConfig, apply_overrides,
                                describe, preset)
@@ -23,6 +24,7 @@ from lcbc_train.losses import world_model_loss
 
 TINY = ["--set", "pretrain.steps=6", "--set", "pretrain.batch_size=16", "--set", "pretrain.data.episodes=4",
         "--set", "pretrain.data.steps=10", "--set", "pretrain.warmup_steps=2",
+        "--set", "pretrain.probe_states=140", "--set", "pretrain.probe_steps=5",
         "--set", "dynamics.data.episodes=8", "--set", "dynamics.data.steps=12", "--set", "dynamics.steps=6",
         "--set", "dynamics.batch_size=8", "--set", "dynamics.warmup_steps=2", "--set", "dynamics.eval_windows=32",
         "--set", "dynamics.model.depth=1"]
@@ -86,6 +88,10 @@ def test_pipeline_outputs(tiny_run: Path):
         assert (tiny_run / stage / "metrics.json").is_file()
     enc = load_file(str(tiny_run / "encoder" / "encoder.safetensors"))
     assert "patch_embed.weight" in enc
+    probe = json.loads((tiny_run / "encoder" / "metrics.json").read_text())["resolution_probe"]
+    assert probe["states"] == 120 and probe["held_out"] == 20 and probe["move"]["states"] == 20
+    assert set(probe["rmse"]) == {"x_m", "y_m", "theta_rad", "turning_circle_barrier"}
+    assert all(np.isfinite(v) for v in probe["rmse"].values())
     m = json.loads((tiny_run / "dynamics" / "metrics.json").read_text())["held_out"]
     for key in ("latent_mse", "copy_last_mse", "ratio_to_copy", "proprio_rmse"):
         assert set(m[key]) == {"1_step", "2_step", "3_step"}
@@ -128,6 +134,23 @@ def test_onnx_contract_and_parity(tiny_run: Path):
     got = session(ex / "dynamics.onnx").run(["next_tokens"], feeds)[0]
     ref = np.array(par["dynamics"]["outputs"]["next_tokens"]["data"], np.float32).reshape(got.shape)
     assert np.abs(got - ref).max() <= 1e-4
+
+
+def test_plain_auto_encoding_reconstructs_every_patch(tmp_path: Path):
+    from lcbc_train.encoder import MaskedAutoencoder, SmallViT
+    torch.manual_seed(0)
+    mae = MaskedAutoencoder(SmallViT(SmallEncoderConfig()), 16, 1)
+    frames = torch.from_numpy(np.asarray(lcbc.render("dubins", lcbc.sample("dubins", "D", 3, seed=0), 64)))
+    pred, mask = mae(frames, 0.0)
+    assert pred.shape == (3, 16, 16 * 16 * 3) and bool((mask == 1).all())
+    assert torch.equal(pred, mae.decode(mae.encoder(frames)))  # nothing hidden: the whole frame's tokens
+    _, masked = mae(frames, 0.75)
+    assert int(masked.sum()) == 3 * 12
+    run = tmp_path / "ae"
+    args = ["--env", "dubins", "--threads", "1", *TINY, "--set", "pretrain.mask_ratio=0", "--set", "pretrain.probe_weight=1"]
+    assert run_cli("pretrain-encoder", "--run", str(run), *args) == 0
+    m = json.loads((run / "encoder" / "metrics.json").read_text())
+    assert m["objective"] == "auto-encoding + state probe" and np.isfinite(m["held_out_loss"])
 
 
 def test_same_seed_same_weights(tmp_path: Path):

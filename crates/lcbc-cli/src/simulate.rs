@@ -32,6 +32,11 @@ pub struct SimulateArgs {
     /// to the goal (default: uniform headings).
     #[arg(long, value_name = "TOL")]
     pub heading_to_goal: Option<f64>,
+    /// With `--init crossing`: only viable starts (some control keeps the car
+    /// out of U forever, by lcbc-sim's conservative test), the paper's safe
+    /// starts.
+    #[arg(long)]
+    pub viable: bool,
     /// The nominal controller fed to the filter (only with `--controller
     /// filtered`; default: policy, the bundle's π).
     #[arg(long, value_enum)]
@@ -93,11 +98,15 @@ pub fn run(args: &SimulateArgs, search: &Search) -> Result<u8> {
             SetKind::C,
             Some(Crossing {
                 heading_to_goal: args.heading_to_goal,
+                viable: args.viable,
             }),
         ),
     };
     if args.heading_to_goal.is_some() && crossing.is_none() {
         anyhow::bail!("--heading-to-goal needs --init crossing");
+    }
+    if args.viable && crossing.is_none() {
+        anyhow::bail!("--viable needs --init crossing");
     }
     let sc = Scenario {
         nominal: args.nominal,
@@ -133,13 +142,14 @@ fn text_summary(r: &SimulateReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "lcbc simulate: env={} controller={}{} init={} episodes={n} steps={} seed={}",
+        "lcbc simulate: env={} controller={}{} init={}{} episodes={n} steps={} seed={}",
         r.env,
         r.controller,
         r.nominal
             .as_ref()
             .map_or(String::new(), |s| format!(" nominal={s}")),
         r.init,
+        if r.viable_starts { " (viable)" } else { "" },
         r.steps,
         r.seed,
     );

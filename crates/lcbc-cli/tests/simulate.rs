@@ -234,6 +234,42 @@ fn crossing_starts_cross_the_obstacle() {
     // generic starts in C mostly do not cross
     let c = starts(&json(&dubins_reference(&["--init", "C"])));
     assert!(c.iter().any(|s| !crosses_obstacle(&p, s)));
+    // --viable: every start viable, and some of the plain draws were not (headings at
+    // the obstacle from next to U); without it the report does not name the field
+    let env = Env::Dubins(p);
+    let many = |extra: &[&str]| {
+        let mut args = vec![
+            "simulate",
+            "--env",
+            "dubins",
+            "--controller",
+            "reference",
+            "--episodes",
+            "400",
+            "--steps",
+            "1",
+            "--seed",
+            "5",
+            "--json",
+            "--init",
+            "crossing",
+        ];
+        args.extend_from_slice(extra);
+        json(&lcbc(&args))
+    };
+    let plain = many(&[]);
+    assert!(plain.get("viable_starts").is_none());
+    assert!(starts(&plain)
+        .iter()
+        .any(|s| !lcbc_sim::sets::viability::viable(&env, s)));
+    let r = many(&["--viable"]);
+    assert_eq!(r["viable_starts"], true);
+    for s in &starts(&r) {
+        assert!(
+            crosses_obstacle(&p, s) && lcbc_sim::sets::viability::viable(&env, s),
+            "{s:?}"
+        );
+    }
 }
 
 #[test]
@@ -242,6 +278,7 @@ fn crossing_flags_are_checked() {
         vec!["--init", "crossing", "--heading-to-goal", "-0.1"],
         vec!["--init", "crossing", "--heading-to-goal", "4"],
         vec!["--init", "C", "--heading-to-goal", "0.2"],
+        vec!["--init", "C", "--viable"],
         vec!["--init", "sideways"],
     ] {
         let out = dubins_reference(&extra);

@@ -591,6 +591,10 @@ pub struct SimulateReport {
     pub init: String,
     /// With crossing starts, the heading tolerance.
     pub heading_to_goal: Option<f64>,
+    /// With crossing starts, whether only viable ones were drawn (written
+    /// only when true).
+    #[serde(skip_serializing_if = "std::ops::Not::not", default)]
+    pub viable_starts: bool,
     /// Steps per episode.
     pub steps: usize,
     /// The seed.

@@ -108,7 +108,15 @@ pub struct Crossing {
     /// Headings within ± this many radians of the direction to the goal
     /// (`[0, π]`); `None`: uniform headings.
     pub heading_to_goal: Option<f64>,
+    /// Only starts that lcbc-sim's viability test accepts
+    /// ([`lcbc_sim::sets::viability::viable`]: some control keeps the car out
+    /// of U forever), by rejection of at most [`VIABLE_TRIES`] draws: the
+    /// paper's safe starts, from which a filter can be asked to stay out of U.
+    pub viable: bool,
 }
+
+/// Draws of a crossing start before `viable` gives up on one.
+pub const VIABLE_TRIES: usize = 10_000;
 
 /// The scenario of a run besides [`Options`]: the nominal, the crossing
 /// starts and the true system; the default is [`simulate`]'s behaviour.
@@ -206,6 +214,7 @@ struct Plan {
     nominal: Nominal,
     start: Start,
     heading_to_goal: Option<f64>,
+    viable: bool,
     steps: usize,
     seed: u64,
 }
@@ -217,9 +226,24 @@ const NOMINAL_STREAM: u64 = 0x6E6F_6D69_6E61_6C00; // "nominal\0"
 fn draw_start(env: &Env, plan: &Plan, rng: &mut Rng, out: &mut Vec<f64>) -> Result<()> {
     match (plan.start, env) {
         (Start::Set(kind), _) => env.sample_one(kind, rng, out)?,
-        (Start::Crossing, Env::Dubins(p)) => out.extend_from_slice(
-            &lcbc_sim::sets::dubins::sample_crossing(p, plan.heading_to_goal, rng)?,
-        ),
+        (Start::Crossing, Env::Dubins(p)) => {
+            let draw = |rng: &mut Rng| {
+                lcbc_sim::sets::dubins::sample_crossing(p, plan.heading_to_goal, rng)
+            };
+            let mut s = draw(rng)?;
+            let mut tries = 1;
+            while plan.viable && !lcbc_sim::sets::viability::viable(env, &s) {
+                if tries == VIABLE_TRIES {
+                    anyhow::bail!(
+                        "no viable crossing start in {VIABLE_TRIES} draws (--heading-to-goal {:?})",
+                        plan.heading_to_goal
+                    );
+                }
+                s = draw(rng)?;
+                tries += 1;
+            }
+            out.extend_from_slice(&s);
+        }
         (Start::Crossing, Env::Pendulum(_)) => {
             anyhow::bail!("--init crossing is for the Dubins car only")
         }
@@ -543,6 +567,7 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
             None => Start::Set(opts.init),
         },
         heading_to_goal: sc.crossing.and_then(|c| c.heading_to_goal),
+        viable: sc.crossing.is_some_and(|c| c.viable),
         steps,
         seed: opts.seed,
     };
@@ -720,6 +745,7 @@ fn build_report(
         }
         .into(),
         heading_to_goal: plan.heading_to_goal,
+        viable_starts: plan.viable,
         steps: opts.steps,
         seed: opts.seed,
         summary: SimulateCounts {

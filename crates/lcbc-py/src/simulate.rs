@@ -1,6 +1,6 @@
 //! `lcbc.simulate(...)`: `lcbc simulate` as a Python function, with the
 //! nominal fed to the filter (`nominal=`) and the Dubins crossing starts
-//! (`init="crossing"`, `heading_to_goal=`).
+//! (`init="crossing"`, `heading_to_goal=`, `viable=`).
 //!
 //! A thin layer over [`lcbc_report::simulate::run`] (run with the GIL
 //! released): the report dict is what `summary.json` holds, plus
@@ -49,7 +49,7 @@ fn parse_nominal(name: &str) -> PyResult<Nominal> {
 /// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
 /// `residual (T,)` (NaN where none) and `residual_alarm (T,)`.
 #[pyfunction]
-#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, params=None, allow_params_mismatch=false, provider="cpu"))]
+#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, viable=false, params=None, allow_params_mismatch=false, provider="cpu"))]
 #[allow(clippy::too_many_arguments)]
 fn simulate<'py>(
     py: Python<'py>,
@@ -65,6 +65,7 @@ fn simulate<'py>(
     progress: bool,
     nominal: Option<&str>,
     heading_to_goal: Option<f64>,
+    viable: bool,
     params: Option<&Bound<'py, PyAny>>,
     allow_params_mismatch: bool,
     provider: &str,
@@ -75,10 +76,19 @@ fn simulate<'py>(
         .parse()
         .map_err(|e: lcbc_sim::SimError| value_err(e.to_string()))?;
     let (init, crossing) = if init.eq_ignore_ascii_case("crossing") {
-        (SetKind::C, Some(Crossing { heading_to_goal }))
+        (
+            SetKind::C,
+            Some(Crossing {
+                heading_to_goal,
+                viable,
+            }),
+        )
     } else {
         if heading_to_goal.is_some() {
             return Err(value_err("heading_to_goal needs init=\"crossing\"".into()));
+        }
+        if viable {
+            return Err(value_err("viable needs init=\"crossing\"".into()));
         }
         let kind: SetKind = init
             .parse()

@@ -83,9 +83,22 @@ class MaskedAutoencoder(nn.Module):
         x = x.reshape(n, g, p, g, p, c).permute(0, 1, 3, 2, 4, 5)
         return x.reshape(n, g * g, p * p * c)
 
+    def decode(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Every patch's pixels ``[N,T,p*p*3]`` from the tokens of the whole frame."""
+        y = self.decoder_embed(tokens) + self.decoder_pos
+        for blk in self.decoder_blocks:
+            y = blk(y)
+        return self.decoder_pred(self.decoder_norm(y))
+
     def forward(self, frames: torch.Tensor, mask_ratio: float,
                 generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Returns (predicted pixels ``[N,T,p*p*3]``, mask ``[N,T]`` 1 = hidden)."""
+        """Returns (predicted pixels ``[N,T,p*p*3]``, mask ``[N,T]`` 1 = in the loss).
+
+        ``mask_ratio = 0`` is a plain auto-encoder: nothing is hidden and every
+        patch is in the loss (the mask is all ones)."""
+        if mask_ratio == 0.0:
+            pred = self.decode(self.encoder(frames))
+            return pred, torch.ones(pred.shape[:2], device=pred.device)
         enc = self.encoder
         x = enc.embed(frames)
         n, t, d = x.shape
