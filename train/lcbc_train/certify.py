@@ -330,8 +330,8 @@ def fine_tune_dynamics(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, po
         nn.utils.clip_grad_norm_(dyn.parameters(), 1.0)
         opt.step()
         if (step + 1) % 250 == 0:
-            log(f"certify: d step {step + 1}/{cc.dyn_steps}: latent {float(l_lat):.4f} proprio {float(l_prop):.4f} "
-                f"B {float(l_b):.2e}  {timer():.0f}s")
+            log(f"certify: d step {step + 1}/{cc.dyn_steps}: latent {float(l_lat.detach()):.4f} "
+                f"proprio {float(l_prop.detach()):.4f} B {float(l_b.detach()):.2e}  {timer():.0f}s")
     dyn.eval()
     for prm in dyn.parameters():
         prm.requires_grad_(False)

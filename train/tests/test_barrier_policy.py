@@ -81,15 +81,11 @@ def test_stage_outputs(bundle):
 def test_certify_stage_and_robust_manifest(bundle):
     env, run = bundle
     man = json.loads((run / "bundle" / "manifest.json").read_text())
-    if env == "dubins":  # off in its preset: the paper's bundle, no margin
-        assert not (run / "certify").exists() and "robust" not in man
-        assert man["alpha"] == safety_preset("dubins").loss.alpha
-        return
     m = json.loads((run / "certify" / "metrics.json").read_text())
     assert [r["round"] for r in m["barrier"]["rounds"]] == [1, 2]
     assert m["dynamics"]["windows"] > 0 and m["dynamics"]["after"]["n"] > 0
     robust = json.loads((run / "certify" / "robust.json").read_text())
-    assert man["robust"] == robust and man["alpha"] == safety_preset("pendulum").certify.alpha
+    assert man["robust"] == robust and man["alpha"] == safety_preset(env).certify.alpha
     assert robust["epsilon"] >= 0 and robust["delta"] == 0.1 and 0 < robust["n"] <= 64
     # the bundle's B and d are the certify stage's: its B differs from the barrier stage's
     from lcbc_train.barrier_policy import load_safety
