@@ -175,6 +175,12 @@ fn nominal_needs_the_filtered_controller() {
 }
 
 fn dubins_reference(extra: &[&str]) -> Output {
+    dubins_reference_runs("40", "3", extra)
+}
+
+/// `lcbc simulate --env dubins --controller reference --steps 1 --json` with
+/// `episodes` episodes from `seed`, then `extra`.
+fn dubins_reference_runs(episodes: &str, seed: &str, extra: &[&str]) -> Output {
     let mut args = vec![
         "simulate",
         "--env",
@@ -182,11 +188,11 @@ fn dubins_reference(extra: &[&str]) -> Output {
         "--controller",
         "reference",
         "--episodes",
-        "40",
+        episodes,
         "--steps",
         "1",
         "--seed",
-        "3",
+        seed,
         "--json",
     ];
     args.extend_from_slice(extra);
@@ -238,24 +244,11 @@ fn crossing_starts_cross_the_obstacle() {
     // the obstacle from next to U); without it the report does not name the field
     let env = Env::Dubins(p);
     let many = |extra: &[&str]| {
-        let mut args = vec![
-            "simulate",
-            "--env",
-            "dubins",
-            "--controller",
-            "reference",
-            "--episodes",
+        json(&dubins_reference_runs(
             "400",
-            "--steps",
-            "1",
-            "--seed",
             "5",
-            "--json",
-            "--init",
-            "crossing",
-        ];
-        args.extend_from_slice(extra);
-        json(&lcbc(&args))
+            &[&["--init", "crossing"], extra].concat(),
+        ))
     };
     let plain = many(&[]);
     assert!(plain.get("viable_starts").is_none());
