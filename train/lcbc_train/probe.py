@@ -25,7 +25,7 @@ from torch import nn
 
 import lcbc
 
-from .data import encode_frames, state_features
+from .data import encode_frames, module_device, state_features
 
 MOVE = {"pendulum": 0.01, "dubins": 0.01}
 """The move test's step along the first state coordinate (rad, m): a fifth of one
@@ -78,7 +78,7 @@ def resolution_probe(encoder: nn.Module, env: str, seed: int = 0, states: int = 
     s = np.asarray(lcbc.sample(env, "D", states, seed=seed), dtype=np.float64)
     periodic = env == "dubins"
     size = encoder.frame_size
-    dev = next(iter(encoder.parameters())).device
+    dev = module_device(encoder)
 
     def inputs(st: np.ndarray) -> torch.Tensor:
         tok = encode_frames(encoder, lcbc.render(env, st, size), dev).reshape(len(st), -1)
