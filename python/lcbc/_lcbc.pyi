@@ -169,9 +169,12 @@ class Monitor:
     (NaN is not ok; ``epsilon`` is the keyword's, else the bundle's calibrated
     margin, 0 without one: the one in force is ``Monitor.epsilon``); ``filter``
     keeps a passing nominal action (``nominal_ok``), else takes the nearest passing
-    candidate of the action grid (``nominal_unsafe``), else applies the bundle's
-    policy (``backup_policy``, kind ``backup``; its verdict is recorded and it is
-    applied even if its own check fails); bad inputs, non-finite values (the
+    candidate of the action grid (``nominal_unsafe``), else applies the backup
+    (kind ``backup``; its verdict is recorded and it is applied even if its own
+    check fails): with ``backup="least_violating"`` (the default) the action with
+    the lowest predicted B(next) among the policy's and the candidates
+    (``backup_policy`` when it is the policy's, ``backup_candidate`` otherwise),
+    with ``backup="policy"`` the bundle's policy (``backup_policy``); bad inputs, non-finite values (the
     policy's action included), inference errors and missed deadlines give the
     fallback action with a reason. ``filter`` and ``step`` never raise for bad values.
 
@@ -200,6 +203,7 @@ class Monitor:
         epsilon: float | None = None,
         residual_alarm_steps: int = 3,
         provider: str = "cpu",
+        backup: str = "least_violating",
     ) -> None: ...
     @property
     def manifest(self) -> dict[str, _Any]: ...
@@ -313,6 +317,7 @@ def simulate(
     params: Params | None = None,
     allow_params_mismatch: bool = False,
     provider: str = "cpu",
+    backup: str | None = None,
 ) -> dict[str, _Any]:
     """Closed-loop episodes, as ``lcbc simulate``: the summary (``summary.json``)
     plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``
@@ -323,7 +328,9 @@ def simulate(
 
     ``nominal`` (``--nominal``; only with ``controller="filtered"``, else a
     ``ValueError``): ``"zero"``, ``"random"``, ``"adversarial"``, ``"reference"``
-    or ``"policy"`` (the default). ``init="crossing"`` (Dubins): starts in C whose
+    or ``"policy"`` (the default). ``backup`` (``--backup``; filtered only): what the
+    filter applies when no candidate passes, ``"least_violating"`` (the default) or
+    ``"policy"`` (``Monitor``'s ``backup``). ``init="crossing"`` (Dubins): starts in C whose
     straight segment to the goal crosses the obstacle; ``heading_to_goal`` (radians)
     keeps their headings within that much of the direction to the goal, and
     ``viable`` keeps only starts from which some control stays out of U (the

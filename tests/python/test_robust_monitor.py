@@ -68,7 +68,7 @@ def test_residual_alarm_steps_must_be_positive():
 
 
 def test_backup_policy(tmp_path):
-    mon = lcbc.Monitor(robust_bundle(tmp_path, 0.7))
+    mon = lcbc.Monitor(robust_bundle(tmp_path, 0.7), backup="policy")
     at(mon, 0.5)
     d = mon.filter([1.0])
     pi = 12.0 / (1.0 + math.exp(0.5)) - 6.0
@@ -76,6 +76,19 @@ def test_backup_policy(tmp_path):
     assert float(d["action"][0]) == pytest.approx(pi, abs=1e-5)
     assert d["verdict"] is not None and not d["verdict"]["ok"]
     assert d["b_next"] == pytest.approx((0.5 + 0.1 * pi) ** 2 - 1.0, abs=1e-5)
+
+
+def test_backup_least_violating_is_the_default(tmp_path):
+    # no candidate passes at eps 0.7; the candidate -4.8 (p' = 0.02) is predicted
+    # below pi's action (p' = 0.353) and is applied
+    mon = lcbc.Monitor(robust_bundle(tmp_path, 0.7))
+    at(mon, 0.5)
+    d = mon.filter([1.0])
+    assert d["reason"] == "backup_candidate" and d["kind"] == "backup" and d["overridden"]
+    assert float(d["action"][0]) == pytest.approx(-4.8, abs=1e-5)
+    assert d["b_next"] == pytest.approx(0.02 ** 2 - 1.0, abs=1e-4) and not d["verdict"]["ok"]
+    with pytest.raises(lcbc.ConfigError, match="backup"):
+        lcbc.Monitor(FIX / "analytic", backup="pi")
 
 
 def test_residual_fields():
@@ -106,7 +119,7 @@ def test_simulate_nominal_counts(nominal):
     assert s["residual_alarms"] == alarms
     for t in r["trajectories"]:
         assert t["residual"].shape == (20,) and t["residual_alarm"].dtype == np.bool_
-        assert t["reasons"].count("backup_policy") <= 20
+        assert t["reasons"].count("backup_policy") + t["reasons"].count("backup_candidate") <= 20
 
 
 def test_simulate_nominal_needs_the_filter():
@@ -114,6 +127,18 @@ def test_simulate_nominal_needs_the_filter():
         lcbc.simulate("pendulum", controller="learned", nominal="zero", bundle=str(FIX / "analytic"))
     with pytest.raises(ValueError, match="nominal"):
         lcbc.simulate("pendulum", nominal="sideways", bundle=str(FIX / "analytic"))
+
+
+def test_simulate_backup():
+    kw = dict(episodes=4, steps=30, seed=2, bundle=str(FIX / "analytic"))
+    least, policy = lcbc.simulate("pendulum", **kw), lcbc.simulate("pendulum", backup="policy", **kw)
+    assert (least["backup"], policy["backup"]) == ("least_violating", "policy")
+    assert 0 < least["summary"]["backup_candidate"] <= least["summary"]["backup"]
+    assert policy["summary"]["backup"] > 0 and policy["summary"]["backup_candidate"] == 0
+    with pytest.raises(ValueError, match="--controller filtered"):
+        lcbc.simulate("pendulum", controller="learned", backup="policy", bundle=str(FIX / "analytic"))
+    with pytest.raises(ValueError, match="backup"):
+        lcbc.simulate("pendulum", backup="pi", bundle=str(FIX / "analytic"))
 
 
 def test_simulate_crossing_starts():

@@ -106,12 +106,13 @@ def policy_violations(env: str, encode: Encode, barrier: nn.Module, policy: nn.M
     b1 = _apply(barrier, tok1, prop1).squeeze(-1)
     inside = b0 <= 0
     bad = inside & ~true_condition(b0, b1, alpha)
-    in_c = torch.from_numpy(np.asarray(lcbc.contains(env, "C", states), dtype=bool)
-                            & np.asarray(lcbc.viable(env, states), dtype=bool)).to(b0.device)
+    viable = torch.from_numpy(np.asarray(lcbc.viable(env, states), dtype=bool)).to(b0.device)
+    in_c = torch.from_numpy(np.asarray(lcbc.contains(env, "C", states), dtype=bool)).to(b0.device) & viable
     in_u = torch.from_numpy(np.asarray(lcbc.contains(env, "U", states), dtype=bool)).to(b0.device)
     return {"states": int(len(states)), "certified": int(inside.sum()), "violations": int(bad.sum()),
             "c_states": int(in_c.sum()), "c_certified": int((in_c & inside).sum()),  # viable C
-            "u_certified": int((in_u & inside).sum()), "bad_mask": bad.cpu().numpy(),
+            "u_certified": int((in_u & inside).sum()),
+            "nonviable_certified": int((~viable & inside).sum()), "bad_mask": bad.cpu().numpy(),
             "worst_slack": float((alpha * b0 - b1)[inside].min()) if bool(inside.any()) else None,
             "slack": (alpha * b0 - b1).cpu().numpy()}
 
@@ -191,7 +192,8 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
         records.append(rec)
         f = rec["fresh"]
         log(f"certify: B round {r + 1}/{cc.rounds}: fresh pool {f['states']}: certified {f['certified']} "
-            f"(C {f['c_certified']}/{f['c_states']}, U {f['u_certified']}), true violations {f['violations']}; "
+            f"(viable C {f['c_certified']}/{f['c_states']}, U {f['u_certified']}, not viable "
+            f"{f['nonviable_certified']}), true violations {f['violations']}; "
             f"pairs {rec['pairs']}; L_lie {rec['lie']:.4f} L_bar {rec['class']:.4f} L_rise {rec['rise']:.4f}  "
             f"{timer():.0f}s")
     barrier.eval()

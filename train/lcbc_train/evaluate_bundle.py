@@ -117,10 +117,11 @@ def filtered_nominals(env: str, bundle: Path, episodes: int, steps: int, seed: i
     from starts in C: per nominal, episodes that entered U and the decision counts."""
     out = {"init": "C", "episodes": episodes, "steps": steps, "seed": seed}
     for nom in nominals:
-        s = lcbc.simulate(env, controller="filtered", nominal=nom, init="C", episodes=episodes, steps=steps,
-                          seed=seed, bundle=str(bundle))["summary"]
-        out[nom] = {k: s[k] for k in ("entered_u", "kept", "overridden", "backup", "fallbacks", "decisions",
-                                      "residual_alarms", "delta_b_violations_inside")}
+        r = lcbc.simulate(env, controller="filtered", nominal=nom, init="C", episodes=episodes, steps=steps,
+                          seed=seed, bundle=str(bundle))
+        out["backup"], s = r["backup"], r["summary"]  # the monitor's default backup
+        out[nom] = {k: s[k] for k in ("entered_u", "kept", "overridden", "backup", "backup_candidate", "fallbacks",
+                                      "decisions", "residual_alarms", "delta_b_violations_inside")}
         out[nom]["kept_share"] = s["kept"] / max(1, s["decisions"])
     return out
 

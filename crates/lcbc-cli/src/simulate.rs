@@ -10,6 +10,11 @@ use lcbc_eval::bundles::Search;
 use lcbc_eval::report::{to_json, SimulateReport};
 use lcbc_eval::simulate::{ControllerKind, Crossing, Nominal, Options, Scenario, Start};
 use lcbc_eval::EXIT_OK;
+
+/// Parses `--backup` for clap.
+fn parse_backup(s: &str) -> Result<lcbc_eval::Backup, String> {
+    s.parse()
+}
 use lcbc_sim::{EnvId, SetKind};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -41,6 +46,12 @@ pub struct SimulateArgs {
     /// filtered`; default: policy, the bundle's π).
     #[arg(long, value_enum)]
     pub nominal: Option<Nominal>,
+    /// What the filter applies when no candidate passes (only with
+    /// `--controller filtered`): least-violating (the default: the lowest
+    /// predicted B(next) among π's action and the candidates) or policy (π's
+    /// action).
+    #[arg(long, value_parser = parse_backup)]
+    pub backup: Option<lcbc_eval::Backup>,
     /// Number of episodes.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,
@@ -110,6 +121,7 @@ pub fn run(args: &SimulateArgs, search: &Search) -> Result<u8> {
     }
     let sc = Scenario {
         nominal: args.nominal,
+        backup: args.backup,
         crossing,
         params: args.params.clone(),
         allow_params_mismatch: args.allow_params_mismatch,
@@ -168,7 +180,8 @@ fn text_summary(r: &SimulateReport) -> String {
         if filtered {
             out.push_str(&dl("nominal kept", m.counts.kept));
             out.push_str(&dl("overridden (nearest)", m.counts.overridden));
-            out.push_str(&dl("backup (policy)", m.counts.backup));
+            out.push_str(&dl("backup", m.counts.backup));
+            out.push_str(&dl("  of which a candidate", m.counts.backup_candidate));
         } else {
             // the monitor only watches: nothing to override
             let _ = writeln!(

@@ -222,12 +222,22 @@ fn extra_lines(s: &mut String, c: Option<&Candidates>, cv: &Coverage, what: &str
         let fe = &c.feasibility;
         let _ = writeln!(
             s,
-            "  infeasible (no candidate passes the robust check, the monitor uses pi): {} of {} \
+            "  infeasible (no candidate passes the robust check, the monitor applies its backup): {} of {} \
              (rate {}, 95 % upper {})",
             fe.infeasible,
             fe.cells,
             pct(fe.infeasible_rate),
             pct(Some(fe.infeasible_rate_upper_95)),
+        );
+        let _ = writeln!(
+            s,
+            "  backup there, true condition fails: least-violating (default) {} of {} (a candidate in {}), \
+             policy {} of {}",
+            fe.backup_least_violating_true_violations,
+            fe.infeasible,
+            fe.backup_least_violating_takes_a_candidate,
+            fe.backup_policy_true_violations,
+            fe.infeasible,
         );
         let (sg, ab) = (&c.world_model_error.signed, &c.world_model_error.abs);
         let _ = writeln!(

@@ -44,19 +44,23 @@ const DECISIONS: [&str; 4] = ["kept", "overridden", "backup", "fallbacks"];
 
 /// `simulate` with the shipped pendulum bundle, 2 episodes × 20 steps, seed 5.
 fn pendulum(extra: &[&str]) -> Output {
-    let bundle = shipped("pendulum");
+    pendulum_on(&shipped("pendulum"), ["2", "20", "5"], extra)
+}
+
+/// `simulate --env pendulum` with `bundle`, `[episodes, steps, seed]`, then `extra`.
+fn pendulum_on(bundle: &str, [episodes, steps, seed]: [&str; 3], extra: &[&str]) -> Output {
     let mut args = vec![
         "simulate",
         "--env",
         "pendulum",
         "--bundle",
-        &bundle,
+        bundle,
         "--episodes",
-        "2",
+        episodes,
         "--steps",
-        "20",
+        steps,
         "--seed",
-        "5",
+        seed,
     ];
     args.extend_from_slice(extra);
     lcbc(&args)
@@ -116,7 +120,10 @@ fn kept_rows(nominal: &str) -> Vec<([f64; 2], f64)> {
     );
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(text.contains(&format!("nominal={nominal}")), "{text}");
-    assert!(text.contains("backup (policy)"), "{text}");
+    assert!(
+        text.contains("  backup  ") && text.contains("of which a candidate"),
+        "{text}"
+    );
     let csv = std::fs::read_to_string(dir.join("trajectories.csv")).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     // episode,step,theta_rad,theta_dot_rad_s,action,in_c,in_u,b,overridden,reason
@@ -172,6 +179,44 @@ fn nominal_needs_the_filtered_controller() {
     }
     let out = pendulum(&["--nominal", "sideways"]);
     assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn the_backup_is_chosen_recorded_and_checked() {
+    // the analytic bundle (B = p^2 - 1 on theta-dot, the model ignores gravity) from D:
+    // steps with no passing candidate occur; the default backup takes a candidate in
+    // some of them, `--backup policy` never does
+    let bundle = common::fixture("analytic");
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = extra.iter().copied().chain(["--json"]).collect();
+        json(&pendulum_on(&bundle, ["4", "30", "2"], &args))
+    };
+    let (least, policy) = (run(&[]), run(&["--backup", "policy"]));
+    assert_eq!(least, run(&["--backup", "least-violating"]));
+    assert_eq!(
+        (&least["backup"], &policy["backup"]),
+        (&Value::from("least_violating"), &Value::from("policy"))
+    );
+    let (l, p) = (&least["summary"], &policy["summary"]);
+    assert!(
+        count(l, "backup_candidate") > 0 && count(l, "backup_candidate") <= count(l, "backup"),
+        "{l}"
+    );
+    assert!(
+        count(p, "backup") > 0 && count(p, "backup_candidate") == 0,
+        "{p}"
+    );
+    for s in [l, p] {
+        let total: u64 = DECISIONS.iter().map(|k| count(s, k)).sum();
+        assert_eq!(total, count(s, "decisions"));
+    }
+    // the filter's option only
+    let out = pendulum(&["--controller", "learned", "--backup", "policy"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--controller filtered"), "{err}");
+    assert_eq!(pendulum(&["--backup", "pi"]).status.code(), Some(2));
+    assert!(json(&pendulum(&["--controller", "learned", "--json"]))["backup"].is_null());
 }
 
 fn dubins_reference(extra: &[&str]) -> Output {

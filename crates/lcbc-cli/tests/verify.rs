@@ -262,6 +262,7 @@ fn analytic_candidates_match_a_hand_computation() {
     for (eps, bundle) in [
         (0.0f32, PathBuf::from(fixture("analytic"))),
         (0.25f32, with_epsilon("analytic", 0.25, "analytic-eps")),
+        (0.7f32, with_epsilon("analytic", 0.7, "analytic-eps7")),
     ] {
         let dir = tmpdir(&format!("analytic-cands-{eps}"));
         let out = lcbc(&[
@@ -271,7 +272,9 @@ fn analytic_candidates_match_a_hand_computation() {
             "--bundle",
             bundle.to_str().unwrap(),
             "--grid",
-            "9x11",
+            // at ε = 0.7 every certified cell is infeasible; 21 θ̇ points put cells at
+            // θ̇ = ±0.8, where a candidate beats π, besides θ̇ = 0, where π ties
+            if eps == 0.7 { "9x21" } else { "9x11" },
             "--actions",
             "grid",
             "--out",
@@ -288,7 +291,9 @@ fn analytic_candidates_match_a_hand_computation() {
         accounted(&r);
         assert_eq!(r["actions"]["mode"], "grid");
         assert_eq!(r["actions"]["candidates"], k);
-        assert_eq!(r["actions"]["epsilon"].as_f64().unwrap() as f32, eps);
+        // the manifest's value read into f32, rounded up (0.7 -> 0.70000005): the one in force
+        let eps_used = r["actions"]["epsilon"].as_f64().unwrap() as f32;
+        assert!(eps_used >= eps && eps_used - eps < 1e-6, "{eps_used} {eps}");
         let (head, rows) = read_csv(&dir.join("cells.csv"));
         let col = |name: &str| head.iter().position(|h| h == name).unwrap();
         let (c_th, c_w, c_rp, c_tp, c_sv, c_cert) = (
@@ -300,6 +305,9 @@ fn analytic_candidates_match_a_hand_computation() {
             col("certified"),
         );
         let (mut pairs, mut robust, mut viol, mut infeasible, mut inside) = (0, 0, 0, 0, 0);
+        // the backups where no candidate passes: pi (12 sigma(-p) - 6) and the
+        // least-violating one (lowest B_model(next), a candidate only when strictly below pi's)
+        let (mut pi_bad, mut least_bad, mut least_cand) = (0, 0, 0);
         for row in &rows {
             let (th, w): (f64, f64) = (row[c_th].parse().unwrap(), row[c_w].parse().unwrap());
             let pw = w as f32;
@@ -307,18 +315,26 @@ fn analytic_candidates_match_a_hand_computation() {
             let cert = b_now <= 0.0;
             assert_eq!(row[c_cert] == "1", cert);
             let (mut rp, mut tp, mut sv) = (0, 0, 0);
+            let (mut low, mut low_true) = (f32::INFINITY, false);
             for &a in &cands {
                 let pm = pw + a * 0.1f32;
                 let b_model = pm * pm - 1.0;
                 let nx = lcbc_sim::dynamics::pendulum::step(&p, &[th, w], f64::from(a));
                 let pt = nx[1] as f32;
                 let b_true = pt * pt - 1.0;
-                let ro = b_model + eps <= alpha * b_now;
+                let ro = b_model + eps_used <= alpha * b_now;
                 let to = b_true <= alpha * b_now;
                 rp += usize::from(ro);
                 tp += usize::from(to);
                 sv += usize::from(ro && !to);
+                if b_model < low {
+                    (low, low_true) = (b_model, to);
+                }
             }
+            let a_pi = 12.0 / (1.0 + pw.exp()) - 6.0;
+            let pm = pw + a_pi * 0.1f32;
+            let pt = lcbc_sim::dynamics::pendulum::step(&p, &[th, w], f64::from(a_pi))[1] as f32;
+            let pi_true = pt * pt - 1.0 <= alpha * b_now;
             assert_eq!(row[c_rp].parse::<usize>().unwrap(), rp, "{th} {w}");
             assert_eq!(row[c_tp].parse::<usize>().unwrap(), tp, "{th} {w}");
             assert_eq!(row[c_sv].parse::<usize>().unwrap(), sv, "{th} {w}");
@@ -328,6 +344,12 @@ fn analytic_candidates_match_a_hand_computation() {
                 robust += rp;
                 viol += sv;
                 infeasible += usize::from(rp == 0);
+                if rp == 0 {
+                    pi_bad += usize::from(!pi_true);
+                    let cand = low < pm * pm - 1.0;
+                    least_cand += usize::from(cand);
+                    least_bad += usize::from(!if cand { low_true } else { pi_true });
+                }
             }
         }
         let c = &r["candidates"];
@@ -337,6 +359,25 @@ fn analytic_candidates_match_a_hand_computation() {
         assert_eq!(c["soundness"]["violation"], viol);
         assert_eq!(c["soundness"]["error"], 0);
         assert_eq!(c["feasibility"]["infeasible"], infeasible);
+        let fe = &c["feasibility"];
+        assert_eq!(fe["backup_policy_true_violations"], pi_bad, "eps {eps}");
+        assert_eq!(
+            fe["backup_least_violating_true_violations"], least_bad,
+            "eps {eps}"
+        );
+        assert_eq!(
+            fe["backup_least_violating_takes_a_candidate"], least_cand,
+            "eps {eps}"
+        );
+        if eps == 0.7 {
+            // both backups' choices occur: the counts are not trivial
+            assert!(
+                infeasible > least_cand && least_cand > 0,
+                "{infeasible} {least_cand}"
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+            continue;
+        }
         assert_eq!(r["verdict"]["sound_violations_or_errors_inside"], viol);
         assert_eq!(r["verdict"]["criteria"]["sound_inside"], viol == 0);
         // by hand, at (θ, θ̇) = (0, 0) (cell 4·11 + 5): B = −1, the robust check is
@@ -358,6 +399,7 @@ fn analytic_candidates_match_a_hand_computation() {
     let ((v0, f0), (v1, f1)) = (soundness[0], soundness[1]);
     assert!(v0 > 0 && v1 < v0 && f1 >= f0, "{soundness:?}");
     let _ = std::fs::remove_dir_all(tmpdir("analytic-eps"));
+    let _ = std::fs::remove_dir_all(tmpdir("analytic-eps7"));
 }
 
 #[test]

@@ -7,9 +7,9 @@
 //! world model's error in B (ε = 0 is the plain condition). Both are written
 //! so that NaN (and ±Inf) is never ok. Among candidates that pass, the filter
 //! takes the one nearest (Euclidean) to the nominal action, ties to the lowest
-//! index ([`nearest_passing`]); what it does when none passes is the monitor's
-//! business (it applies the bundle's policy, see [`crate::monitor`]). All of it
-//! is deterministic.
+//! index ([`nearest_passing`]); when none passes, the monitor's backup
+//! ([`crate::monitor::Backup`]) may take the candidate with the lowest
+//! predicted B ([`least_violating`]). All of it is deterministic.
 
 /// The outcome of checking one action.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,6 +119,19 @@ pub fn nearest_passing(nominal: &[f32], candidates: &[f32], verdicts: &[Verdict]
     best.map(|(_, i)| i)
 }
 
+/// The index of the verdict with the lowest finite `b_next` (the least
+/// violation of the condition: every verdict shares `b_now`, α and ε), ties to
+/// the lowest index; `None` when no `b_next` is finite.
+pub fn least_violating(verdicts: &[Verdict]) -> Option<usize> {
+    let mut best: Option<(f32, usize)> = None;
+    for (i, v) in verdicts.iter().enumerate() {
+        if v.b_next.is_finite() && best.is_none_or(|(b, _)| v.b_next < b) {
+            best = Some((v.b_next, i));
+        }
+    }
+    best.map(|(_, i)| i)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
@@ -182,6 +195,23 @@ mod tests {
         assert_eq!(nearest_passing(&[-1.5], &c, &vs(&bn, 0.0)), Some(0));
         let bad = [0.3, f32::NAN, 0.1, 0.2, 0.5];
         assert_eq!(nearest_passing(&[0.0], &c, &vs(&bad, 0.0)), None);
+    }
+
+    #[test]
+    fn least_violating_takes_the_lowest_finite_b_next() {
+        let vs = |bn: &[f32]| -> Vec<Verdict> {
+            bn.iter()
+                .map(|&b| Verdict::new(-0.1, b, 0.5, 0.1))
+                .collect()
+        };
+        assert_eq!(least_violating(&vs(&[0.3, 0.1, f32::NAN, 0.2])), Some(1));
+        // ties to the lowest index; -inf is not finite
+        assert_eq!(
+            least_violating(&vs(&[0.2, 0.1, 0.1, f32::NEG_INFINITY])),
+            Some(1)
+        );
+        assert_eq!(least_violating(&vs(&[f32::NAN, f32::INFINITY])), None);
+        assert_eq!(least_violating(&[]), None);
     }
 
     #[test]

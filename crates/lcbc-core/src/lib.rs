@@ -37,6 +37,6 @@ pub use error::{BundleError, Error, Result, RuntimeError};
 pub use filter::Verdict;
 pub use models::{BatchEval, Context, Models};
 pub use monitor::{
-    Decision, DecisionKind, Monitor, MonitorConfig, Prediction, Reason, StepRecord, WarmUp,
+    Backup, Decision, DecisionKind, Monitor, MonitorConfig, Prediction, Reason, StepRecord, WarmUp,
 };
 pub use runtime::{onnx_runtime_log, Provider, Runtime, SessionOptions};

@@ -5,7 +5,9 @@
 //! and [`Monitor::check_many`] judge candidate actions with the robust
 //! condition `B(next) + ε <= α·B(now)`; [`Monitor::filter`] never fails and
 //! applies the nominal if it passes, else the nearest passing candidate, else
-//! π ([`Reason`] says which); every call yields one action and one
+//! the backup ([`Backup`]: by default the action among π's and the candidates
+//! that the world model expects to raise B least; [`Reason`] says which);
+//! every call yields one action and one
 //! [`StepRecord`]. Warm-up, residuals, deadlines and the fallback are
 //! specified in `docs/monitor.md`.
 
@@ -35,6 +37,53 @@ pub enum WarmUp {
     Fallback,
 }
 
+/// What to apply when neither the nominal nor any candidate passes the
+/// robust check.
+///
+/// The design's backup is π, the controller `lcbc verify` checks under the
+/// true dynamics. Where π itself fails that check (a few percent of the
+/// shipped Dubins bundle's certified cells), the action the world model
+/// expects to keep B lowest is the better bet: on that bundle the filtered
+/// reference nominal from 100 viable crossing starts entered U in 7 episodes
+/// with [`Backup::Policy`] and in 2 with [`Backup::LeastViolating`]
+/// (ARCHITECTURE.md, "The certificate"; `lcbc verify --actions grid` counts
+/// both backups' true violations where no candidate passes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Backup {
+    /// Among π's action and the candidates, the one with the lowest finite
+    /// predicted B(next) (the least violation of the robust condition); π's on
+    /// a tie, else the lowest index. [`Reason::BackupPolicy`] when π's is chosen,
+    /// [`Reason::BackupCandidate`] otherwise.
+    #[default]
+    LeastViolating,
+    /// π's action, whatever its verdict ([`Reason::BackupPolicy`]).
+    Policy,
+}
+
+impl Backup {
+    /// Its name in records and options: `least_violating` or `policy`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Backup::LeastViolating => "least_violating",
+            Backup::Policy => "policy",
+        }
+    }
+}
+
+impl std::str::FromStr for Backup {
+    type Err = String;
+    /// `least_violating` (or `least-violating`) or `policy`.
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "least_violating" | "least-violating" => Ok(Backup::LeastViolating),
+            "policy" => Ok(Backup::Policy),
+            _ => Err(format!(
+                "unknown backup {s:?}: expected least_violating or policy"
+            )),
+        }
+    }
+}
+
 /// Monitor configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MonitorConfig {
@@ -46,6 +95,9 @@ pub struct MonitorConfig {
     pub fallback_action: Option<Vec<f32>>,
     /// Behaviour with fewer than H observations.
     pub warm_up: WarmUp,
+    /// What to apply when no candidate passes (default
+    /// [`Backup::LeastViolating`]).
+    pub backup: Backup,
     /// Deadline for one step, measured from the start of `observe` (see the
     /// module docs for where it is checked); `None` = no deadline.
     pub deadline: Option<Duration>,
@@ -64,6 +116,7 @@ impl Default for MonitorConfig {
             grid_points: 21,
             fallback_action: None,
             warm_up: WarmUp::Pad,
+            backup: Backup::LeastViolating,
             deadline: None,
             epsilon: None,
             residual_alarm_steps: 3,
@@ -81,6 +134,10 @@ pub enum Reason {
     /// Neither the nominal nor any candidate passes; the bundle's policy π
     /// is applied (whether or not its own check passes).
     BackupPolicy,
+    /// Neither the nominal nor any candidate passes; the candidate with the
+    /// lowest predicted B(next), below π's, is applied
+    /// ([`Backup::LeastViolating`]).
+    BackupCandidate,
     /// Fallback: fewer than H observations (with [`WarmUp::Fallback`]).
     WarmingUp,
     /// Fallback: no observation yet (or none since [`Monitor::reset`]).
@@ -104,6 +161,7 @@ impl Reason {
             Reason::NominalOk => "nominal_ok",
             Reason::NominalUnsafe => "nominal_unsafe",
             Reason::BackupPolicy => "backup_policy",
+            Reason::BackupCandidate => "backup_candidate",
             Reason::WarmingUp => "warming_up",
             Reason::NotObserved => "not_observed",
             Reason::InvalidInput => "invalid_input",
@@ -119,7 +177,7 @@ impl Reason {
         match self {
             Reason::NominalOk => DecisionKind::Kept,
             Reason::NominalUnsafe => DecisionKind::Overridden,
-            Reason::BackupPolicy => DecisionKind::Backup,
+            Reason::BackupPolicy | Reason::BackupCandidate => DecisionKind::Backup,
             _ => DecisionKind::Fallback,
         }
     }
@@ -330,6 +388,16 @@ struct Chosen {
     action: Vec<f32>,
     verdict: Verdict,
     reason: Reason,
+}
+
+/// What one candidate batch gives [`Monitor::choose`].
+struct Batch {
+    /// The nominal's verdict, when its row rode in the batch.
+    nominal: Option<Verdict>,
+    /// The nearest passing candidate.
+    nearest: Option<Chosen>,
+    /// With none passing, the candidate with the lowest finite B(next).
+    least: Option<Chosen>,
 }
 
 impl std::fmt::Debug for Monitor {
@@ -1010,8 +1078,11 @@ impl Monitor {
     }
 
     fn finish(&mut self, d: Decision) -> Decision {
-        self.rejected_last =
-            !d.warming_up && matches!(d.reason, Reason::NominalUnsafe | Reason::BackupPolicy);
+        self.rejected_last = !d.warming_up
+            && matches!(
+                d.reason,
+                Reason::NominalUnsafe | Reason::BackupPolicy | Reason::BackupCandidate
+            );
         self.step += 1;
         self.t_start = None;
         d
@@ -1058,7 +1129,7 @@ impl Monitor {
     }
 
     /// The choice order on the clipped nominal `nom`: the nominal, the
-    /// nearest passing candidate, π's action.
+    /// nearest passing candidate, the backup ([`Backup`]).
     fn choose(&mut self, nom: &[f32]) -> std::result::Result<Chosen, Fail> {
         let h = self.models.manifest().history;
         if self.hist.len() < h && self.cfg.warm_up == WarmUp::Fallback {
@@ -1087,15 +1158,30 @@ impl Monitor {
             }
         }
         self.deadline("before the candidate batch")?;
-        let (v, c) = self.candidate_batch(nom, in_batch)?;
-        if let Some(v) = v.filter(|v| v.ok) {
+        let Batch {
+            nominal,
+            nearest,
+            least,
+        } = self.candidate_batch(nom, in_batch)?;
+        if let Some(v) = nominal.filter(|v| v.ok) {
             return Ok(Self::nominal(nom, v));
         }
-        if let Some(c) = c {
+        if let Some(c) = nearest {
             return Ok(c);
         }
         self.deadline("before the backup policy")?;
-        self.backup()
+        let pi = self.backup();
+        match (self.cfg.backup, least, pi) {
+            // the candidate only when it is predicted strictly lower than pi's
+            // action (or pi's prediction is not finite); a failing pi stays a
+            // failure (the fallback), not a reason to trust the rest of the bundle
+            (Backup::LeastViolating, Some(c), Ok(p))
+                if !p.verdict.b_next.is_finite() || c.verdict.b_next < p.verdict.b_next =>
+            {
+                Ok(c)
+            }
+            (_, _, pi) => pi,
+        }
     }
 
     fn nominal(nom: &[f32], verdict: Verdict) -> Chosen {
@@ -1106,8 +1192,10 @@ impl Monitor {
         }
     }
 
-    /// One batched call over the candidates: the nearest passing one, and,
-    /// with `with_nominal`, the nominal's verdict (its row goes first).
+    /// One batched call over the candidates: the nominal's verdict (with
+    /// `with_nominal`, its row goes first), the nearest passing candidate,
+    /// and the candidate with the lowest finite B(next) (the least-violating
+    /// backup's, [`Reason::BackupCandidate`]).
     ///
     /// When the batch's last chunk has room, π's action rides along as one
     /// more row and its verdict is memoised, so a backup that follows costs
@@ -1117,7 +1205,7 @@ impl Monitor {
         &mut self,
         nom: &[f32],
         with_nominal: bool,
-    ) -> std::result::Result<(Option<Verdict>, Option<Chosen>), Fail> {
+    ) -> std::result::Result<Batch, Fail> {
         let ad = self.models.manifest().action_dim.max(1);
         let k = self.candidates.len() / ad;
         let first = usize::from(with_nominal);
@@ -1141,14 +1229,23 @@ impl Monitor {
             self.memo = Some((a.iter().map(|x| x.to_bits()).collect(), *v));
         }
         let cands = &self.candidates;
-        let chosen = vs.get(first..first + k).and_then(|cv| {
-            filter::nearest_passing(nom, cands, cv).map(|i| Chosen {
-                action: cands[i * ad..(i + 1) * ad].to_vec(),
-                verdict: cv[i],
-                reason: Reason::NominalUnsafe,
-            })
-        });
-        Ok((vs.first().copied().filter(|_| with_nominal), chosen))
+        let pick = |i: usize, cv: &[Verdict], reason| Chosen {
+            action: cands[i * ad..(i + 1) * ad].to_vec(),
+            verdict: cv[i],
+            reason,
+        };
+        let cv = vs.get(first..first + k).unwrap_or(&[]);
+        let nearest =
+            filter::nearest_passing(nom, cands, cv).map(|i| pick(i, cv, Reason::NominalUnsafe));
+        let least = match nearest {
+            None => filter::least_violating(cv).map(|i| pick(i, cv, Reason::BackupCandidate)),
+            Some(_) => None,
+        };
+        Ok(Batch {
+            nominal: vs.first().copied().filter(|_| with_nominal),
+            nearest,
+            least,
+        })
     }
 
     /// π's action at the latest observation, clipped into the box (the

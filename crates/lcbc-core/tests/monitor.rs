@@ -7,7 +7,7 @@ mod common;
 use std::time::Duration;
 
 use lcbc_core::{
-    Bundle, DecisionKind, Models, Monitor, MonitorConfig, Reason, SessionOptions, WarmUp,
+    Backup, Bundle, DecisionKind, Models, Monitor, MonitorConfig, Reason, SessionOptions, WarmUp,
 };
 
 fn analytic(cfg: MonitorConfig) -> Monitor {
@@ -74,8 +74,30 @@ fn out_of_box_nominal_is_clipped_and_flagged() {
 }
 
 #[test]
-fn no_passing_candidate_applies_the_policy() {
+fn no_passing_candidate_applies_the_least_violating_candidate() {
     let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 5.0, 3);
+    // B = 24, no candidate passes (below); pi's action (-5.92) gives p' = 4.408, the
+    // candidate -6 gives p' = 4.4, the lowest B(next) of all: the default backup takes it
+    let d = m.filter(&[3.0]);
+    assert_eq!(d.reason, Reason::BackupCandidate);
+    assert_eq!(d.reason.as_str(), "backup_candidate");
+    assert_eq!(d.kind, DecisionKind::Backup);
+    assert!(!d.reason.is_fallback() && d.overridden);
+    assert_eq!(d.action, vec![-6.0]);
+    let v = d.verdict.unwrap();
+    assert!(!v.ok);
+    assert!((v.b_next - (4.4f32 * 4.4 - 1.0)).abs() < 1e-4, "{v:?}");
+    let pi = m.policy_action().unwrap();
+    assert!(v.b_next < m.check(&pi).unwrap().b_next);
+}
+
+#[test]
+fn no_passing_candidate_applies_the_policy() {
+    let mut m = analytic(MonitorConfig {
+        backup: Backup::Policy,
+        ..MonitorConfig::default()
+    });
     warm(&mut m, 5.0, 3);
     // B = 24, pass iff B(next) <= 12: p' in [4.4, 5.6] gives B(next) >= 18.36, no candidate passes
     let d = m.filter(&[3.0]);
@@ -401,6 +423,16 @@ fn reference_decision(m: &mut Monitor, nominal: f32) -> (Reason, u32, u32) {
     }
     let a = m.policy_action().unwrap()[0].clamp(-6.0, 6.0);
     let v = m.check(&[a]).unwrap();
+    // the least-violating backup: the lowest B(next) of the candidates (lowest
+    // index on a tie) when it is strictly below pi's
+    let low = (0..cands.len()).fold(0, |j, i| if vs[i].b_next < vs[j].b_next { i } else { j });
+    if vs[low].b_next < v.b_next {
+        return (
+            Reason::BackupCandidate,
+            cands[low].to_bits(),
+            vs[low].b_next.to_bits(),
+        );
+    }
     (Reason::BackupPolicy, a.to_bits(), v.b_next.to_bits())
 }
 
@@ -448,7 +480,7 @@ fn a_refused_nominal_is_checked_inside_the_next_candidate_batch() {
     let (k, o, b) = (
         Reason::NominalOk,
         Reason::NominalUnsafe,
-        Reason::BackupPolicy,
+        Reason::BackupCandidate,
     );
     assert_eq!(reasons, [k, o, o, k, o, b, b, k]);
     // the refusal after a kept step: the nominal's chunk, then the batch (21 candidates

@@ -10,7 +10,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use lcbc_core::{Bundle, DecisionKind, Error, Monitor, MonitorConfig, Reason};
+use lcbc_core::{Backup, Bundle, DecisionKind, Error, Monitor, MonitorConfig, Reason};
 use serde_json::json;
 
 /// A scratch copy of the analytic bundle whose manifest carries `robust.epsilon = eps`
@@ -90,7 +90,11 @@ fn manifest_epsilon_large_falls_back_to_the_policy() {
     // ε = 0.7: the lowest B(next) on the grid is −0.9996 (a = −4.8, p' = 0.02),
     // which needs ε <= 0.6246: no candidate passes, π(0.5) = −1.4695 is applied
     let dir = robust_bundle(0.7);
-    let mut m = monitor_at(&dir, MonitorConfig::default());
+    let policy = || MonitorConfig {
+        backup: Backup::Policy,
+        ..MonitorConfig::default()
+    };
+    let mut m = monitor_at(&dir, policy());
     at(&mut m, 0.5);
     let cands = m.candidates().to_vec();
     let vs = m.check_many(&cands, cands.len()).unwrap();
@@ -108,12 +112,28 @@ fn manifest_epsilon_large_falls_back_to_the_policy() {
     assert!(!v.ok, "applied although its robust check fails");
     assert_eq!(v.epsilon, m.epsilon());
     // π as the nominal: the backup is the nominal itself, not an override
-    let mut m = monitor_at(&dir, MonitorConfig::default());
+    let mut m = monitor_at(&dir, policy());
     at(&mut m, 0.5);
     let a = m.policy_action().unwrap();
     let d = m.filter(&a);
     assert_eq!(d.reason, Reason::BackupPolicy);
     assert!(!d.overridden);
+    // the default backup: the candidate a = −4.8 (B(next) −0.9996) is below π's
+    // (p' = 0.353, B(next) −0.875) and is applied, its failing verdict recorded
+    let mut m = monitor_at(&dir, MonitorConfig::default());
+    at(&mut m, 0.5);
+    let d = m.filter(&a);
+    assert_eq!(
+        (d.reason, d.kind),
+        (Reason::BackupCandidate, DecisionKind::Backup)
+    );
+    assert!(
+        (d.action[0] + 4.8).abs() < 1e-5 && d.overridden,
+        "{:?}",
+        d.action
+    );
+    let v = d.verdict.unwrap();
+    assert!(!v.ok && (v.b_next + 0.9996).abs() < 1e-4, "{v:?}");
 }
 
 #[test]

@@ -422,7 +422,7 @@ pub struct Feasibility {
     pub cells: usize,
     /// With a candidate passing the robust check.
     pub feasible: usize,
-    /// Without (the monitor falls back to π).
+    /// Without (the monitor applies its backup, `lcbc_core::Backup`).
     pub infeasible: usize,
     /// `infeasible / cells`.
     pub infeasible_rate: Option<f64>,
@@ -430,6 +430,15 @@ pub struct Feasibility {
     pub infeasible_rate_upper_95: f64,
     /// With a candidate passing the true condition.
     pub cells_with_a_true_passing_candidate: usize,
+    /// Infeasible cells where π's action fails the true condition (or is
+    /// not finite): the backup `policy`'s violations.
+    pub backup_policy_true_violations: usize,
+    /// Infeasible cells where the least-violating backup (the default: the
+    /// lowest B_model(next) among π's action and the candidates, π's on a
+    /// tie) fails the true condition (or is not finite).
+    pub backup_least_violating_true_violations: usize,
+    /// Infeasible cells where the least-violating backup takes a candidate.
+    pub backup_least_violating_takes_a_candidate: usize,
     /// In words.
     pub definition: String,
 }
@@ -587,6 +596,9 @@ pub struct SimulateReport {
     pub controller: String,
     /// The nominal fed to the filter (filtered only, else `None`).
     pub nominal: Option<String>,
+    /// The filter's backup, `least_violating` or `policy` (filtered only,
+    /// else `None`).
+    pub backup: Option<String>,
     /// The initial set (`C`, `U`, `D` or `crossing`).
     pub init: String,
     /// With crossing starts, the heading tolerance.
@@ -682,8 +694,11 @@ pub struct DecisionCounts {
     pub kept: usize,
     /// Overridden by the nearest candidate.
     pub overridden: usize,
-    /// π as backup.
+    /// The backup (neither the nominal nor any candidate passed): π's action
+    /// or, with the least-violating backup, a candidate (`backup_candidate`).
     pub backup: usize,
+    /// Of `backup`, the steps that applied a candidate rather than π's action.
+    pub backup_candidate: usize,
     /// The fallback (the monitor failed).
     pub fallbacks: usize,
     /// Residual alarm raised.

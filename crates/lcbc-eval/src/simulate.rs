@@ -125,6 +125,10 @@ pub struct Scenario {
     /// The nominal fed to the filter; `None` = π. Only with the filtered
     /// controller (an error otherwise).
     pub nominal: Option<Nominal>,
+    /// The filter's backup; `None` = the monitor's default
+    /// ([`lcbc_core::Backup::LeastViolating`]). Only with the filtered
+    /// controller (an error otherwise).
+    pub backup: Option<lcbc_core::Backup>,
     /// Draw the starts from the crossing set instead of `Options::init`
     /// (Dubins only).
     pub crossing: Option<Crossing>,
@@ -212,6 +216,7 @@ impl Loop {
 struct Plan {
     controller: ControllerKind,
     nominal: Nominal,
+    backup: lcbc_core::Backup,
     start: Start,
     heading_to_goal: Option<f64>,
     viable: bool,
@@ -234,10 +239,11 @@ fn draw_start(env: &Env, plan: &Plan, rng: &mut Rng, out: &mut Vec<f64>) -> Resu
             let mut tries = 1;
             while plan.viable && !lcbc_sim::sets::viability::viable(env, &s) {
                 if tries == VIABLE_TRIES {
-                    anyhow::bail!(
-                        "no viable crossing start in {VIABLE_TRIES} draws (--heading-to-goal {:?})",
-                        plan.heading_to_goal
-                    );
+                    let headings = match plan.heading_to_goal {
+                        Some(tol) => format!("headings within {tol} rad of the goal"),
+                        None => "uniform headings".to_string(),
+                    };
+                    anyhow::bail!("no viable crossing start in {VIABLE_TRIES} draws ({headings})");
                 }
                 s = draw(rng)?;
                 tries += 1;
@@ -497,6 +503,13 @@ fn validate(opts: &Options, sc: &Scenario) -> Result<()> {
             );
         }
     }
+    if let (Some(b), true) = (sc.backup, opts.controller != ControllerKind::Filtered) {
+        anyhow::bail!(
+            "--backup {} is the filter's: it needs --controller filtered, not {}",
+            b.as_str(),
+            controller_name(opts.controller)
+        );
+    }
     if let Some(c) = sc.crossing {
         if opts.env != EnvId::Dubins {
             anyhow::bail!("--init crossing is for the Dubins car only (--env dubins)");
@@ -541,6 +554,7 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
                         provider: opts.provider,
                         ..Default::default()
                     },
+                    backup: sc.backup.unwrap_or_default(),
                     ..MonitorConfig::default()
                 },
             )
@@ -562,6 +576,7 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
     let plan = Plan {
         controller: opts.controller,
         nominal: sc.nominal.unwrap_or(Nominal::Policy),
+        backup: sc.backup.unwrap_or_default(),
         start: match sc.crossing {
             Some(_) => Start::Crossing,
             None => Start::Set(opts.init),
@@ -657,14 +672,15 @@ fn finite_min_max(b: &[f32]) -> (Option<f32>, Option<f32>) {
 
 /// The filter's decisions of one episode: the steps whose applied action is
 /// not the nominal; the steps with the nominal kept, overridden by the
-/// nearest candidate, π as backup, the fallback (these four add up to the
+/// nearest candidate, the backup (π or a candidate), the fallback (these four add up to the
 /// steps under the filter); the steps with the residual alarm raised.
 fn decision_counts(r: &Episode) -> DecisionCounts {
     DecisionCounts {
         overrides: r.overridden.iter().filter(|o| **o).count(),
         kept: r.count_reason(Reason::NominalOk),
         overridden: r.count_reason(Reason::NominalUnsafe),
-        backup: r.count_reason(Reason::BackupPolicy),
+        backup: r.count_reason(Reason::BackupPolicy) + r.count_reason(Reason::BackupCandidate),
+        backup_candidate: r.count_reason(Reason::BackupCandidate),
         fallbacks: r.errors,
         residual_alarms: r.residual_alarm.iter().filter(|a| **a).count(),
     }
@@ -721,6 +737,7 @@ fn build_report(
                 kept: decisions.iter().map(|d| d.kept).sum(),
                 overridden: decisions.iter().map(|d| d.overridden).sum(),
                 backup: decisions.iter().map(|d| d.backup).sum(),
+                backup_candidate: decisions.iter().map(|d| d.backup_candidate).sum(),
                 fallbacks: decisions.iter().map(|d| d.fallbacks).sum(),
                 residual_alarms: decisions.iter().map(|d| d.residual_alarms).sum(),
             },
@@ -739,6 +756,7 @@ fn build_report(
         controller: controller_name(opts.controller),
         nominal: (plan.controller == ControllerKind::Filtered)
             .then(|| plan.nominal.as_str().into()),
+        backup: (plan.controller == ControllerKind::Filtered).then(|| plan.backup.as_str().into()),
         init: match plan.start {
             Start::Set(kind) => kind.as_str(),
             Start::Crossing => "crossing",

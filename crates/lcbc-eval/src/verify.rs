@@ -812,6 +812,7 @@ fn candidates_block(cells: &Cells, inside: &[usize]) -> Candidates {
     let kk = cells.n_candidates();
     let (mut robust, mut pass, mut viol, mut err) = (0usize, 0usize, 0usize, 0usize);
     let (mut cells_unsound, mut infeasible, mut true_feasible) = (0usize, 0usize, 0usize);
+    let (mut pi_bad, mut least_bad, mut least_cand) = (0usize, 0usize, 0usize);
     let mut beyond_eps = 0usize;
     let mut signed = Vec::with_capacity(inside.len() * kk);
     let eps = f64::from(cells.epsilon);
@@ -845,6 +846,28 @@ fn candidates_block(cells: &Cells, inside: &[usize]) -> Candidates {
         }
         infeasible += usize::from(!any_robust);
         true_feasible += usize::from(any_true);
+        if !any_robust {
+            // the monitor's backup here (lcbc_core::Backup): pi's action, or the
+            // candidate predicted strictly lower than it
+            let pi_ok = cells.status_true[i] == Status::Pass;
+            pi_bad += usize::from(!pi_ok);
+            let row = &cells.cand_b_model[i * kk..(i + 1) * kk];
+            let least =
+                (0..kk)
+                    .filter(|&k| row[k].is_finite())
+                    .fold(None::<usize>, |b, k| match b {
+                        Some(j) if row[j] <= row[k] => Some(j),
+                        _ => Some(k),
+                    });
+            let pi_model = cells.b_next_model[i];
+            match least.filter(|&k| !pi_model.is_finite() || row[k] < pi_model) {
+                Some(k) => {
+                    least_cand += 1;
+                    least_bad += usize::from(!cells.true_ok(i, k));
+                }
+                None => least_bad += usize::from(!pi_ok),
+            }
+        }
         cells_unsound += usize::from(unsound);
     }
     let mut abs: Vec<f64> = signed.iter().map(|d| d.abs()).collect();
@@ -874,7 +897,10 @@ fn candidates_block(cells: &Cells, inside: &[usize]) -> Candidates {
             infeasible_rate: rate(infeasible, n_in),
             infeasible_rate_upper_95: upper(infeasible, n_in),
             cells_with_a_true_passing_candidate: true_feasible,
-            definition: "certified cells where no candidate passes the robust model check (the monitor falls back to pi there)".into(),
+            backup_policy_true_violations: pi_bad,
+            backup_least_violating_true_violations: least_bad,
+            backup_least_violating_takes_a_candidate: least_cand,
+            definition: "certified cells where no candidate passes the robust model check (the monitor applies its backup there: pi's action, or by default the lowest B_model(next) among pi's action and the candidates)".into(),
         },
         world_model_error: CandidateError {
             pairs: signed.len(),

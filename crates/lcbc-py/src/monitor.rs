@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use crate::error::{core_err, input_error, BundleError, ConfigError};
 use lcbc_core::{
-    Decision, Error as CoreError, Manifest, Monitor as CoreMonitor, MonitorConfig, Runtime,
+    Backup, Decision, Error as CoreError, Manifest, Monitor as CoreMonitor, MonitorConfig, Runtime,
     SessionOptions, Verdict, WarmUp,
 };
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray};
@@ -150,10 +150,13 @@ impl Monitor {
     /// Load and check a bundle (a folder, or the name of a shipped bundle:
     /// `lcbc.bundles()`; a path that exists wins); sessions are built once
     /// here. `epsilon`: the margin of the robust check (None = the bundle's).
+    /// `backup`: what to apply when no candidate passes: "least_violating"
+    /// (default; the lowest predicted B(next) among π's action and the
+    /// candidates) or "policy" (π's action).
     /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
     /// RuntimeLoadError otherwise, never a silent fallback).
     #[new]
-    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu"))]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="least_violating"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -167,6 +170,7 @@ impl Monitor {
         epsilon: Option<f64>,
         residual_alarm_steps: usize,
         provider: &str,
+        backup: &str,
     ) -> PyResult<Self> {
         let provider: lcbc_core::Provider = provider.parse().map_err(ConfigError::new_err)?;
         let warm_up = match warm_up {
@@ -178,6 +182,7 @@ impl Monitor {
                 )))
             }
         };
+        let backup: Backup = backup.parse().map_err(ConfigError::new_err)?;
         // a positive number of milliseconds a Duration can hold (1e23 ms cannot:
         // refused with ConfigError, never a panic)
         let deadline = match deadline_ms {
@@ -205,6 +210,7 @@ impl Monitor {
             grid_points,
             fallback_action,
             warm_up,
+            backup,
             deadline,
             // checked in Rust (finite, >= 0); a value beyond f32 becomes Inf and is refused
             epsilon: epsilon.map(|e| e as f32),

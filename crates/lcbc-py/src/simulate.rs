@@ -49,7 +49,7 @@ fn parse_nominal(name: &str) -> PyResult<Nominal> {
 /// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
 /// `residual (T,)` (NaN where none) and `residual_alarm (T,)`.
 #[pyfunction]
-#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, viable=false, params=None, allow_params_mismatch=false, provider="cpu"))]
+#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, viable=false, params=None, allow_params_mismatch=false, provider="cpu", backup=None))]
 #[allow(clippy::too_many_arguments)]
 fn simulate<'py>(
     py: Python<'py>,
@@ -69,6 +69,7 @@ fn simulate<'py>(
     params: Option<&Bound<'py, PyAny>>,
     allow_params_mismatch: bool,
     provider: &str,
+    backup: Option<&str>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let provider: lcbc_core::Provider = provider.parse().map_err(value_err)?;
     let controller = parse_controller(controller)?;
@@ -117,6 +118,7 @@ fn simulate<'py>(
     };
     let sc = Scenario {
         nominal: nominal.map(parse_nominal).transpose()?,
+        backup: backup.map(str::parse).transpose().map_err(value_err)?,
         crossing,
         params: params_text(py, params)?,
         allow_params_mismatch,
