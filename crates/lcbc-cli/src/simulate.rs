@@ -10,11 +10,6 @@ use lcbc_eval::bundles::Search;
 use lcbc_eval::report::{to_json, SimulateReport};
 use lcbc_eval::simulate::{ControllerKind, Crossing, Nominal, Options, Scenario, Start};
 use lcbc_eval::EXIT_OK;
-
-/// Parses `--backup` for clap.
-fn parse_backup(s: &str) -> Result<lcbc_eval::Backup, String> {
-    s.parse()
-}
 use lcbc_sim::{EnvId, SetKind};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -85,6 +80,11 @@ pub struct SimulateArgs {
     /// Where the models run: cpu (the default) or cuda (needs onnxruntime-gpu and a GPU; an error otherwise). Recorded in the summary.
     #[arg(long, default_value = "cpu", value_parser = crate::verify::parse_provider)]
     pub provider: lcbc_eval::Provider,
+}
+
+/// Parses `--backup` for clap.
+fn parse_backup(s: &str) -> Result<lcbc_eval::Backup, String> {
+    s.parse()
 }
 
 /// Parses an env name for clap.

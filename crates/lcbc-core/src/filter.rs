@@ -119,17 +119,25 @@ pub fn nearest_passing(nominal: &[f32], candidates: &[f32], verdicts: &[Verdict]
     best.map(|(_, i)| i)
 }
 
-/// The index of the verdict with the lowest finite `b_next` (the least
-/// violation of the condition: every verdict shares `b_now`, α and ε), ties to
-/// the lowest index; `None` when no `b_next` is finite.
-pub fn least_violating(verdicts: &[Verdict]) -> Option<usize> {
+/// The index of the lowest finite predicted B(next) among the candidates'
+/// `b_next` (the least violation of the condition: they share `b_now`, α and
+/// ε), ties to the lowest index; `None` when none is finite.
+pub fn least_violating(b_next: impl IntoIterator<Item = f32>) -> Option<usize> {
     let mut best: Option<(f32, usize)> = None;
-    for (i, v) in verdicts.iter().enumerate() {
-        if v.b_next.is_finite() && best.is_none_or(|(b, _)| v.b_next < b) {
-            best = Some((v.b_next, i));
+    for (i, b) in b_next.into_iter().enumerate() {
+        if b.is_finite() && best.is_none_or(|(lo, _)| b < lo) {
+            best = Some((b, i));
         }
     }
     best.map(|(_, i)| i)
+}
+
+/// Whether the least-violating backup applies the candidate predicted at
+/// `candidate` rather than π's action predicted at `policy`: only when it is
+/// strictly lower, or π's prediction is not finite (π wins a tie). The one
+/// rule of the monitor's choice and of verify's count of it.
+pub fn backup_takes_candidate(candidate: f32, policy: f32) -> bool {
+    !policy.is_finite() || candidate < policy
 }
 
 #[cfg(test)]
@@ -199,19 +207,24 @@ mod tests {
 
     #[test]
     fn least_violating_takes_the_lowest_finite_b_next() {
-        let vs = |bn: &[f32]| -> Vec<Verdict> {
-            bn.iter()
-                .map(|&b| Verdict::new(-0.1, b, 0.5, 0.1))
-                .collect()
-        };
-        assert_eq!(least_violating(&vs(&[0.3, 0.1, f32::NAN, 0.2])), Some(1));
+        let vs = |bn: &[f32]| -> Vec<f32> { bn.to_vec() };
+        assert_eq!(least_violating(vs(&[0.3, 0.1, f32::NAN, 0.2])), Some(1));
         // ties to the lowest index; -inf is not finite
         assert_eq!(
-            least_violating(&vs(&[0.2, 0.1, 0.1, f32::NEG_INFINITY])),
+            least_violating(vs(&[0.2, 0.1, 0.1, f32::NEG_INFINITY])),
             Some(1)
         );
-        assert_eq!(least_violating(&vs(&[f32::NAN, f32::INFINITY])), None);
-        assert_eq!(least_violating(&[]), None);
+        assert_eq!(least_violating(vs(&[f32::NAN, f32::INFINITY])), None);
+        assert_eq!(least_violating([]), None);
+    }
+
+    #[test]
+    fn the_candidate_must_beat_pi_strictly() {
+        assert!(backup_takes_candidate(0.1, 0.2));
+        assert!(!backup_takes_candidate(0.2, 0.2));
+        assert!(!backup_takes_candidate(0.3, 0.2));
+        assert!(backup_takes_candidate(0.3, f32::NAN));
+        assert!(backup_takes_candidate(0.3, f32::INFINITY));
     }
 
     #[test]

@@ -1176,7 +1176,7 @@ impl Monitor {
             // action (or pi's prediction is not finite); a failing pi stays a
             // failure (the fallback), not a reason to trust the rest of the bundle
             (Backup::LeastViolating, Some(c), Ok(p))
-                if !p.verdict.b_next.is_finite() || c.verdict.b_next < p.verdict.b_next =>
+                if filter::backup_takes_candidate(c.verdict.b_next, p.verdict.b_next) =>
             {
                 Ok(c)
             }
@@ -1238,7 +1238,8 @@ impl Monitor {
         let nearest =
             filter::nearest_passing(nom, cands, cv).map(|i| pick(i, cv, Reason::NominalUnsafe));
         let least = match nearest {
-            None => filter::least_violating(cv).map(|i| pick(i, cv, Reason::BackupCandidate)),
+            None => filter::least_violating(cv.iter().map(|v| v.b_next))
+                .map(|i| pick(i, cv, Reason::BackupCandidate)),
             Some(_) => None,
         };
         Ok(Batch {

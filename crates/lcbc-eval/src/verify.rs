@@ -852,15 +852,9 @@ fn candidates_block(cells: &Cells, inside: &[usize]) -> Candidates {
             let pi_ok = cells.status_true[i] == Status::Pass;
             pi_bad += usize::from(!pi_ok);
             let row = &cells.cand_b_model[i * kk..(i + 1) * kk];
-            let least =
-                (0..kk)
-                    .filter(|&k| row[k].is_finite())
-                    .fold(None::<usize>, |b, k| match b {
-                        Some(j) if row[j] <= row[k] => Some(j),
-                        _ => Some(k),
-                    });
+            let least = lcbc_core::filter::least_violating(row.iter().copied());
             let pi_model = cells.b_next_model[i];
-            match least.filter(|&k| !pi_model.is_finite() || row[k] < pi_model) {
+            match least.filter(|&k| lcbc_core::filter::backup_takes_candidate(row[k], pi_model)) {
                 Some(k) => {
                     least_cand += 1;
                     least_bad += usize::from(!cells.true_ok(i, k));
