@@ -58,18 +58,28 @@ from torch import nn
 
 import lcbc
 
-from .data import at_goal, closed_loop_starts, encode_frames, env_dims, module_device
+from .data import at_goal, closed_loop_starts, encode_frames, env_dims, module_device, readout_targets
 from .losses import approach_loss, barrier_loss, lie_loss, policy_loss, synthesis_loss
 from .runs import (Timer, environment, load_checkpoint, save_checkpoint, seed_everything, setup_torch, stage_dir,
                    write_json)
 from .config import MLPConfig, SafetyConfig
 
 
+def tanh_mlp(cfg: MLPConfig, width: int, out_dim: int) -> nn.Sequential:
+    """``cfg.layers`` tanh layers of ``cfg.hidden`` over ``width`` inputs, then a linear output."""
+    layers: list[nn.Module] = []
+    for _ in range(cfg.layers):
+        layers += [nn.Linear(width, cfg.hidden), nn.Tanh()]
+        width = cfg.hidden
+    layers.append(nn.Linear(width, out_dim))
+    return nn.Sequential(*layers)
+
+
 class LatentMLP(nn.Module):
     """tanh MLP over (flattened tokens ``[N,T,D]`` normalised per position and dim, proprio ``[N,P]``)."""
 
     def __init__(self, cfg: MLPConfig, num_tokens: int, token_dim: int, proprio_dim: int, out_dim: int,
-                 periodic: bool) -> None:
+                 periodic: bool, net: bool = True) -> None:
         super().__init__()
         self.cfg, self.num_tokens, self.token_dim = cfg, num_tokens, token_dim
         self.proprio_dim, self.out_dim, self.periodic = proprio_dim, out_dim, periodic
@@ -77,14 +87,9 @@ class LatentMLP(nn.Module):
         self.register_buffer("token_std", torch.ones(num_tokens, token_dim))
         self.register_buffer("proprio_mean", torch.zeros(proprio_dim))
         self.register_buffer("proprio_std", torch.ones(proprio_dim))
-        p_in = 2 * proprio_dim if periodic else proprio_dim
-        layers: list[nn.Module] = []
-        width = num_tokens * token_dim + p_in
-        for _ in range(cfg.layers):
-            layers += [nn.Linear(width, cfg.hidden), nn.Tanh()]
-            width = cfg.hidden
-        layers.append(nn.Linear(width, out_dim))
-        self.net = nn.Sequential(*layers)
+        self.p_in = 2 * proprio_dim if periodic else proprio_dim
+        if net:
+            self.net = tanh_mlp(cfg, num_tokens * token_dim + self.p_in, out_dim)
 
     @torch.no_grad()
     def set_stats(self, tokens: torch.Tensor, proprio: torch.Tensor) -> None:
@@ -95,13 +100,16 @@ class LatentMLP(nn.Module):
         self.proprio_mean.copy_(proprio.mean(0))
         self.proprio_std.copy_(proprio.std(0).clamp_min(1e-6))
 
-    def features(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
-        z = ((tokens - self.token_mean) / self.token_std).reshape(tokens.shape[0], -1)
+    def token_features(self, tokens: torch.Tensor) -> torch.Tensor:
+        return ((tokens - self.token_mean) / self.token_std).reshape(tokens.shape[0], -1)
+
+    def proprio_features(self, proprio: torch.Tensor) -> torch.Tensor:
         if self.periodic:
-            p = torch.cat([torch.sin(proprio), torch.cos(proprio)], dim=-1)
-        else:
-            p = (proprio - self.proprio_mean) / self.proprio_std
-        return torch.cat([z, p], dim=-1)
+            return torch.cat([torch.sin(proprio), torch.cos(proprio)], dim=-1)
+        return (proprio - self.proprio_mean) / self.proprio_std
+
+    def features(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        return torch.cat([self.token_features(tokens), self.proprio_features(proprio)], dim=-1)
 
 
 class Barrier(LatentMLP):
@@ -112,6 +120,35 @@ class Barrier(LatentMLP):
 
     def forward(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         return self.net(self.features(tokens, proprio))
+
+
+class ReadoutBarrier(LatentMLP):
+    """B(z, p) = g(r(z), p) -> ``barrier [N,1]``: r reads ``readout_dim`` state quantities from
+    the normalised tokens (a GELU MLP ``readout``, ``readout`` / 2 wide, its output normalised by
+    ``readout_mean``/``readout_std``), g is a tanh MLP (``cfg``) over (r(z), proprio features).
+    The certify stage's barrier with ``certify.readout`` (:func:`lcbc_train.certify.fit_readout_barrier`)."""
+
+    def __init__(self, cfg: MLPConfig, readout: int, num_tokens: int, token_dim: int, proprio_dim: int,
+                 readout_dim: int, periodic: bool) -> None:
+        super().__init__(cfg, num_tokens, token_dim, proprio_dim, 1, periodic, net=False)
+        self.readout_dim = readout_dim
+        self.readout = nn.Sequential(nn.Linear(num_tokens * token_dim, readout), nn.GELU(),
+                                     nn.Linear(readout, readout // 2), nn.GELU(), nn.Linear(readout // 2, readout_dim))
+        self.register_buffer("readout_mean", torch.zeros(readout_dim))
+        self.register_buffer("readout_std", torch.ones(readout_dim))
+        self.head = tanh_mlp(cfg, readout_dim + self.p_in, 1)
+
+    def read(self, tokens: torch.Tensor) -> torch.Tensor:
+        """r(z), normalised ``[N, readout_dim]`` (the read-out's training target is
+        (target - readout_mean) / readout_std)."""
+        return self.readout(self.token_features(tokens))
+
+    def from_reading(self, reading: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """g(r, p) ``[N,1]`` for a reading of :meth:`read`."""
+        return self.head(torch.cat([reading, self.proprio_features(proprio)], dim=-1))
+
+    def forward(self, tokens: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        return self.from_reading(self.read(tokens), proprio)
 
 
 class Policy(LatentMLP):
@@ -488,10 +525,17 @@ def build_data(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, log=print) -> 
     return data
 
 
-def build_models(cfg: SafetyConfig, enc: nn.Module) -> tuple[Barrier, Policy]:
+def build_models(cfg: SafetyConfig, enc: nn.Module, readout: bool = False) -> tuple[nn.Module, Policy]:
+    """B and pi for ``cfg`` on ``enc``'s tokens; B is a :class:`ReadoutBarrier` with
+    ``readout`` (the certify stage's with ``certify.readout``), else a :class:`Barrier`."""
     dims = env_dims(cfg.env)
     periodic = cfg.env == "dubins"
-    b = Barrier(cfg.barrier, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic)
+    if readout:
+        k = readout_targets(cfg.env, np.zeros((1, lcbc.env_info(cfg.env)["state_dim"]))).shape[1]
+        b: nn.Module = ReadoutBarrier(cfg.barrier, cfg.certify.readout, enc.num_tokens, enc.dim,
+                                      dims["proprio_dim"], k, periodic)
+    else:
+        b = Barrier(cfg.barrier, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic)
     p = Policy(cfg.policy, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic, dims["action_low"],
                dims["action_high"], cfg.policy_overshoot)
     return b, p
@@ -717,7 +761,7 @@ def train_barrier_policy(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     return metrics
 
 
-def load_safety(run: str | Path, stage: str = "safety") -> tuple[Barrier, Policy, SafetyConfig]:
+def load_safety(run: str | Path, stage: str = "safety") -> tuple[nn.Module, Policy, SafetyConfig]:
     """The trained barrier and policy of ``run`` (safetensors in ``<run>/<stage>``), on the CPU."""
     from .pretrain_encoder import load_encoder
 
@@ -728,7 +772,7 @@ def load_safety(run: str | Path, stage: str = "safety") -> tuple[Barrier, Policy
     raw.setdefault("policy_overshoot", 0.0)
     cfg = SafetyConfig.from_dict(raw)
     enc = load_encoder(run)
-    b, p = build_models(cfg, enc)
+    b, p = build_models(cfg, enc, readout=stage == "certify" and cfg.certify.readout > 0)
     b.load_state_dict(bs)
     p.load_state_dict(ps)
     return b.eval(), p.eval(), cfg

@@ -4,7 +4,12 @@
 1. :func:`fine_tune_barrier` - B on **true** transitions under pi's action, in
    counterexample-guided rounds of fresh random states (d and pi frozen); a falling B
    outside C is penalised, so the certified set {B <= 0} shrinks rather than grows
-   into U (a penalty, not a constraint: ``lcbc verify`` checks U).
+   into U (a penalty, not a constraint: ``lcbc verify`` checks U). With
+   ``certify.readout`` instead :func:`fit_readout_barrier`: a new B = g(r(z), p) whose
+   read-out r is trained to the state quantities proprio does not carry, and g on the
+   true conditions of pi and of the candidate grid, over those few quantities.
+1b. with ``certify.policy_states``, :func:`fit_policy` - pi (B frozen) towards the
+   true condition: the filter's choice under the true dynamics where pi fails it.
 2. :func:`fine_tune_dynamics` - d (B frozen) for B-consistency: latent MSE does not
    weigh the directions B reads, so d's error *in B* is trained down directly.
 3. :func:`calibrate` - the run-time margin epsilon, a split-conformal quantile of
@@ -33,7 +38,9 @@ from torch import nn
 
 import lcbc
 
-from .data import encode_frames, env_dims, module_device
+from .barrier_policy import ReadoutBarrier
+from .data import READOUT_NAMES, encode_frames, env_dims, module_device, readout_targets
+from .probe import turning_circle_barrier
 from .losses import barrier_loss, latent_consistency_loss, proprio_loss
 from .runs import Timer, environment, save_checkpoint, seed_everything, setup_torch, stage_dir, write_json
 from .config import SafetyConfig
@@ -198,6 +205,223 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
             f"{timer():.0f}s")
     barrier.eval()
     return {"rounds": records}
+
+
+# ---- 1, with a read-out: a B over a state estimate -------------------------------------------
+
+
+@torch.no_grad()
+def _read(rb: ReadoutBarrier, tok: torch.Tensor, batch: int = 4096) -> torch.Tensor:
+    return torch.cat([rb.read(tok[i:i + batch]) for i in range(0, len(tok), batch)])
+
+
+def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, policy: nn.Module,
+                        log=print) -> tuple[ReadoutBarrier, dict]:
+    """Step 1 with ``certify.readout``: a new B = g(r(z), p) (:class:`ReadoutBarrier`; pi and the
+    barrier stage's ``barrier0`` frozen, ``barrier0``'s token and proprio normalisation kept).
+
+    On ``readout_states`` uniform states x of D and their true successors under pi: r is
+    trained to :func:`readout_targets` (Adam, 1e-3 with a cosine decay, batch ``batch_size``) and
+    frozen. Then every candidate of the monitor's grid is stepped in the true dynamics from
+    each x, and r reads the successors' frames, so g trains on a few numbers per frame: first
+    regressed onto ``head_target``, then on L = L_C + ``w_unsafe`` L_U + ``w_lie_any`` L_any +
+    ``w_lie_pi`` L_pi, with L_C = max(0, B + m) on viable C, L_U = max(0, m - B) on U and on
+    non-viable states (m = ``head_class_margin``), and, on states with B <= ``band``, the hinges
+    L_any = max(0, min_k B(x'_k) - alpha B(x) + margin) (some candidate meets the true
+    condition) and L_pi = max(0, B(x'_pi) - alpha B(x) + margin) (pi does)."""
+    cc, env = cfg.certify, cfg.env
+    dev = module_device(barrier0)
+    timer = Timer()
+    for prm in policy.parameters():
+        prm.requires_grad_(False)
+    k = readout_targets(env, np.zeros((1, lcbc.env_info(env)["state_dim"]))).shape[1]
+    torch.manual_seed(cc.seed + 400)  # initialised on the CPU (its generator), then moved
+    rb = ReadoutBarrier(cfg.barrier, cc.readout, barrier0.num_tokens, barrier0.token_dim, barrier0.proprio_dim,
+                        k, barrier0.periodic)
+    rb.load_state_dict({n: getattr(barrier0, n).detach().cpu()
+                        for n in ("token_mean", "token_std", "proprio_mean", "proprio_std")}, strict=False)
+    rb.to(dev)
+    rng = np.random.default_rng(cc.seed + 401)
+    s0 = _pool(env, cc.readout_states, cc.seed + 400)
+    tok, prop = encode(s0)
+    s_pi = np.asarray(lcbc.step(env, s0, _actions(_apply(policy, tok, prop))), dtype=np.float64)
+    tok_pi, prop_pi = encode(s_pi)
+
+    # the read-out, on the states and pi's successors; a tenth held out
+    x = torch.cat([tok, tok_pi])
+    y = torch.from_numpy(readout_targets(env, np.concatenate([s0, s_pi]))).to(dev)
+    order = rng.permutation(len(x))
+    n_val = max(1, len(x) // 10)
+    val, tr = order[:n_val], order[n_val:]
+    with torch.no_grad():
+        rb.readout_mean.copy_(y[tr].mean(0))
+        rb.readout_std.copy_(y[tr].std(0).clamp_min(1e-6))
+    yn = (y - rb.readout_mean) / rb.readout_std
+    opt = torch.optim.Adam(rb.readout.parameters(), lr=1e-3)
+    for step in range(cc.readout_steps):
+        for g in opt.param_groups:
+            g["lr"] = 1e-3 * 0.5 * (1.0 + math.cos(math.pi * step / cc.readout_steps))
+        i = torch.from_numpy(tr[rng.integers(0, len(tr), size=cc.batch_size)]).to(dev)
+        loss = ((rb.read(x[i]) - yn[i]) ** 2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    for prm in rb.readout.parameters():
+        prm.requires_grad_(False)
+    err = (_read(rb, x[torch.from_numpy(val).to(dev)]) * rb.readout_std + rb.readout_mean - y[val]).cpu().numpy()
+    rmse = dict(zip(READOUT_NAMES[env], (float(v) for v in np.sqrt((err ** 2).mean(0)))))
+    log(f"certify: read-out: held-out RMSE {rmse} ({len(val)} frames, {cc.readout_steps} steps)  {timer():.0f}s")
+    r0, r_pi = _read(rb, tok), _read(rb, tok_pi)
+    target = (_apply(barrier0, tok, prop).squeeze(-1) if cc.head_target == "barrier" else
+              torch.from_numpy((turning_circle_barrier(s0, lcbc.env_info(env)["params"]) + cc.head_margin)
+                               .astype(np.float32)).to(dev))
+    del x, y, yn, tok, tok_pi
+
+    # every grid candidate's true successor, read
+    grid = action_grid(env, cc.grid_points)
+    r_k, p_k = [], []
+    for a in grid[:, 0]:
+        t1, p1 = encode(np.asarray(lcbc.step(env, s0, np.full(len(s0), a)), dtype=np.float64))
+        r_k.append(_read(rb, t1))
+        p_k.append(p1)
+    r1, p1 = torch.stack(r_k), torch.stack(p_k)  # [K, N, k], [K, N, P]
+    viable = np.asarray(lcbc.viable(env, s0), dtype=bool)
+    in_c = torch.from_numpy(np.asarray(lcbc.contains(env, "C", s0), dtype=bool) & viable).to(dev).float()
+    neg = torch.from_numpy(np.asarray(lcbc.contains(env, "U", s0), dtype=bool) | ~viable).to(dev).float()
+    log(f"certify: read {len(grid)} candidates' successors of {len(s0)} states  {timer():.0f}s")
+
+    n, kk = len(s0), len(grid)
+    pick = lambda: torch.from_numpy(rng.integers(0, n, size=1024)).to(dev)  # noqa: E731
+    head = rb.head.parameters
+    opt = torch.optim.Adam(head(), lr=1e-3)
+    for step in range(cc.head_init_steps):
+        i = pick()
+        loss = ((rb.from_reading(r0[i], prop[i]).squeeze(-1) - target[i]) ** 2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    l_init = float(loss.detach()) if cc.head_init_steps else None
+    opt = torch.optim.Adam(head(), lr=cc.lr)
+    m, alpha = cc.head_class_margin, cc.alpha
+
+    def conditions(i: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        b0 = rb.from_reading(r0[i], prop[i]).squeeze(-1)
+        b_pi = rb.from_reading(r_pi[i], prop_pi[i]).squeeze(-1)
+        b_k = rb.from_reading(r1[:, i].reshape(-1, k), p1[:, i].reshape(kk * len(i), -1)).reshape(kk, -1)
+        return b0, b_pi, b_k
+
+    for step in range(cc.head_steps):
+        for g in opt.param_groups:
+            g["lr"] = cc.lr * 0.5 * (1.0 + math.cos(math.pi * step / cc.head_steps))
+        i = pick()
+        b0, b_pi, b_k = conditions(i)
+        l_c = (torch.relu(b0 + m) * in_c[i]).mean()
+        l_u = (torch.relu(m - b0) * neg[i]).mean()
+        mask = (b0.detach() <= cc.band).float()
+        denom = mask.sum().clamp_min(1.0)
+        l_any = (torch.relu(b_k.min(0).values - alpha * b0 + cc.margin) * mask).sum() / denom
+        l_pi = (torch.relu(b_pi - alpha * b0 + cc.margin) * mask).sum() / denom
+        loss = l_c + cc.w_unsafe * l_u + cc.w_lie_any * l_any + cc.w_lie_pi * l_pi
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    rb.eval()
+    for prm in rb.parameters():
+        prm.requires_grad_(False)
+    with torch.no_grad():
+        b0, b_pi, b_k = conditions(torch.arange(n, device=dev))
+    inside = b0 <= 0
+    in_u = torch.from_numpy(np.asarray(lcbc.contains(env, "U", s0), dtype=bool)).to(dev)
+    seen = {"states": n, "certified": int(inside.sum()),
+            "viable_c_certified": int((inside & (in_c > 0)).sum()), "viable_c": int(in_c.sum()),
+            "u_certified": int((inside & in_u).sum()), "nonviable_certified": int((inside & ~torch.from_numpy(viable).to(dev)).sum()),
+            "no_candidate_meets_true_condition": int((inside & ~(b_k <= alpha * b0).any(0)).sum()),
+            "pi_violations": int((inside & ~true_condition(b0, b_pi, alpha)).sum())}
+    rec = {"readout": {"width": cc.readout, "quantities": list(READOUT_NAMES[env]), "frames": len(tr),
+                       "held_out": len(val), "steps": cc.readout_steps, "rmse": rmse},
+           "head": {"target": cc.head_target, "init_mse": l_init, "steps": cc.head_steps,
+                    "loss": {"c": float(l_c.detach()), "u": float(l_u.detach()), "any": float(l_any.detach()),
+                             "pi": float(l_pi.detach())}},
+           "training_states": seen, "seconds": timer()}
+    log(f"certify: B = g(r(z), p) on its {n} training states: certified {seen['certified']} (viable C "
+        f"{seen['viable_c_certified']}/{seen['viable_c']}, U {seen['u_certified']}, not viable "
+        f"{seen['nonviable_certified']}), no candidate meets the true condition in "
+        f"{seen['no_candidate_meets_true_condition']}, pi violates it in {seen['pi_violations']}  {timer():.0f}s")
+    return rb, rec
+
+
+# ---- 1b. pi towards the true condition ----------------------------------------------------------
+
+
+@torch.no_grad()
+def true_targets(env: str, encode: Encode, barrier: nn.Module, policy: nn.Module, states: np.ndarray,
+                 grid: np.ndarray, alpha: float, margin: float, band: float) -> tuple[torch.Tensor, dict]:
+    """pi's action where it meets the true condition with ``margin`` (B(x') <= alpha B(x) - margin)
+    or where B(x) > ``band``; else the candidate of ``grid`` nearest pi's action that meets it;
+    else the candidate with the lowest true B(x'). Returns the targets ``[N, A]`` and the counts."""
+    tok, prop = encode(states)
+    a_pi = _apply(policy, tok, prop)
+    b0 = _apply(barrier, tok, prop).squeeze(-1)
+    tb, tp = encode(np.asarray(lcbc.step(env, states, _actions(a_pi)), dtype=np.float64))
+    b_pi = _apply(barrier, tb, tp).squeeze(-1)
+    b_k = []
+    for a in grid[:, 0]:
+        tb, tp = encode(np.asarray(lcbc.step(env, states, np.full(len(states), a)), dtype=np.float64))
+        b_k.append(_apply(barrier, tb, tp).squeeze(-1))
+    bk = torch.stack(b_k)  # [K, N]
+    g = torch.as_tensor(grid, dtype=torch.float32, device=bk.device)  # [K, A]
+    bound = alpha * b0 - margin
+    meets = bk <= bound
+    dist = torch.where(meets, (g[:, None, 0] - a_pi[None, :, 0]).abs(), torch.full_like(bk, math.inf))
+    nearest = g[dist.argmin(0)]
+    lowest = g[torch.nan_to_num(bk, nan=math.inf).argmin(0)]
+    keep = (b_pi <= bound) | (b0 > band)
+    target = torch.where(keep[:, None], a_pi, torch.where(meets.any(0)[:, None], nearest, lowest))
+    near = b0 <= band
+    counts = {"states": int(len(states)), "near": int(near.sum()), "pi_meets": int((near & (b_pi <= bound)).sum()),
+              "candidate": int((near & ~(b_pi <= bound) & meets.any(0)).sum()),
+              "none_meets": int((near & ~(b_pi <= bound) & ~meets.any(0)).sum())}
+    return target, counts
+
+
+def fit_policy(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn.Module, log=print) -> dict:
+    """Step 1b with ``certify.policy_states`` (B frozen): pi regressed (Adam ``lr``, cosine decay,
+    batch ``batch_size``, ``policy_steps`` steps; squared error over the half-width of the box) onto
+    :func:`true_targets` on ``policy_states`` uniform states of D: near {B <= 0}, pi keeps its action
+    where it meets the true condition with the Lie ``margin`` and otherwise learns the filter's
+    choice made under the true dynamics; elsewhere it is held to its own action. ``policy`` is
+    trained in place."""
+    cc, env = cfg.certify, cfg.env
+    timer = Timer()
+    states = _pool(env, cc.policy_states, cc.seed + 500)
+    grid = action_grid(env, cc.grid_points)
+    target, before = true_targets(env, encode, barrier, policy, states, grid, cc.alpha, cc.margin, cc.band)
+    tok, prop = encode(states)
+    dims = env_dims(env)
+    half = torch.tensor([(h - lo) / 2 for lo, h in zip(dims["action_low"], dims["action_high"])],
+                        device=tok.device)
+    for prm in policy.parameters():
+        prm.requires_grad_(True)
+    opt = torch.optim.Adam(policy.parameters(), lr=cc.lr)
+    rng = np.random.default_rng(cc.seed + 501)
+    policy.train()
+    for step in range(cc.policy_steps):
+        for g in opt.param_groups:
+            g["lr"] = cc.lr * 0.5 * (1.0 + math.cos(math.pi * step / cc.policy_steps))
+        i = torch.from_numpy(rng.integers(0, len(states), size=cc.batch_size)).to(tok.device)
+        loss = (((policy(tok[i], prop[i]) - target[i]) / half) ** 2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    policy.eval()
+    for prm in policy.parameters():
+        prm.requires_grad_(False)
+    _, after = true_targets(env, encode, barrier, policy, states, grid, cc.alpha, cc.margin, cc.band)
+    log(f"certify: pi towards the true condition on {len(states)} states ({before['near']} near B <= 0): "
+        f"meets it with the margin {before['pi_meets']} -> {after['pi_meets']}, a candidate would "
+        f"{before['candidate']} -> {after['candidate']}, none does {before['none_meets']}  {timer():.0f}s")
+    return {"before": before, "after": after, "steps": cc.policy_steps, "loss": float(loss.detach()) if cc.policy_steps
+            else None, "seconds": timer()}
 
 
 def _copy_frozen(module: nn.Module) -> nn.Module:
@@ -409,7 +633,11 @@ def certify_run(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     cc = cfg.certify
     held = _pool(cfg.env, cc.check_states, cc.seed + 300)
     before = policy_violations(cfg.env, encode, barrier, policy, held, cc.alpha)
-    b_rec = fine_tune_barrier(cfg, encode, barrier, policy, log=log)
+    if cc.readout:
+        barrier, b_rec = fit_readout_barrier(cfg, encode, barrier, policy, log=log)
+    else:
+        b_rec = fine_tune_barrier(cfg, encode, barrier, policy, log=log)
+    p_rec = fit_policy(cfg, encode, barrier, policy, log=log) if cc.policy_states else None
     after = policy_violations(cfg.env, encode, barrier, policy, held, cc.alpha)
     strip = lambda d: {k: v for k, v in d.items() if k not in ("bad_mask", "slack")}  # noqa: E731
     log(f"certify: held-out pool {after['states']}: certified {after['certified']} "
@@ -422,7 +650,7 @@ def certify_run(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     save_checkpoint(out / "policy.safetensors", policy, meta_b)
     from .evaluate import save_dynamics
     save_dynamics(run, dyn, out / "dynamics.safetensors")
-    metrics = {"alpha": cc.alpha, "barrier": b_rec, "held_out_before": strip(before), "held_out_after": strip(after),
+    metrics = {"alpha": cc.alpha, "barrier": b_rec, "policy": p_rec, "held_out_before": strip(before), "held_out_after": strip(after),
                "dynamics": d_rec, "robust": robust, "seconds": timer(), "device": str(device),
                "environment": environment()}
     write_json(out / "robust.json", robust)

@@ -725,7 +725,43 @@ class CertifyConfig(_Config):
     after step 1 (metrics only; ``lcbc verify --samples`` is the judge)."""
     seed: int = 500
     """Seed of the stage's data: rounds seed + r, windows seed + 100, calibration seed + 200,
-    held-out check seed + 300."""
+    held-out check seed + 300, the read-out's states seed + 400."""
+    readout: int = 0
+    """Width of B's state read-out; 0: none, step 1 fine-tunes the barrier stage's B. With a
+    read-out, step 1 replaces B by B(z, p) = g(r(z), p) (:func:`lcbc_train.certify.fit_readout_barrier`):
+    r, an MLP (``readout``, then ``readout`` / 2 wide) from the normalised tokens to the state
+    quantities proprio does not carry (:func:`lcbc_train.data.readout_targets`), trained on them
+    and frozen; g, a tanh MLP of the barrier stage's size over (r(z), proprio features), first
+    regressed onto ``head_target``, then trained on true transitions. A B over a few read-out
+    quantities cannot memorise its training states the way a B over every token dim does."""
+    readout_states: int = 40000
+    """Uniform states of D for the read-out (with their true successors under pi) and for g."""
+    readout_steps: int = 6000
+    """Adam steps of the read-out (batch ``batch_size``)."""
+    head_target: str = "barrier"
+    """What g is first regressed onto: ``barrier`` (the barrier stage's B) or, for Dubins only,
+    ``turning_circles`` (the reference barrier of :func:`lcbc_train.probe.turning_circle_barrier`
+    on the true state, plus ``head_margin``)."""
+    head_margin: float = 0.02
+    """Added to ``turning_circles`` (a margin that shrinks the set it describes)."""
+    head_init_steps: int = 2000
+    """Adam steps of g's regression onto ``head_target``."""
+    head_steps: int = 3000
+    """Adam steps of g on the true conditions (batch 1024 states)."""
+    head_class_margin: float = 0.05
+    """g's classification margin: B <= -m on viable C, B >= m on U and on non-viable states."""
+    w_unsafe: float = 50.0
+    """Weight of g's classification term on U and non-viable states (its C term has weight 1)."""
+    w_lie_any: float = 20.0
+    """Weight of g's hinge max(0, min over the grid of B(x') - alpha B(x) + margin) (some
+    candidate meets the true condition)."""
+    w_lie_pi: float = 20.0
+    """Weight of g's hinge on pi's true transition (pi meets the true condition)."""
+    policy_states: int = 0
+    """Step 1b (0: pi unchanged): uniform states of D on which pi, B frozen, is regressed onto
+    the true condition's targets (:func:`lcbc_train.certify.fit_policy`), seed + 500."""
+    policy_steps: int = 3000
+    """Adam steps of step 1b (batch ``batch_size``)."""
 
     def validate(self, path: str) -> None:
         if not isinstance(self.enabled, bool):
@@ -743,6 +779,16 @@ class CertifyConfig(_Config):
             _check_int(f"{path}.{name}", getattr(self, name), 1)
         _check_int(f"{path}.dyn_steps", self.dyn_steps, 0)
         _check_int(f"{path}.seed", self.seed, 0)
+        _check_int(f"{path}.readout", self.readout, 0)
+        if self.readout == 1:
+            _fail(f"{path}.readout", "must be 0 (no read-out) or >= 2, got 1")
+        _check_int(f"{path}.policy_states", self.policy_states, 0)
+        for name in ("readout_states", "readout_steps", "head_steps", "policy_steps"):
+            _check_int(f"{path}.{name}", getattr(self, name), 1)
+        _check_int(f"{path}.head_init_steps", self.head_init_steps, 0)
+        _check_choice(f"{path}.head_target", self.head_target, ("barrier", "turning_circles"))
+        for name in ("head_margin", "head_class_margin", "w_unsafe", "w_lie_any", "w_lie_pi"):
+            _check_float(f"{path}.{name}", getattr(self, name), 0.0)
 
 
 @dataclass
@@ -808,6 +854,8 @@ class SafetyConfig(SafetySection):
         _check_int(f"{path}.seed", self.seed, 0)
         _check_int(f"{path}.threads", self.threads, 0, 1024)
         _check_choice(f"{path}.device", self.device, DEVICES)
+        if self.certify.head_target == "turning_circles" and self.env != "dubins":
+            _fail(f"{path}.certify.head_target", f"turning_circles is Dubins' reference barrier, env is {self.env!r}")
 
 
 def safety_section(env: str) -> SafetySection:
@@ -821,8 +869,13 @@ def safety_section(env: str) -> SafetySection:
                          dagger=SafetyDaggerConfig(rounds=10, final_lr_factor=0.3),
                          # Dubins' certified set is most of D (the pendulum's is a sliver), so a
                          # uniform pool already covers it: fewer, smaller rounds with one jittered
-                         # copy (24 rounds of 40 000 with 6 copies took 169 s a round here)
-                         certify=CertifyConfig(rounds=12, pool=20000, jitter=1))
+                         # copy (24 rounds of 40 000 with 6 copies took 169 s a round here); B reads a
+                         # state estimate and pi is fitted to B (CertifyConfig.readout, policy_states):
+                         # a B over every token dim memorised its training states, and with pi's own
+                         # hinge on g as well the set grew into U (ARCHITECTURE.md, "The certificate")
+                         certify=CertifyConfig(rounds=12, pool=20000, jitter=1, readout=512,
+                                               head_target="turning_circles", w_lie_pi=0.0,
+                                               policy_states=20000))
 
 
 @dataclass

@@ -94,6 +94,17 @@ def state_features(env: str, states: np.ndarray) -> np.ndarray:
     return f.astype(np.float32)
 
 
+READOUT_NAMES = {"dubins": ("x_m", "y_m"), "pendulum": ("sin_theta", "cos_theta")}
+"""The quantities of :func:`readout_targets`, per env."""
+
+
+def readout_targets(env: str, states: np.ndarray) -> np.ndarray:
+    """What a frame shows of the state and proprio does not carry: Dubins (x, y) (proprio is
+    the heading), pendulum (sin θ, cos θ) (proprio is θ̇); ``float32 [M, K]``."""
+    f = state_features(env, states)
+    return f[:, :2]
+
+
 def linear_probe(train_tokens: np.ndarray, train_states: np.ndarray, test_tokens: np.ndarray,
                  test_states: np.ndarray, env: str,
                  ridges: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)) -> dict:

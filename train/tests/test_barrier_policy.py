@@ -40,7 +40,10 @@ SAFE_TINY = ["--set", "safety.data.reference_episodes=6", "--set", "safety.data.
              "--set", "safety.certify.steps_per_round=3", "--set", "safety.certify.batch_size=16", "--set", "safety.certify.jitter=1",
              "--set", "safety.certify.dyn_windows=64", "--set", "safety.certify.dyn_steps=3", "--set", "safety.certify.dyn_batch=8",
              "--set", "safety.certify.calib_windows=64", "--set", "safety.certify.delta=0.1", "--set", "safety.certify.band=1.0",
-             "--set", "safety.certify.dyn_band=1.0", "--set", "safety.certify.check_states=256"]
+             "--set", "safety.certify.dyn_band=1.0", "--set", "safety.certify.check_states=256",
+             "--set", "safety.certify.readout_states=64", "--set", "safety.certify.readout_steps=3",
+             "--set", "safety.certify.head_init_steps=3", "--set", "safety.certify.head_steps=3",
+             "--set", "safety.certify.policy_states=32", "--set", "safety.certify.policy_steps=3"]
 
 
 @pytest.fixture(scope="module", params=["pendulum", "dubins"])
@@ -82,7 +85,17 @@ def test_certify_stage_and_robust_manifest(bundle):
     env, run = bundle
     man = json.loads((run / "bundle" / "manifest.json").read_text())
     m = json.loads((run / "certify" / "metrics.json").read_text())
-    assert [r["round"] for r in m["barrier"]["rounds"]] == [1, 2]
+    cc = safety_preset(env).certify
+    if cc.readout:  # Dubins' preset: B = g(r(z), p), trained on the true conditions
+        rec = m["barrier"]
+        assert rec["readout"]["quantities"] == ["x_m", "y_m"] and rec["readout"]["steps"] == 3
+        assert rec["readout"]["frames"] + rec["readout"]["held_out"] == 2 * 64
+        assert all(np.isfinite(v) for v in rec["readout"]["rmse"].values())
+        assert rec["head"]["target"] == cc.head_target and rec["training_states"]["states"] == 64
+    else:
+        assert [r["round"] for r in m["barrier"]["rounds"]] == [1, 2]
+    # step 1b ran (the tiny budgets turn it on for both envs) and counted its targets
+    assert m["policy"]["steps"] == 3 and m["policy"]["before"]["states"] == 32
     assert m["dynamics"]["windows"] > 0 and m["dynamics"]["after"]["n"] > 0
     robust = json.loads((run / "certify" / "robust.json").read_text())
     assert man["robust"] == robust and man["alpha"] == safety_preset(env).certify.alpha
@@ -91,6 +104,7 @@ def test_certify_stage_and_robust_manifest(bundle):
     from lcbc_train.barrier_policy import load_safety
     b0, _, _ = load_safety(run, "safety")
     b1, _, _ = load_safety(run, "certify")
+    assert type(b1).__name__ == ("ReadoutBarrier" if cc.readout else "Barrier")
     assert any(not torch.equal(x, y) for x, y in zip(b0.state_dict().values(), b1.state_dict().values()))
     sess = ort.InferenceSession(str(run / "bundle" / "barrier.onnx"))
     par = json.loads((run / "bundle" / "parity.json").read_text())["barrier"]["inputs"]
@@ -113,6 +127,81 @@ def test_conformal_quantile_and_true_condition():
     assert true_condition(b0, b1, 0.5).tolist() == [True, False, True, False]
     g = action_grid("pendulum", 21)
     assert g.shape == (21, 1) and g[0, 0] == -6 and g[10, 0] == 0 and g[20, 0] == 6
+
+
+def test_true_targets_follow_the_filter_rule_under_the_true_dynamics():
+    """pi keeps its action where it meets the true condition with the margin (or B > band), else
+    the grid candidate nearest it that does, else the candidate with the lowest true B(next):
+    checked against a numpy recomputation with an analytic B on the pendulum's state."""
+    from lcbc_train.certify import action_grid, true_targets
+
+    class B(torch.nn.Module):
+        def forward(self, tok, prop):
+            return (tok[:, 0, :1] ** 2 + 0.05 * tok[:, 0, 1:] ** 2 - 0.3)
+
+    class Pi(torch.nn.Module):
+        def forward(self, tok, prop):
+            return 0.5 * torch.ones(len(tok), 1)
+
+    def encode(states):
+        x = torch.from_numpy(np.asarray(states, dtype=np.float32))
+        return x[:, None, :], x[:, 1:]
+
+    def b(x):
+        return x[:, 0] ** 2 + 0.05 * x[:, 1] ** 2 - 0.3
+
+    states = np.asarray(lcbc.sample("pendulum", "D", 400, seed=3))
+    grid, alpha, margin, band = action_grid("pendulum", 5), 0.5, 0.01, 0.2
+    got, counts = true_targets("pendulum", encode, B(), Pi(), states, grid, alpha, margin, band)
+    b0 = b(states.astype(np.float32))
+    bpi = b(np.asarray(lcbc.step("pendulum", states, np.full(400, 0.5))).astype(np.float32))
+    bk = np.stack([b(np.asarray(lcbc.step("pendulum", states, np.full(400, a))).astype(np.float32)) for a in grid[:, 0]])
+    want = []
+    for j in range(400):
+        bound = alpha * b0[j] - margin
+        if bpi[j] <= bound or b0[j] > band:
+            want.append(0.5)
+        elif (bk[:, j] <= bound).any():
+            ok = np.flatnonzero(bk[:, j] <= bound)
+            want.append(grid[ok[np.argmin(np.abs(grid[ok, 0] - 0.5))], 0])
+        else:
+            want.append(grid[np.argmin(bk[:, j]), 0])
+    np.testing.assert_allclose(got[:, 0].numpy(), want, atol=1e-6)
+    near = b0 <= band
+    assert counts["near"] == near.sum() and counts["pi_meets"] + counts["candidate"] + counts["none_meets"] == near.sum()
+    assert counts["candidate"] > 0 and counts["none_meets"] > 0 and counts["pi_meets"] > 0
+
+
+def test_readout_barrier_and_its_config():
+    from lcbc_train.barrier_policy import ReadoutBarrier, build_models
+    from lcbc_train.config import MLPConfig
+    from lcbc_train.data import READOUT_NAMES, readout_targets
+    torch.manual_seed(0)
+    b = ReadoutBarrier(MLPConfig(hidden=8, layers=2), 6, num_tokens=4, token_dim=3, proprio_dim=1, readout_dim=2,
+                       periodic=True)
+    tok, prop = torch.randn(5, 4, 3), torch.randn(5, 1)
+    r = b.read(tok)
+    assert r.shape == (5, 2) and b(tok, prop).shape == (5, 1)
+    torch.testing.assert_close(b(tok, prop), b.from_reading(r, prop))
+    # the heading enters g as (sin, cos): a full turn of proprio changes nothing
+    torch.testing.assert_close(b(tok, prop), b(tok, prop + 2 * np.pi), atol=1e-5, rtol=0)
+    assert {"readout_mean", "readout_std", "token_mean", "token_std"} <= set(b.state_dict())
+    # what the read-out is trained to: the quantities proprio does not carry
+    s = np.array([[0.3, -0.2, 1.0]])
+    np.testing.assert_allclose(readout_targets("dubins", s), [[0.3, -0.2]], rtol=1e-6)
+    np.testing.assert_allclose(readout_targets("pendulum", s[:, :2]), [[np.sin(0.3), np.cos(0.3)]], rtol=1e-6)
+    assert set(READOUT_NAMES) == {"pendulum", "dubins"}
+    # the certify stage's B is a read-out barrier only where the config asks for one
+    cfg = safety_preset("dubins")
+    enc = type("Enc", (), {"num_tokens": 4, "dim": 3})()
+    assert type(build_models(cfg, enc, readout=True)[0]).__name__ == "ReadoutBarrier"
+    assert type(build_models(cfg, enc)[0]).__name__ == "Barrier"
+    with pytest.raises(ValueError, match="readout"):
+        apply_overrides(safety_preset("pendulum"), ["certify.readout=1"])
+    with pytest.raises(ValueError, match="turning_circles"):
+        apply_overrides(safety_preset("pendulum"), ["certify.head_target=turning_circles"])
+    with pytest.raises(ValueError, match="head_target"):
+        apply_overrides(safety_preset("dubins"), ["certify.head_target=nearest"])
 
 
 def test_manifest_hashes_and_contract(bundle):
