@@ -869,13 +869,11 @@ def safety_section(env: str) -> SafetySection:
                          dagger=SafetyDaggerConfig(rounds=10, final_lr_factor=0.3),
                          # Dubins' certified set is most of D (the pendulum's is a sliver), so a
                          # uniform pool already covers it: fewer, smaller rounds with one jittered
-                         # copy (24 rounds of 40 000 with 6 copies took 169 s a round here); B reads a
-                         # state estimate and pi is fitted to B (CertifyConfig.readout, policy_states):
-                         # a B over every token dim memorised its training states, and with pi's own
-                         # hinge on g as well the set grew into U (ARCHITECTURE.md, "The certificate")
-                         certify=CertifyConfig(rounds=12, pool=20000, jitter=1, readout=512,
-                                               head_target="turning_circles", w_lie_pi=0.0,
-                                               policy_states=20000))
+                         # copy (24 rounds of 40 000 with 6 copies took 169 s a round here). The
+                         # read-out B and pi's fit (certify.readout, policy_states) stay off: on this
+                         # world model they cut pi's true violations by a third but made d's error
+                         # in B three times larger (ARCHITECTURE.md, "The certificate")
+                         certify=CertifyConfig(rounds=12, pool=20000, jitter=1))
 
 
 @dataclass

@@ -51,7 +51,10 @@ def bundle(request, tmp_path_factory) -> tuple[str, Path]:
     env = request.param
     run = tmp_path_factory.mktemp(f"safety-{env}")
     assert cli.main(["world-model", "--env", env, "--run", str(run), *WM_TINY]) == 0
-    assert cli.main(["safety", "--env", env, "--run", str(run), *SAFE_TINY]) == 0
+    # each of step 1's two forms on one env, whatever the presets choose: the pendulum's B with
+    # a state read-out, Dubins' fine-tuned
+    form = ["--set", f"safety.certify.readout={16 if env == 'pendulum' else 0}"]
+    assert cli.main(["safety", "--env", env, "--run", str(run), *SAFE_TINY, *form]) == 0
     return env, run
 
 
@@ -85,10 +88,11 @@ def test_certify_stage_and_robust_manifest(bundle):
     env, run = bundle
     man = json.loads((run / "bundle" / "manifest.json").read_text())
     m = json.loads((run / "certify" / "metrics.json").read_text())
-    cc = safety_preset(env).certify
-    if cc.readout:  # Dubins' preset: B = g(r(z), p), trained on the true conditions
+    cc = SafetyConfig.from_dict(json.loads((run / "certify" / "config.json").read_text())).certify
+    assert cc.readout == (16 if env == "pendulum" else 0)
+    if cc.readout:  # B = g(r(z), p), trained on the true conditions
         rec = m["barrier"]
-        assert rec["readout"]["quantities"] == ["x_m", "y_m"] and rec["readout"]["steps"] == 3
+        assert rec["readout"]["quantities"] == ["sin_theta", "cos_theta"] and rec["readout"]["steps"] == 3
         assert rec["readout"]["frames"] + rec["readout"]["held_out"] == 2 * 64
         assert all(np.isfinite(v) for v in rec["readout"]["rmse"].values())
         assert rec["head"]["target"] == cc.head_target and rec["training_states"]["states"] == 64
