@@ -531,6 +531,8 @@ def build_models(cfg: SafetyConfig, enc: nn.Module, readout: bool = False) -> tu
     dims = env_dims(cfg.env)
     periodic = cfg.env == "dubins"
     if readout:
+        if cfg.certify.readout < 2:
+            raise ValueError(f"a read-out barrier needs certify.readout >= 2, got {cfg.certify.readout}")
         k = readout_targets(cfg.env, np.zeros((1, lcbc.env_info(cfg.env)["state_dim"]))).shape[1]
         b: nn.Module = ReadoutBarrier(cfg.barrier, cfg.certify.readout, enc.num_tokens, enc.dim,
                                       dims["proprio_dim"], k, periodic)

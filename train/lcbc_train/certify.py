@@ -210,6 +210,23 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
 # ---- 1, with a read-out: a B over a state estimate -------------------------------------------
 
 
+def _cosine_lr(opt: torch.optim.Optimizer, base: float, step: int, steps: int) -> None:
+    for g in opt.param_groups:
+        g["lr"] = base * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+
+
+def _update(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+
+
+def _freeze(module: nn.Module) -> None:
+    module.eval()
+    for prm in module.parameters():
+        prm.requires_grad_(False)
+
+
 @torch.no_grad()
 def _read(rb: ReadoutBarrier, tok: torch.Tensor, batch: int = 4096) -> torch.Tensor:
     return torch.cat([rb.read(tok[i:i + batch]) for i in range(0, len(tok), batch)])
@@ -259,15 +276,10 @@ def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, 
     yn = (y - rb.readout_mean) / rb.readout_std
     opt = torch.optim.Adam(rb.readout.parameters(), lr=1e-3)
     for step in range(cc.readout_steps):
-        for g in opt.param_groups:
-            g["lr"] = 1e-3 * 0.5 * (1.0 + math.cos(math.pi * step / cc.readout_steps))
+        _cosine_lr(opt, 1e-3, step, cc.readout_steps)
         i = torch.from_numpy(tr[rng.integers(0, len(tr), size=cc.batch_size)]).to(dev)
-        loss = ((rb.read(x[i]) - yn[i]) ** 2).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    for prm in rb.readout.parameters():
-        prm.requires_grad_(False)
+        _update(opt, ((rb.read(x[i]) - yn[i]) ** 2).mean())
+    _freeze(rb.readout)
     err = (_read(rb, x[torch.from_numpy(val).to(dev)]) * rb.readout_std + rb.readout_mean - y[val]).cpu().numpy()
     rmse = dict(zip(READOUT_NAMES[env], (float(v) for v in np.sqrt((err ** 2).mean(0)))))
     log(f"certify: read-out: held-out RMSE {rmse} ({len(val)} frames, {cc.readout_steps} steps)  {timer():.0f}s")
@@ -297,9 +309,7 @@ def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, 
     for step in range(cc.head_init_steps):
         i = pick()
         loss = ((rb.from_reading(r0[i], prop[i]).squeeze(-1) - target[i]) ** 2).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        _update(opt, loss)
     l_init = float(loss.detach()) if cc.head_init_steps else None
     opt = torch.optim.Adam(head(), lr=cc.lr)
     m, alpha = cc.head_class_margin, cc.alpha
@@ -311,8 +321,7 @@ def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, 
         return b0, b_pi, b_k
 
     for step in range(cc.head_steps):
-        for g in opt.param_groups:
-            g["lr"] = cc.lr * 0.5 * (1.0 + math.cos(math.pi * step / cc.head_steps))
+        _cosine_lr(opt, cc.lr, step, cc.head_steps)
         i = pick()
         b0, b_pi, b_k = conditions(i)
         l_c = (torch.relu(b0 + m) * in_c[i]).mean()
@@ -321,13 +330,8 @@ def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, 
         denom = mask.sum().clamp_min(1.0)
         l_any = (torch.relu(b_k.min(0).values - alpha * b0 + cc.margin) * mask).sum() / denom
         l_pi = (torch.relu(b_pi - alpha * b0 + cc.margin) * mask).sum() / denom
-        loss = l_c + cc.w_unsafe * l_u + cc.w_lie_any * l_any + cc.w_lie_pi * l_pi
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    rb.eval()
-    for prm in rb.parameters():
-        prm.requires_grad_(False)
+        _update(opt, l_c + cc.w_unsafe * l_u + cc.w_lie_any * l_any + cc.w_lie_pi * l_pi)
+    _freeze(rb)
     with torch.no_grad():
         b0, b_pi, b_k = conditions(torch.arange(n, device=dev))
     inside = b0 <= 0
@@ -406,16 +410,11 @@ def fit_policy(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn
     rng = np.random.default_rng(cc.seed + 501)
     policy.train()
     for step in range(cc.policy_steps):
-        for g in opt.param_groups:
-            g["lr"] = cc.lr * 0.5 * (1.0 + math.cos(math.pi * step / cc.policy_steps))
+        _cosine_lr(opt, cc.lr, step, cc.policy_steps)
         i = torch.from_numpy(rng.integers(0, len(states), size=cc.batch_size)).to(tok.device)
         loss = (((policy(tok[i], prop[i]) - target[i]) / half) ** 2).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    policy.eval()
-    for prm in policy.parameters():
-        prm.requires_grad_(False)
+        _update(opt, loss)
+    _freeze(policy)
     _, after = true_targets(env, encode, barrier, policy, states, grid, cc.alpha, cc.margin, cc.band)
     log(f"certify: pi towards the true condition on {len(states)} states ({before['near']} near B <= 0): "
         f"meets it with the margin {before['pi_meets']} -> {after['pi_meets']}, a candidate would "

@@ -196,10 +196,12 @@ def test_readout_barrier_and_its_config():
     np.testing.assert_allclose(readout_targets("pendulum", s[:, :2]), [[np.sin(0.3), np.cos(0.3)]], rtol=1e-6)
     assert set(READOUT_NAMES) == {"pendulum", "dubins"}
     # the certify stage's B is a read-out barrier only where the config asks for one
-    cfg = safety_preset("dubins")
+    cfg = apply_overrides(safety_preset("dubins"), ["certify.readout=8"])
     enc = type("Enc", (), {"num_tokens": 4, "dim": 3})()
     assert type(build_models(cfg, enc, readout=True)[0]).__name__ == "ReadoutBarrier"
     assert type(build_models(cfg, enc)[0]).__name__ == "Barrier"
+    with pytest.raises(ValueError, match="certify.readout"):
+        build_models(safety_preset("dubins"), enc, readout=True)
     with pytest.raises(ValueError, match="readout"):
         apply_overrides(safety_preset("pendulum"), ["certify.readout=1"])
     with pytest.raises(ValueError, match="turning_circles"):
