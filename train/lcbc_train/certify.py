@@ -336,9 +336,10 @@ def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, 
         b0, b_pi, b_k = conditions(torch.arange(n, device=dev))
     inside = b0 <= 0
     in_u = torch.from_numpy(np.asarray(lcbc.contains(env, "U", s0), dtype=bool)).to(dev)
+    nonviable = torch.from_numpy(~viable).to(dev)
     seen = {"states": n, "certified": int(inside.sum()),
             "viable_c_certified": int((inside & (in_c > 0)).sum()), "viable_c": int(in_c.sum()),
-            "u_certified": int((inside & in_u).sum()), "nonviable_certified": int((inside & ~torch.from_numpy(viable).to(dev)).sum()),
+            "u_certified": int((inside & in_u).sum()), "nonviable_certified": int((inside & nonviable).sum()),
             "no_candidate_meets_true_condition": int((inside & ~(b_k <= alpha * b0).any(0)).sum()),
             "pi_violations": int((inside & ~true_condition(b0, b_pi, alpha)).sum())}
     rec = {"readout": {"width": cc.readout, "quantities": list(READOUT_NAMES[env]), "frames": len(tr),
@@ -419,8 +420,8 @@ def fit_policy(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn
     log(f"certify: pi towards the true condition on {len(states)} states ({before['near']} near B <= 0): "
         f"meets it with the margin {before['pi_meets']} -> {after['pi_meets']}, a candidate would "
         f"{before['candidate']} -> {after['candidate']}, none does {before['none_meets']}  {timer():.0f}s")
-    return {"before": before, "after": after, "steps": cc.policy_steps, "loss": float(loss.detach()) if cc.policy_steps
-            else None, "seconds": timer()}
+    return {"before": before, "after": after, "steps": cc.policy_steps, "loss": float(loss.detach()),
+            "seconds": timer()}
 
 
 def _copy_frozen(module: nn.Module) -> nn.Module:
@@ -649,9 +650,9 @@ def certify_run(cfg: SafetyConfig, run: str | Path, log=print) -> dict:
     save_checkpoint(out / "policy.safetensors", policy, meta_b)
     from .evaluate import save_dynamics
     save_dynamics(run, dyn, out / "dynamics.safetensors")
-    metrics = {"alpha": cc.alpha, "barrier": b_rec, "policy": p_rec, "held_out_before": strip(before), "held_out_after": strip(after),
-               "dynamics": d_rec, "robust": robust, "seconds": timer(), "device": str(device),
-               "environment": environment()}
+    metrics = {"alpha": cc.alpha, "barrier": b_rec, "policy": p_rec, "held_out_before": strip(before),
+               "held_out_after": strip(after), "dynamics": d_rec, "robust": robust, "seconds": timer(),
+               "device": str(device), "environment": environment()}
     write_json(out / "robust.json", robust)
     write_json(out / "config.json", cfg.to_dict())
     write_json(out / "metrics.json", metrics)
