@@ -58,7 +58,7 @@ from torch import nn
 
 import lcbc
 
-from .data import at_goal, closed_loop_starts, encode_frames, env_dims, module_device, readout_targets
+from .data import READOUT_NAMES, at_goal, closed_loop_starts, encode_frames, env_dims, module_device
 from .losses import approach_loss, barrier_loss, lie_loss, policy_loss, synthesis_loss
 from .runs import (Timer, environment, load_checkpoint, save_checkpoint, seed_everything, setup_torch, stage_dir,
                    write_json)
@@ -533,9 +533,8 @@ def build_models(cfg: SafetyConfig, enc: nn.Module, readout: bool = False) -> tu
     if readout:
         if cfg.certify.readout < 2:
             raise ValueError(f"a read-out barrier needs certify.readout >= 2, got {cfg.certify.readout}")
-        k = readout_targets(cfg.env, np.zeros((1, lcbc.env_info(cfg.env)["state_dim"]))).shape[1]
         b: nn.Module = ReadoutBarrier(cfg.barrier, cfg.certify.readout, enc.num_tokens, enc.dim,
-                                      dims["proprio_dim"], k, periodic)
+                                      dims["proprio_dim"], len(READOUT_NAMES[cfg.env]), periodic)
     else:
         b = Barrier(cfg.barrier, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic)
     p = Policy(cfg.policy, enc.num_tokens, enc.dim, dims["proprio_dim"], periodic, dims["action_low"],

@@ -249,9 +249,8 @@ def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, 
     cc, env = cfg.certify, cfg.env
     dev = module_device(barrier0)
     timer = Timer()
-    for prm in policy.parameters():
-        prm.requires_grad_(False)
-    k = readout_targets(env, np.zeros((1, lcbc.env_info(env)["state_dim"]))).shape[1]
+    _freeze(policy)
+    k = len(READOUT_NAMES[env])
     torch.manual_seed(cc.seed + 400)  # initialised on the CPU (its generator), then moved
     rb = ReadoutBarrier(cfg.barrier, cc.readout, barrier0.num_tokens, barrier0.token_dim, barrier0.proprio_dim,
                         k, barrier0.periodic)
@@ -304,14 +303,13 @@ def fit_readout_barrier(cfg: SafetyConfig, encode: Encode, barrier0: nn.Module, 
 
     n, kk = len(s0), len(grid)
     pick = lambda: torch.from_numpy(rng.integers(0, n, size=1024)).to(dev)  # noqa: E731
-    head = rb.head.parameters
-    opt = torch.optim.Adam(head(), lr=1e-3)
+    opt = torch.optim.Adam(rb.head.parameters(), lr=1e-3)
     for step in range(cc.head_init_steps):
         i = pick()
         loss = ((rb.from_reading(r0[i], prop[i]).squeeze(-1) - target[i]) ** 2).mean()
         _update(opt, loss)
     l_init = float(loss.detach()) if cc.head_init_steps else None
-    opt = torch.optim.Adam(head(), lr=cc.lr)
+    opt = torch.optim.Adam(rb.head.parameters(), lr=cc.lr)
     m, alpha = cc.head_class_margin, cc.alpha
 
     def conditions(i: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -364,10 +362,9 @@ def true_targets(env: str, encode: Encode, barrier: nn.Module, policy: nn.Module
     """pi's action where it meets the true condition with ``margin`` (B(x') <= alpha B(x) - margin)
     or where B(x) > ``band``; else the candidate of ``grid`` nearest pi's action that meets it;
     else the candidate with the lowest true B(x'). Returns the targets ``[N, A]`` and the counts."""
-    tok, prop = encode(states)
+    tok, prop, tb, tp = policy_pairs(env, encode, policy, states)
     a_pi = _apply(policy, tok, prop)
     b0 = _apply(barrier, tok, prop).squeeze(-1)
-    tb, tp = encode(np.asarray(lcbc.step(env, states, _actions(a_pi)), dtype=np.float64))
     b_pi = _apply(barrier, tb, tp).squeeze(-1)
     b_k = []
     for a in grid[:, 0]:
@@ -426,9 +423,8 @@ def fit_policy(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, policy: nn
 
 def _copy_frozen(module: nn.Module) -> nn.Module:
     import copy
-    m = copy.deepcopy(module).eval()
-    for prm in m.parameters():
-        prm.requires_grad_(False)
+    m = copy.deepcopy(module)
+    _freeze(m)
     return m
 
 
