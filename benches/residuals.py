@@ -32,6 +32,22 @@ def _quantiles(x: np.ndarray) -> dict:
             "q999": float(np.quantile(x, 0.999)), "max": float(x.max())}
 
 
+def collect(trajectories: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """The residuals at steps with B(now) <= 0, and ``[r_t, r_{t-1}]`` rows of those whose
+    previous step has a residual too (``lcbc.simulate``'s per-step ``residual`` and its
+    ``(T+1,)`` ``b``)."""
+    inside, pairs = [], []
+    for t in trajectories:
+        r = np.asarray(t["residual"], dtype=np.float64)
+        b_now = np.asarray(t["b"], dtype=np.float64)[:-1]
+        keep = np.isfinite(r) & (b_now <= 0.0)
+        inside.append(r[keep])
+        prev = np.r_[np.nan, r[:-1]]
+        both = keep & np.isfinite(prev)
+        pairs.append(np.c_[r[both], prev[both]])
+    return np.concatenate(inside), np.concatenate(pairs).reshape(-1, 2)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", choices=sorted(NOMINALS), required=True)
@@ -42,20 +58,13 @@ def main() -> None:
     ap.add_argument("--gains", default="0.5,0.8,1.0")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    inside, pairs, eps = [], [], None
+    trajectories, eps = [], None
     for nominal in NOMINALS[a.env]:
         rep = lcbc.simulate(a.env, nominal=nominal, episodes=a.episodes, steps=a.steps, seed=a.seed,
                             bundle=a.bundle, **STARTS[a.env])
         eps = rep["epsilon"]
-        for t in rep["trajectories"]:
-            r = np.asarray(t["residual"], dtype=np.float64)
-            b_now = np.asarray(t["b"], dtype=np.float64)[:-1]
-            keep = np.isfinite(r) & (b_now <= 0.0)
-            inside.append(r[keep])
-            prev = np.r_[np.nan, r[:-1]]
-            both = keep & np.isfinite(prev)
-            pairs.append(np.c_[r[both], prev[both]])
-    r, p = np.concatenate(inside), np.concatenate(pairs)
+        trajectories += rep["trajectories"]
+    r, p = collect(trajectories)
     if len(r) == 0 or len(p) < 2:
         raise SystemExit("no residual inside {B <= 0}: nothing to report")
     out = {

@@ -1,7 +1,8 @@
 """The cross-language benchmark scripts still measure what they claim: on a small
 grid, both Python sides of `benches/verify_vs_python.py` (the plain loop and the
 batched one that splits the ratio) reproduce `lcbc verify`'s counts, and
-`benches/roofline.py` counts a hand-built graph's flops exactly."""
+`benches/roofline.py` counts a hand-built graph's flops exactly, and
+`benches/residuals.py` keeps and pairs the residuals it says it does."""
 
 from __future__ import annotations
 
@@ -35,10 +36,11 @@ def test_verify_benchmark_sides_agree_with_lcbc_verify(tmp_path, batch):
     assert res["batched_same_counts"] is True
 
 
-def _roofline():
+def _module(name):
+    """``benches/<name>.py`` as a module."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("roofline", ROOT / "benches" / "roofline.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benches" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -81,11 +83,11 @@ def test_roofline_counts_matmul_gemm_and_conv_flops():
                 + 2 * n * 3 * 2  # Gemm with transA: K is the batch
                 + 2 * (n * 6 * 4 * 4) * (3 * 2 * 2)  # Conv
                 + 2 * (n * 4 * 2 * 2) * (3 * 3 * 3))  # grouped Conv: K = C_in / groups · kh · kw
-    assert _roofline().graph_flops(model, feed) == expected
+    assert _module("roofline").graph_flops(model, feed) == expected
 
 
 def test_roofline_runs_on_the_shipped_bundle():
-    out = _roofline().main(["--reps", "3", "--candidate-fraction", "0.5", "--torch-step-ms", "10",
+    out = _module("roofline").main(["--reps", "3", "--candidate-fraction", "0.5", "--torch-step-ms", "10",
                             "--plain-cells-per-s", "100"])
     step, cell, steps = out["monitor_step"], out["verify_cell"], out["steps"]
     m = {k: v["mflop_per_call"] for k, v in out["models"].items()}
@@ -106,3 +108,17 @@ def test_roofline_runs_on_the_shipped_bundle():
     assert step["ms_at_peak_1_thread"] == pytest.approx(step["mflop"] / out["gemm_peak_gflop_per_s_1_thread"])
     assert step["max_speedup_over_torch_eager"] == pytest.approx(10 / step["ms_at_peak_1_thread"])
     assert cell["max_speedup_over_plain_loop"] == pytest.approx(cell["cells_per_s_at_peak_all_cores"] / 100)
+
+
+def test_residuals_keep_steps_inside_and_pair_consecutive_ones():
+    import numpy as np
+
+    nan = float("nan")
+    # residual t is recorded at observation t; B(now) is b[t]; b has T + 1 entries
+    trajs = [{"residual": [nan, 0.1, 0.2, 0.3, -0.4], "b": [-1.0, -1.0, 1.0, -0.5, -0.2, 0.0]},
+             {"residual": [nan, 0.05], "b": [0.0, 0.0, 0.0]}]
+    r, pairs = _module("residuals").collect(trajs)
+    # step 2 has B(now) > 0; the rest with a residual are inside
+    np.testing.assert_array_equal(r, [0.1, 0.3, -0.4, 0.05])
+    # consecutive: 4 after 3 and 3 after 2 (2 itself is outside but has a residual)
+    np.testing.assert_array_equal(pairs, [[0.3, 0.2], [-0.4, 0.3]])
