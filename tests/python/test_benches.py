@@ -88,7 +88,7 @@ def test_roofline_counts_matmul_gemm_and_conv_flops():
 
 def test_roofline_runs_on_the_shipped_bundle():
     out = _module("roofline").main(["--reps", "3", "--candidate-fraction", "0.5", "--torch-step-ms", "10",
-                            "--plain-cells-per-s", "100"])
+                                    "--plain-cells-per-s", "100"])
     step, cell, steps = out["monitor_step"], out["verify_cell"], out["steps"]
     m = {k: v["mflop_per_call"] for k, v in out["models"].items()}
     # the runs lcbc-core makes: 4-row chunks, the encoder one frame, the split's context one history
