@@ -210,9 +210,10 @@ def fine_tune_barrier(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, pol
 # ---- 1, with a read-out: a B over a state estimate -------------------------------------------
 
 
-def _cosine_lr(opt: torch.optim.Optimizer, base: float, step: int, steps: int) -> None:
+def _cosine_lr(opt: torch.optim.Optimizer, base: float, step: int, steps: int, floor: float = 0.0) -> None:
+    """The rate at ``step`` of ``steps``: from ``base`` down to ``floor`` x ``base`` by a cosine."""
     for g in opt.param_groups:
-        g["lr"] = base * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+        g["lr"] = base * (floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * step / steps)))
 
 
 def _update(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -539,6 +540,8 @@ def fine_tune_dynamics(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, po
     dev = tr["tokens"].device
     dyn.train()
     for step in range(cc.dyn_steps):
+        if cc.dyn_final_lr_factor < 1.0:
+            _cosine_lr(opt, cc.lr, step, cc.dyn_steps, cc.dyn_final_lr_factor)
         i = torch.from_numpy(rng.integers(0, m, size=cc.dyn_batch)).to(dev)
         z1, p1 = dyn(tr["tokens"][i], tr["actions"][i], tr["proprio"][i])
         l_lat = latent_consistency_loss(z1, tr["next_tokens"][i], scale)
@@ -560,7 +563,8 @@ def fine_tune_dynamics(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, po
     after = error_stats(b_error(barrier, dyn, val))
     log(f"certify: d after: error in B: mean {after['mean_signed']:+.4f}, p99 |.| {after['p99_abs']:.4f}, "
         f"max {after['max_abs']:.4f}  {timer():.0f}s")
-    return {"before": before, "after": after, "windows": n, "held_out": n_val, "seconds": timer()}
+    return {"before": before, "after": after, "windows": n, "held_out": n_val,
+            "lr_last": float(opt.param_groups[0]["lr"]), "seconds": timer()}
 
 
 # ---- 3. epsilon --------------------------------------------------------------------------------

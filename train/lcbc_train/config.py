@@ -710,6 +710,10 @@ class CertifyConfig(_Config):
     """d optimiser steps of step 2 (0: d unchanged)."""
     dyn_batch: int = 128
     """Windows per d step."""
+    dyn_final_lr_factor: float = 1.0
+    """d's learning rate falls from ``lr`` to this fraction of it by a cosine over
+    ``dyn_steps`` (1: constant). A constant rate leaves d wherever its last noisy steps put
+    it, and epsilon reads the tail of d's error."""
     dyn_w_barrier: float = 100.0
     """Weight of the B-consistency term."""
     dyn_band: float = 0.1
@@ -769,6 +773,7 @@ class CertifyConfig(_Config):
         _check_float(f"{path}.alpha", self.alpha, 0.0, 1.0, lo_open=True)
         _check_float(f"{path}.delta", self.delta, 0.0, 1.0, lo_open=True, hi_open=True)
         _check_float(f"{path}.final_lr_factor", self.final_lr_factor, 0.0, 1.0, lo_open=True)
+        _check_float(f"{path}.dyn_final_lr_factor", self.dyn_final_lr_factor, 0.0, 1.0)
         for name in ("margin", "band", "w_shrink", "w_class", "dyn_w_barrier", "dyn_band"):
             _check_float(f"{path}.{name}", getattr(self, name), 0.0)
         _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
@@ -862,7 +867,10 @@ def safety_section(env: str) -> SafetySection:
     """The safety section of the shipped bundle of ``env`` (both named configurations)."""
     _check_choice("env", env, ENVS)
     if env == "pendulum":
-        return SafetySection(data=SafetyDataConfig(samples_per_set=8000))
+        # d's fine-tune: 4000 steps with a falling rate. 1500 at a constant rate (the first
+        # pendulum bundle's) left epsilon anywhere in 0.04-0.10 on rebuilds; train/README.md
+        return SafetySection(data=SafetyDataConfig(samples_per_set=8000),
+                             certify=CertifyConfig(dyn_steps=4000, dyn_final_lr_factor=0.05))
     return SafetySection(data=SafetyDataConfig(reference_steps=60, random_episodes=400),
                          loss=SafetyLossConfig(w_syn=50.0, w_approach=50.0, shield_steps=20, shield_stay_in_c=True),
                          train=SafetyTrainConfig(max_steps=2000, policy_lr_factor=1.0),

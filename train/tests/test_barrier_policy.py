@@ -39,6 +39,7 @@ SAFE_TINY = ["--set", "safety.data.reference_episodes=6", "--set", "safety.data.
              "--set", "safety.certify.rounds=2", "--set", "safety.certify.pool=512", "--set", "safety.certify.keep=16",
              "--set", "safety.certify.steps_per_round=3", "--set", "safety.certify.batch_size=16", "--set", "safety.certify.jitter=1",
              "--set", "safety.certify.dyn_windows=64", "--set", "safety.certify.dyn_steps=3", "--set", "safety.certify.dyn_batch=8",
+             "--set", "safety.certify.dyn_final_lr_factor=0.2",
              "--set", "safety.certify.calib_windows=64", "--set", "safety.certify.delta=0.1", "--set", "safety.certify.band=1.0",
              "--set", "safety.certify.dyn_band=1.0", "--set", "safety.certify.check_states=256",
              "--set", "safety.certify.readout_states=64", "--set", "safety.certify.readout_steps=3",
@@ -101,6 +102,9 @@ def test_certify_stage_and_robust_manifest(bundle):
     # step 1b ran (the tiny budgets turn it on for both envs) and counted its targets
     assert m["policy"]["steps"] == 3 and m["policy"]["before"]["states"] == 32
     assert m["dynamics"]["windows"] > 0 and m["dynamics"]["after"]["n"] > 0
+    # d's rate falls by a cosine to dyn_final_lr_factor x lr: at the last of 3 steps,
+    # 0.2 + 0.8 * (1 + cos(2 pi / 3)) / 2 = 0.4 of it
+    assert m["dynamics"]["lr_last"] == pytest.approx(0.4 * cc.lr)
     robust = json.loads((run / "certify" / "robust.json").read_text())
     assert man["robust"] == robust and man["alpha"] == safety_preset(env).certify.alpha
     assert robust["epsilon"] >= 0 and robust["delta"] == 0.1 and 0 < robust["n"] <= 64
@@ -208,6 +212,8 @@ def test_readout_barrier_and_its_config():
         apply_overrides(safety_preset("pendulum"), ["certify.head_target=turning_circles"])
     with pytest.raises(ValueError, match="head_target"):
         apply_overrides(safety_preset("dubins"), ["certify.head_target=nearest"])
+    with pytest.raises(ValueError, match="dyn_final_lr_factor"):
+        apply_overrides(safety_preset("pendulum"), ["certify.dyn_final_lr_factor=1.5"])
 
 
 def test_manifest_hashes_and_contract(bundle):
