@@ -5,8 +5,8 @@
 #   2. the barrier and the policy: lcbc-train safety (train B and pi, bundle, evaluate)
 #   3. copy <run>/bundle to models/<env> (the wheel ships models/ as lcbc/models/).
 # Usage: scripts/build_models.sh [pendulum] [dubins]   (default: both)
-# Env vars: RUNS (default runs/build), THREADS (torch threads; default: what each shipped
-#           bundle was built with, 1 for pendulum, 2 for dubins), SEED (default 0),
+# Env vars: RUNS (default runs/build), THREADS (torch threads; default 2: what both shipped
+#           bundles were built with), SEED (default 0),
 #           REUSE_WORLD_MODEL=1 to keep an existing <run>/export world model.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,7 +17,7 @@ envs=("$@")
 [ ${#envs[@]} -eq 0 ] && envs=(pendulum dubins)
 for env in "${envs[@]}"; do
   run="$RUNS/$env-cpu"
-  if [ "$env" = dubins ]; then threads=${THREADS:-2}; else threads=${THREADS:-1}; fi
+  threads=${THREADS:-2}
   t0=$(date +%s)
   if [ "${REUSE_WORLD_MODEL:-0}" = 1 ] && [ -f "$run/export/dynamics.onnx" ]; then
     echo "build_models: $env: reusing the world model in $run" >&2

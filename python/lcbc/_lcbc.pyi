@@ -171,9 +171,10 @@ class Monitor:
     keeps a passing nominal action (``nominal_ok``), else takes the nearest passing
     candidate of the action grid (``nominal_unsafe``), else applies the backup
     (kind ``backup``; its verdict is recorded and it is applied even if its own
-    check fails): with ``backup="least_violating"`` (the default) the action with
-    the lowest predicted B(next) among the policy's and the candidates
-    (``backup_policy`` when it is the policy's, ``backup_candidate`` otherwise),
+    check fails): with ``backup="least_violating"`` (the default), where B(now) <= 0,
+    the action with the lowest predicted B(next) among the policy's and the
+    candidates (``backup_policy`` when it is the policy's, ``backup_candidate``
+    otherwise), where B(now) > 0 the policy's,
     with ``backup="policy"`` the bundle's policy (``backup_policy``); bad inputs, non-finite values (the
     policy's action included), inference errors and missed deadlines give the
     fallback action with a reason. ``filter`` and ``step`` never raise for bad values.

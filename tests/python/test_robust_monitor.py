@@ -87,6 +87,14 @@ def test_backup_least_violating_is_the_default(tmp_path):
     assert d["reason"] == "backup_candidate" and d["kind"] == "backup" and d["overridden"]
     assert float(d["action"][0]) == pytest.approx(-4.8, abs=1e-5)
     assert d["b_next"] == pytest.approx(0.02 ** 2 - 1.0, abs=1e-4) and not d["verdict"]["ok"]
+    # outside the certified set (p = 5, B = 24) the candidate -6 (p' = 4.4) is predicted
+    # below pi's action (p' = 4.408), but the backup there is pi
+    mon = lcbc.Monitor(FIX / "analytic")
+    at(mon, 5.0)
+    d = mon.filter([3.0])
+    pi = 12.0 / (1.0 + math.exp(5.0)) - 6.0
+    assert d["reason"] == "backup_policy" and float(d["action"][0]) == pytest.approx(pi, abs=1e-5)
+    assert d["b_now"] > 0 and mon.check([-6.0])["b_next"] < d["b_next"]
     with pytest.raises(lcbc.ConfigError, match="backup"):
         lcbc.Monitor(FIX / "analytic", backup="pi")
 
@@ -129,8 +137,10 @@ def test_simulate_nominal_needs_the_filter():
         lcbc.simulate("pendulum", nominal="sideways", bundle=str(FIX / "analytic"))
 
 
-def test_simulate_backup():
-    kw = dict(episodes=4, steps=30, seed=2, bundle=str(FIX / "analytic"))
+def test_simulate_backup(tmp_path):
+    # epsilon 0.9: steps without a passing candidate inside {B <= 0} too, where the
+    # default backup may take a candidate
+    kw = dict(episodes=4, steps=30, seed=2, bundle=str(robust_bundle(tmp_path, 0.9)))
     least, policy = lcbc.simulate("pendulum", **kw), lcbc.simulate("pendulum", backup="policy", **kw)
     assert (least["backup"], policy["backup"]) == ("least_violating", "policy")
     assert 0 < least["summary"]["backup_candidate"] <= least["summary"]["backup"]

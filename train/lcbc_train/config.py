@@ -679,7 +679,8 @@ class CertifyConfig(_Config):
     """Margin gamma of the true Lie hinge."""
     rounds: int = 24
     """Counterexample rounds of step 1 (the learning rate falls geometrically to
-    ``final_lr_factor`` x ``lr`` by the last one)."""
+    ``final_lr_factor`` x ``lr`` by the last one). 0: B kept as the barrier stage left it
+    (steps 2 and 3 only, e.g. to retune d's fine-tune on a B already certified)."""
     final_lr_factor: float = 0.1
     """Learning rate of the last round of step 1, as a fraction of ``lr``."""
     pool: int = 40000
@@ -779,7 +780,8 @@ class CertifyConfig(_Config):
         _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
         _check_int(f"{path}.jitter", self.jitter, 0)
         _check_float(f"{path}.jitter_scale", self.jitter_scale, 0.0)
-        for name in ("rounds", "pool", "keep", "steps_per_round", "batch_size", "dyn_windows", "dyn_batch",
+        _check_int(f"{path}.rounds", self.rounds, 0)
+        for name in ("pool", "keep", "steps_per_round", "batch_size", "dyn_windows", "dyn_batch",
                      "calib_windows", "grid_points", "check_states"):
             _check_int(f"{path}.{name}", getattr(self, name), 1)
         _check_int(f"{path}.dyn_steps", self.dyn_steps, 0)
@@ -868,7 +870,8 @@ def safety_section(env: str) -> SafetySection:
     _check_choice("env", env, ENVS)
     if env == "pendulum":
         # d's fine-tune: 4000 steps with a falling rate. 1500 at a constant rate (the first
-        # pendulum bundle's) left epsilon anywhere in 0.04-0.10 on rebuilds; train/README.md
+        # pendulum bundle's) left epsilon anywhere in 0.04-0.10 on rebuilds, and 4000 at a
+        # constant rate an unsound margin; train/README.md, "The pendulum from nothing"
         return SafetySection(data=SafetyDataConfig(samples_per_set=8000),
                              certify=CertifyConfig(dyn_steps=4000, dyn_final_lr_factor=0.05))
     return SafetySection(data=SafetyDataConfig(reference_steps=60, random_episodes=400),

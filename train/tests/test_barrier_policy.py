@@ -276,6 +276,32 @@ def test_cli_seeded(bundle, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_certify_without_rounds_keeps_b_and_tunes_d(bundle, tmp_path):
+    """certify.rounds = 0: B is the barrier stage's, bit for bit; d is still fine-tuned and
+    epsilon calibrated (steps 2 and 3 on a B already certified)."""
+    env, run = bundle
+    if env != "dubins":  # the fine-tuned form (no read-out) is Dubins' here
+        pytest.skip("one env is enough")
+    import shutil
+    from safetensors.torch import load_file
+    other = tmp_path / "again"
+    for stage in ("encoder", "dynamics", "export", "safety"):
+        shutil.copytree(run / stage, other / stage)
+    args = [*SAFE_TINY, "--set", "safety.certify.rounds=0", "--set", "safety.certify.policy_states=0",
+            "--set", "safety.certify.readout=0"]
+    assert cli.main(["certify", "--env", env, "--run", str(other), *args]) == 0
+    m = json.loads((other / "certify" / "metrics.json").read_text())
+    assert m["barrier"]["rounds"] == [] and m["policy"] is None
+    b0 = load_file(str(other / "safety" / "barrier.safetensors"))
+    b1 = load_file(str(other / "certify" / "barrier.safetensors"))
+    assert b0.keys() == b1.keys() and all(torch.equal(b0[k], b1[k]) for k in b0)
+    d0 = load_file(str(other / "dynamics" / "dynamics.safetensors"))
+    d1 = load_file(str(other / "certify" / "dynamics.safetensors"))
+    assert any(not torch.equal(d0[k], d1[k]) for k in d0 if k in d1)
+    assert m["dynamics"]["after"]["n"] > 0 and json.loads((other / "certify" / "robust.json").read_text())["n"] > 0
+    assert cli.main(["certify", "--env", env, "--run", str(other), *SAFE_TINY, "--set", "safety.certify.rounds=-1"]) == 2
+
+
 def test_losses_are_the_papers():
     b_c = torch.tensor([-1.0, 0.5])
     b_u = torch.tensor([2.0, -0.25])

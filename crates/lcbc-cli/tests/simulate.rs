@@ -183,10 +183,11 @@ fn nominal_needs_the_filtered_controller() {
 
 #[test]
 fn the_backup_is_chosen_recorded_and_checked() {
-    // the analytic bundle (B = p^2 - 1 on theta-dot, the model ignores gravity) from D:
-    // steps with no passing candidate occur; the default backup takes a candidate in
-    // some of them, `--backup policy` never does
-    let bundle = common::fixture("analytic");
+    // the analytic bundle (B = p^2 - 1 on theta-dot, the model ignores gravity) with
+    // epsilon 0.9, from D: steps with no passing candidate occur inside {B <= 0} too;
+    // the default backup takes a candidate in some of them, `--backup policy` never does
+    let dir = common::with_epsilon("analytic", 0.9, &tmpdir("analytic-eps9"));
+    let bundle = dir.to_string_lossy().into_owned();
     let run = |extra: &[&str]| {
         let args: Vec<&str> = extra.iter().copied().chain(["--json"]).collect();
         json(&pendulum_on(&bundle, ["4", "30", "2"], &args))

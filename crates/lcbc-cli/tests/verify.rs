@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 mod common;
-use common::{fixture, lcbc};
+use common::{fixture, lcbc, with_epsilon};
 
 fn tmpdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("lcbc-verify-test-{}-{name}", std::process::id()));
@@ -218,25 +218,6 @@ fn a_positive_barrier_certifies_nothing_and_is_violated_not_vacuous() {
     assert_eq!(r["coverage"]["share"], 0.0);
 }
 
-/// A copy of a fixture with `robust.epsilon = eps` in its manifest (the
-/// manifest itself is not among the hashed files).
-fn with_epsilon(name: &str, eps: f64, tag: &str) -> PathBuf {
-    let dir = tmpdir(tag);
-    std::fs::create_dir_all(&dir).unwrap();
-    let src = PathBuf::from(fixture(name));
-    for e in std::fs::read_dir(&src).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
-    }
-    let mut m: Value =
-        serde_json::from_slice(&std::fs::read(src.join("manifest.json")).unwrap()).unwrap();
-    m["robust"] = serde_json::json!({
-        "epsilon": eps, "delta": 0.05, "n": 100, "calibration": {"by": "tests/verify.rs"}
-    });
-    std::fs::write(dir.join("manifest.json"), serde_json::to_vec(&m).unwrap()).unwrap();
-    dir
-}
-
 /// The CSV as (header, rows).
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap();
@@ -261,8 +242,14 @@ fn analytic_candidates_match_a_hand_computation() {
     let mut soundness = Vec::new();
     for (eps, bundle) in [
         (0.0f32, PathBuf::from(fixture("analytic"))),
-        (0.25f32, with_epsilon("analytic", 0.25, "analytic-eps")),
-        (0.7f32, with_epsilon("analytic", 0.7, "analytic-eps7")),
+        (
+            0.25f32,
+            with_epsilon("analytic", 0.25, &tmpdir("analytic-eps")),
+        ),
+        (
+            0.7f32,
+            with_epsilon("analytic", 0.7, &tmpdir("analytic-eps7")),
+        ),
     ] {
         let dir = tmpdir(&format!("analytic-cands-{eps}"));
         let out = lcbc(&[

@@ -43,16 +43,19 @@ pub enum WarmUp {
 /// The design's backup is π, the controller `lcbc verify` checks under the
 /// true dynamics. Where π itself fails that check (a few percent of the
 /// shipped Dubins bundle's certified cells), the action the world model
-/// expects to keep B lowest is the better bet: on that bundle the filtered
-/// reference nominal from 100 viable crossing starts entered U in 7 episodes
-/// with [`Backup::Policy`] and in 2 with [`Backup::LeastViolating`]
-/// (ARCHITECTURE.md, "The certificate"; `lcbc verify --actions grid` counts
-/// both backups' true violations where no candidate passes).
+/// expects to keep B lowest is the better bet inside the certified set: on
+/// that bundle the filtered reference nominal from 100 viable crossing starts
+/// entered U in 7 episodes with [`Backup::Policy`] and in 1 with
+/// [`Backup::LeastViolating`] (ARCHITECTURE.md, "The certificate"; `lcbc
+/// verify --actions grid` counts both backups' true violations where no
+/// candidate passes). Outside it (B(now) > 0) both variants apply π
+/// ([`crate::filter::backup_takes_candidate`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Backup {
-    /// Among π's action and the candidates, the one with the lowest finite
-    /// predicted B(next) (the least violation of the robust condition); π's on
-    /// a tie, else the lowest index. [`Reason::BackupPolicy`] when π's is chosen,
+    /// Inside the certified set (B(now) <= 0), among π's action and the
+    /// candidates, the one with the lowest finite predicted B(next) (the least
+    /// violation of the robust condition); π's on a tie, else the lowest
+    /// index. Outside it, π's action. [`Reason::BackupPolicy`] when π's is chosen,
     /// [`Reason::BackupCandidate`] otherwise.
     #[default]
     LeastViolating,
@@ -135,8 +138,8 @@ pub enum Reason {
     /// is applied (whether or not its own check passes).
     BackupPolicy,
     /// Neither the nominal nor any candidate passes; the candidate with the
-    /// lowest predicted B(next), below π's, is applied
-    /// ([`Backup::LeastViolating`]).
+    /// lowest predicted B(next), below π's, is applied (with
+    /// [`Backup::LeastViolating`], inside the certified set only).
     BackupCandidate,
     /// Fallback: fewer than H observations (with [`WarmUp::Fallback`]).
     WarmingUp,
@@ -1176,7 +1179,11 @@ impl Monitor {
             // action (or pi's prediction is not finite); a failing pi stays a
             // failure (the fallback), not a reason to trust the rest of the bundle
             (Backup::LeastViolating, Some(c), Ok(p))
-                if filter::backup_takes_candidate(c.verdict.b_next, p.verdict.b_next) =>
+                if filter::backup_takes_candidate(
+                    self.b_now,
+                    c.verdict.b_next,
+                    p.verdict.b_next,
+                ) =>
             {
                 Ok(c)
             }

@@ -75,10 +75,15 @@ fn out_of_box_nominal_is_clipped_and_flagged() {
 
 #[test]
 fn no_passing_candidate_applies_the_least_violating_candidate() {
-    let mut m = analytic(MonitorConfig::default());
-    warm(&mut m, 5.0, 3);
-    // B = 24, no candidate passes (below); pi's action (-5.92) gives p' = 4.408, the
-    // candidate -6 gives p' = 4.4, the lowest B(next) of all: the default backup takes it
+    // inside the certified set: p = 0.9, B = -0.19; with epsilon 0.9 no candidate passes
+    // (pass iff p'^2 <= 1 - 0.095 - 0.9, and p' >= 0.3); pi's action (-2.53) gives
+    // p' = 0.647, the candidate -6 gives p' = 0.3, the lowest B(next) of all: the
+    // default backup takes it
+    let mut m = analytic(MonitorConfig {
+        epsilon: Some(0.9),
+        ..MonitorConfig::default()
+    });
+    warm(&mut m, 0.9, 3);
     let d = m.filter(&[3.0]);
     assert_eq!(d.reason, Reason::BackupCandidate);
     assert_eq!(d.reason.as_str(), "backup_candidate");
@@ -86,10 +91,25 @@ fn no_passing_candidate_applies_the_least_violating_candidate() {
     assert!(!d.reason.is_fallback() && d.overridden);
     assert_eq!(d.action, vec![-6.0]);
     let v = d.verdict.unwrap();
-    assert!(!v.ok);
-    assert!((v.b_next - (4.4f32 * 4.4 - 1.0)).abs() < 1e-4, "{v:?}");
+    assert!(!v.ok && v.b_now <= 0.0);
+    assert!((v.b_next - (0.3f32 * 0.3 - 1.0)).abs() < 1e-4, "{v:?}");
     let pi = m.policy_action().unwrap();
     assert!(v.b_next < m.check(&pi).unwrap().b_next);
+}
+
+#[test]
+fn outside_the_certified_set_the_default_backup_is_pi() {
+    let mut m = analytic(MonitorConfig::default());
+    warm(&mut m, 5.0, 3);
+    // B = 24 > 0, no candidate passes; the candidate -6 (p' = 4.4) is predicted below
+    // pi's action (-5.92, p' = 4.408), but outside {B <= 0} the backup is pi
+    let d = m.filter(&[3.0]);
+    assert_eq!(d.reason, Reason::BackupPolicy);
+    let pi = 12.0 / (1.0 + 5.0f32.exp()) - 6.0;
+    assert!((d.action[0] - pi).abs() < 1e-5, "{:?} vs {pi}", d.action);
+    let v = d.verdict.unwrap();
+    assert!(!v.ok && v.b_now > 0.0);
+    assert!(m.check(&[-6.0]).unwrap().b_next < v.b_next);
 }
 
 #[test]
@@ -423,10 +443,10 @@ fn reference_decision(m: &mut Monitor, nominal: f32) -> (Reason, u32, u32) {
     }
     let a = m.policy_action().unwrap()[0].clamp(-6.0, 6.0);
     let v = m.check(&[a]).unwrap();
-    // the least-violating backup: the lowest B(next) of the candidates (lowest
-    // index on a tie) when it is strictly below pi's
+    // the least-violating backup, inside the certified set only: the lowest B(next)
+    // of the candidates (lowest index on a tie) when it is strictly below pi's
     let low = (0..cands.len()).fold(0, |j, i| if vs[i].b_next < vs[j].b_next { i } else { j });
-    if vs[low].b_next < v.b_next {
+    if v.b_now <= 0.0 && vs[low].b_next < v.b_next {
         return (
             Reason::BackupCandidate,
             cands[low].to_bits(),
@@ -477,10 +497,11 @@ fn a_refused_nominal_is_checked_inside_the_next_candidate_batch() {
         );
         r.commit(&d.action).unwrap();
     }
+    // (the backups are at B(now) = 24 > 0: pi's, not the lower candidate)
     let (k, o, b) = (
         Reason::NominalOk,
         Reason::NominalUnsafe,
-        Reason::BackupCandidate,
+        Reason::BackupPolicy,
     );
     assert_eq!(reasons, [k, o, o, k, o, b, b, k]);
     // the refusal after a kept step: the nominal's chunk, then the batch (21 candidates

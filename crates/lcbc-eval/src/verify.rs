@@ -854,7 +854,10 @@ fn candidates_block(cells: &Cells, inside: &[usize]) -> Candidates {
             let row = &cells.cand_b_model[i * kk..(i + 1) * kk];
             let least = lcbc_core::filter::least_violating(row.iter().copied());
             let pi_model = cells.b_next_model[i];
-            match least.filter(|&k| lcbc_core::filter::backup_takes_candidate(row[k], pi_model)) {
+            let b_now = cells.b_now[i];
+            match least
+                .filter(|&k| lcbc_core::filter::backup_takes_candidate(b_now, row[k], pi_model))
+            {
                 Some(k) => {
                     least_cand += 1;
                     least_bad += usize::from(!cells.true_ok(i, k));

@@ -151,8 +151,8 @@ impl Monitor {
     /// `lcbc.bundles()`; a path that exists wins); sessions are built once
     /// here. `epsilon`: the margin of the robust check (None = the bundle's).
     /// `backup`: what to apply when no candidate passes: "least_violating"
-    /// (default; the lowest predicted B(next) among π's action and the
-    /// candidates) or "policy" (π's action).
+    /// (default; inside the certified set the lowest predicted B(next) among
+    /// π's action and the candidates, outside it π's) or "policy" (π's action).
     /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
     /// RuntimeLoadError otherwise, never a silent fallback).
     #[new]
