@@ -540,8 +540,7 @@ def fine_tune_dynamics(cfg: SafetyConfig, encode: Encode, barrier: nn.Module, po
     dev = tr["tokens"].device
     dyn.train()
     for step in range(cc.dyn_steps):
-        if cc.dyn_final_lr_factor < 1.0:
-            _cosine_lr(opt, cc.lr, step, cc.dyn_steps, cc.dyn_final_lr_factor)
+        _cosine_lr(opt, cc.lr, step, cc.dyn_steps, cc.dyn_final_lr_factor)  # factor 1: lr exactly
         i = torch.from_numpy(rng.integers(0, m, size=cc.dyn_batch)).to(dev)
         z1, p1 = dyn(tr["tokens"][i], tr["actions"][i], tr["proprio"][i])
         l_lat = latent_consistency_loss(z1, tr["next_tokens"][i], scale)
