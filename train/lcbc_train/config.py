@@ -883,8 +883,11 @@ def safety_section(env: str) -> SafetySection:
                          # copy (24 rounds of 40 000 with 6 copies took 169 s a round here). The
                          # read-out B and pi's fit (certify.readout, policy_states) stay off: on this
                          # world model they cut pi's true violations by a third but made d's error
-                         # in B three times larger (ARCHITECTURE.md, "The certificate")
-                         certify=CertifyConfig(rounds=12, pool=20000, jitter=1))
+                         # in B three times larger (ARCHITECTURE.md, "The certificate"). d's
+                         # fine-tune as the pendulum's: on the same B, 1500 steps at a constant
+                         # rate gave epsilon 0.128, these 0.113 (train/README.md)
+                         certify=CertifyConfig(rounds=12, pool=20000, jitter=1,
+                                               dyn_steps=4000, dyn_final_lr_factor=0.05))
 
 
 @dataclass

@@ -239,6 +239,13 @@ fn extra_lines(s: &mut String, c: Option<&Candidates>, cv: &Coverage, what: &str
             fe.backup_policy_true_violations,
             fe.infeasible,
         );
+        let _ = writeln!(
+            s,
+            "  no candidate meets the true condition (no choice from the grid can hold B there: the set, \
+             not the controller, is at fault): {} of {}",
+            fe.cells - fe.cells_with_a_true_passing_candidate,
+            fe.cells,
+        );
         let (sg, ab) = (&c.world_model_error.signed, &c.world_model_error.abs);
         let _ = writeln!(
             s,

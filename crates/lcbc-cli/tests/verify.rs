@@ -292,6 +292,7 @@ fn analytic_candidates_match_a_hand_computation() {
             col("certified"),
         );
         let (mut pairs, mut robust, mut viol, mut infeasible, mut inside) = (0, 0, 0, 0, 0);
+        let mut no_true_candidate = 0;
         // the backups where no candidate passes: pi (12 sigma(-p) - 6) and the
         // least-violating one (lowest B_model(next), a candidate only when strictly below pi's)
         let (mut pi_bad, mut least_bad, mut least_cand) = (0, 0, 0);
@@ -331,6 +332,7 @@ fn analytic_candidates_match_a_hand_computation() {
                 robust += rp;
                 viol += sv;
                 infeasible += usize::from(rp == 0);
+                no_true_candidate += usize::from(tp == 0);
                 if rp == 0 {
                     pi_bad += usize::from(!pi_true);
                     let cand = low < pm * pm - 1.0;
@@ -356,6 +358,30 @@ fn analytic_candidates_match_a_hand_computation() {
             fe["backup_least_violating_takes_a_candidate"], least_cand,
             "eps {eps}"
         );
+        assert_eq!(
+            fe["cells_with_a_true_passing_candidate"],
+            inside - no_true_candidate,
+            "eps {eps}"
+        );
+        if eps == 0.0 {
+            // the text summary prints the cells where no candidate meets the true condition
+            let text = lcbc(&[
+                "verify",
+                "--env",
+                "pendulum",
+                "--bundle",
+                bundle.to_str().unwrap(),
+                "--grid",
+                "9x11",
+                "--actions",
+                "grid",
+            ]);
+            let text = String::from_utf8_lossy(&text.stdout);
+            let want = format!(
+                "the set, not the controller, is at fault): {no_true_candidate} of {inside}"
+            );
+            assert!(text.contains(&want), "{want}\n{text}");
+        }
         if eps == 0.7 {
             // both backups' choices occur: the counts are not trivial
             assert!(
