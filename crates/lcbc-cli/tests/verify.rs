@@ -252,7 +252,7 @@ fn analytic_candidates_match_a_hand_computation() {
         ),
     ] {
         let dir = tmpdir(&format!("analytic-cands-{eps}"));
-        let out = lcbc(&[
+        let args = [
             "verify",
             "--env",
             "pendulum",
@@ -264,10 +264,8 @@ fn analytic_candidates_match_a_hand_computation() {
             if eps == 0.7 { "9x21" } else { "9x11" },
             "--actions",
             "grid",
-            "--out",
-            dir.to_str().unwrap(),
-            "--json",
-        ]);
+        ];
+        let out = lcbc(&[&args[..], &["--out", dir.to_str().unwrap(), "--json"]].concat());
         assert_eq!(
             out.status.code(),
             Some(1),
@@ -365,17 +363,7 @@ fn analytic_candidates_match_a_hand_computation() {
         );
         if eps == 0.0 {
             // the text summary prints the cells where no candidate meets the true condition
-            let text = lcbc(&[
-                "verify",
-                "--env",
-                "pendulum",
-                "--bundle",
-                bundle.to_str().unwrap(),
-                "--grid",
-                "9x11",
-                "--actions",
-                "grid",
-            ]);
+            let text = lcbc(&args);
             let text = String::from_utf8_lossy(&text.stdout);
             let want = format!(
                 "the set, not the controller, is at fault): {no_true_candidate} of {inside}"
