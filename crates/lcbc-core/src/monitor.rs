@@ -45,8 +45,8 @@ pub enum WarmUp {
 /// shipped Dubins bundle's certified cells), the action the world model
 /// expects to keep B lowest is the better bet inside the certified set: on
 /// that bundle the filtered reference nominal from 100 viable crossing starts
-/// entered U in 7 episodes with [`Backup::Policy`] and in 1 with
-/// [`Backup::LeastViolating`] (ARCHITECTURE.md, "The certificate"; `lcbc
+/// entered U in 9 episodes with [`Backup::Policy`] and in 3 with
+/// [`Backup::LeastViolating`] (seed 7; ARCHITECTURE.md, "The certificate"; `lcbc
 /// verify --actions grid` counts both backups' true violations where no
 /// candidate passes). Outside it (B(now) > 0) both variants apply π
 /// ([`crate::filter::backup_takes_candidate`]).
