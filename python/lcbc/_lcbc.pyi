@@ -171,7 +171,12 @@ class Monitor:
     keeps a passing nominal action (``nominal_ok``), else takes the nearest passing
     candidate of the action grid (``nominal_unsafe``), else applies the backup
     (kind ``backup``; its verdict is recorded and it is applied even if its own
-    check fails): with ``backup="least_violating"`` (the default), where B(now) <= 0,
+    check fails): with ``backup="lookahead"`` (the default), the candidate whose
+    rollout held constant for ``lookahead_horizon`` world-model steps has the lowest
+    highest B, the previous decision's maneuver kept unless another is lower by more
+    than ``lookahead_hysteresis`` (``backup_lookahead``; also during warm-up and where
+    B(now) > 0; the policy's action only when no rollout is finite), with
+    ``backup="least_violating"``, where B(now) <= 0,
     the action with the lowest predicted B(next) among the policy's and the
     candidates (``backup_policy`` when it is the policy's, ``backup_candidate``
     otherwise), where B(now) > 0 the policy's,
@@ -204,7 +209,9 @@ class Monitor:
         epsilon: float | None = None,
         residual_alarm_steps: int = 3,
         provider: str = "cpu",
-        backup: str = "least_violating",
+        backup: str = "lookahead",
+        lookahead_horizon: int = 6,
+        lookahead_hysteresis: float = 0.05,
     ) -> None: ...
     @property
     def manifest(self) -> dict[str, _Any]: ...
@@ -330,8 +337,8 @@ def simulate(
     ``nominal`` (``--nominal``; only with ``controller="filtered"``, else a
     ``ValueError``): ``"zero"``, ``"random"``, ``"adversarial"``, ``"reference"``
     or ``"policy"`` (the default). ``backup`` (``--backup``; filtered only): what the
-    filter applies when no candidate passes, ``"least_violating"`` (the default) or
-    ``"policy"`` (``Monitor``'s ``backup``). ``init="crossing"`` (Dubins): starts in C whose
+    filter applies when no candidate passes, ``"lookahead"`` (the default),
+    ``"least_violating"`` or ``"policy"`` (``Monitor``'s ``backup``). ``init="crossing"`` (Dubins): starts in C whose
     straight segment to the goal crosses the obstacle; ``heading_to_goal`` (radians)
     keeps their headings within that much of the direction to the goal, and
     ``viable`` keeps only starts from which some control stays out of U (the

@@ -78,10 +78,28 @@ def test_backup_policy(tmp_path):
     assert d["b_next"] == pytest.approx((0.5 + 0.1 * pi) ** 2 - 1.0, abs=1e-5)
 
 
-def test_backup_least_violating_is_the_default(tmp_path):
+def test_backup_lookahead_is_the_default(tmp_path):
+    # no candidate passes at eps 0.7 from p = 0.5; held for 6 steps (p' = p + 0.1 a),
+    # the grid's -1.2 keeps |p| lowest (0.38), the lookahead's choice by hand
+    grid = [-6.0 + 0.6 * i for i in range(21)]
+    score = {c: max((0.5 + 0.1 * c * k) ** 2 - 1.0 for k in range(1, 7)) for c in grid}
+    best = min(grid, key=lambda c: score[c])
+    assert best == pytest.approx(-1.2)
+    mon = lcbc.Monitor(robust_bundle(tmp_path, 0.7))
+    at(mon, 0.5)
+    d = mon.filter([1.0])
+    assert d["reason"] == "backup_lookahead" and d["kind"] == "backup" and d["overridden"]
+    assert float(d["action"][0]) == pytest.approx(best, abs=1e-5)
+    assert d["b_next"] == mon.check([float(d["action"][0])])["b_next"]
+    for bad in (dict(lookahead_horizon=0), dict(lookahead_hysteresis=-1.0), dict(lookahead_hysteresis=math.nan)):
+        with pytest.raises(lcbc.ConfigError, match="lookahead"):
+            lcbc.Monitor(FIX / "analytic", **bad)
+
+
+def test_backup_least_violating(tmp_path):
     # no candidate passes at eps 0.7; the candidate -4.8 (p' = 0.02) is predicted
     # below pi's action (p' = 0.353) and is applied
-    mon = lcbc.Monitor(robust_bundle(tmp_path, 0.7))
+    mon = lcbc.Monitor(robust_bundle(tmp_path, 0.7), backup="least_violating")
     at(mon, 0.5)
     d = mon.filter([1.0])
     assert d["reason"] == "backup_candidate" and d["kind"] == "backup" and d["overridden"]
@@ -89,7 +107,7 @@ def test_backup_least_violating_is_the_default(tmp_path):
     assert d["b_next"] == pytest.approx(0.02 ** 2 - 1.0, abs=1e-4) and not d["verdict"]["ok"]
     # outside the certified set (p = 5, B = 24) the candidate -6 (p' = 4.4) is predicted
     # below pi's action (p' = 4.408), but the backup there is pi
-    mon = lcbc.Monitor(FIX / "analytic")
+    mon = lcbc.Monitor(FIX / "analytic", backup="least_violating")
     at(mon, 5.0)
     d = mon.filter([3.0])
     pi = 12.0 / (1.0 + math.exp(5.0)) - 6.0
@@ -139,11 +157,14 @@ def test_simulate_nominal_needs_the_filter():
 
 def test_simulate_backup(tmp_path):
     # epsilon 0.9: steps without a passing candidate inside {B <= 0} too, where the
-    # default backup may take a candidate
+    # least-violating backup may take a candidate; the default (lookahead) always does
     kw = dict(episodes=4, steps=30, seed=2, bundle=str(robust_bundle(tmp_path, 0.9)))
-    least, policy = lcbc.simulate("pendulum", **kw), lcbc.simulate("pendulum", backup="policy", **kw)
-    assert (least["backup"], policy["backup"]) == ("least_violating", "policy")
-    assert 0 < least["summary"]["backup_candidate"] <= least["summary"]["backup"]
+    ahead = lcbc.simulate("pendulum", **kw)
+    least = lcbc.simulate("pendulum", backup="least_violating", **kw)
+    policy = lcbc.simulate("pendulum", backup="policy", **kw)
+    assert (ahead["backup"], least["backup"], policy["backup"]) == ("lookahead", "least_violating", "policy")
+    assert 0 < ahead["summary"]["backup_candidate"] == ahead["summary"]["backup"]
+    assert 0 < least["summary"]["backup_candidate"] < least["summary"]["backup"]
     assert policy["summary"]["backup"] > 0 and policy["summary"]["backup_candidate"] == 0
     with pytest.raises(ValueError, match="--controller filtered"):
         lcbc.simulate("pendulum", controller="learned", backup="policy", bundle=str(FIX / "analytic"))

@@ -61,7 +61,7 @@ def test_info_carries_the_decision_and_the_cost():
     # no prediction to compare with on the first step after a reset
     assert infos[0]["residual"] is None
     assert all(i["residual"] is not None for i in infos[1:] if i["b_now"] is not None)
-    assert infos[0]["reason"] in ("nominal_ok", "nominal_unsafe", "backup_policy", "backup_candidate")
+    assert infos[0]["reason"] in ("nominal_ok", "nominal_unsafe", "backup_policy", "backup_candidate", "backup_lookahead")
 
 
 def test_the_applied_action_is_the_monitors():

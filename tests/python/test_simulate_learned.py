@@ -38,7 +38,8 @@ def test_filtered_reports_overrides_and_b_range():
     assert s["decisions"] == 75
     assert s["overrides"] == sum(int(t["overridden"].sum()) for t in r["trajectories"])
     for key, reasons in [("kept", ["nominal_ok"]), ("overridden", ["nominal_unsafe"]),
-                         ("backup", ["backup_policy", "backup_candidate"]), ("backup_candidate", ["backup_candidate"])]:
+                         ("backup", ["backup_policy", "backup_candidate", "backup_lookahead"]),
+                         ("backup_candidate", ["backup_candidate", "backup_lookahead"])]:
         assert s[key] == sum(t["reasons"].count(r_) for t in r["trajectories"] for r_ in reasons)
     assert s["kept"] + s["overridden"] + s["backup"] + s["fallbacks"] == s["decisions"]
     allb = np.concatenate([t["b"] for t in r["trajectories"]])

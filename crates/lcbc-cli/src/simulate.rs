@@ -42,9 +42,11 @@ pub struct SimulateArgs {
     #[arg(long, value_enum)]
     pub nominal: Option<Nominal>,
     /// What the filter applies when no candidate passes (only with
-    /// `--controller filtered`): least-violating (the default: inside the
-    /// certified set the lowest predicted B(next) among π's action and the
-    /// candidates, outside it π's) or policy (π's action).
+    /// `--controller filtered`): lookahead (the default: the candidate whose
+    /// 6-step rollout under the world model, held constant, has the lowest
+    /// highest B), least-violating (inside the certified set the lowest
+    /// predicted B(next) among π's action and the candidates, outside it π's)
+    /// or policy (π's action).
     #[arg(long, value_parser = parse_backup)]
     pub backup: Option<lcbc_eval::Backup>,
     /// Number of episodes.

@@ -231,7 +231,7 @@ fn extra_lines(s: &mut String, c: Option<&Candidates>, cv: &Coverage, what: &str
         );
         let _ = writeln!(
             s,
-            "  backup there, true condition fails: least-violating (default) {} of {} (a candidate in {}), \
+            "  backup there, true condition fails: least-violating {} of {} (a candidate in {}), \
              policy {} of {}",
             fe.backup_least_violating_true_violations,
             fe.infeasible,

@@ -185,29 +185,42 @@ fn nominal_needs_the_filtered_controller() {
 fn the_backup_is_chosen_recorded_and_checked() {
     // the analytic bundle (B = p^2 - 1 on theta-dot, the model ignores gravity) with
     // epsilon 0.9, from D: steps with no passing candidate occur inside {B <= 0} too;
-    // the default backup takes a candidate in some of them, `--backup policy` never does
+    // the least-violating backup takes a candidate in some of them, `--backup policy`
+    // never does, the default (lookahead) applies a maneuver of the grid in each
     let dir = common::with_epsilon("analytic", 0.9, &tmpdir("analytic-eps9"));
     let bundle = dir.to_string_lossy().into_owned();
     let run = |extra: &[&str]| {
         let args: Vec<&str> = extra.iter().copied().chain(["--json"]).collect();
         json(&pendulum_on(&bundle, ["4", "30", "2"], &args))
     };
-    let (least, policy) = (run(&[]), run(&["--backup", "policy"]));
-    assert_eq!(least, run(&["--backup", "least-violating"]));
-    assert_eq!(
-        (&least["backup"], &policy["backup"]),
-        (&Value::from("least_violating"), &Value::from("policy"))
+    let (ahead, least, policy) = (
+        run(&[]),
+        run(&["--backup", "least-violating"]),
+        run(&["--backup", "policy"]),
     );
-    let (l, p) = (&least["summary"], &policy["summary"]);
+    assert_eq!(ahead, run(&["--backup", "lookahead"]));
+    assert_eq!(
+        (&ahead["backup"], &least["backup"], &policy["backup"]),
+        (
+            &Value::from("lookahead"),
+            &Value::from("least_violating"),
+            &Value::from("policy")
+        )
+    );
+    let (a, l, p) = (&ahead["summary"], &least["summary"], &policy["summary"]);
     assert!(
-        count(l, "backup_candidate") > 0 && count(l, "backup_candidate") <= count(l, "backup"),
+        count(a, "backup") > 0 && count(a, "backup_candidate") == count(a, "backup"),
+        "{a}"
+    );
+    assert!(
+        count(l, "backup_candidate") > 0 && count(l, "backup_candidate") < count(l, "backup"),
         "{l}"
     );
     assert!(
         count(p, "backup") > 0 && count(p, "backup_candidate") == 0,
         "{p}"
     );
-    for s in [l, p] {
+    for s in [a, l, p] {
         let total: u64 = DECISIONS.iter().map(|k| count(s, k)).sum();
         assert_eq!(total, count(s, "decisions"));
     }

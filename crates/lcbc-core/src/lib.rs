@@ -37,6 +37,7 @@ pub use error::{BundleError, Error, Result, RuntimeError};
 pub use filter::Verdict;
 pub use models::{BatchEval, Context, Models};
 pub use monitor::{
-    Backup, Decision, DecisionKind, Monitor, MonitorConfig, Prediction, Reason, StepRecord, WarmUp,
+    Backup, Decision, DecisionKind, Lookahead, Monitor, MonitorConfig, Prediction, Reason,
+    StepRecord, WarmUp,
 };
 pub use runtime::{onnx_runtime_log, Provider, Runtime, SessionOptions};

@@ -42,14 +42,17 @@ pub enum WarmUp {
 ///
 /// The design's backup is π, the controller `lcbc verify` checks under the
 /// true dynamics. Where π itself fails that check (a few percent of the
-/// shipped Dubins bundle's certified cells), the action the world model
-/// expects to keep B lowest is the better bet inside the certified set: on
-/// that bundle the filtered reference nominal from 100 viable crossing starts
-/// entered U in 9 episodes with [`Backup::Policy`] and in 3 with
-/// [`Backup::LeastViolating`] (seed 7; ARCHITECTURE.md, "The certificate"; `lcbc
-/// verify --actions grid` counts both backups' true violations where no
-/// candidate passes). Outside it (B(now) > 0) both variants apply π
-/// ([`crate::filter::backup_takes_candidate`]).
+/// shipped Dubins bundle's certified cells), the world model's own forecast
+/// is the better bet. One step of it ([`Backup::LeastViolating`]) is greedy:
+/// on the shipped Dubins bundle the filtered reference nominal from 100
+/// viable crossing starts entered U in 3 episodes at seed 7 (8 of 400 over
+/// seeds 7, 21, 33, 100), with [`Backup::Policy`] in 9 at seed 7. Six steps
+/// of it ([`Backup::Lookahead`], the default) entered U in 1 of 400, and in
+/// 1 of 400 with the random nominal (least-violating: 7); on the pendulum it
+/// changes nothing that counts (ARCHITECTURE.md, "The lookahead backup").
+/// `lcbc verify --actions grid` counts the one-step backups' true violations
+/// where no candidate passes; the lookahead's maneuvers are judged in closed
+/// loop (`lcbc simulate`), not by verify.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Backup {
     /// Inside the certified set (B(now) <= 0), among π's action and the
@@ -57,10 +60,23 @@ pub enum Backup {
     /// violation of the robust condition); π's on a tie, else the lowest
     /// index. Outside it, π's action. [`Reason::BackupPolicy`] when π's is chosen,
     /// [`Reason::BackupCandidate`] otherwise.
-    #[default]
     LeastViolating,
     /// π's action, whatever its verdict ([`Reason::BackupPolicy`]).
     Policy,
+    /// A maneuver chosen by looking ahead ([`Reason::BackupLookahead`]): each
+    /// candidate of the grid held constant for [`Lookahead::horizon`] steps
+    /// through the world model, the one whose highest predicted B along the
+    /// way is lowest applied (ties to the lowest index). The previous
+    /// decision's maneuver is kept unless another is lower by more than
+    /// [`Lookahead::hysteresis`], so the backup does not switch its turn
+    /// halfway. It also replaces π during warm-up and outside the certified
+    /// set; π only where no rollout is finite. One step's B(next) condition
+    /// cannot see that a state is only recoverable by a hard turn now: on the
+    /// shipped Dubins bundle the least-violating backup flips from a right
+    /// turn to π's left turn as B crosses 0 and runs into the obstacle
+    /// (ARCHITECTURE.md, "The lookahead backup"). The default.
+    #[default]
+    Lookahead,
 }
 
 impl Backup {
@@ -69,23 +85,47 @@ impl Backup {
         match self {
             Backup::LeastViolating => "least_violating",
             Backup::Policy => "policy",
+            Backup::Lookahead => "lookahead",
         }
     }
 }
 
 impl std::str::FromStr for Backup {
     type Err = String;
-    /// `least_violating` (or `least-violating`) or `policy`.
+    /// `least_violating` (or `least-violating`), `policy` or `lookahead`.
     fn from_str(s: &str) -> std::result::Result<Self, String> {
         match s {
             "least_violating" | "least-violating" => Ok(Backup::LeastViolating),
             "policy" => Ok(Backup::Policy),
+            "lookahead" => Ok(Backup::Lookahead),
             _ => Err(format!(
-                "unknown backup {s:?}: expected least_violating or policy"
+                "unknown backup {s:?}: expected least_violating, policy or lookahead"
             )),
         }
     }
 }
+
+/// The rollouts of [`Backup::Lookahead`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lookahead {
+    /// World-model steps per maneuver (`>= 1`; default 6, 0.3 s of Dubins).
+    pub horizon: usize,
+    /// How much lower (in B) another maneuver's score must be to replace the
+    /// previous decision's maneuver (finite, `>= 0`; default 0.05).
+    pub hysteresis: f32,
+}
+
+impl Default for Lookahead {
+    fn default() -> Self {
+        Lookahead {
+            horizon: 6,
+            hysteresis: 0.05,
+        }
+    }
+}
+
+/// Most steps of one [`Lookahead`] rollout.
+pub const MAX_LOOKAHEAD_HORIZON: usize = 1000;
 
 /// Monitor configuration.
 #[derive(Debug, Clone, PartialEq)]
@@ -99,8 +139,10 @@ pub struct MonitorConfig {
     /// Behaviour with fewer than H observations.
     pub warm_up: WarmUp,
     /// What to apply when no candidate passes (default
-    /// [`Backup::LeastViolating`]).
+    /// [`Backup::Lookahead`]).
     pub backup: Backup,
+    /// The rollouts of [`Backup::Lookahead`] (unused by the other backups).
+    pub lookahead: Lookahead,
     /// Deadline for one step, measured from the start of `observe` (see the
     /// module docs for where it is checked); `None` = no deadline.
     pub deadline: Option<Duration>,
@@ -119,7 +161,8 @@ impl Default for MonitorConfig {
             grid_points: 21,
             fallback_action: None,
             warm_up: WarmUp::Pad,
-            backup: Backup::LeastViolating,
+            backup: Backup::Lookahead,
+            lookahead: Lookahead::default(),
             deadline: None,
             epsilon: None,
             residual_alarm_steps: 3,
@@ -141,6 +184,9 @@ pub enum Reason {
     /// lowest predicted B(next), below π's, is applied (with
     /// [`Backup::LeastViolating`], inside the certified set only).
     BackupCandidate,
+    /// Neither the nominal nor any candidate passes (or the history is still
+    /// padded); the maneuver [`Backup::Lookahead`] chose is applied.
+    BackupLookahead,
     /// Fallback: fewer than H observations (with [`WarmUp::Fallback`]).
     WarmingUp,
     /// Fallback: no observation yet (or none since [`Monitor::reset`]).
@@ -165,6 +211,7 @@ impl Reason {
             Reason::NominalUnsafe => "nominal_unsafe",
             Reason::BackupPolicy => "backup_policy",
             Reason::BackupCandidate => "backup_candidate",
+            Reason::BackupLookahead => "backup_lookahead",
             Reason::WarmingUp => "warming_up",
             Reason::NotObserved => "not_observed",
             Reason::InvalidInput => "invalid_input",
@@ -180,7 +227,9 @@ impl Reason {
         match self {
             Reason::NominalOk => DecisionKind::Kept,
             Reason::NominalUnsafe => DecisionKind::Overridden,
-            Reason::BackupPolicy | Reason::BackupCandidate => DecisionKind::Backup,
+            Reason::BackupPolicy | Reason::BackupCandidate | Reason::BackupLookahead => {
+                DecisionKind::Backup
+            }
             _ => DecisionKind::Fallback,
         }
     }
@@ -365,6 +414,8 @@ pub struct Monitor {
     /// candidate or π's), so the next filter checks the nominal inside the
     /// candidate batch ([`Monitor::choose`]).
     rejected_last: bool,
+    /// The maneuver the last decision applied ([`Backup::Lookahead`]).
+    maneuver: Option<usize>,
 }
 
 /// A failed step: the fallback's reason and detail.
@@ -391,6 +442,8 @@ struct Chosen {
     action: Vec<f32>,
     verdict: Verdict,
     reason: Reason,
+    /// The candidate index of a [`Backup::Lookahead`] maneuver.
+    maneuver: Option<usize>,
 }
 
 /// What one candidate batch gives [`Monitor::choose`].
@@ -412,6 +465,15 @@ impl std::fmt::Debug for Monitor {
             .field("step", &self.step)
             .finish()
     }
+}
+
+/// Drop the first `new.len()` values of `row` and append `new` (one history
+/// slot out, the next in).
+fn shift(row: &mut [f32], new: &[f32]) {
+    let n = new.len().min(row.len());
+    row.rotate_left(n);
+    let len = row.len();
+    row[len - n..].copy_from_slice(&new[..n]);
 }
 
 fn check_finite(what: &str, x: &[f32]) -> Result<()> {
@@ -485,6 +547,19 @@ fn checked_config(cfg: &MonitorConfig, m: &Manifest) -> Result<Resolved> {
             reason: "must be in 1..=256".into(),
         });
     }
+    let la = cfg.lookahead;
+    if la.horizon == 0 || la.horizon > MAX_LOOKAHEAD_HORIZON {
+        return Err(Error::Config {
+            field: "lookahead.horizon",
+            reason: format!("must be in 1..={MAX_LOOKAHEAD_HORIZON}, got {}", la.horizon),
+        });
+    }
+    if !(la.hysteresis.is_finite() && la.hysteresis >= 0.0) {
+        return Err(Error::Config {
+            field: "lookahead.hysteresis",
+            reason: format!("must be finite and >= 0, got {}", la.hysteresis),
+        });
+    }
     let epsilon = match cfg.epsilon {
         None => m.epsilon(),
         Some(e) if e.is_finite() && e >= 0.0 => e,
@@ -549,6 +624,7 @@ impl Monitor {
             residual: f32::NAN,
             residual_run: 0,
             rejected_last: false,
+            maneuver: None,
             cfg,
         })
     }
@@ -615,6 +691,7 @@ impl Monitor {
         self.residual = f32::NAN;
         self.residual_run = 0;
         self.rejected_last = false;
+        self.maneuver = None;
     }
 
     /// Observe a frame (`uint8 [S,S,3]`, row-major RGB) and the proprioception (`[P]`).
@@ -1063,6 +1140,7 @@ impl Monitor {
             last.a = Some(action.clone());
         }
         self.predicted = None;
+        self.maneuver = None;
         let d = self.decision(action, None, f.reason, true, clipped, f.detail);
         self.finish(d)
     }
@@ -1147,6 +1225,9 @@ impl Monitor {
             // a padded history is outside what epsilon was calibrated on and what
             // verify checks; pi's certificate reads only (z_t, p_t)
             self.deadline("before the backup policy")?;
+            if self.cfg.backup == Backup::Lookahead {
+                return self.lookahead();
+            }
             return self.backup();
         }
         // after a refusal the nominal rides in the candidate batch, which it will
@@ -1173,6 +1254,9 @@ impl Monitor {
             return Ok(c);
         }
         self.deadline("before the backup policy")?;
+        if self.cfg.backup == Backup::Lookahead {
+            return self.lookahead();
+        }
         let pi = self.backup();
         match (self.cfg.backup, least, pi) {
             // the candidate only when it is predicted strictly lower than pi's
@@ -1196,6 +1280,7 @@ impl Monitor {
             action: nom.to_vec(),
             verdict,
             reason: Reason::NominalOk,
+            maneuver: None,
         }
     }
 
@@ -1240,6 +1325,7 @@ impl Monitor {
             action: cands[i * ad..(i + 1) * ad].to_vec(),
             verdict: cv[i],
             reason,
+            maneuver: None,
         };
         let cv = vs.get(first..first + k).unwrap_or(&[]);
         let nearest =
@@ -1282,7 +1368,107 @@ impl Monitor {
             action: a,
             verdict: v,
             reason: Reason::BackupPolicy,
+            maneuver: None,
         })
+    }
+
+    /// The [`Backup::Lookahead`] maneuver at the latest observation; π's
+    /// action ([`Monitor::backup`]) when no rollout is finite.
+    ///
+    /// Row `i` of one batch is the history with candidate `i` in its last
+    /// action slot (padded as [`Monitor::check`] pads it); each step runs the
+    /// world model on every row ([`Models::dynamics_into`], the path of
+    /// every check), takes B of the predictions, and shifts each row's
+    /// history by the prediction with candidate `i` applied again. A row's
+    /// score is the highest B along its rollout (NaN when any is not
+    /// finite).
+    fn lookahead(&mut self) -> std::result::Result<Chosen, Fail> {
+        let m = self.models.manifest();
+        let (h, ad, p, ld) = (
+            m.history,
+            m.action_dim.max(1),
+            m.proprio_dim,
+            m.latent_len(),
+        );
+        let horizon = self.cfg.lookahead.horizon;
+        let k = self.candidates.len() / ad;
+        let cands = std::mem::take(&mut self.candidates);
+        self.build_batch(&cands, k);
+        let (mut z, mut a, mut pr) = (
+            std::mem::take(&mut self.buf_z),
+            std::mem::take(&mut self.buf_a),
+            std::mem::take(&mut self.buf_p),
+        );
+        let scores = self.rollouts(
+            &cands,
+            k,
+            horizon,
+            (&mut z, &mut a, &mut pr),
+            (h, ad, p, ld),
+        );
+        (self.buf_z, self.buf_a, self.buf_p) = (z, a, pr);
+        self.candidates = cands;
+        let score = scores.map_err(|e| Fail::inference(&e))?;
+        let Some(best) = filter::least_violating(score.iter().copied()) else {
+            return self.backup();
+        };
+        let keep = self.maneuver.filter(|&j| {
+            score
+                .get(j)
+                .is_some_and(|&s| s.is_finite() && s <= score[best] + self.cfg.lookahead.hysteresis)
+        });
+        let j = keep.unwrap_or(best);
+        let action = self.candidates[j * ad..(j + 1) * ad].to_vec();
+        // the verdict recorded is the action's own check, the same bits as
+        // `check(action)` (the rollout's first step agrees to ~1e-6)
+        let verdict = self.eval_one(&action).map_err(|e| Fail::inference(&e))?;
+        Ok(Chosen {
+            action,
+            verdict,
+            reason: Reason::BackupLookahead,
+            maneuver: Some(j),
+        })
+    }
+
+    /// The rollouts of [`Monitor::lookahead`] from the batch `(z, a, p)`
+    /// ([`Monitor::build_batch`] of the `k` candidates, `dims` = (H, A, P,
+    /// T·D)): each row's highest B over `horizon` steps.
+    fn rollouts(
+        &mut self,
+        cands: &[f32],
+        k: usize,
+        horizon: usize,
+        (z, a, pr): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
+        (h, ad, p, ld): (usize, usize, usize, usize),
+    ) -> Result<Vec<f32>> {
+        let (mut zn, mut pn, mut b) = (Vec::new(), Vec::new(), Vec::new());
+        let mut score = vec![f32::NEG_INFINITY; k];
+        for step in 0..horizon {
+            self.models.dynamics_into(z, a, pr, k, &mut zn, &mut pn)?;
+            self.models.barrier_into(&zn, &pn, k, &mut b)?;
+            for (&bi, s) in b.iter().zip(score.iter_mut()) {
+                *s = if bi.is_finite() && !s.is_nan() {
+                    s.max(bi)
+                } else {
+                    f32::NAN
+                };
+            }
+            if step + 1 == horizon {
+                break;
+            }
+            for i in 0..k {
+                shift(
+                    &mut z[i * h * ld..(i + 1) * h * ld],
+                    &zn[i * ld..(i + 1) * ld],
+                );
+                shift(&mut pr[i * h * p..(i + 1) * h * p], &pn[i * p..(i + 1) * p]);
+                shift(
+                    &mut a[i * h * ad..(i + 1) * h * ad],
+                    &cands[i * ad..(i + 1) * ad],
+                );
+            }
+        }
+        Ok(score)
     }
 
     /// Commits the chosen action (after the last deadline check) and keeps
@@ -1304,6 +1490,7 @@ impl Monitor {
             last.a = Some(c.action.clone());
         }
         self.predicted = Some(c.verdict.b_next);
+        self.maneuver = c.maneuver;
         let overridden = c.action != nom;
         let d = self.decision(
             c.action,

@@ -7,7 +7,8 @@ mod common;
 use std::time::Duration;
 
 use lcbc_core::{
-    Backup, Bundle, DecisionKind, Models, Monitor, MonitorConfig, Reason, SessionOptions, WarmUp,
+    Backup, Bundle, DecisionKind, Lookahead, Models, Monitor, MonitorConfig, Reason,
+    SessionOptions, WarmUp,
 };
 
 fn analytic(cfg: MonitorConfig) -> Monitor {
@@ -78,9 +79,10 @@ fn no_passing_candidate_applies_the_least_violating_candidate() {
     // inside the certified set: p = 0.9, B = -0.19; with epsilon 0.9 no candidate passes
     // (pass iff p'^2 <= 1 - 0.095 - 0.9, and p' >= 0.3); pi's action (-2.53) gives
     // p' = 0.647, the candidate -6 gives p' = 0.3, the lowest B(next) of all: the
-    // default backup takes it
+    // least-violating backup takes it
     let mut m = analytic(MonitorConfig {
         epsilon: Some(0.9),
+        backup: Backup::LeastViolating,
         ..MonitorConfig::default()
     });
     warm(&mut m, 0.9, 3);
@@ -98,8 +100,11 @@ fn no_passing_candidate_applies_the_least_violating_candidate() {
 }
 
 #[test]
-fn outside_the_certified_set_the_default_backup_is_pi() {
-    let mut m = analytic(MonitorConfig::default());
+fn outside_the_certified_set_the_least_violating_backup_is_pi() {
+    let mut m = analytic(MonitorConfig {
+        backup: Backup::LeastViolating,
+        ..MonitorConfig::default()
+    });
     warm(&mut m, 5.0, 3);
     // B = 24 > 0, no candidate passes; the candidate -6 (p' = 4.4) is predicted below
     // pi's action (-5.92, p' = 4.408), but outside {B <= 0} the backup is pi
@@ -155,24 +160,30 @@ fn predict_and_policy() {
 
 #[test]
 fn warm_up_pads_and_flags() {
-    let mut m = analytic(MonitorConfig::default());
-    let f = common::frame(16, 1);
-    for i in 0..4 {
-        m.observe(&f, &[0.5]).unwrap();
-        let d = m.filter(&[1.0]);
-        assert_eq!(d.warming_up, i < 2, "step {i}");
-        // while the history is padded the filter applies pi (its certificate reads
-        // only the latest observation); the nominal's check waits for H observations
-        let want = if i < 2 {
-            Reason::BackupPolicy
-        } else {
-            Reason::NominalOk
-        };
-        assert_eq!(d.reason, want, "step {i}");
-        if i < 2 {
-            assert_eq!(d.action, m.policy_action().unwrap());
+    // while the history is padded the nominal's check waits for H observations and
+    // the backup decides: the least-violating (and policy) backup applies pi (its
+    // certificate reads only the latest observation), the lookahead its maneuver
+    for backup in [Backup::LeastViolating, Backup::Lookahead] {
+        let mut m = analytic(MonitorConfig {
+            backup,
+            ..MonitorConfig::default()
+        });
+        let f = common::frame(16, 1);
+        for i in 0..4 {
+            m.observe(&f, &[0.5]).unwrap();
+            let d = m.filter(&[1.0]);
+            assert_eq!(d.warming_up, i < 2, "step {i}");
+            let want = match (i < 2, backup) {
+                (false, _) => Reason::NominalOk,
+                (true, Backup::Lookahead) => Reason::BackupLookahead,
+                (true, _) => Reason::BackupPolicy,
+            };
+            assert_eq!(d.reason, want, "step {i}");
+            if want == Reason::BackupPolicy {
+                assert_eq!(d.action, m.policy_action().unwrap());
+            }
+            assert_eq!(d.step, i as u64);
         }
-        assert_eq!(d.step, i as u64);
     }
 }
 
@@ -461,10 +472,11 @@ fn a_refused_nominal_is_checked_inside_the_next_candidate_batch() {
     // after a decision that refused the nominal, the next filter checks the nominal
     // in the candidate batch: the same decisions (bits) as the documented order asked
     // one action at a time, and one chunk fewer when the nominal fails again
-    let (mut a, mut r) = (
-        analytic(MonitorConfig::default()),
-        analytic(MonitorConfig::default()),
-    );
+    let least = || MonitorConfig {
+        backup: Backup::LeastViolating,
+        ..MonitorConfig::default()
+    };
+    let (mut a, mut r) = (analytic(least()), analytic(least()));
     for m in [&mut a, &mut r] {
         warm(m, 0.5, 3);
     }
@@ -523,4 +535,117 @@ fn a_refused_nominal_is_checked_inside_the_next_candidate_batch() {
         before,
         "filter re-ran the nominal"
     );
+}
+
+/// The lookahead's score of holding `c` from `p` on the analytic bundle, computed
+/// by hand: the highest `(p + 0.1 c k)^2 - 1` over `k = 1..=6`.
+fn lookahead_score(p: f32, c: f32) -> f32 {
+    (1..=6)
+        .map(|k| {
+            let q = p + 0.1 * c * k as f32;
+            q * q - 1.0
+        })
+        .fold(f32::NEG_INFINITY, f32::max)
+}
+
+/// The grid candidate with the lowest [`lookahead_score`] from `p`.
+fn best_maneuver(p: f32) -> f32 {
+    let grid: Vec<f32> = (0..21).map(|i| -6.0 + 0.6 * i as f32).collect();
+    let s = |c: f32| lookahead_score(p, c);
+    grid.into_iter()
+        .min_by(|a, b| s(*a).total_cmp(&s(*b)))
+        .unwrap()
+}
+
+#[test]
+fn the_lookahead_backup_turns_back_without_overshooting() {
+    // p = 0.9 with epsilon 0.9: no candidate passes. The least-violating backup
+    // takes -6 (p' = 0.3, then -0.3, -0.9, ... held: |p| reaches 2.7); held for 6
+    // steps, -2.4 keeps |p| <= 0.66, the lowest highest B of the grid
+    assert!((best_maneuver(0.9) + 2.4).abs() < 1e-5);
+    let mut m = analytic(MonitorConfig {
+        epsilon: Some(0.9),
+        ..MonitorConfig::default()
+    });
+    assert_eq!(m.config().backup, Backup::Lookahead);
+    warm(&mut m, 0.9, 3);
+    let d = m.filter(&[3.0]);
+    assert_eq!(d.reason, Reason::BackupLookahead);
+    assert_eq!(d.reason.as_str(), "backup_lookahead");
+    assert_eq!(d.kind, DecisionKind::Backup);
+    assert!(d.overridden && !d.reason.is_fallback());
+    assert!((d.action[0] + 2.4).abs() < 1e-5, "{:?}", d.action);
+    // the recorded verdict is the applied action's own check, bit for bit
+    let v = d.verdict.unwrap();
+    let c = m.check(&d.action).unwrap();
+    assert_eq!(v.b_next.to_bits(), c.b_next.to_bits());
+    assert!(
+        !v.ok && (v.b_next - (0.66f32 * 0.66 - 1.0)).abs() < 1e-4,
+        "{v:?}"
+    );
+    // outside the certified set it replaces pi too: from p = 5, -6 held is lowest
+    warm(&mut m, 5.0, 3);
+    let d = m.filter(&[3.0]);
+    assert_eq!((d.reason, d.action[0]), (Reason::BackupLookahead, -6.0));
+}
+
+#[test]
+fn the_lookahead_keeps_its_maneuver_within_the_hysteresis() {
+    // from p = 0.66 (after -2.4 from 0.9) the best maneuver is -1.8, lower than
+    // -2.4's by 0.378: a hysteresis of 0.05 switches, one of 0.5 keeps -2.4
+    assert!((best_maneuver(0.66) + 1.8).abs() < 1e-5);
+    let gap = lookahead_score(0.66, -2.4) - lookahead_score(0.66, -1.8);
+    assert!((gap - 0.378).abs() < 1e-4, "{gap}");
+    for (hysteresis, want) in [(0.05, -1.8), (0.5, -2.4)] {
+        let mut m = analytic(MonitorConfig {
+            epsilon: Some(0.9),
+            lookahead: Lookahead {
+                horizon: 6,
+                hysteresis,
+            },
+            ..MonitorConfig::default()
+        });
+        warm(&mut m, 0.9, 3);
+        let first = m.filter(&[3.0]);
+        assert!((first.action[0] + 2.4).abs() < 1e-5);
+        m.observe(&common::frame(16, 1), &[0.66]).unwrap();
+        let d = m.filter(&[3.0]);
+        assert_eq!(d.reason, Reason::BackupLookahead);
+        assert!(
+            (d.action[0] - want).abs() < 1e-5,
+            "{hysteresis}: {:?}",
+            d.action
+        );
+        // reset forgets the maneuver: the best one again
+        m.reset();
+        warm(&mut m, 0.66, 3);
+        let d = m.filter(&[3.0]);
+        assert!((d.action[0] + 1.8).abs() < 1e-5, "{:?}", d.action);
+    }
+}
+
+#[test]
+fn the_lookahead_settings_are_checked() {
+    let b = Bundle::open(common::fixture("analytic")).unwrap();
+    for (horizon, hysteresis, field) in [
+        (0, 0.05, "lookahead.horizon"),
+        (1001, 0.05, "lookahead.horizon"),
+        (6, f32::NAN, "lookahead.hysteresis"),
+        (6, -0.1, "lookahead.hysteresis"),
+    ] {
+        let cfg = MonitorConfig {
+            lookahead: Lookahead {
+                horizon,
+                hysteresis,
+            },
+            ..MonitorConfig::default()
+        };
+        match Monitor::from_bundle(&common::runtime(), &b, cfg) {
+            Err(lcbc_core::Error::Config { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{horizon} {hysteresis}: {:?}", other.map(|_| ())),
+        }
+    }
+    assert_eq!("lookahead".parse::<Backup>(), Ok(Backup::Lookahead));
+    assert_eq!(Backup::Lookahead.as_str(), "lookahead");
+    assert!("look".parse::<Backup>().unwrap_err().contains("lookahead"));
 }

@@ -118,9 +118,15 @@ fn manifest_epsilon_large_falls_back_to_the_policy() {
     let d = m.filter(&a);
     assert_eq!(d.reason, Reason::BackupPolicy);
     assert!(!d.overridden);
-    // the default backup: the candidate a = −4.8 (B(next) −0.9996) is below π's
-    // (p' = 0.353, B(next) −0.875) and is applied, its failing verdict recorded
-    let mut m = monitor_at(&dir, MonitorConfig::default());
+    // the least-violating backup: the candidate a = −4.8 (B(next) −0.9996) is below
+    // π's (p' = 0.353, B(next) −0.875) and is applied, its failing verdict recorded
+    let mut m = monitor_at(
+        &dir,
+        MonitorConfig {
+            backup: Backup::LeastViolating,
+            ..MonitorConfig::default()
+        },
+    );
     at(&mut m, 0.5);
     let d = m.filter(&a);
     assert_eq!(
@@ -243,8 +249,10 @@ fn policy_that_returns_nan_gives_the_fallback() {
     bytes[at_..at_ + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     std::fs::write(&path, bytes).unwrap();
     common::rehash(&dir);
+    // (the backups that apply pi; the lookahead reaches pi only without a finite rollout)
     let cfg = MonitorConfig {
         fallback_action: Some(vec![0.25]),
+        backup: Backup::LeastViolating,
         ..Default::default()
     };
     let mut m = monitor_at(&dir, cfg);

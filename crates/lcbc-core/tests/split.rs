@@ -168,7 +168,7 @@ fn a_backup_verdict_is_the_bits_of_its_own_check() {
         a.observe(&frame, &pro).unwrap();
         b.observe(&frame, &pro).unwrap();
         let d = a.filter(&[6.0]);
-        if d.reason == lcbc_core::Reason::BackupPolicy && !d.warming_up {
+        if d.kind == lcbc_core::DecisionKind::Backup && !d.warming_up {
             let v = b.check(&d.action).unwrap();
             assert_eq!(
                 d.verdict.unwrap().b_next.to_bits(),

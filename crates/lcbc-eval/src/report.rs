@@ -433,7 +433,7 @@ pub struct Feasibility {
     /// Infeasible cells where π's action fails the true condition (or is
     /// not finite): the backup `policy`'s violations.
     pub backup_policy_true_violations: usize,
-    /// Infeasible cells where the least-violating backup (the default: the
+    /// Infeasible cells where the least-violating backup (the
     /// lowest B_model(next) among π's action and the candidates, π's on a
     /// tie) fails the true condition (or is not finite).
     pub backup_least_violating_true_violations: usize,
@@ -596,7 +596,7 @@ pub struct SimulateReport {
     pub controller: String,
     /// The nominal fed to the filter (filtered only, else `None`).
     pub nominal: Option<String>,
-    /// The filter's backup, `least_violating` or `policy` (filtered only,
+    /// The filter's backup, `lookahead`, `least_violating` or `policy` (filtered only,
     /// else `None`).
     pub backup: Option<String>,
     /// The initial set (`C`, `U`, `D` or `crossing`).
@@ -695,7 +695,8 @@ pub struct DecisionCounts {
     /// Overridden by the nearest candidate.
     pub overridden: usize,
     /// The backup (neither the nominal nor any candidate passed): π's action
-    /// or, with the least-violating backup, a candidate (`backup_candidate`).
+    /// or a candidate (`backup_candidate`: the least-violating backup's, or
+    /// the lookahead's maneuver).
     pub backup: usize,
     /// Of `backup`, the steps that applied a candidate rather than π's action.
     pub backup_candidate: usize,

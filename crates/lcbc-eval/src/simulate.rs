@@ -672,15 +672,19 @@ fn finite_min_max(b: &[f32]) -> (Option<f32>, Option<f32>) {
 
 /// The filter's decisions of one episode: the steps whose applied action is
 /// not the nominal; the steps with the nominal kept, overridden by the
-/// nearest candidate, the backup (π or a candidate), the fallback (these four add up to the
+/// nearest candidate, the backup (π, or a candidate: the least-violating's or
+/// the lookahead's maneuver), the fallback (these four add up to the
 /// steps under the filter); the steps with the residual alarm raised.
 fn decision_counts(r: &Episode) -> DecisionCounts {
     DecisionCounts {
         overrides: r.overridden.iter().filter(|o| **o).count(),
         kept: r.count_reason(Reason::NominalOk),
         overridden: r.count_reason(Reason::NominalUnsafe),
-        backup: r.count_reason(Reason::BackupPolicy) + r.count_reason(Reason::BackupCandidate),
-        backup_candidate: r.count_reason(Reason::BackupCandidate),
+        backup: r.count_reason(Reason::BackupPolicy)
+            + r.count_reason(Reason::BackupCandidate)
+            + r.count_reason(Reason::BackupLookahead),
+        backup_candidate: r.count_reason(Reason::BackupCandidate)
+            + r.count_reason(Reason::BackupLookahead),
         fallbacks: r.errors,
         residual_alarms: r.residual_alarm.iter().filter(|a| **a).count(),
     }

@@ -150,13 +150,16 @@ impl Monitor {
     /// Load and check a bundle (a folder, or the name of a shipped bundle:
     /// `lcbc.bundles()`; a path that exists wins); sessions are built once
     /// here. `epsilon`: the margin of the robust check (None = the bundle's).
-    /// `backup`: what to apply when no candidate passes: "least_violating"
-    /// (default; inside the certified set the lowest predicted B(next) among
-    /// π's action and the candidates, outside it π's) or "policy" (π's action).
+    /// `backup`: what to apply when no candidate passes: "lookahead" (default;
+    /// each candidate held for `lookahead_horizon` world-model steps, the one
+    /// with the lowest highest B applied, the previous maneuver kept unless
+    /// another is lower by more than `lookahead_hysteresis`), "least_violating"
+    /// (inside the certified set the lowest predicted B(next) among π's action
+    /// and the candidates, outside it π's) or "policy" (π's action).
     /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
     /// RuntimeLoadError otherwise, never a silent fallback).
     #[new]
-    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="least_violating"))]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=6, lookahead_hysteresis=0.05))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -171,6 +174,8 @@ impl Monitor {
         residual_alarm_steps: usize,
         provider: &str,
         backup: &str,
+        lookahead_horizon: usize,
+        lookahead_hysteresis: f64,
     ) -> PyResult<Self> {
         let provider: lcbc_core::Provider = provider.parse().map_err(ConfigError::new_err)?;
         let warm_up = match warm_up {
@@ -211,6 +216,11 @@ impl Monitor {
             fallback_action,
             warm_up,
             backup,
+            // checked in Rust (1..=1000 steps; finite, >= 0)
+            lookahead: lcbc_core::Lookahead {
+                horizon: lookahead_horizon,
+                hysteresis: lookahead_hysteresis as f32,
+            },
             deadline,
             // checked in Rust (finite, >= 0); a value beyond f32 becomes Inf and is refused
             epsilon: epsilon.map(|e| e as f32),
