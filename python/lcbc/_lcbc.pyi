@@ -174,8 +174,10 @@ class Monitor:
     check fails): with ``backup="lookahead"`` (the default), the candidate whose
     rollout held constant for ``lookahead_horizon`` world-model steps has the lowest
     highest B, the previous decision's maneuver kept unless another is lower by more
-    than ``lookahead_hysteresis`` (``backup_lookahead``; also during warm-up and where
-    B(now) > 0; the policy's action only when no rollout is finite), with
+    than ``lookahead_hysteresis`` (``backup_lookahead``; where B(now) <= 0, during
+    warm-up too; where B(now) > 0 only to finish a manoeuvre begun inside, for at
+    most ``lookahead_horizon`` steps, else the policy's action, as when no rollout is
+    finite), with
     ``backup="least_violating"``, where B(now) <= 0,
     the action with the lowest predicted B(next) among the policy's and the
     candidates (``backup_policy`` when it is the policy's, ``backup_candidate``

@@ -157,13 +157,13 @@ def test_simulate_nominal_needs_the_filter():
 
 def test_simulate_backup(tmp_path):
     # epsilon 0.9: steps without a passing candidate inside {B <= 0} too, where the
-    # least-violating backup may take a candidate; the default (lookahead) always does
+    # least-violating backup may take a candidate, and so does the default (lookahead)
     kw = dict(episodes=4, steps=30, seed=2, bundle=str(robust_bundle(tmp_path, 0.9)))
     ahead = lcbc.simulate("pendulum", **kw)
     least = lcbc.simulate("pendulum", backup="least_violating", **kw)
     policy = lcbc.simulate("pendulum", backup="policy", **kw)
     assert (ahead["backup"], least["backup"], policy["backup"]) == ("lookahead", "least_violating", "policy")
-    assert 0 < ahead["summary"]["backup_candidate"] == ahead["summary"]["backup"]
+    assert 0 < ahead["summary"]["backup_candidate"] <= ahead["summary"]["backup"]
     assert 0 < least["summary"]["backup_candidate"] < least["summary"]["backup"]
     assert policy["summary"]["backup"] > 0 and policy["summary"]["backup_candidate"] == 0
     with pytest.raises(ValueError, match="--controller filtered"):

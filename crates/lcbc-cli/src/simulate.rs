@@ -44,7 +44,8 @@ pub struct SimulateArgs {
     /// What the filter applies when no candidate passes (only with
     /// `--controller filtered`): lookahead (the default: the candidate whose
     /// 6-step rollout under the world model, held constant, has the lowest
-    /// highest B), least-violating (inside the certified set the lowest
+    /// highest B, inside the certified set and to finish a manoeuvre begun
+    /// there; elsewhere π's action), least-violating (inside the certified set the lowest
     /// predicted B(next) among π's action and the candidates, outside it π's)
     /// or policy (π's action).
     #[arg(long, value_parser = parse_backup)]

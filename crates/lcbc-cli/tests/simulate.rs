@@ -186,7 +186,8 @@ fn the_backup_is_chosen_recorded_and_checked() {
     // the analytic bundle (B = p^2 - 1 on theta-dot, the model ignores gravity) with
     // epsilon 0.9, from D: steps with no passing candidate occur inside {B <= 0} too;
     // the least-violating backup takes a candidate in some of them, `--backup policy`
-    // never does, the default (lookahead) applies a maneuver of the grid in each
+    // never does, the default (lookahead) applies a manoeuvre of the grid in some
+    // (inside the set; outside it pi, unless it finishes a manoeuvre)
     let dir = common::with_epsilon("analytic", 0.9, &tmpdir("analytic-eps9"));
     let bundle = dir.to_string_lossy().into_owned();
     let run = |extra: &[&str]| {
@@ -209,7 +210,7 @@ fn the_backup_is_chosen_recorded_and_checked() {
     );
     let (a, l, p) = (&ahead["summary"], &least["summary"], &policy["summary"]);
     assert!(
-        count(a, "backup") > 0 && count(a, "backup_candidate") == count(a, "backup"),
+        count(a, "backup_candidate") > 0 && count(a, "backup_candidate") <= count(a, "backup"),
         "{a}"
     );
     assert!(

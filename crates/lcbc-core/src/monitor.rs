@@ -69,8 +69,11 @@ pub enum Backup {
     /// way is lowest applied (ties to the lowest index). The previous
     /// decision's maneuver is kept unless another is lower by more than
     /// [`Lookahead::hysteresis`], so the backup does not switch its turn
-    /// halfway. It also replaces π during warm-up and outside the certified
-    /// set; π only where no rollout is finite. One step's B(next) condition
+    /// halfway. Inside the certified set (B(now) <= 0, during warm-up too);
+    /// outside it only to finish a manoeuvre begun inside, for at most
+    /// `horizon` steps, else π (the world model's ranking there undoes π's
+    /// recovery, as with [`Backup::LeastViolating`]); π also where no rollout
+    /// is finite. One step's B(next) condition
     /// cannot see that a state is only recoverable by a hard turn now: on the
     /// shipped Dubins bundle the least-violating backup flips from a right
     /// turn to π's left turn as B crosses 0 and runs into the obstacle
@@ -416,6 +419,8 @@ pub struct Monitor {
     rejected_last: bool,
     /// The maneuver the last decision applied ([`Backup::Lookahead`]).
     maneuver: Option<usize>,
+    /// Consecutive lookahead decisions made outside the certified set.
+    outside_run: usize,
 }
 
 /// A failed step: the fallback's reason and detail.
@@ -625,6 +630,7 @@ impl Monitor {
             residual_run: 0,
             rejected_last: false,
             maneuver: None,
+            outside_run: 0,
             cfg,
         })
     }
@@ -692,6 +698,7 @@ impl Monitor {
         self.residual_run = 0;
         self.rejected_last = false;
         self.maneuver = None;
+        self.outside_run = 0;
     }
 
     /// Observe a frame (`uint8 [S,S,3]`, row-major RGB) and the proprioception (`[P]`).
@@ -1141,6 +1148,7 @@ impl Monitor {
         }
         self.predicted = None;
         self.maneuver = None;
+        self.outside_run = 0;
         let d = self.decision(action, None, f.reason, true, clipped, f.detail);
         self.finish(d)
     }
@@ -1225,7 +1233,7 @@ impl Monitor {
             // a padded history is outside what epsilon was calibrated on and what
             // verify checks; pi's certificate reads only (z_t, p_t)
             self.deadline("before the backup policy")?;
-            if self.cfg.backup == Backup::Lookahead {
+            if self.looks_ahead() {
                 return self.lookahead();
             }
             return self.backup();
@@ -1254,7 +1262,7 @@ impl Monitor {
             return Ok(c);
         }
         self.deadline("before the backup policy")?;
-        if self.cfg.backup == Backup::Lookahead {
+        if self.looks_ahead() {
             return self.lookahead();
         }
         let pi = self.backup();
@@ -1370,6 +1378,16 @@ impl Monitor {
             reason: Reason::BackupPolicy,
             maneuver: None,
         })
+    }
+
+    /// Whether [`Backup::Lookahead`] decides this step: inside the certified
+    /// set (B(now) <= 0), or outside it while a manoeuvre begun inside has run
+    /// there for fewer than `horizon` steps; otherwise π does, as with
+    /// [`Backup::LeastViolating`].
+    fn looks_ahead(&self) -> bool {
+        self.cfg.backup == Backup::Lookahead
+            && (self.b_now <= 0.0
+                || (self.maneuver.is_some() && self.outside_run < self.cfg.lookahead.horizon))
     }
 
     /// The [`Backup::Lookahead`] maneuver at the latest observation; π's
@@ -1491,6 +1509,10 @@ impl Monitor {
         }
         self.predicted = Some(c.verdict.b_next);
         self.maneuver = c.maneuver;
+        self.outside_run = match (c.maneuver, self.b_now > 0.0) {
+            (Some(_), true) => self.outside_run + 1,
+            _ => 0,
+        };
         let overridden = c.action != nom;
         let d = self.decision(
             c.action,

@@ -583,10 +583,43 @@ fn the_lookahead_backup_turns_back_without_overshooting() {
         !v.ok && (v.b_next - (0.66f32 * 0.66 - 1.0)).abs() < 1e-4,
         "{v:?}"
     );
-    // outside the certified set it replaces pi too: from p = 5, -6 held is lowest
-    warm(&mut m, 5.0, 3);
-    let d = m.filter(&[3.0]);
-    assert_eq!((d.reason, d.action[0]), (Reason::BackupLookahead, -6.0));
+}
+
+#[test]
+fn outside_the_set_the_lookahead_only_finishes_a_manoeuvre() {
+    // a manoeuvre begun inside (p = 0.9) goes on outside (p = 5, B = 24: -6 held is
+    // lowest) for at most `horizon` steps, then pi; with none begun, pi at once
+    let pi = 12.0 / (1.0 + 5.0f32.exp()) - 6.0;
+    let cfg = MonitorConfig {
+        epsilon: Some(0.9),
+        lookahead: Lookahead {
+            horizon: 2,
+            hysteresis: 0.05,
+        },
+        ..MonitorConfig::default()
+    };
+    let mut m = analytic(cfg.clone());
+    warm(&mut m, 0.9, 3);
+    assert_eq!(m.filter(&[3.0]).reason, Reason::BackupLookahead);
+    let f = common::frame(16, 1);
+    let mut got = Vec::new();
+    for _ in 0..3 {
+        m.observe(&f, &[5.0]).unwrap();
+        let d = m.filter(&[3.0]);
+        got.push((d.reason, d.action[0]));
+    }
+    assert_eq!(got[0], (Reason::BackupLookahead, -6.0));
+    assert_eq!(got[1], (Reason::BackupLookahead, -6.0));
+    assert_eq!(got[2].0, Reason::BackupPolicy);
+    assert!((got[2].1 - pi).abs() < 1e-5, "{got:?}");
+    // back inside, the lookahead decides again
+    m.observe(&f, &[0.9]).unwrap();
+    assert_eq!(m.filter(&[3.0]).reason, Reason::BackupLookahead);
+    let mut fresh = analytic(cfg);
+    warm(&mut fresh, 5.0, 3);
+    let d = fresh.filter(&[3.0]);
+    assert_eq!(d.reason, Reason::BackupPolicy);
+    assert!((d.action[0] - pi).abs() < 1e-5, "{:?}", d.action);
 }
 
 #[test]

@@ -153,7 +153,9 @@ impl Monitor {
     /// `backup`: what to apply when no candidate passes: "lookahead" (default;
     /// each candidate held for `lookahead_horizon` world-model steps, the one
     /// with the lowest highest B applied, the previous maneuver kept unless
-    /// another is lower by more than `lookahead_hysteresis`), "least_violating"
+    /// another is lower by more than `lookahead_hysteresis`; inside the
+    /// certified set, outside it only to finish a manoeuvre begun inside, for at
+    /// most `lookahead_horizon` steps, else π's action), "least_violating"
     /// (inside the certified set the lowest predicted B(next) among π's action
     /// and the candidates, outside it π's) or "policy" (π's action).
     /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
