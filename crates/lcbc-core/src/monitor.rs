@@ -1401,32 +1401,11 @@ impl Monitor {
     /// score is the highest B along its rollout (NaN when any is not
     /// finite).
     fn lookahead(&mut self) -> std::result::Result<Chosen, Fail> {
-        let m = self.models.manifest();
-        let (h, ad, p, ld) = (
-            m.history,
-            m.action_dim.max(1),
-            m.proprio_dim,
-            m.latent_len(),
-        );
-        let horizon = self.cfg.lookahead.horizon;
-        let k = self.candidates.len() / ad;
-        let cands = std::mem::take(&mut self.candidates);
-        self.build_batch(&cands, k);
-        let (mut z, mut a, mut pr) = (
-            std::mem::take(&mut self.buf_z),
-            std::mem::take(&mut self.buf_a),
-            std::mem::take(&mut self.buf_p),
-        );
-        let scores = self.rollouts(
-            &cands,
-            k,
-            horizon,
-            (&mut z, &mut a, &mut pr),
-            (h, ad, p, ld),
-        );
-        (self.buf_z, self.buf_a, self.buf_p) = (z, a, pr);
-        self.candidates = cands;
-        let score = scores.map_err(|e| Fail::inference(&e))?;
+        let ad = self.models.manifest().action_dim.max(1);
+        let cands = self.candidates.clone();
+        let score = self
+            .rollouts(&cands, cands.len() / ad)
+            .map_err(|e| Fail::inference(&e))?;
         let Some(best) = filter::least_violating(score.iter().copied()) else {
             return self.backup();
         };
@@ -1448,21 +1427,35 @@ impl Monitor {
         })
     }
 
-    /// The rollouts of [`Monitor::lookahead`] from the batch `(z, a, p)`
-    /// ([`Monitor::build_batch`] of the `k` candidates, `dims` = (H, A, P,
-    /// T·D)): each row's highest B over `horizon` steps.
-    fn rollouts(
-        &mut self,
-        cands: &[f32],
-        k: usize,
-        horizon: usize,
-        (z, a, pr): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
-        (h, ad, p, ld): (usize, usize, usize, usize),
-    ) -> Result<Vec<f32>> {
+    /// The rollouts of [`Monitor::lookahead`] of the `k` candidates
+    /// (`cands`, flat `[k, A]`): each row's highest B over the horizon.
+    ///
+    /// A full history's first step is the one every row shares: its cached
+    /// context ([`Monitor::ensure_context`], which the candidate batch has
+    /// usually computed already) and one step run per chunk, the same bits
+    /// as [`Models::dynamics_into`] on the copies.
+    fn rollouts(&mut self, cands: &[f32], k: usize) -> Result<Vec<f32>> {
+        let m = self.models.manifest();
+        let (h, ad, p, ld) = (m.history, m.action_dim, m.proprio_dim, m.latent_len());
+        let horizon = self.cfg.lookahead.horizon;
+        let shared = self.hist.len() >= h;
+        self.build_batch(cands, k);
+        let (mut z, mut a, mut pr) = (self.buf_z.clone(), self.buf_a.clone(), self.buf_p.clone());
         let (mut zn, mut pn, mut b) = (Vec::new(), Vec::new(), Vec::new());
         let mut score = vec![f32::NEG_INFINITY; k];
         for step in 0..horizon {
-            self.models.dynamics_into(z, a, pr, k, &mut zn, &mut pn)?;
+            if step == 0 && shared {
+                self.ensure_context()?;
+                self.rows.resize(k, 0);
+                let Some(ctx) = &self.context else {
+                    return Err(Error::input("observation", "no observation yet"));
+                };
+                self.models
+                    .step_into(ctx, &self.rows[..k], cands, &mut zn, &mut pn)?;
+            } else {
+                self.models
+                    .dynamics_into(&z, &a, &pr, k, &mut zn, &mut pn)?;
+            }
             self.models.barrier_into(&zn, &pn, k, &mut b)?;
             for (&bi, s) in b.iter().zip(score.iter_mut()) {
                 *s = if bi.is_finite() && !s.is_nan() {
