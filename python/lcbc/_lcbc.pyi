@@ -171,8 +171,10 @@ class Monitor:
     keeps a passing nominal action (``nominal_ok``), else takes the nearest passing
     candidate of the action grid (``nominal_unsafe``), else applies the backup
     (kind ``backup``; its verdict is recorded and it is applied even if its own
-    check fails): with ``backup="lookahead"`` (the default), the candidate whose
-    rollout held constant for ``lookahead_horizon`` world-model steps has the lowest
+    check fails): with ``backup="lookahead"`` (the default), of a grid of
+    ``lookahead_points`` maneuvers per action dim over the action box (default 5;
+    ``candidates`` stays the ``grid_points`` grid), the one whose rollout held
+    constant for ``lookahead_horizon`` world-model steps has the lowest
     highest B, the previous decision's maneuver kept unless another is lower by more
     than ``lookahead_hysteresis`` (``backup_lookahead``; where B(now) <= 0, during
     warm-up too; where B(now) > 0 only to finish a manoeuvre begun inside, for at
@@ -214,6 +216,7 @@ class Monitor:
         backup: str = "lookahead",
         lookahead_horizon: int = 6,
         lookahead_hysteresis: float = 0.05,
+        lookahead_points: int = 5,
     ) -> None: ...
     @property
     def manifest(self) -> dict[str, _Any]: ...
@@ -328,6 +331,9 @@ def simulate(
     allow_params_mismatch: bool = False,
     provider: str = "cpu",
     backup: str | None = None,
+    lookahead_horizon: int | None = None,
+    lookahead_hysteresis: float | None = None,
+    lookahead_points: int | None = None,
 ) -> dict[str, _Any]:
     """Closed-loop episodes, as ``lcbc simulate``: the summary (``summary.json``)
     plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``
@@ -340,7 +346,12 @@ def simulate(
     ``ValueError``): ``"zero"``, ``"random"``, ``"adversarial"``, ``"reference"``
     or ``"policy"`` (the default). ``backup`` (``--backup``; filtered only): what the
     filter applies when no candidate passes, ``"lookahead"`` (the default),
-    ``"least_violating"`` or ``"policy"`` (``Monitor``'s ``backup``). ``init="crossing"`` (Dubins): starts in C whose
+    ``"least_violating"`` or ``"policy"`` (``Monitor``'s ``backup``);
+    ``lookahead_horizon``, ``lookahead_hysteresis`` and ``lookahead_points``
+    (``--lookahead-horizon``, ``--lookahead-hysteresis``, ``--lookahead-points``;
+    with the lookahead backup only, else a ``ValueError``) its rollouts'
+    settings, as ``Monitor``'s (default 6, 0.05 and 5;
+    the report's ``lookahead`` records them). ``init="crossing"`` (Dubins): starts in C whose
     straight segment to the goal crosses the obstacle; ``heading_to_goal`` (radians)
     keeps their headings within that much of the direction to the goal, and
     ``viable`` keeps only starts from which some control stays out of U (the

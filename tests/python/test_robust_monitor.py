@@ -80,18 +80,23 @@ def test_backup_policy(tmp_path):
 
 def test_backup_lookahead_is_the_default(tmp_path):
     # no candidate passes at eps 0.7 from p = 0.5; held for 6 steps (p' = p + 0.1 a),
-    # the grid's -1.2 keeps |p| lowest (0.38), the lookahead's choice by hand
-    grid = [-6.0 + 0.6 * i for i in range(21)]
-    score = {c: max((0.5 + 0.1 * c * k) ** 2 - 1.0 for k in range(1, 7)) for c in grid}
-    best = min(grid, key=lambda c: score[c])
-    assert best == pytest.approx(-1.2)
-    mon = lcbc.Monitor(robust_bundle(tmp_path, 0.7))
-    at(mon, 0.5)
-    d = mon.filter([1.0])
-    assert d["reason"] == "backup_lookahead" and d["kind"] == "backup" and d["overridden"]
-    assert float(d["action"][0]) == pytest.approx(best, abs=1e-5)
-    assert d["b_next"] == mon.check([float(d["action"][0])])["b_next"]
-    for bad in (dict(lookahead_horizon=0), dict(lookahead_hysteresis=-1.0), dict(lookahead_hysteresis=math.nan)):
+    # of the default 5 maneuvers {-6, -3, 0, 3, 6} holding 0 keeps |p| lowest (0.5);
+    # of 21 (the candidates' grid), -1.2 (0.38): the lookahead's choices by hand
+    def best(points):
+        grid = [-6.0 + 12.0 / (points - 1) * i for i in range(points)]
+        return min(grid, key=lambda c: max((0.5 + 0.1 * c * k) ** 2 - 1.0 for k in range(1, 7)))
+    assert best(5) == pytest.approx(0.0) and best(21) == pytest.approx(-1.2)
+    bundle = robust_bundle(tmp_path, 0.7)
+    for kw, points in ((dict(), 5), (dict(lookahead_points=21), 21)):
+        mon = lcbc.Monitor(bundle, **kw)
+        at(mon, 0.5)
+        d = mon.filter([1.0])
+        assert d["reason"] == "backup_lookahead" and d["kind"] == "backup" and d["overridden"]
+        assert float(d["action"][0]) == pytest.approx(best(points), abs=1e-5)
+        assert d["b_next"] == mon.check([float(d["action"][0])])["b_next"]
+        assert len(mon.candidates) == 21
+    for bad in (dict(lookahead_horizon=0), dict(lookahead_hysteresis=-1.0), dict(lookahead_hysteresis=math.nan),
+                dict(lookahead_points=0), dict(lookahead_points=100_001)):
         with pytest.raises(lcbc.ConfigError, match="lookahead"):
             lcbc.Monitor(FIX / "analytic", **bad)
 
@@ -170,6 +175,22 @@ def test_simulate_backup(tmp_path):
         lcbc.simulate("pendulum", controller="learned", backup="policy", bundle=str(FIX / "analytic"))
     with pytest.raises(ValueError, match="backup"):
         lcbc.simulate("pendulum", backup="pi", bundle=str(FIX / "analytic"))
+    # the lookahead's settings: recorded, and they reach the monitor
+    assert ahead["lookahead"] == {"horizon": 6, "hysteresis": pytest.approx(0.05), "points": 5}
+    assert "lookahead" not in least and "lookahead" not in policy
+    short = lcbc.simulate("pendulum", lookahead_horizon=1, **kw)
+    assert short["lookahead"]["horizon"] == 1 and short["summary"] != ahead["summary"]
+    same = lcbc.simulate("pendulum", lookahead_horizon=6, lookahead_hysteresis=0.05, lookahead_points=5, **kw)
+    assert same["summary"] == ahead["summary"]
+    assert lcbc.simulate("pendulum", lookahead_points=3, **kw)["lookahead"]["points"] == 3
+    for bad, match in [(dict(lookahead_horizon=0), "lookahead-horizon"),
+                       (dict(lookahead_horizon=-3), "lookahead-horizon"),
+                       (dict(lookahead_hysteresis=float("nan")), "finite"),
+                       (dict(lookahead_points=0), "lookahead-points"),
+                       (dict(lookahead_points=-2), "lookahead-points"),
+                       (dict(lookahead_hysteresis=0.1, backup="policy"), "--backup lookahead")]:
+        with pytest.raises(ValueError, match=match):
+            lcbc.simulate("pendulum", **{**kw, **bad})
 
 
 def test_simulate_crossing_starts():

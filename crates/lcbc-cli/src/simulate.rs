@@ -42,14 +42,28 @@ pub struct SimulateArgs {
     #[arg(long, value_enum)]
     pub nominal: Option<Nominal>,
     /// What the filter applies when no candidate passes (only with
-    /// `--controller filtered`): lookahead (the default: the candidate whose
-    /// 6-step rollout under the world model, held constant, has the lowest
-    /// highest B, inside the certified set and to finish a manoeuvre begun
+    /// `--controller filtered`): lookahead (the default: the manoeuvre of a
+    /// 5-point grid over the action box whose 6-step rollout under the world
+    /// model, held constant, has the lowest highest B, inside the certified
+    /// set and to finish a manoeuvre begun
     /// there; elsewhere π's action), least-violating (inside the certified set the lowest
     /// predicted B(next) among π's action and the candidates, outside it π's)
     /// or policy (π's action).
     #[arg(long, value_parser = parse_backup)]
     pub backup: Option<lcbc_eval::Backup>,
+    /// World-model steps of each lookahead rollout (with the lookahead
+    /// backup; default 6).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub lookahead_horizon: Option<u32>,
+    /// How much lower (in B) another manoeuvre's score must be to replace the
+    /// lookahead's current one (with the lookahead backup; default 0.05).
+    #[arg(long)]
+    pub lookahead_hysteresis: Option<f32>,
+    /// Grid points per action dim of the manoeuvres the lookahead rolls out
+    /// (with the lookahead backup; default 5: each one's rollout is a row of
+    /// every world-model batch of a lookahead step).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1024))]
+    pub lookahead_points: Option<u32>,
     /// Number of episodes.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,
@@ -83,6 +97,24 @@ pub struct SimulateArgs {
     /// Where the models run: cpu (the default) or cuda (needs onnxruntime-gpu and a GPU; an error otherwise). Recorded in the summary.
     #[arg(long, default_value = "cpu", value_parser = crate::verify::parse_provider)]
     pub provider: lcbc_eval::Provider,
+}
+
+/// The lookahead settings of `--lookahead-horizon`, `--lookahead-hysteresis`
+/// and `--lookahead-points` (the others their defaults); `None` with none.
+fn lookahead(args: &SimulateArgs) -> Option<lcbc_eval::Lookahead> {
+    if args.lookahead_horizon.is_none()
+        && args.lookahead_hysteresis.is_none()
+        && args.lookahead_points.is_none()
+    {
+        return None;
+    }
+    let d = lcbc_eval::Lookahead::default();
+    // the values are checked by lcbc_eval::simulate
+    Some(lcbc_eval::Lookahead {
+        horizon: args.lookahead_horizon.map_or(d.horizon, |h| h as usize),
+        hysteresis: args.lookahead_hysteresis.unwrap_or(d.hysteresis),
+        points: args.lookahead_points.map_or(d.points, |h| h as usize),
+    })
 }
 
 /// Parses `--backup` for clap.
@@ -125,6 +157,7 @@ pub fn run(args: &SimulateArgs, search: &Search) -> Result<u8> {
     let sc = Scenario {
         nominal: args.nominal,
         backup: args.backup,
+        lookahead: lookahead(args),
         crossing,
         params: args.params.clone(),
         allow_params_mismatch: args.allow_params_mismatch,

@@ -232,6 +232,46 @@ fn the_backup_is_chosen_recorded_and_checked() {
     assert!(err.contains("--controller filtered"), "{err}");
     assert_eq!(pendulum(&["--backup", "pi"]).status.code(), Some(2));
     assert!(json(&pendulum(&["--controller", "learned", "--json"]))["backup"].is_null());
+    // the lookahead's settings reach the monitor and the report
+    assert_eq!(
+        ahead["lookahead"],
+        serde_json::json!({"horizon": 6, "hysteresis": 0.05, "points": 5})
+    );
+    assert_eq!(
+        ahead,
+        run(&["--lookahead-horizon", "6", "--lookahead-hysteresis", "0.05"])
+    );
+    let short = run(&["--lookahead-horizon", "1"]);
+    assert_eq!(
+        short["lookahead"],
+        serde_json::json!({"horizon": 1, "hysteresis": 0.05, "points": 5})
+    );
+    assert_ne!(
+        short["summary"],
+        a.clone(),
+        "horizon 1 decides as horizon 6"
+    );
+    assert!(least.get("lookahead").is_none() && policy.get("lookahead").is_none());
+    assert_eq!(run(&["--lookahead-points", "3"])["lookahead"]["points"], 3);
+    for (args, needle) in [
+        (
+            &["--backup", "policy", "--lookahead-horizon", "3"][..],
+            "--backup lookahead",
+        ),
+        (&["--lookahead-hysteresis=-1"][..], "finite and >= 0"),
+        (&["--lookahead-hysteresis", "inf"][..], "finite and >= 0"),
+        (&["--lookahead-horizon", "0"][..], "lookahead-horizon"),
+        (&["--lookahead-points", "0"][..], "lookahead-points"),
+        (
+            &["--controller", "learned", "--lookahead-horizon", "3"][..],
+            "--controller filtered",
+        ),
+    ] {
+        let out = pendulum(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
 }
 
 fn dubins_reference(extra: &[&str]) -> Output {

@@ -38,6 +38,6 @@ pub use filter::Verdict;
 pub use models::{BatchEval, Context, Models};
 pub use monitor::{
     Backup, Decision, DecisionKind, Lookahead, Monitor, MonitorConfig, Prediction, Reason,
-    StepRecord, WarmUp,
+    StepRecord, WarmUp, MAX_LOOKAHEAD_HORIZON,
 };
 pub use runtime::{onnx_runtime_log, Provider, Runtime, SessionOptions};

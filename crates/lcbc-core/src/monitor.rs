@@ -47,9 +47,11 @@ pub enum WarmUp {
 /// on the shipped Dubins bundle the filtered reference nominal from 100
 /// viable crossing starts entered U in 3 episodes at seed 7 (8 of 400 over
 /// seeds 7, 21, 33, 100), with [`Backup::Policy`] in 9 at seed 7. Six steps
-/// of it ([`Backup::Lookahead`], the default) entered U in 1 of 400, and in
-/// 1 of 400 with the random nominal (least-violating: 7); on the pendulum it
-/// changes nothing that counts (ARCHITECTURE.md, "The lookahead backup").
+/// of it ([`Backup::Lookahead`], the default) entered U in 2 of 400, and in
+/// 2 of 400 with the random nominal (least-violating: 7); over ten seeds, 5
+/// of 1000 with the reference nominal against the least-violating backup's 20.
+/// On the pendulum it changes nothing that counts (ARCHITECTURE.md, "The
+/// lookahead backup").
 /// `lcbc verify --actions grid` counts the one-step backups' true violations
 /// where no candidate passes; the lookahead's maneuvers are judged in closed
 /// loop (`lcbc simulate`), not by verify.
@@ -64,7 +66,8 @@ pub enum Backup {
     /// π's action, whatever its verdict ([`Reason::BackupPolicy`]).
     Policy,
     /// A maneuver chosen by looking ahead ([`Reason::BackupLookahead`]): each
-    /// candidate of the grid held constant for [`Lookahead::horizon`] steps
+    /// maneuver of a grid over the action box ([`Lookahead::points`] per
+    /// dim, 5 by default) held constant for [`Lookahead::horizon`] steps
     /// through the world model, the one whose highest predicted B along the
     /// way is lowest applied (ties to the lowest index). The previous
     /// decision's maneuver is kept unless another is lower by more than
@@ -116,6 +119,14 @@ pub struct Lookahead {
     /// How much lower (in B) another maneuver's score must be to replace the
     /// previous decision's maneuver (finite, `>= 0`; default 0.05).
     pub hysteresis: f32,
+    /// Grid points per action dim of the maneuvers rolled out (a grid over
+    /// the action box as the candidates', [`filter::grid`]; `>= 1` with
+    /// `points^action_dim` at most [`MAX_CHECK_ACTIONS`]; default 5). The
+    /// rollouts cost in proportion: on the shipped Dubins bundle 97 % of the
+    /// maneuvers 21 points chose were a bound of the box, and 5 points let as
+    /// many filtered episodes enter U (ARCHITECTURE.md, "The lookahead
+    /// backup").
+    pub points: usize,
 }
 
 impl Default for Lookahead {
@@ -123,6 +134,7 @@ impl Default for Lookahead {
         Lookahead {
             horizon: 6,
             hysteresis: 0.05,
+            points: 5,
         }
     }
 }
@@ -381,6 +393,8 @@ pub struct Monitor {
     cfg: MonitorConfig,
     fallback: Vec<f32>,
     candidates: Vec<f32>,
+    /// The maneuvers of [`Backup::Lookahead`] (flat `[K, A]`).
+    maneuvers: Vec<f32>,
     /// Oldest first; at most H entries.
     hist: std::collections::VecDeque<Entry>,
     b_now: f32,
@@ -447,7 +461,7 @@ struct Chosen {
     action: Vec<f32>,
     verdict: Verdict,
     reason: Reason,
-    /// The candidate index of a [`Backup::Lookahead`] maneuver.
+    /// The index of a [`Backup::Lookahead`] maneuver in its grid.
     maneuver: Option<usize>,
 }
 
@@ -559,6 +573,15 @@ fn checked_config(cfg: &MonitorConfig, m: &Manifest) -> Result<Resolved> {
             reason: format!("must be in 1..={MAX_LOOKAHEAD_HORIZON}, got {}", la.horizon),
         });
     }
+    if la.points == 0 || la.points.saturating_pow(m.action_dim as u32) > MAX_CHECK_ACTIONS {
+        return Err(Error::Config {
+            field: "lookahead.points",
+            reason: format!(
+                "must be >= 1 with points^action_dim <= {MAX_CHECK_ACTIONS}, got {}",
+                la.points
+            ),
+        });
+    }
     if !(la.hysteresis.is_finite() && la.hysteresis >= 0.0) {
         return Err(Error::Config {
             field: "lookahead.hysteresis",
@@ -604,11 +627,13 @@ impl Monitor {
         let m = &bundle.manifest;
         let Resolved { fallback, epsilon } = checked_config(&cfg, m)?;
         let candidates = filter::grid(&m.action_low, &m.action_high, cfg.grid_points);
+        let maneuvers = filter::grid(&m.action_low, &m.action_high, cfg.lookahead.points);
         let models = Models::load(runtime, bundle, &cfg.session)?;
         Ok(Monitor {
             models,
             fallback,
             candidates,
+            maneuvers,
             hist: std::collections::VecDeque::with_capacity(m.history + 1),
             b_now: f32::NAN,
             policy_cache: None,
@@ -1393,16 +1418,17 @@ impl Monitor {
     /// The [`Backup::Lookahead`] maneuver at the latest observation; π's
     /// action ([`Monitor::backup`]) when no rollout is finite.
     ///
-    /// Row `i` of one batch is the history with candidate `i` in its last
-    /// action slot (padded as [`Monitor::check`] pads it); each step runs the
-    /// world model on every row ([`Models::dynamics_into`], the path of
-    /// every check), takes B of the predictions, and shifts each row's
-    /// history by the prediction with candidate `i` applied again. A row's
+    /// Row `i` of one batch is the history with maneuver `i` (of the
+    /// [`Lookahead::points`] grid) in its last action slot (padded as
+    /// [`Monitor::check`] pads it); each step runs the world model on every
+    /// row ([`Models::dynamics_into`], the path of every check), takes B of
+    /// the predictions, and shifts each row's history by the prediction with
+    /// maneuver `i` applied again. A row's
     /// score is the highest B along its rollout (NaN when any is not
     /// finite).
     fn lookahead(&mut self) -> std::result::Result<Chosen, Fail> {
         let ad = self.models.manifest().action_dim.max(1);
-        let cands = self.candidates.clone();
+        let cands = self.maneuvers.clone();
         let score = self
             .rollouts(&cands, cands.len() / ad)
             .map_err(|e| Fail::inference(&e))?;
@@ -1415,7 +1441,7 @@ impl Monitor {
                 .is_some_and(|&s| s.is_finite() && s <= score[best] + self.cfg.lookahead.hysteresis)
         });
         let j = keep.unwrap_or(best);
-        let action = self.candidates[j * ad..(j + 1) * ad].to_vec();
+        let action = self.maneuvers[j * ad..(j + 1) * ad].to_vec();
         // the verdict recorded is the action's own check, the same bits as
         // `check(action)` (the rollout's first step agrees to ~1e-6)
         let verdict = self.eval_one(&action).map_err(|e| Fail::inference(&e))?;

@@ -548,13 +548,28 @@ fn lookahead_score(p: f32, c: f32) -> f32 {
         .fold(f32::NEG_INFINITY, f32::max)
 }
 
-/// The grid candidate with the lowest [`lookahead_score`] from `p`.
-fn best_maneuver(p: f32) -> f32 {
-    let grid: Vec<f32> = (0..21).map(|i| -6.0 + 0.6 * i as f32).collect();
+/// The maneuver of a `points`-point grid over [-6, 6] with the lowest
+/// [`lookahead_score`] from `p` (the lowest one on a tie).
+fn best_maneuver_of(p: f32, points: usize) -> f32 {
+    let step = 12.0 / (points - 1) as f32;
+    let grid: Vec<f32> = (0..points).map(|i| -6.0 + step * i as f32).collect();
     let s = |c: f32| lookahead_score(p, c);
     grid.into_iter()
         .min_by(|a, b| s(*a).total_cmp(&s(*b)))
         .unwrap()
+}
+
+/// [`best_maneuver_of`] the 21-point grid the tests below roll out.
+fn best_maneuver(p: f32) -> f32 {
+    best_maneuver_of(p, 21)
+}
+
+/// The lookahead of the tests below: 21 maneuvers, the candidates' grid.
+fn lookahead21() -> Lookahead {
+    Lookahead {
+        points: 21,
+        ..Lookahead::default()
+    }
 }
 
 #[test]
@@ -565,6 +580,7 @@ fn the_lookahead_backup_turns_back_without_overshooting() {
     assert!((best_maneuver(0.9) + 2.4).abs() < 1e-5);
     let mut m = analytic(MonitorConfig {
         epsilon: Some(0.9),
+        lookahead: lookahead21(),
         ..MonitorConfig::default()
     });
     assert_eq!(m.config().backup, Backup::Lookahead);
@@ -594,7 +610,7 @@ fn outside_the_set_the_lookahead_only_finishes_a_manoeuvre() {
         epsilon: Some(0.9),
         lookahead: Lookahead {
             horizon: 2,
-            hysteresis: 0.05,
+            ..lookahead21()
         },
         ..MonitorConfig::default()
     };
@@ -633,8 +649,8 @@ fn the_lookahead_keeps_its_maneuver_within_the_hysteresis() {
         let mut m = analytic(MonitorConfig {
             epsilon: Some(0.9),
             lookahead: Lookahead {
-                horizon: 6,
                 hysteresis,
+                ..lookahead21()
             },
             ..MonitorConfig::default()
         });
@@ -658,6 +674,38 @@ fn the_lookahead_keeps_its_maneuver_within_the_hysteresis() {
 }
 
 #[test]
+fn the_lookahead_rolls_out_its_own_grid() {
+    // from p = 0.95 (no candidate passes at epsilon 0.9), of the 3-point grid
+    // {-6, 0, 6} holding 0 is lowest (|p| stays 0.95; -6 overshoots to 2.65); of
+    // the default 5-point grid, -3 (p runs 0.65 .. -0.85); the candidates stay
+    // the 21-point grid
+    assert_eq!(best_maneuver_of(0.95, 3), 0.0);
+    assert!((best_maneuver_of(0.95, 5) + 3.0).abs() < 1e-6);
+    assert_eq!(Lookahead::default().points, 5);
+    for (points, want) in [(3, 0.0), (5, -3.0)] {
+        let mut m = analytic(MonitorConfig {
+            epsilon: Some(0.9),
+            lookahead: Lookahead {
+                points,
+                ..Lookahead::default()
+            },
+            ..MonitorConfig::default()
+        });
+        assert_eq!(m.candidates().len(), 21);
+        warm(&mut m, 0.95, 3);
+        let d = m.filter(&[3.0]);
+        assert_eq!(d.reason, Reason::BackupLookahead);
+        assert!(
+            (d.action[0] - want).abs() < 1e-6,
+            "{points}: {:?}",
+            d.action
+        );
+        let c = m.check(&d.action).unwrap();
+        assert_eq!(d.verdict.unwrap().b_next.to_bits(), c.b_next.to_bits());
+    }
+}
+
+#[test]
 fn the_lookahead_settings_are_checked() {
     let b = Bundle::open(common::fixture("analytic")).unwrap();
     for (horizon, hysteresis, field) in [
@@ -670,12 +718,26 @@ fn the_lookahead_settings_are_checked() {
             lookahead: Lookahead {
                 horizon,
                 hysteresis,
+                ..Lookahead::default()
             },
             ..MonitorConfig::default()
         };
         match Monitor::from_bundle(&common::runtime(), &b, cfg) {
             Err(lcbc_core::Error::Config { field: f, .. }) => assert_eq!(f, field),
             other => panic!("{horizon} {hysteresis}: {:?}", other.map(|_| ())),
+        }
+    }
+    for points in [0, lcbc_core::monitor::MAX_CHECK_ACTIONS + 1] {
+        let cfg = MonitorConfig {
+            lookahead: Lookahead {
+                points,
+                ..Lookahead::default()
+            },
+            ..MonitorConfig::default()
+        };
+        match Monitor::from_bundle(&common::runtime(), &b, cfg) {
+            Err(lcbc_core::Error::Config { field, .. }) => assert_eq!(field, "lookahead.points"),
+            other => panic!("{points}: {:?}", other.map(|_| ())),
         }
     }
     assert_eq!("lookahead".parse::<Backup>(), Ok(Backup::Lookahead));

@@ -28,7 +28,7 @@ pub mod stats;
 pub mod verify;
 
 /// Where the models run (`--provider`).
-pub use lcbc_core::{Backup, Provider};
+pub use lcbc_core::{Backup, Lookahead, Provider};
 
 /// The error type of the engine: an error chain whose causes include the
 /// typed `lcbc_core` / `lcbc_sim` errors and [`bundles::UnknownBundle`].

@@ -599,6 +599,10 @@ pub struct SimulateReport {
     /// The filter's backup, `lookahead`, `least_violating` or `policy` (filtered only,
     /// else `None`).
     pub backup: Option<String>,
+    /// The lookahead backup's settings (with `backup` = `lookahead` only;
+    /// written only then).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub lookahead: Option<LookaheadInfo>,
     /// The initial set (`C`, `U`, `D` or `crossing`).
     pub init: String,
     /// With crossing starts, the heading tolerance.
@@ -646,6 +650,18 @@ pub struct BundleRef {
     pub name: Option<String>,
     /// sha256 of every file, by name.
     pub files: BTreeMap<String, String>,
+}
+
+/// The lookahead backup's settings in a simulate report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LookaheadInfo {
+    /// World-model steps per rollout.
+    pub horizon: usize,
+    /// How much lower another manoeuvre's score must be to replace the
+    /// current one (the f32 in force, as its shortest decimal).
+    pub hysteresis: f64,
+    /// Grid points per action dim of the manoeuvres rolled out.
+    pub points: usize,
 }
 
 /// Counts over the episodes.

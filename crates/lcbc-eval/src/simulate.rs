@@ -37,8 +37,8 @@ use crate::bundles;
 use crate::params::{check_params, decimal, true_env};
 use crate::progress::Progress;
 use crate::report::{
-    BundleRef, DecisionCounts, EpisodeMonitor, EpisodeRecord, MonitorInfo, MonitorTotals,
-    SimulateCounts, SimulateReport,
+    BundleRef, DecisionCounts, EpisodeMonitor, EpisodeRecord, LookaheadInfo, MonitorInfo,
+    MonitorTotals, SimulateCounts, SimulateReport,
 };
 use crate::Json;
 use anyhow::{Context, Result};
@@ -126,9 +126,13 @@ pub struct Scenario {
     /// controller (an error otherwise).
     pub nominal: Option<Nominal>,
     /// The filter's backup; `None` = the monitor's default
-    /// ([`lcbc_core::Backup::LeastViolating`]). Only with the filtered
+    /// ([`lcbc_core::Backup::Lookahead`]). Only with the filtered
     /// controller (an error otherwise).
     pub backup: Option<lcbc_core::Backup>,
+    /// The lookahead backup's rollouts; `None` = the monitor's default
+    /// ([`lcbc_core::Lookahead`]). Only with the lookahead backup (an error
+    /// otherwise); the monitor checks the values.
+    pub lookahead: Option<lcbc_core::Lookahead>,
     /// Draw the starts from the crossing set instead of `Options::init`
     /// (Dubins only).
     pub crossing: Option<Crossing>,
@@ -217,6 +221,7 @@ struct Plan {
     controller: ControllerKind,
     nominal: Nominal,
     backup: lcbc_core::Backup,
+    lookahead: lcbc_core::Lookahead,
     start: Start,
     heading_to_goal: Option<f64>,
     viable: bool,
@@ -510,6 +515,35 @@ fn validate(opts: &Options, sc: &Scenario) -> Result<()> {
             controller_name(opts.controller)
         );
     }
+    if let Some(la) = sc.lookahead {
+        let backup = sc.backup.unwrap_or_default();
+        if opts.controller != ControllerKind::Filtered || backup != lcbc_core::Backup::Lookahead {
+            anyhow::bail!(
+                "--lookahead-horizon, --lookahead-hysteresis and --lookahead-points set the lookahead backup's \
+                 rollouts: they need --controller filtered with --backup lookahead (the \
+                 default), not --controller {} with --backup {}",
+                controller_name(opts.controller),
+                backup.as_str()
+            );
+        }
+        if !(1..=lcbc_core::MAX_LOOKAHEAD_HORIZON).contains(&la.horizon) {
+            anyhow::bail!(
+                "--lookahead-horizon must be in 1..={}, got {}",
+                lcbc_core::MAX_LOOKAHEAD_HORIZON,
+                la.horizon
+            );
+        }
+        if la.points == 0 {
+            // a grid too large for the monitor is its ConfigError
+            anyhow::bail!("--lookahead-points must be >= 1, got 0");
+        }
+        if !(la.hysteresis.is_finite() && la.hysteresis >= 0.0) {
+            anyhow::bail!(
+                "--lookahead-hysteresis must be finite and >= 0, got {}",
+                la.hysteresis
+            );
+        }
+    }
     if let Some(c) = sc.crossing {
         if opts.env != EnvId::Dubins {
             anyhow::bail!("--init crossing is for the Dubins car only (--env dubins)");
@@ -555,6 +589,7 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
                         ..Default::default()
                     },
                     backup: sc.backup.unwrap_or_default(),
+                    lookahead: sc.lookahead.unwrap_or_default(),
                     ..MonitorConfig::default()
                 },
             )
@@ -577,6 +612,7 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
         controller: opts.controller,
         nominal: sc.nominal.unwrap_or(Nominal::Policy),
         backup: sc.backup.unwrap_or_default(),
+        lookahead: sc.lookahead.unwrap_or_default(),
         start: match sc.crossing {
             Some(_) => Start::Crossing,
             None => Start::Set(opts.init),
@@ -761,6 +797,13 @@ fn build_report(
         nominal: (plan.controller == ControllerKind::Filtered)
             .then(|| plan.nominal.as_str().into()),
         backup: (plan.controller == ControllerKind::Filtered).then(|| plan.backup.as_str().into()),
+        lookahead: (plan.controller == ControllerKind::Filtered
+            && plan.backup == lcbc_core::Backup::Lookahead)
+            .then(|| LookaheadInfo {
+                horizon: plan.lookahead.horizon,
+                hysteresis: decimal(plan.lookahead.hysteresis),
+                points: plan.lookahead.points,
+            }),
         init: match plan.start {
             Start::Set(kind) => kind.as_str(),
             Start::Crossing => "crossing",

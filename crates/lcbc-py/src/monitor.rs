@@ -151,9 +151,10 @@ impl Monitor {
     /// `lcbc.bundles()`; a path that exists wins); sessions are built once
     /// here. `epsilon`: the margin of the robust check (None = the bundle's).
     /// `backup`: what to apply when no candidate passes: "lookahead" (default;
-    /// each candidate held for `lookahead_horizon` world-model steps, the one
-    /// with the lowest highest B applied, the previous maneuver kept unless
-    /// another is lower by more than `lookahead_hysteresis`; inside the
+    /// each of a grid of `lookahead_points` maneuvers per action dim (default
+    /// 5) held for `lookahead_horizon` world-model steps, the one with the
+    /// lowest highest B applied, the previous maneuver kept unless another is
+    /// lower by more than `lookahead_hysteresis`; inside the
     /// certified set, outside it only to finish a manoeuvre begun inside, for at
     /// most `lookahead_horizon` steps, else π's action), "least_violating"
     /// (inside the certified set the lowest predicted B(next) among π's action
@@ -161,7 +162,7 @@ impl Monitor {
     /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
     /// RuntimeLoadError otherwise, never a silent fallback).
     #[new]
-    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=6, lookahead_hysteresis=0.05))]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=6, lookahead_hysteresis=0.05, lookahead_points=5))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -178,6 +179,7 @@ impl Monitor {
         backup: &str,
         lookahead_horizon: usize,
         lookahead_hysteresis: f64,
+        lookahead_points: usize,
     ) -> PyResult<Self> {
         let provider: lcbc_core::Provider = provider.parse().map_err(ConfigError::new_err)?;
         let warm_up = match warm_up {
@@ -218,10 +220,12 @@ impl Monitor {
             fallback_action,
             warm_up,
             backup,
-            // checked in Rust (1..=1000 steps; finite, >= 0)
+            // checked in Rust (1..=1000 steps; finite, >= 0; a grid of at most
+            // MAX_CHECK_ACTIONS points)
             lookahead: lcbc_core::Lookahead {
                 horizon: lookahead_horizon,
                 hysteresis: lookahead_hysteresis as f32,
+                points: lookahead_points,
             },
             deadline,
             // checked in Rust (finite, >= 0); a value beyond f32 becomes Inf and is refused

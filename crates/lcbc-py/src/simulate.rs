@@ -49,7 +49,7 @@ fn parse_nominal(name: &str) -> PyResult<Nominal> {
 /// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
 /// `residual (T,)` (NaN where none) and `residual_alarm (T,)`.
 #[pyfunction]
-#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, viable=false, params=None, allow_params_mismatch=false, provider="cpu", backup=None))]
+#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, viable=false, params=None, allow_params_mismatch=false, provider="cpu", backup=None, lookahead_horizon=None, lookahead_hysteresis=None, lookahead_points=None))]
 #[allow(clippy::too_many_arguments)]
 fn simulate<'py>(
     py: Python<'py>,
@@ -70,6 +70,9 @@ fn simulate<'py>(
     allow_params_mismatch: bool,
     provider: &str,
     backup: Option<&str>,
+    lookahead_horizon: Option<i64>,
+    lookahead_hysteresis: Option<f32>,
+    lookahead_points: Option<i64>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let provider: lcbc_core::Provider = provider.parse().map_err(value_err)?;
     let controller = parse_controller(controller)?;
@@ -119,6 +122,23 @@ fn simulate<'py>(
     let sc = Scenario {
         nominal: nominal.map(parse_nominal).transpose()?,
         backup: backup.map(str::parse).transpose().map_err(value_err)?,
+        lookahead: match (lookahead_horizon, lookahead_hysteresis, lookahead_points) {
+            (None, None, None) => None,
+            (h, y, k) => {
+                let d = lcbc_core::Lookahead::default();
+                Some(lcbc_core::Lookahead {
+                    horizon: match h {
+                        None => d.horizon,
+                        // range-checked in lcbc_eval::simulate (0 is out of it)
+                        Some(h) => usize::try_from(h).unwrap_or(0),
+                    },
+                    hysteresis: y.unwrap_or(d.hysteresis),
+                    // checked by the monitor (0, so a negative value, and grids
+                    // too large are refused)
+                    points: k.map_or(d.points, |k| usize::try_from(k).unwrap_or(0)),
+                })
+            }
+        },
         crossing,
         params: params_text(py, params)?,
         allow_params_mismatch,
