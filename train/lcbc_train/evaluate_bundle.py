@@ -120,6 +120,8 @@ def filtered_nominals(env: str, bundle: Path, episodes: int, steps: int, seed: i
         r = lcbc.simulate(env, controller="filtered", nominal=nom, init="C", episodes=episodes, steps=steps,
                           seed=seed, bundle=str(bundle))
         out["backup"], s = r["backup"], r["summary"]  # the monitor's default backup
+        if "lookahead" in r:  # and its rollouts' settings, when it looks ahead
+            out["lookahead"] = r["lookahead"]
         out[nom] = {k: s[k] for k in ("entered_u", "kept", "overridden", "backup", "backup_candidate", "fallbacks",
                                       "decisions", "residual_alarms", "delta_b_violations_inside")}
         out[nom]["kept_share"] = s["kept"] / max(1, s["decisions"])

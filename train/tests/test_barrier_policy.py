@@ -234,6 +234,10 @@ def test_manifest_hashes_and_contract(bundle):
     assert 0 < man["alpha"] <= 1 and man["history"] == 3
     ev = man["training"]["metrics"]["evaluation"]
     assert {"classification", "closed_loop", "verify"} <= set(ev)
+    if env == "pendulum":  # the filter from C, with the monitor's default backup, settings recorded
+        fn = ev["filtered_nominals"]
+        assert fn["backup"] == "lookahead" and fn["lookahead"] == {"horizon": 6, "hysteresis": 0.05, "points": 5}
+        assert all(fn[n]["decisions"] == 2 * fn["steps"] for n in ("zero", "random", "adversarial", "reference"))
     assert "barrier_policy" in man["training"]["config"]
     lcbc.Monitor(b)  # hashes, signatures, parity in Rust
 

@@ -123,8 +123,9 @@ pub struct Lookahead {
     /// the action box as the candidates', [`filter::grid`]; `>= 1` with
     /// `points^action_dim` at most [`MAX_CHECK_ACTIONS`]; default 5). The
     /// rollouts cost in proportion: on the shipped Dubins bundle 97 % of the
-    /// maneuvers 21 points chose were a bound of the box, and 5 points let as
-    /// many filtered episodes enter U (ARCHITECTURE.md, "The lookahead
+    /// maneuvers 21 points chose were a bound of the box, a lookahead step took
+    /// 14 ms with 5 points against 46 ms with 21, and 5 of 1000 filtered
+    /// reference episodes entered U against 4 (ARCHITECTURE.md, "The lookahead
     /// backup").
     pub points: usize,
 }
