@@ -190,12 +190,19 @@ fn text_summary(r: &SimulateReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "lcbc simulate: env={} controller={}{} init={}{} episodes={n} steps={} seed={}",
+        "lcbc simulate: env={} controller={}{}{}{} init={}{} episodes={n} steps={} seed={}",
         r.env,
         r.controller,
         r.nominal
             .as_ref()
             .map_or(String::new(), |s| format!(" nominal={s}")),
+        r.backup
+            .as_ref()
+            .map_or(String::new(), |s| format!(" backup={s}")),
+        r.lookahead.as_ref().map_or(String::new(), |l| format!(
+            " (horizon {}, hysteresis {}, {} manoeuvres per action dim)",
+            l.horizon, l.hysteresis, l.points
+        )),
         r.init,
         if r.viable_starts { " (viable)" } else { "" },
         r.steps,

@@ -253,6 +253,26 @@ fn the_backup_is_chosen_recorded_and_checked() {
     );
     assert!(least.get("lookahead").is_none() && policy.get("lookahead").is_none());
     assert_eq!(run(&["--lookahead-points", "3"])["lookahead"]["points"], 3);
+    // the text summary's first line names the backup and its settings
+    let text = |extra: &[&str]| {
+        let out = pendulum_on(&bundle, ["1", "3", "2"], extra);
+        assert!(out.status.success());
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .next()
+            .unwrap_or("")
+            .to_string()
+    };
+    let head = text(&["--lookahead-points", "3"]);
+    assert!(
+        head.contains("backup=lookahead (horizon 6, hysteresis 0.05, 3 manoeuvres per action dim)"),
+        "{head}"
+    );
+    let head = text(&["--backup", "policy"]);
+    assert!(
+        head.contains("backup=policy ") && !head.contains("horizon"),
+        "{head}"
+    );
     for (args, needle) in [
         (
             &["--backup", "policy", "--lookahead-horizon", "3"][..],
