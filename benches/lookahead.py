@@ -5,7 +5,8 @@
 
 Drives ``lcbc.Monitor.step`` (the filter, ``backup="lookahead"``) in a closed loop of the
 true system from Dubins' viable crossing starts (pendulum: starts in C) with the
-reference controller as the nominal, and times every step (observe + filter, one
+reference controller as the nominal, until U, the goal (Dubins) or ``--steps``, and
+times every step (observe + filter, one
 thread). Reported per ``lookahead_points`` setting and per decision reason: the
 count and the median, p90 and max step time in ms. The settings are alternated
 ``--rounds`` times on the same starts, so the machine's drift is shared; the
@@ -51,7 +52,9 @@ def run(env: str, bundle: str | None, points: int, starts: np.ndarray, steps: in
             d = mon.step(frame, proprio, nominal)
             times[d["reason"]].append((time.perf_counter() - t0) * 1e3)
             s = lcbc.step(env, s, np.asarray(d["action"], np.float64).reshape(1, -1))
-            if lcbc.contains(env, "U", s)[0]:
+            # an episode ends in U, or at the goal as lcbc simulate's Dubins episodes do
+            # (the simulator's own goal test, the one lcbc_train.data.at_goal calls)
+            if lcbc.contains(env, "U", s)[0] or (env == "dubins" and lcbc._lcbc._at_goal(env, s)[0]):
                 break
     return {k: np.asarray(v) for k, v in times.items()}
 

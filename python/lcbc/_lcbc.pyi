@@ -172,8 +172,9 @@ class Monitor:
     candidate of the action grid (``nominal_unsafe``), else applies the backup
     (kind ``backup``; its verdict is recorded and it is applied even if its own
     check fails): with ``backup="lookahead"`` (the default), of a grid of
-    ``lookahead_points`` maneuvers per action dim over the action box (default 5;
-    ``candidates`` stays the ``grid_points`` grid), the one whose rollout held
+    ``lookahead_points`` maneuvers per action dim over the action box (default 5,
+    at most 1024 maneuvers in all; ``candidates`` stays the ``grid_points`` grid),
+    the one whose rollout held
     constant for ``lookahead_horizon`` world-model steps has the lowest
     highest B, the previous decision's maneuver kept unless another is lower by more
     than ``lookahead_hysteresis`` (``backup_lookahead``; where B(now) <= 0, during

@@ -96,7 +96,8 @@ def test_backup_lookahead_is_the_default(tmp_path):
         assert d["b_next"] == mon.check([float(d["action"][0])])["b_next"]
         assert len(mon.candidates) == 21
     for bad in (dict(lookahead_horizon=0), dict(lookahead_hysteresis=-1.0), dict(lookahead_hysteresis=math.nan),
-                dict(lookahead_points=0), dict(lookahead_points=100_001)):
+                dict(lookahead_points=0), dict(lookahead_points=1025), dict(lookahead_points=-1),
+                dict(lookahead_horizon=-1)):
         with pytest.raises(lcbc.ConfigError, match="lookahead"):
             lcbc.Monitor(FIX / "analytic", **bad)
 
@@ -184,10 +185,10 @@ def test_simulate_backup(tmp_path):
     assert same["summary"] == ahead["summary"]
     assert lcbc.simulate("pendulum", lookahead_points=3, **kw)["lookahead"]["points"] == 3
     for bad, match in [(dict(lookahead_horizon=0), "lookahead-horizon"),
-                       (dict(lookahead_horizon=-3), "lookahead-horizon"),
+                       (dict(lookahead_horizon=-3), "lookahead_horizon must be >= 1, got -3"),
                        (dict(lookahead_hysteresis=float("nan")), "finite"),
                        (dict(lookahead_points=0), "lookahead-points"),
-                       (dict(lookahead_points=-2), "lookahead-points"),
+                       (dict(lookahead_points=-2), "lookahead_points must be >= 1, got -2"),
                        (dict(lookahead_hysteresis=0.1, backup="policy"), "--backup lookahead")]:
         with pytest.raises(ValueError, match=match):
             lcbc.simulate("pendulum", **{**kw, **bad})

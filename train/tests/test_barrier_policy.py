@@ -237,7 +237,8 @@ def test_manifest_hashes_and_contract(bundle):
     if env == "pendulum":  # the filter from C, with the monitor's default backup, settings recorded
         fn = ev["filtered_nominals"]
         assert fn["backup"] == "lookahead" and fn["lookahead"] == {"horizon": 6, "hysteresis": 0.05, "points": 5}
-        assert all(fn[n]["decisions"] == 2 * fn["steps"] for n in ("zero", "random", "adversarial", "reference"))
+        assert all(fn[n]["decisions"] == fn["episodes"] * fn["steps"]
+                   for n in ("zero", "random", "adversarial", "reference"))
     assert "barrier_policy" in man["training"]["config"]
     lcbc.Monitor(b)  # hashes, signatures, parity in Rust
 

@@ -42,27 +42,29 @@ pub struct SimulateArgs {
     #[arg(long, value_enum)]
     pub nominal: Option<Nominal>,
     /// What the filter applies when no candidate passes (only with
-    /// `--controller filtered`): lookahead (the default: the manoeuvre of a
-    /// 5-point grid over the action box whose 6-step rollout under the world
-    /// model, held constant, has the lowest highest B, inside the certified
-    /// set and to finish a manoeuvre begun
+    /// `--controller filtered`): lookahead (the default: of a grid of
+    /// manoeuvres over the action box, 5 per action dim, the one whose rollout
+    /// under the world model, held constant for 6 steps, has the lowest
+    /// highest B (`--lookahead-*` set these), inside the certified set and to
+    /// finish a manoeuvre begun
     /// there; elsewhere π's action), least-violating (inside the certified set the lowest
     /// predicted B(next) among π's action and the candidates, outside it π's)
     /// or policy (π's action).
     #[arg(long, value_parser = parse_backup)]
     pub backup: Option<lcbc_eval::Backup>,
     /// World-model steps of each lookahead rollout (with the lookahead
-    /// backup; default 6).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    /// backup; default 6, at most 1000).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=lcbc_eval::MAX_LOOKAHEAD_HORIZON as i64))]
     pub lookahead_horizon: Option<u32>,
     /// How much lower (in B) another manoeuvre's score must be to replace the
     /// lookahead's current one (with the lookahead backup; default 0.05).
     #[arg(long)]
     pub lookahead_hysteresis: Option<f32>,
     /// Grid points per action dim of the manoeuvres the lookahead rolls out
-    /// (with the lookahead backup; default 5: each one's rollout is a row of
-    /// every world-model batch of a lookahead step).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1024))]
+    /// (with the lookahead backup; default 5; at most 1024 manoeuvres in all:
+    /// each one's rollout is a row of every world-model batch of a lookahead
+    /// step).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=lcbc_eval::MAX_LOOKAHEAD_MANEUVERS as i64))]
     pub lookahead_points: Option<u32>,
     /// Number of episodes.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100_000))]

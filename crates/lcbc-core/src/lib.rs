@@ -38,6 +38,6 @@ pub use filter::Verdict;
 pub use models::{BatchEval, Context, Models};
 pub use monitor::{
     Backup, Decision, DecisionKind, Lookahead, Monitor, MonitorConfig, Prediction, Reason,
-    StepRecord, WarmUp, MAX_LOOKAHEAD_HORIZON,
+    StepRecord, WarmUp, MAX_LOOKAHEAD_HORIZON, MAX_LOOKAHEAD_MANEUVERS,
 };
 pub use runtime::{onnx_runtime_log, Provider, Runtime, SessionOptions};

@@ -5,8 +5,9 @@
 //! and [`Monitor::check_many`] judge candidate actions with the robust
 //! condition `B(next) + ε <= α·B(now)`; [`Monitor::filter`] never fails and
 //! applies the nominal if it passes, else the nearest passing candidate, else
-//! the backup ([`Backup`]: by default the action among π's and the candidates
-//! that the world model expects to raise B least; [`Reason`] says which);
+//! the backup ([`Backup`]: by default the manoeuvre of a small grid whose
+//! rollout through the world model keeps B lowest, [`Backup::Lookahead`];
+//! [`Reason`] says which);
 //! every call yields one action and one
 //! [`StepRecord`]. Warm-up, residuals, deadlines and the fallback are
 //! specified in `docs/monitor.md`.
@@ -121,10 +122,10 @@ pub struct Lookahead {
     pub hysteresis: f32,
     /// Grid points per action dim of the maneuvers rolled out (a grid over
     /// the action box as the candidates', [`filter::grid`]; `>= 1` with
-    /// `points^action_dim` at most [`MAX_CHECK_ACTIONS`]; default 5). The
+    /// `points^action_dim` at most [`MAX_LOOKAHEAD_MANEUVERS`]; default 5). The
     /// rollouts cost in proportion: on the shipped Dubins bundle 97 % of the
     /// maneuvers 21 points chose were a bound of the box, a lookahead step took
-    /// 14 ms with 5 points against 46 ms with 21, and 5 of 1000 filtered
+    /// 13 ms with 5 points against 38 ms with 21, and 5 of 1000 filtered
     /// reference episodes entered U against 4 (ARCHITECTURE.md, "The lookahead
     /// backup").
     pub points: usize,
@@ -142,6 +143,9 @@ impl Default for Lookahead {
 
 /// Most steps of one [`Lookahead`] rollout.
 pub const MAX_LOOKAHEAD_HORIZON: usize = 1000;
+/// Most maneuvers of one [`Lookahead`] (`points^action_dim`): every one is a
+/// row of each rollout batch, built at once.
+pub const MAX_LOOKAHEAD_MANEUVERS: usize = 1024;
 
 /// Monitor configuration.
 #[derive(Debug, Clone, PartialEq)]
@@ -574,11 +578,11 @@ fn checked_config(cfg: &MonitorConfig, m: &Manifest) -> Result<Resolved> {
             reason: format!("must be in 1..={MAX_LOOKAHEAD_HORIZON}, got {}", la.horizon),
         });
     }
-    if la.points == 0 || la.points.saturating_pow(m.action_dim as u32) > MAX_CHECK_ACTIONS {
+    if la.points == 0 || la.points.saturating_pow(m.action_dim as u32) > MAX_LOOKAHEAD_MANEUVERS {
         return Err(Error::Config {
             field: "lookahead.points",
             reason: format!(
-                "must be >= 1 with points^action_dim <= {MAX_CHECK_ACTIONS}, got {}",
+                "must be >= 1 with points^action_dim <= {MAX_LOOKAHEAD_MANEUVERS}, got {}",
                 la.points
             ),
         });
@@ -1454,7 +1458,7 @@ impl Monitor {
         })
     }
 
-    /// The rollouts of [`Monitor::lookahead`] of the `k` candidates
+    /// The rollouts of [`Monitor::lookahead`] of the `k` maneuvers
     /// (`cands`, flat `[k, A]`): each row's highest B over the horizon.
     ///
     /// A full history's first step is the one every row shares: its cached

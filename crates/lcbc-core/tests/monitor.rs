@@ -706,6 +706,36 @@ fn the_lookahead_rolls_out_its_own_grid() {
 }
 
 #[test]
+fn the_lookahead_keeps_its_maneuver_of_its_own_grid() {
+    // 5 maneuvers {-6, -3, 0, 3, 6}: from p = 0.95, -3 (index 1); then from
+    // p = 0.65 holding 0 is best (score -0.5775) and -3's is 0.3225, higher
+    // by 0.9: a hysteresis of 1 keeps -3 (the maneuver's index in its own
+    // grid, not the candidates': their index 1 is -5.4), one of 0.05 switches
+    let gap = lookahead_score(0.65, -3.0) - lookahead_score(0.65, 0.0);
+    assert!((gap - 0.9).abs() < 1e-4, "{gap}");
+    for (hysteresis, want) in [(1.0, -3.0), (0.05, 0.0)] {
+        let mut m = analytic(MonitorConfig {
+            epsilon: Some(0.9),
+            lookahead: Lookahead {
+                hysteresis,
+                ..Lookahead::default()
+            },
+            ..MonitorConfig::default()
+        });
+        warm(&mut m, 0.95, 3);
+        assert!((m.filter(&[3.0]).action[0] + 3.0).abs() < 1e-6);
+        m.observe(&common::frame(16, 1), &[0.65]).unwrap();
+        let d = m.filter(&[3.0]);
+        assert_eq!(d.reason, Reason::BackupLookahead);
+        assert!(
+            (d.action[0] - want).abs() < 1e-6,
+            "{hysteresis}: {:?}",
+            d.action
+        );
+    }
+}
+
+#[test]
 fn the_lookahead_settings_are_checked() {
     let b = Bundle::open(common::fixture("analytic")).unwrap();
     for (horizon, hysteresis, field) in [
@@ -727,7 +757,7 @@ fn the_lookahead_settings_are_checked() {
             other => panic!("{horizon} {hysteresis}: {:?}", other.map(|_| ())),
         }
     }
-    for points in [0, lcbc_core::monitor::MAX_CHECK_ACTIONS + 1] {
+    for points in [0, lcbc_core::MAX_LOOKAHEAD_MANEUVERS + 1] {
         let cfg = MonitorConfig {
             lookahead: Lookahead {
                 points,

@@ -27,8 +27,9 @@ pub mod simulate;
 pub mod stats;
 pub mod verify;
 
-/// Where the models run (`--provider`).
-pub use lcbc_core::{Backup, Lookahead, Provider};
+/// The filter's backup and its lookahead settings, and where the models run
+/// (`--provider`).
+pub use lcbc_core::{Backup, Lookahead, Provider, MAX_LOOKAHEAD_HORIZON, MAX_LOOKAHEAD_MANEUVERS};
 
 /// The error type of the engine: an error chain whose causes include the
 /// typed `lcbc_core` / `lcbc_sim` errors and [`bundles::UnknownBundle`].

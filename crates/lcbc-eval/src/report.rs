@@ -711,10 +711,11 @@ pub struct DecisionCounts {
     /// Overridden by the nearest candidate.
     pub overridden: usize,
     /// The backup (neither the nominal nor any candidate passed): π's action
-    /// or a candidate (`backup_candidate`: the least-violating backup's, or
-    /// the lookahead's maneuver).
+    /// or another (`backup_candidate`: the least-violating backup's candidate,
+    /// or the lookahead's maneuver).
     pub backup: usize,
-    /// Of `backup`, the steps that applied a candidate rather than π's action.
+    /// Of `backup`, the steps that applied the least-violating candidate or the
+    /// lookahead's maneuver rather than π's action.
     pub backup_candidate: usize,
     /// The fallback (the monitor failed).
     pub fallbacks: usize,

@@ -708,8 +708,8 @@ fn finite_min_max(b: &[f32]) -> (Option<f32>, Option<f32>) {
 
 /// The filter's decisions of one episode: the steps whose applied action is
 /// not the nominal; the steps with the nominal kept, overridden by the
-/// nearest candidate, the backup (π, or a candidate: the least-violating's or
-/// the lookahead's maneuver), the fallback (these four add up to the
+/// nearest candidate, the backup (π, the least-violating candidate or the
+/// lookahead's maneuver), the fallback (these four add up to the
 /// steps under the filter); the steps with the residual alarm raised.
 fn decision_counts(r: &Episode) -> DecisionCounts {
     DecisionCounts {

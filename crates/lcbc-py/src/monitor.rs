@@ -177,10 +177,17 @@ impl Monitor {
         residual_alarm_steps: usize,
         provider: &str,
         backup: &str,
-        lookahead_horizon: usize,
+        lookahead_horizon: i64,
         lookahead_hysteresis: f64,
-        lookahead_points: usize,
+        lookahead_points: i64,
     ) -> PyResult<Self> {
+        // a negative count is a ConfigError as 0 is (not an OverflowError)
+        let count = |v: i64, name: &str| {
+            usize::try_from(v)
+                .map_err(|_| ConfigError::new_err(format!("{name} must be >= 1, got {v}")))
+        };
+        let lookahead_horizon = count(lookahead_horizon, "lookahead_horizon")?;
+        let lookahead_points = count(lookahead_points, "lookahead_points")?;
         let provider: lcbc_core::Provider = provider.parse().map_err(ConfigError::new_err)?;
         let warm_up = match warm_up {
             "pad" => WarmUp::Pad,
@@ -221,7 +228,7 @@ impl Monitor {
             warm_up,
             backup,
             // checked in Rust (1..=1000 steps; finite, >= 0; a grid of at most
-            // MAX_CHECK_ACTIONS points)
+            // MAX_LOOKAHEAD_MANEUVERS points)
             lookahead: lcbc_core::Lookahead {
                 horizon: lookahead_horizon,
                 hysteresis: lookahead_hysteresis as f32,

@@ -44,6 +44,12 @@ fn parse_nominal(name: &str) -> PyResult<Nominal> {
     }
 }
 
+/// `v` as a count, a negative one refused with the argument's name.
+fn nonnegative(v: Option<i64>, name: &str) -> PyResult<Option<usize>> {
+    v.map(|v| usize::try_from(v).map_err(|_| value_err(format!("{name} must be >= 1, got {v}"))))
+        .transpose()
+}
+
 /// Runs closed-loop episodes (as `lcbc simulate`); returns the summary dict
 /// with `trajectories`: per episode `states (T+1, dim)`, `actions (T,)`,
 /// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
@@ -122,20 +128,19 @@ fn simulate<'py>(
     let sc = Scenario {
         nominal: nominal.map(parse_nominal).transpose()?,
         backup: backup.map(str::parse).transpose().map_err(value_err)?,
-        lookahead: match (lookahead_horizon, lookahead_hysteresis, lookahead_points) {
+        lookahead: match (
+            nonnegative(lookahead_horizon, "lookahead_horizon")?,
+            lookahead_hysteresis,
+            nonnegative(lookahead_points, "lookahead_points")?,
+        ) {
             (None, None, None) => None,
             (h, y, k) => {
                 let d = lcbc_core::Lookahead::default();
                 Some(lcbc_core::Lookahead {
-                    horizon: match h {
-                        None => d.horizon,
-                        // range-checked in lcbc_eval::simulate (0 is out of it)
-                        Some(h) => usize::try_from(h).unwrap_or(0),
-                    },
+                    // range-checked in lcbc_eval::simulate and by the monitor
+                    horizon: h.unwrap_or(d.horizon),
                     hysteresis: y.unwrap_or(d.hysteresis),
-                    // checked by the monitor (0, so a negative value, and grids
-                    // too large are refused)
-                    points: k.map_or(d.points, |k| usize::try_from(k).unwrap_or(0)),
+                    points: k.unwrap_or(d.points),
                 })
             }
         },
