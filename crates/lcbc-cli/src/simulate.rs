@@ -101,24 +101,6 @@ pub struct SimulateArgs {
     pub provider: lcbc_eval::Provider,
 }
 
-/// The lookahead settings of `--lookahead-horizon`, `--lookahead-hysteresis`
-/// and `--lookahead-points` (the others their defaults); `None` with none.
-fn lookahead(args: &SimulateArgs) -> Option<lcbc_eval::Lookahead> {
-    if args.lookahead_horizon.is_none()
-        && args.lookahead_hysteresis.is_none()
-        && args.lookahead_points.is_none()
-    {
-        return None;
-    }
-    let d = lcbc_eval::Lookahead::default();
-    // the values are checked by lcbc_eval::simulate
-    Some(lcbc_eval::Lookahead {
-        horizon: args.lookahead_horizon.map_or(d.horizon, |h| h as usize),
-        hysteresis: args.lookahead_hysteresis.unwrap_or(d.hysteresis),
-        points: args.lookahead_points.map_or(d.points, |h| h as usize),
-    })
-}
-
 /// Parses `--backup` for clap.
 fn parse_backup(s: &str) -> Result<lcbc_eval::Backup, String> {
     s.parse()
@@ -159,7 +141,11 @@ pub fn run(args: &SimulateArgs, search: &Search) -> Result<u8> {
     let sc = Scenario {
         nominal: args.nominal,
         backup: args.backup,
-        lookahead: lookahead(args),
+        lookahead: lcbc_eval::simulate::lookahead_settings(
+            args.lookahead_horizon.map(|h| h as usize),
+            args.lookahead_hysteresis,
+            args.lookahead_points.map(|k| k as usize),
+        ),
         crossing,
         params: args.params.clone(),
         allow_params_mismatch: args.allow_params_mismatch,

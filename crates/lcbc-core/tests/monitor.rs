@@ -738,36 +738,31 @@ fn the_lookahead_keeps_its_maneuver_of_its_own_grid() {
 #[test]
 fn the_lookahead_settings_are_checked() {
     let b = Bundle::open(common::fixture("analytic")).unwrap();
-    for (horizon, hysteresis, field) in [
-        (0, 0.05, "lookahead.horizon"),
-        (1001, 0.05, "lookahead.horizon"),
-        (6, f32::NAN, "lookahead.hysteresis"),
-        (6, -0.1, "lookahead.hysteresis"),
+    let d = Lookahead::default();
+    for (horizon, hysteresis, points, field) in [
+        (0, 0.05, d.points, "lookahead.horizon"),
+        (1001, 0.05, d.points, "lookahead.horizon"),
+        (6, f32::NAN, d.points, "lookahead.hysteresis"),
+        (6, -0.1, d.points, "lookahead.hysteresis"),
+        (6, 0.05, 0, "lookahead.points"),
+        (
+            6,
+            0.05,
+            lcbc_core::MAX_LOOKAHEAD_MANEUVERS + 1,
+            "lookahead.points",
+        ),
     ] {
         let cfg = MonitorConfig {
             lookahead: Lookahead {
                 horizon,
                 hysteresis,
-                ..Lookahead::default()
+                points,
             },
             ..MonitorConfig::default()
         };
         match Monitor::from_bundle(&common::runtime(), &b, cfg) {
             Err(lcbc_core::Error::Config { field: f, .. }) => assert_eq!(f, field),
-            other => panic!("{horizon} {hysteresis}: {:?}", other.map(|_| ())),
-        }
-    }
-    for points in [0, lcbc_core::MAX_LOOKAHEAD_MANEUVERS + 1] {
-        let cfg = MonitorConfig {
-            lookahead: Lookahead {
-                points,
-                ..Lookahead::default()
-            },
-            ..MonitorConfig::default()
-        };
-        match Monitor::from_bundle(&common::runtime(), &b, cfg) {
-            Err(lcbc_core::Error::Config { field, .. }) => assert_eq!(field, "lookahead.points"),
-            other => panic!("{points}: {:?}", other.map(|_| ())),
+            other => panic!("{horizon} {hysteresis} {points}: {:?}", other.map(|_| ())),
         }
     }
     assert_eq!("lookahead".parse::<Backup>(), Ok(Backup::Lookahead));

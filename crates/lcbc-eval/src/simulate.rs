@@ -488,6 +488,26 @@ pub const MAX_TOTAL_STEPS: usize = 1 << 22;
 pub const MAX_GIF_FRAMES: usize = 1001;
 
 /// Checks the combination of options; the errors are usage errors.
+/// [`Scenario::lookahead`] from the settings a caller gave (`--lookahead-*`,
+/// `lookahead_*=`): `None` with none, else the others at their defaults
+/// ([`lcbc_core::Lookahead::default`]). The values are checked by
+/// [`simulate_with`].
+pub fn lookahead_settings(
+    horizon: Option<usize>,
+    hysteresis: Option<f32>,
+    points: Option<usize>,
+) -> Option<lcbc_core::Lookahead> {
+    if horizon.is_none() && hysteresis.is_none() && points.is_none() {
+        return None;
+    }
+    let d = lcbc_core::Lookahead::default();
+    Some(lcbc_core::Lookahead {
+        horizon: horizon.unwrap_or(d.horizon),
+        hysteresis: hysteresis.unwrap_or(d.hysteresis),
+        points: points.unwrap_or(d.points),
+    })
+}
+
 fn validate(opts: &Options, sc: &Scenario) -> Result<()> {
     match opts.episodes.checked_mul(opts.steps) {
         Some(t) if t <= MAX_TOTAL_STEPS && opts.episodes >= 1 && opts.steps >= 1 => {}

@@ -128,22 +128,11 @@ fn simulate<'py>(
     let sc = Scenario {
         nominal: nominal.map(parse_nominal).transpose()?,
         backup: backup.map(str::parse).transpose().map_err(value_err)?,
-        lookahead: match (
+        lookahead: sim_cli::lookahead_settings(
             nonnegative(lookahead_horizon, "lookahead_horizon")?,
             lookahead_hysteresis,
             nonnegative(lookahead_points, "lookahead_points")?,
-        ) {
-            (None, None, None) => None,
-            (h, y, k) => {
-                let d = lcbc_core::Lookahead::default();
-                Some(lcbc_core::Lookahead {
-                    // range-checked in lcbc_eval::simulate and by the monitor
-                    horizon: h.unwrap_or(d.horizon),
-                    hysteresis: y.unwrap_or(d.hysteresis),
-                    points: k.unwrap_or(d.points),
-                })
-            }
-        },
+        ),
         crossing,
         params: params_text(py, params)?,
         allow_params_mismatch,
