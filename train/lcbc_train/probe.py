@@ -41,10 +41,19 @@ def turning_circle_barrier(states: np.ndarray, params: dict) -> np.ndarray:
     its two turning circles' centres to U. B <= 0 where one constant full turn keeps the
     car off U forever (lcbc-sim's viability test accepts those states).
 
-    The circles are the simulated ones: under explicit Euler a constant turn ``±w`` puts
-    every future position on a circle of radius ``R = v·Δt / (2 sin(w·Δt/2))`` (0.5002 m
-    at the defaults) whose centre lies at R from the car, square to the heading turned
-    back by half a turn step, ``θ ∓ w·Δt/2``."""
+    The circles are the simulated ones (:func:`turning_circle_clearances`)."""
+    left, right = turning_circle_clearances(states, params)
+    return -np.maximum(left, right)
+
+
+def turning_circle_clearances(states: np.ndarray, params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """How far the Dubins car's left (``+max_turn_rate``) and right turning circles pass
+    outside U, m: the distance from each centre to U minus the radius (negative where
+    holding that turn enters U, or would were U not inside the circle).
+
+    Under explicit Euler a constant turn ``±w`` puts every future position on a circle of
+    radius ``R = v·Δt / (2 sin(w·Δt/2))`` (0.5002 m at the defaults) whose centre lies at
+    R from the car, square to the heading turned back by half a turn step, ``θ ∓ w·Δt/2``."""
     s = np.asarray(states, dtype=np.float64)
     v, dt, w = params["speed"], params["dt"], params["max_turn_rate"]
     radius = v * dt / (2.0 * np.sin(w * dt / 2.0))
@@ -56,7 +65,7 @@ def turning_circle_barrier(states: np.ndarray, params: dict) -> np.ndarray:
 
     left = to_u(x - radius * np.sin(th - half), y + radius * np.cos(th - half))
     right = to_u(x + radius * np.sin(th + half), y - radius * np.cos(th + half))
-    return radius - np.maximum(left, right)
+    return left - radius, right - radius
 
 
 def _targets(env: str, states: np.ndarray) -> np.ndarray:

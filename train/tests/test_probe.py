@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 import lcbc
-from lcbc_train.probe import DUBINS_U_HALF, resolution_probe, turning_circle_barrier
+from lcbc_train.probe import DUBINS_U_HALF, resolution_probe, turning_circle_barrier, turning_circle_clearances
 
 class _Centroid(nn.Module):
     """An encoder that reads the car's centroid off the frame: one token ``[x, y, area, 0]``
@@ -70,6 +70,20 @@ def test_the_reference_barriers_circles_are_the_simulated_ones():
     assert len(edge) > 50 and len(deep) > 50
     assert not (_enters_u_under_a_full_turn(edge, 2.0) & _enters_u_under_a_full_turn(edge, -2.0)).any()
     assert (_enters_u_under_a_full_turn(deep, 2.0) & _enters_u_under_a_full_turn(deep, -2.0)).all()
+
+
+def test_each_clearance_is_its_own_turns():
+    # a clearance just above 0 keeps its own turn out of U, one well below 0 does not,
+    # whatever the other turn's; the barrier is minus the larger one
+    params = lcbc.env_info("dubins")["params"]
+    s = np.asarray(lcbc.sample("dubins", "D", 20000, seed=5))
+    left, right = turning_circle_clearances(s, params)
+    assert np.array_equal(turning_circle_barrier(s, params), -np.maximum(left, right))
+    for c, turn in ((left, 2.0), (right, -2.0)):
+        edge, deep = s[(c > 0) & (c < 0.01)], s[(c < -0.06) & (c > -0.2)]
+        assert len(edge) > 20 and len(deep) > 20
+        assert not _enters_u_under_a_full_turn(edge, turn).any()
+        assert _enters_u_under_a_full_turn(deep, turn).all()
 
 
 def test_the_probe_tells_a_resolving_encoder_from_a_blind_one():
