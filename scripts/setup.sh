@@ -44,5 +44,13 @@ elif ! stamped "$runtime_stamp" "$runtime_want"; then
     python -m pip install --quiet -r requirements-runtime.txt
     echo "$runtime_want" > "$runtime_stamp"
 fi
-maturin develop --release --quiet 2>&1 | grep -v '^📦\|^🔗\|^🐍\|^💻\|^⚠️  Warning: missing' || true
+# the filter hides maturin's progress lines; its own exit status decides (a failed
+# build must not leave the previous install in use)
+# (pipefail: the pipeline's status is maturin's)
+built=0
+maturin develop --release --quiet 2>&1 | { grep -v '^📦\|^🔗\|^🐍\|^💻\|^⚠️  Warning: missing' || true; } || built=$?
+if [ "$built" -ne 0 ]; then
+    echo "setup: building the lcbc extension failed (maturin develop, above)" >&2
+    exit 2
+fi
 python -c "import lcbc" || { echo "setup: the lcbc wheel did not install" >&2; exit 2; }

@@ -103,7 +103,8 @@ def onnx_runtime_log() -> list[str]:
 
 def bundles() -> dict[str, str]:
     """The shipped bundles, name -> folder; a name is accepted wherever a bundle is
-    (``Monitor("pendulum")``, ``verify(env, bundle="pendulum")``, ``--bundle pendulum``)."""
+    (``Monitor("pendulum")``, ``verify(env, bundle="pendulum")``, ``--bundle pendulum``).
+    ``LCBC_MODELS`` set to something that is not a folder is a ``BundleError``."""
 
 def _wrap_states(env: EnvName, states: ArrayLike, params: Params | None = None) -> npt.NDArray[np.float64]:
     """States (N, d) or (d,) with the angle wrapped to [-pi, pi), as a step wraps it."""
@@ -175,9 +176,10 @@ class Monitor:
     ``lookahead_points`` maneuvers per action dim over the action box (default 5,
     at most 1024 maneuvers in all; ``candidates`` stays the ``grid_points`` grid),
     the one whose rollout held
-    constant for ``lookahead_horizon`` world-model steps has the lowest
+    constant for ``lookahead_horizon`` world-model steps (default 6) has the lowest
     highest B, the previous decision's maneuver kept unless another is lower by more
-    than ``lookahead_hysteresis`` (``backup_lookahead``; where B(now) <= 0, during
+    than ``lookahead_hysteresis`` (default 0.05; the three ``lookahead_*`` settings
+    are a ``ConfigError`` with any other backup) (``backup_lookahead``; where B(now) <= 0, during
     warm-up too; where B(now) > 0 only to finish a manoeuvre begun inside, for at
     most ``lookahead_horizon`` steps, else the policy's action, as when no rollout is
     finite), with
@@ -215,9 +217,9 @@ class Monitor:
         residual_alarm_steps: int = 3,
         provider: str = "cpu",
         backup: str = "lookahead",
-        lookahead_horizon: int = 6,
-        lookahead_hysteresis: float = 0.05,
-        lookahead_points: int = 5,
+        lookahead_horizon: int | None = None,
+        lookahead_hysteresis: float | None = None,
+        lookahead_points: int | None = None,
     ) -> None: ...
     @property
     def manifest(self) -> dict[str, _Any]: ...
@@ -266,7 +268,7 @@ def verify(
     out: str | _os.PathLike[str] | None = None,
     progress: bool = False,
     actions: str = "policy",
-    grid_points: int = 21,
+    grid_points: int | None = None,
     samples: int = 0,
     params: dict[str, _Any] | None = None,
     allow_params_mismatch: bool = False,
@@ -302,7 +304,8 @@ def verify(
     bundle's action box.
 
     ``actions="grid"`` (``--actions grid``) also checks, at every cell, each
-    of the monitor's ``grid_points`` candidate actions (per action dim) with
+    of the monitor's ``grid_points`` candidate actions (per action dim; default
+    21; an ``InputError`` with ``actions="policy"``, which checks none) with
     the robust model check and the true condition (``report["candidates"]``:
     soundness, feasibility, the world model's error); ``cells`` then also holds
     ``candidates`` ``(K, A)``, ``cand_b_model``, ``cand_b_true`` ``(n, K)``

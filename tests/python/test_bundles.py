@@ -105,3 +105,9 @@ def test_lcbc_models_replaces_the_shipped_folder(tmp_path):
     env = {**os.environ, "LCBC_MODELS": str(tmp_path)}
     out = subprocess.run([console_script(), "bundles", "--json"], capture_output=True, text=True, env=env, check=True)
     assert json.loads(out.stdout) == {"mine": str(tmp_path / "mine")}
+
+
+def test_lcbc_models_that_is_not_a_folder_is_an_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("LCBC_MODELS", str(tmp_path / "absent"))
+    with pytest.raises(lcbc.BundleError, match="not a folder"):
+        lcbc.bundles()

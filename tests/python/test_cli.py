@@ -19,6 +19,14 @@ def test_console_script_and_binary_give_the_same_json():
     assert a.stdout.count("\n") == 1  # exactly one JSON object
 
 
+def test_python_m_lcbc_is_the_console_script():
+    a = subprocess.run([console_script(), *ARGS], capture_output=True, text=True, check=True)
+    b = subprocess.run([sys.executable, "-m", "lcbc", *ARGS], capture_output=True, text=True, check=True)
+    assert json.loads(a.stdout) == json.loads(b.stdout)
+    r = subprocess.run([sys.executable, "-m", "lcbc", "simulate", "--env", "nope"], capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+
+
 def test_console_script_bad_flag_exits_2_without_traceback():
     r = subprocess.run([console_script(), "simulate", "--env", "nope"], capture_output=True, text=True)
     assert r.returncode == 2

@@ -135,6 +135,10 @@ def test_bad_inputs_raise_or_fall_back(tiny):
     with pytest.raises(lcbc.InputError, match="whole numbers"):
         tiny.observe(scaled, [0.0])
     assert tiny.filter([1.0])["reason"] == "invalid_input"
+    # a boolean mask is not a frame (read as 0/1 it would be a confident, meaningless B)
+    with pytest.raises(lcbc.InputError, match="dtype bool"):
+        tiny.observe(np.ones((16, 16, 3), dtype=bool), [0.0])
+    assert tiny.filter([1.0])["reason"] == "invalid_input"
     # after a failed observe, a wrong action is still reported as such
     with pytest.raises(lcbc.InputError, match="has 2 values, expected 1"):
         tiny.check([1.0, 2.0])

@@ -100,6 +100,15 @@ def test_backup_lookahead_is_the_default(tmp_path):
                 dict(lookahead_horizon=-1)):
         with pytest.raises(lcbc.ConfigError, match="lookahead"):
             lcbc.Monitor(FIX / "analytic", **bad)
+    # the lookahead's settings with another backup would be ignored: refused by name
+    for backup in ("policy", "least_violating"):
+        for kw in (dict(lookahead_horizon=3), dict(lookahead_hysteresis=0.1), dict(lookahead_points=3)):
+            with pytest.raises(lcbc.ConfigError, match=f"{next(iter(kw))}.*{backup}"):
+                lcbc.Monitor(FIX / "analytic", backup=backup, **kw)
+    # other negative counts are named too (not an OverflowError)
+    for name in ("grid_points", "intra_threads", "residual_alarm_steps"):
+        with pytest.raises(lcbc.ConfigError, match=f"{name} must be >= 1, got -1"):
+            lcbc.Monitor(FIX / "analytic", **{name: -1})
 
 
 def test_backup_least_violating(tmp_path):

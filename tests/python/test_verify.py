@@ -333,6 +333,9 @@ def test_new_arguments_are_checked():
         lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], actions="all")
     with pytest.raises(ValueError, match="grid_points"):
         lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], actions="grid", grid_points=0)
+    # without actions="grid" it would be ignored: refused
+    with pytest.raises(lcbc.InputError, match='grid_points=5 sets the candidates of actions="grid"'):
+        lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], grid_points=5)
     for bad in (-1, 2**21):
         with pytest.raises(ValueError, match="samples"):
             lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], samples=bad)

@@ -17,6 +17,9 @@ pub struct BundlesArgs {
 /// `lcbc bundles`: lists the shipped bundles (name, folder), one a line.
 /// Output that cannot be written (a closed pipe) is an error, never a panic.
 pub fn run(args: &BundlesArgs, search: &Search) -> Result<u8> {
+    if let Some(problem) = Search::models_var_problem() {
+        anyhow::bail!(problem);
+    }
     let all = search.shipped();
     let text = if args.json {
         let obj: serde_json::Map<String, serde_json::Value> = all

@@ -30,7 +30,7 @@ pub struct SimulateArgs {
     pub init: Start,
     /// With `--init crossing`: headings within ±TOL radians of the direction
     /// to the goal (default: uniform headings).
-    #[arg(long, value_name = "TOL")]
+    #[arg(long, allow_negative_numbers = true, value_name = "TOL")]
     pub heading_to_goal: Option<f64>,
     /// With `--init crossing`: only viable starts (some control keeps the car
     /// out of U forever, by lcbc-sim's conservative test), the paper's safe
@@ -54,26 +54,26 @@ pub struct SimulateArgs {
     pub backup: Option<lcbc_eval::Backup>,
     /// World-model steps of each lookahead rollout (with the lookahead
     /// backup; default 6, at most 1000).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=lcbc_eval::MAX_LOOKAHEAD_HORIZON as i64))]
+    #[arg(long, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(1..=lcbc_eval::MAX_LOOKAHEAD_HORIZON as i64))]
     pub lookahead_horizon: Option<u32>,
     /// How much lower (in B) another manoeuvre's score must be to replace the
     /// lookahead's current one (with the lookahead backup; default 0.05).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub lookahead_hysteresis: Option<f32>,
     /// Grid points per action dim of the manoeuvres the lookahead rolls out
     /// (with the lookahead backup; default 5; at most 1024 manoeuvres in all:
     /// each one's rollout is a row of every world-model batch of a lookahead
     /// step).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=lcbc_eval::MAX_LOOKAHEAD_MANEUVERS as i64))]
+    #[arg(long, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(1..=lcbc_eval::MAX_LOOKAHEAD_MANEUVERS as i64))]
     pub lookahead_points: Option<u32>,
     /// Number of episodes.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,
     /// Steps per episode.
-    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub steps: u32,
     /// Seed of the initial states.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub seed: u64,
     /// Directory for trajectories.csv, trajectories.png, episode0.gif and summary.json.
     #[arg(long)]
@@ -87,7 +87,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub bundle: Option<PathBuf>,
     /// Side of the GIF's frames, pixels (16..=1024).
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(16..=1024))]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 128, value_parser = clap::value_parser!(u32).range(16..=1024))]
     pub gif_size: u32,
     /// The true system's parameters, a JSON object such as '{"dt": 0.05}'
     /// (default: lcbc-sim's); a bundle trained with others is refused.

@@ -23,14 +23,14 @@ pub struct VerifyArgs {
     /// Environment: pendulum or dubins.
     #[arg(long, value_parser = crate::simulate::parse_env)]
     pub env: EnvId,
-    /// Model bundle directory (default: the shipped bundle `models/<env>`).
+    /// Model bundle: a folder, or the name of a shipped bundle (`lcbc bundles`; a path that exists wins). Default: the shipped bundle `models/<env>`.
     #[arg(long)]
     pub bundle: Option<PathBuf>,
     /// Grid: θ×θ̇ for the pendulum (default 101x101), x×y×headings for Dubins (default 41x41x8).
     #[arg(long)]
     pub grid: Option<GridSpec>,
     /// Seed of the --samples draw, recorded in the report (the grid sweep has no randomness).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub seed: u64,
     /// Constant action assumed before the evaluated state when building histories.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
@@ -42,19 +42,19 @@ pub struct VerifyArgs {
     #[arg(long)]
     pub json: bool,
     /// Cells per model call (does not change results).
-    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=65536))]
     pub batch: u32,
     /// Worker threads, each with its own ONNX sessions (default: all cores; does not change results).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=256))]
+    #[arg(long, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(1..=256))]
     pub threads: Option<u32>,
     /// Actions checked per cell: policy (π's) or grid (also every candidate of the monitor's action grid).
     #[arg(long, value_enum, default_value_t = ActionsMode::Policy)]
     pub actions: ActionsMode,
-    /// Candidates per action dim with --actions grid (the monitor's default grid is 21).
-    #[arg(long, default_value_t = 21, value_parser = clap::value_parser!(u32).range(1..=MAX_GRID_POINTS as i64))]
-    pub grid_points: u32,
+    /// Candidates per action dim with --actions grid (default 21, the monitor's default grid; refused with --actions policy, which checks no candidate).
+    #[arg(long, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(1..=MAX_GRID_POINTS as i64))]
+    pub grid_points: Option<u32>,
     /// Random states drawn uniformly from D with --seed, evaluated like cells besides the grid (0 = none; at most 2^20).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub samples: u64,
     /// The true system's parameters as a JSON object overriding the env's defaults, e.g. '{"dt": 0.05}' (keys as in the report's "params"); default: lcbc-sim's defaults.
     #[arg(long, value_name = "JSON")]
@@ -89,9 +89,15 @@ pub struct MergeArgs {
     pub json: bool,
 }
 
-/// The run options of the command-line flags.
-pub fn options(args: &VerifyArgs) -> Options {
-    Options {
+/// The run options of the command-line flags; a flag that would be ignored
+/// (`--grid-points` without `--actions grid`) is a usage error.
+pub fn options(args: &VerifyArgs) -> Result<Options> {
+    if let (Some(g), ActionsMode::Policy) = (args.grid_points, args.actions) {
+        anyhow::bail!(
+            "--grid-points {g} sets the candidates of --actions grid; --actions policy checks none"
+        );
+    }
+    Ok(Options {
         env: args.env,
         bundle: args.bundle.clone(),
         grid: args.grid.clone().map(|g| g.0),
@@ -103,17 +109,19 @@ pub fn options(args: &VerifyArgs) -> Options {
         search: Search::new(),
         provider: args.provider,
         actions: args.actions,
-        grid_points: args.grid_points as usize,
+        grid_points: args
+            .grid_points
+            .map_or(lcbc_eval::verify::DEFAULT_GRID_POINTS, |g| g as usize),
         // an impossible count is refused by `verify`, before anything is allocated
         samples: usize::try_from(args.samples).unwrap_or(usize::MAX),
         params: args.params.clone(),
         allow_params_mismatch: args.allow_params_mismatch,
-    }
+    })
 }
 
 /// Runs `lcbc verify`.
 pub fn run(args: &VerifyArgs, search: &Search) -> Result<u8> {
-    let mut opts = options(args);
+    let mut opts = options(args)?;
     opts.search = search.clone();
     // `--json` is for programs: stdout has the one object, stderr stays
     // quiet unless there is an error (as in `lcbc simulate`)
@@ -428,9 +436,18 @@ mod tests {
             a.extend_from_slice(extra);
             options(&Cli::try_parse_from(a).unwrap().v)
         };
-        let o = parse(&["--grid", "5x7", "--samples", "3", "--actions", "grid"]);
+        let o = parse(&["--grid", "5x7", "--samples", "3", "--actions", "grid"]).unwrap();
         assert_eq!(o.grid, Some(vec![5, 7]));
-        assert_eq!((o.samples, o.actions), (3, ActionsMode::Grid));
-        assert_eq!(parse(&[]).grid, None);
+        assert_eq!(
+            (o.samples, o.actions, o.grid_points),
+            (3, ActionsMode::Grid, 21)
+        );
+        let o = parse(&[]).unwrap();
+        assert_eq!((o.grid, o.grid_points), (None, 21));
+        let o = parse(&["--actions", "grid", "--grid-points", "5"]).unwrap();
+        assert_eq!(o.grid_points, 5);
+        // ignored, it would be a silent no-op: refused
+        let e = parse(&["--grid-points", "5"]).unwrap_err().to_string();
+        assert!(e.contains("--actions grid"), "{e}");
     }
 }

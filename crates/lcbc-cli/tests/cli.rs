@@ -328,6 +328,20 @@ fn bundles_lists_the_shipped_bundles_by_name() {
     let only = json(&out);
     assert_eq!(only.as_object().unwrap().len(), 1, "{only}");
     assert!(only["mine"].as_str().unwrap().ends_with("mine"), "{only}");
+    // set to something that is not a folder, it would list nothing: an error
+    for not_a_folder in [dir.join("absent"), dir.join("mine/manifest.json")] {
+        let out = Command::new(env!("CARGO_BIN_EXE_lcbc"))
+            .args(["bundles", "--json"])
+            .env("LCBC_MODELS", &not_a_folder)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("not a folder") && out.stdout.is_empty(),
+            "{err}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -467,3 +467,29 @@ fn the_true_system_is_not_the_bundles_env_params() {
     assert_eq!(r["params_check"]["matches"], true);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_diverging_true_system_names_the_episode_the_step_and_the_parameters() {
+    let out = lcbc(&[
+        "simulate",
+        "--env",
+        "pendulum",
+        "--controller",
+        "reference",
+        "--params",
+        r#"{"dt": 1e308}"#,
+        "--episodes",
+        "2",
+        "--steps",
+        "5",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("episode ")
+            && err.contains(", step 0:")
+            && err.contains("diverged")
+            && err.contains("--params"),
+        "{err}"
+    );
+}

@@ -18,7 +18,10 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let frame = vec![0u8; 64 * 64 * 3]; // your camera's S×S×3 RGB frame
+    // your camera's S×S×3 RGB frame; this black one reads as far outside the
+    // certified set, so every step here applies the backup (examples/closed_loop.rs
+    // renders true frames with lcbc-sim)
+    let frame = vec![0u8; 64 * 64 * 3];
     let proprio = [0.0f32]; // and proprioception (pendulum: θ̇)
     for _ in 0..10 {
         let nominal = [1.5f32]; // your controller's action

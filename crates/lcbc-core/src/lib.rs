@@ -8,12 +8,15 @@
 //! `onnxruntime` wheel, see [`runtime`]), and enforces the certificate at run
 //! time with the [`Monitor`]: history of latents, B, π, d, the robust ΔB check
 //! and the simplex-style safety [`filter`] (the nominal, else the nearest
-//! passing candidate, else π) with a fail-safe fallback.
+//! passing candidate, else the backup, [`monitor::Backup`]) with a fail-safe
+//! fallback.
 //!
 //! ```no_run
 //! use lcbc_core::Monitor;
 //! # fn main() -> Result<(), lcbc_core::Error> {
 //! let mut mon = Monitor::load("models/pendulum")?;
+//! // the camera's RGB frame, 64 x 64 x 3 bytes (a black one here reads as far
+//! // outside the certified set: `examples/closed_loop.rs` renders real ones)
 //! let frame = vec![0u8; 64 * 64 * 3];
 //! let d = mon.step(&frame, &[0.0], Some(&[1.5]));
 //! println!("apply {:?} ({})", d.action, d.reason.as_str());
@@ -38,6 +41,6 @@ pub use filter::Verdict;
 pub use models::{BatchEval, Context, Models};
 pub use monitor::{
     Backup, Decision, DecisionKind, Lookahead, Monitor, MonitorConfig, Prediction, Reason,
-    StepRecord, WarmUp, MAX_LOOKAHEAD_HORIZON, MAX_LOOKAHEAD_MANEUVERS,
+    StepRecord, WarmUp, MAX_DEADLINE, MAX_LOOKAHEAD_HORIZON, MAX_LOOKAHEAD_MANEUVERS,
 };
 pub use runtime::{onnx_runtime_log, Provider, Runtime, SessionOptions};

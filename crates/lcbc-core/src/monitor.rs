@@ -147,6 +147,10 @@ pub const MAX_LOOKAHEAD_HORIZON: usize = 1000;
 /// row of each rollout batch, built at once.
 pub const MAX_LOOKAHEAD_MANEUVERS: usize = 1024;
 
+/// Longest [`MonitorConfig::deadline`]: one day (a zero deadline, which every
+/// step would miss, is refused as well).
+pub const MAX_DEADLINE: Duration = Duration::from_secs(86_400);
+
 /// Monitor configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MonitorConfig {
@@ -164,7 +168,8 @@ pub struct MonitorConfig {
     /// The rollouts of [`Backup::Lookahead`] (unused by the other backups).
     pub lookahead: Lookahead,
     /// Deadline for one step, measured from the start of `observe` (see the
-    /// module docs for where it is checked); `None` = no deadline.
+    /// module docs for where it is checked); `None` = no deadline. Positive
+    /// and at most [`MAX_DEADLINE`].
     pub deadline: Option<Duration>,
     /// The margin ε of the robust check `B(next) + ε <= α·B(now)`; `None` =
     /// the bundle's ([`Manifest::epsilon`]). Must be finite and `>= 0`.
@@ -603,6 +608,17 @@ fn checked_config(cfg: &MonitorConfig, m: &Manifest) -> Result<Resolved> {
             })
         }
     };
+    if let Some(d) = cfg.deadline {
+        if d.is_zero() || d > MAX_DEADLINE {
+            return Err(Error::Config {
+                field: "deadline",
+                reason: format!(
+                    "must be positive and at most {} s (one day), got {d:?}",
+                    MAX_DEADLINE.as_secs()
+                ),
+            });
+        }
+    }
     if cfg.residual_alarm_steps == 0 {
         return Err(Error::Config {
             field: "residual_alarm_steps",

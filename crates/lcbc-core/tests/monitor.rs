@@ -765,6 +765,25 @@ fn the_lookahead_settings_are_checked() {
             other => panic!("{horizon} {hysteresis} {points}: {:?}", other.map(|_| ())),
         }
     }
+    // a zero deadline (every step would miss it) and one beyond a day are refused
+    for deadline in [
+        Duration::ZERO,
+        lcbc_core::MAX_DEADLINE + Duration::from_nanos(1),
+    ] {
+        let cfg = MonitorConfig {
+            deadline: Some(deadline),
+            ..MonitorConfig::default()
+        };
+        match Monitor::from_bundle(&common::runtime(), &b, cfg) {
+            Err(lcbc_core::Error::Config { field, .. }) => assert_eq!(field, "deadline"),
+            other => panic!("{deadline:?}: {:?}", other.map(|_| ())),
+        }
+    }
+    let cfg = MonitorConfig {
+        deadline: Some(lcbc_core::MAX_DEADLINE),
+        ..MonitorConfig::default()
+    };
+    assert!(Monitor::from_bundle(&common::runtime(), &b, cfg).is_ok());
     assert_eq!("lookahead".parse::<Backup>(), Ok(Backup::Lookahead));
     assert_eq!(Backup::Lookahead.as_str(), "lookahead");
     assert!("look".parse::<Backup>().unwrap_err().contains("lookahead"));

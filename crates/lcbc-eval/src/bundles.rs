@@ -60,6 +60,21 @@ impl Search {
         self
     }
 
+    /// Why `$LCBC_MODELS`, when set, cannot hold bundles (it is not a folder):
+    /// listing nothing from it would hide the mistake, since it replaces every
+    /// other place searched. `None` when it is unset or a folder.
+    pub fn models_var_problem() -> Option<String> {
+        let root = std::env::var_os("LCBC_MODELS").filter(|v| !v.is_empty())?;
+        let p = PathBuf::from(&root);
+        (!p.is_dir()).then(|| {
+            format!(
+                "LCBC_MODELS is {}, which is not a folder; set it to a folder holding \
+                 <name>/manifest.json, or unset it to search the models/ folders",
+                p.display()
+            )
+        })
+    }
+
     /// The folders searched for shipped bundles, in order (see the module docs).
     pub fn roots(&self) -> Vec<PathBuf> {
         if let Some(root) = std::env::var_os("LCBC_MODELS").filter(|v| !v.is_empty()) {

@@ -392,6 +392,14 @@ fn episode(env: &Env, plan: &Plan, mut lp: Option<&mut Loop>, e: usize) -> Resul
             residual_alarm.push(false);
         }
         env.step_batch(&s, &[a], &mut next)?;
+        if !next.iter().all(|v| v.is_finite()) {
+            // the next step would refuse it with a message naming no cause
+            anyhow::bail!(
+                "episode {e}, step {t}: the true system's state {next:?} is not finite (from {s:?} \
+                 under action {a}): the simulated dynamics diverged; check the parameters \
+                 (--params / params=, e.g. dt)"
+            );
+        }
         actions.push(a.clamp(-limit, limit));
         states.extend_from_slice(&next);
         if at_goal(&next) {
@@ -487,7 +495,6 @@ pub const MAX_TOTAL_STEPS: usize = 1 << 22;
 /// (the GIF is encoded one frame at a time, never all held in memory).
 pub const MAX_GIF_FRAMES: usize = 1001;
 
-/// Checks the combination of options; the errors are usage errors.
 /// [`Scenario::lookahead`] from the settings a caller gave (`--lookahead-*`,
 /// `lookahead_*=`): `None` with none, else the others at their defaults
 /// ([`lcbc_core::Lookahead::default`]). The values are checked by
@@ -508,6 +515,7 @@ pub fn lookahead_settings(
     })
 }
 
+/// Checks the combination of options; the errors are usage errors.
 fn validate(opts: &Options, sc: &Scenario) -> Result<()> {
     match opts.episodes.checked_mul(opts.steps) {
         Some(t) if t <= MAX_TOTAL_STEPS && opts.episodes >= 1 && opts.steps >= 1 => {}

@@ -35,6 +35,8 @@ pub const CONFIDENCE: f64 = 0.95;
 pub const MAX_SAMPLES: usize = 1 << 20;
 /// Most `--grid-points` (per action dim).
 pub const MAX_GRID_POINTS: usize = 1001;
+/// `--grid-points` when unset: the monitor's default candidate grid.
+pub const DEFAULT_GRID_POINTS: usize = 21;
 /// Most candidates per cell (`grid_points^action_dim`).
 pub const MAX_CANDIDATES: usize = 4096;
 /// Most (cell or sample, candidate) pairs of one run with `--actions grid`.

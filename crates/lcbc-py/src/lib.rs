@@ -580,8 +580,12 @@ impl EpisodeStream {
 
 /// The shipped bundles: name → folder (each name can be passed wherever a
 /// bundle is taken: `Monitor("pendulum")`, `verify(env, bundle="pendulum")`).
+/// `LCBC_MODELS` set to something that is not a folder is a `BundleError`.
 #[pyfunction]
 fn bundles(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    if let Some(problem) = lcbc_eval::bundles::Search::models_var_problem() {
+        return Err(crate::error::BundleError::new_err(problem));
+    }
     let d = PyDict::new(py);
     for (name, path) in search().shipped() {
         d.set_item(name, path.display().to_string())?;

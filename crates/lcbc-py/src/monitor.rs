@@ -17,9 +17,6 @@ use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-/// The longest `deadline_ms` (one day).
-const MAX_DEADLINE: Duration = Duration::from_secs(86_400);
-
 fn untyped<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, PyUntypedArray>> {
     crate::convert::untyped(obj, what, input_error)
 }
@@ -34,7 +31,7 @@ enum Frames {
     F32(Vec<f32>),
 }
 
-/// Frames as uint8 bytes, or float values (checked for NaN/range in Rust).
+/// Frames as uint8 bytes, or numbers (checked for NaN/range in Rust); not booleans.
 fn frames_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Frames, Vec<usize>)> {
     let a = untyped(obj, what)?;
     if a.is_instance_of::<PyArrayDyn<u8>>() {
@@ -45,7 +42,16 @@ fn frames_input(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Frames, Vec<usi
         let v = ro.as_array();
         return Ok((Frames::U8(v.iter().copied().collect()), v.shape().to_vec()));
     }
-    let (d, s) = f32_input(&a.into_any(), what)?;
+    // a boolean mask is not a frame (read as 0/1 pixel values it would give a
+    // confident, meaningless B)
+    let (d, s) = crate::convert::numeric_copy(
+        &a.into_any(),
+        what,
+        "float32",
+        false,
+        "uint8 pixels (or whole numbers in [0, 255])",
+        input_error,
+    )?;
     Ok((Frames::F32(d), s))
 }
 
@@ -152,9 +158,10 @@ impl Monitor {
     /// here. `epsilon`: the margin of the robust check (None = the bundle's).
     /// `backup`: what to apply when no candidate passes: "lookahead" (default;
     /// each of a grid of `lookahead_points` maneuvers per action dim (default
-    /// 5) held for `lookahead_horizon` world-model steps, the one with the
-    /// lowest highest B applied, the previous maneuver kept unless another is
-    /// lower by more than `lookahead_hysteresis`; inside the
+    /// 5) held for `lookahead_horizon` world-model steps (default 6), the one
+    /// with the lowest highest B applied, the previous maneuver kept unless
+    /// another is lower by more than `lookahead_hysteresis` (default 0.05);
+    /// the three are refused with any other backup; inside the
     /// certified set, outside it only to finish a manoeuvre begun inside, for at
     /// most `lookahead_horizon` steps, else π's action), "least_violating"
     /// (inside the certified set the lowest predicted B(next) among π's action
@@ -162,32 +169,58 @@ impl Monitor {
     /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
     /// RuntimeLoadError otherwise, never a silent fallback).
     #[new]
-    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=6, lookahead_hysteresis=0.05, lookahead_points=5))]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=None, lookahead_hysteresis=None, lookahead_points=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         bundle: PathBuf,
-        grid_points: usize,
+        grid_points: i64,
         fallback_action: Option<Bound<'_, PyAny>>,
         warm_up: &str,
         deadline_ms: Option<f64>,
-        intra_threads: usize,
+        intra_threads: i64,
         library: Option<PathBuf>,
         epsilon: Option<f64>,
-        residual_alarm_steps: usize,
+        residual_alarm_steps: i64,
         provider: &str,
         backup: &str,
-        lookahead_horizon: i64,
-        lookahead_hysteresis: f64,
-        lookahead_points: i64,
+        lookahead_horizon: Option<i64>,
+        lookahead_hysteresis: Option<f64>,
+        lookahead_points: Option<i64>,
     ) -> PyResult<Self> {
-        // a negative count is a ConfigError as 0 is (not an OverflowError)
+        // a negative count is a ConfigError naming it, as 0 is (not an OverflowError);
+        // the ranges themselves are checked in Rust
         let count = |v: i64, name: &str| {
             usize::try_from(v)
                 .map_err(|_| ConfigError::new_err(format!("{name} must be >= 1, got {v}")))
         };
-        let lookahead_horizon = count(lookahead_horizon, "lookahead_horizon")?;
-        let lookahead_points = count(lookahead_points, "lookahead_points")?;
+        let grid_points = count(grid_points, "grid_points")?;
+        let intra_threads = count(intra_threads, "intra_threads")?;
+        let residual_alarm_steps = count(residual_alarm_steps, "residual_alarm_steps")?;
+        let backup: Backup = backup.parse().map_err(ConfigError::new_err)?;
+        let set = [
+            ("lookahead_horizon", lookahead_horizon.is_some()),
+            ("lookahead_hysteresis", lookahead_hysteresis.is_some()),
+            ("lookahead_points", lookahead_points.is_some()),
+        ];
+        if backup != Backup::Lookahead {
+            if let Some((name, _)) = set.iter().find(|(_, s)| *s) {
+                return Err(ConfigError::new_err(format!(
+                    "{name} sets the lookahead backup's rollouts; backup is {:?}, which has none",
+                    backup.as_str()
+                )));
+            }
+        }
+        let d = lcbc_core::Lookahead::default();
+        let lookahead_horizon = match lookahead_horizon {
+            Some(v) => count(v, "lookahead_horizon")?,
+            None => d.horizon,
+        };
+        let lookahead_points = match lookahead_points {
+            Some(v) => count(v, "lookahead_points")?,
+            None => d.points,
+        };
+        let lookahead_hysteresis = lookahead_hysteresis.map_or(d.hysteresis, |h| h as f32);
         let provider: lcbc_core::Provider = provider.parse().map_err(ConfigError::new_err)?;
         let warm_up = match warm_up {
             "pad" => WarmUp::Pad,
@@ -198,17 +231,16 @@ impl Monitor {
                 )))
             }
         };
-        let backup: Backup = backup.parse().map_err(ConfigError::new_err)?;
         // a positive number of milliseconds a Duration can hold (1e23 ms cannot:
         // refused with ConfigError, never a panic)
         let deadline = match deadline_ms {
             None => None,
             Some(ms) => match Duration::try_from_secs_f64(ms / 1000.0) {
-                Ok(d) if ms > 0.0 && d <= MAX_DEADLINE => Some(d),
+                Ok(d) if ms > 0.0 && d <= lcbc_core::MAX_DEADLINE => Some(d),
                 _ => {
                     return Err(ConfigError::new_err(format!(
                         "deadline_ms must be a positive number of milliseconds, at most {} (one day), got {ms}",
-                        MAX_DEADLINE.as_millis()
+                        lcbc_core::MAX_DEADLINE.as_millis()
                     )))
                 }
             },
@@ -231,7 +263,7 @@ impl Monitor {
             // MAX_LOOKAHEAD_MANEUVERS points)
             lookahead: lcbc_core::Lookahead {
                 horizon: lookahead_horizon,
-                hysteresis: lookahead_hysteresis as f32,
+                hysteresis: lookahead_hysteresis,
                 points: lookahead_points,
             },
             deadline,

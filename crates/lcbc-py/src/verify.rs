@@ -181,7 +181,7 @@ fn grid_counts(g: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
 /// system's parameters (default: lcbc-sim's); a mismatch with the bundle's
 /// `env.params` raises `ValueError` unless `allow_params_mismatch`.
 #[pyfunction]
-#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=21, samples=0, params=None, allow_params_mismatch=false, shard=None, provider="cpu"))]
+#[pyo3(signature = (env, bundle=None, grid=None, seed=0, prev_action=0.0, batch=8, threads=None, out=None, progress=false, actions="policy", grid_points=None, samples=0, params=None, allow_params_mismatch=false, shard=None, provider="cpu"))]
 #[allow(clippy::too_many_arguments)]
 fn verify<'py>(
     py: Python<'py>,
@@ -195,7 +195,7 @@ fn verify<'py>(
     out: Option<PathBuf>,
     progress: bool,
     actions: &str,
-    grid_points: i64,
+    grid_points: Option<i64>,
     samples: i64,
     params: Option<&Bound<'py, PyAny>>,
     allow_params_mismatch: bool,
@@ -214,6 +214,13 @@ fn verify<'py>(
         .transpose()?;
     let params = params_text(py, params)?;
     let actions: verify_cli::ActionsMode = actions.parse().map_err(crate::error::input_error)?;
+    // set with actions="policy" it would be ignored: refused instead
+    if let (Some(g), verify_cli::ActionsMode::Policy) = (grid_points, actions) {
+        return Err(crate::error::input_error(format!(
+            "grid_points={g} sets the candidates of actions=\"grid\"; actions=\"policy\" checks none"
+        )));
+    }
+    let grid_points = grid_points.unwrap_or(verify_cli::DEFAULT_GRID_POINTS as i64);
     let grid_points = usize::try_from(grid_points)
         .ok()
         .filter(|&g| (1..=verify_cli::MAX_GRID_POINTS).contains(&g))
