@@ -161,7 +161,9 @@ def test_bad_inputs_raise_or_fall_back(tiny):
     assert d["reason"] == "non_finite_input"
     np.testing.assert_array_equal(d["action"], tiny.fallback_action)
     tiny.observe(good, [0.0])
-    assert tiny.filter("not a number")["reason"] == "invalid_input"
+    d = tiny.filter("not a number")
+    # the detail says why the nominal could not be read (its dtype), not a size of 0
+    assert d["reason"] == "invalid_input" and "dtype" in d["detail"], d["detail"]
     with pytest.raises(lcbc.InputError):
         tiny.check([np.nan])
     with pytest.raises(lcbc.InputError):

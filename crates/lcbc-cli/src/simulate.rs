@@ -83,7 +83,7 @@ pub struct SimulateArgs {
     pub json: bool,
     /// Model bundle: a folder, or the name of a shipped bundle (`lcbc
     /// bundles`; a path that exists wins). Default: the shipped bundle
-    /// `models/<env>` for learned and filtered; with reference, only B is monitored.
+    /// `models/<env>` for learned and filtered; with reference, no bundle unless one is given, and then only its B is recorded along the episodes (it does not act).
     #[arg(long)]
     pub bundle: Option<PathBuf>,
     /// Side of the GIF's frames, pixels (16..=1024).

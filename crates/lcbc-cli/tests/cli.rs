@@ -273,8 +273,10 @@ fn unwritable_out_is_an_error_not_a_panic() {
         file.to_str().unwrap(),
     ]);
     assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        String::from_utf8_lossy(&out.stderr).starts_with("error: cannot create output directory")
+        err.starts_with("error: cannot create output directory") && err.contains("is a file"),
+        "{err}"
     );
     let _ = std::fs::remove_file(&file);
 }

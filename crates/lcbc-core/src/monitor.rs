@@ -1240,15 +1240,35 @@ impl Monitor {
         }
     }
 
-    /// The state and input checks before any choice: an observation exists
-    /// and the nominal has the right size and is finite.
-    fn admit(&self, nominal: &[f32]) -> std::result::Result<Vec<f32>, Fail> {
+    /// The decision for a nominal the caller could not read at all (a
+    /// binding's conversion failure, say): the fallback action with
+    /// [`Reason::InvalidInput`] and `detail`, as [`Monitor::filter`] answers a
+    /// nominal of the wrong size; a refused or missing observation is reported
+    /// first, as there.
+    pub fn refuse_nominal(&mut self, detail: impl Into<String>) -> Decision {
+        let f = match self.admit_state() {
+            Err(f) => f,
+            Ok(()) => Fail::new(Reason::InvalidInput, detail),
+        };
+        self.fallback_decision(f, false)
+    }
+
+    /// The state checks before any choice: an observation exists and was not
+    /// refused.
+    fn admit_state(&self) -> std::result::Result<(), Fail> {
         if let Some((reason, msg)) = &self.obs_error {
             return Err(Fail::new(*reason, msg.clone()));
         }
         if self.hist.is_empty() {
             return Err(Fail::new(Reason::NotObserved, "no observation yet"));
         }
+        Ok(())
+    }
+
+    /// The state and input checks before any choice: [`Monitor::admit_state`],
+    /// and the nominal has the right size and is finite.
+    fn admit(&self, nominal: &[f32]) -> std::result::Result<Vec<f32>, Fail> {
+        self.admit_state()?;
         let ad = self.models.manifest().action_dim;
         if nominal.len() != ad {
             let msg = format!("nominal has {} values, expected {ad}", nominal.len());

@@ -788,3 +788,22 @@ fn the_lookahead_settings_are_checked() {
     assert_eq!(Backup::Lookahead.as_str(), "lookahead");
     assert!("look".parse::<Backup>().unwrap_err().contains("lookahead"));
 }
+
+#[test]
+fn a_nominal_the_caller_could_not_read_is_refused_with_its_reason() {
+    let mut m = analytic(MonitorConfig::default());
+    // no observation yet: that is the reason, as with filter
+    let d = m.refuse_nominal("nominal: expected a numeric array, got dtype <U1");
+    assert_eq!(d.reason, Reason::NotObserved);
+    warm(&mut m, 0.5, 3);
+    let d = m.refuse_nominal("nominal: expected a numeric array, got dtype <U1");
+    assert_eq!(d.reason, Reason::InvalidInput);
+    assert!(d.detail.contains("dtype <U1"), "{}", d.detail);
+    assert_eq!(d.action, m.fallback_action());
+    assert!(d.overridden && d.verdict.is_none());
+    // the next step is a step as any other
+    m.observe(&common::frame(16, 2), &[0.5]).unwrap();
+    let next = m.filter(&[1.0]);
+    assert_eq!(next.step, d.step + 1);
+    assert_eq!(next.reason, Reason::NominalOk);
+}

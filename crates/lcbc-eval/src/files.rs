@@ -153,6 +153,12 @@ pub fn remove_stale(dir: &Path, name: &str) -> Result<()> {
 
 /// Creates the output directory (and parents).
 pub fn ensure_dir(dir: &Path) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        anyhow::bail!(
+            "cannot create output directory {}: it is a file, not a folder",
+            dir.display()
+        );
+    }
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create output directory {}", dir.display()))
 }

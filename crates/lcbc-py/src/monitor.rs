@@ -477,10 +477,14 @@ impl Monitor {
         py: Python<'py>,
         nominal: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let a = f32_input(nominal, "nominal")
-            .map(|x| x.0)
-            .unwrap_or_default();
-        let d = self.with(py, |m| m.filter(&a));
+        // a nominal that cannot be read is the core's invalid_input, with why
+        let d = match f32_input(nominal, "nominal") {
+            Ok((a, _)) => self.with(py, |m| m.filter(&a)),
+            Err(e) => {
+                let why = e.value(py).to_string();
+                self.with(py, |m| m.refuse_nominal(why))
+            }
+        };
         decision_dict(py, d)
     }
 
