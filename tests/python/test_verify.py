@@ -333,6 +333,13 @@ def test_new_arguments_are_checked():
         lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], actions="all")
     with pytest.raises(ValueError, match="grid_points"):
         lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], actions="grid", grid_points=0)
+    # a negative seed is named (not an OverflowError), in simulate too
+    for fn in (lambda: lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], seed=-1),
+               lambda: lcbc.simulate("pendulum", controller="reference", episodes=1, steps=1, seed=-1),
+               lambda: lcbc.simulate("pendulum", controller="reference", episodes=1, steps=1, seed=2**64)):
+        with pytest.raises(lcbc.InputError, match="seed must be in 0..=18446744073709551615"):
+            fn()
+    assert lcbc.simulate("pendulum", controller="reference", episodes=1, steps=1, seed=2**64 - 1)["seed"] == 2**64 - 1
     # without actions="grid" it would be ignored: refused
     with pytest.raises(lcbc.InputError, match='grid_points=5 sets the candidates of actions="grid"'):
         lcbc.verify("pendulum", bundle=tiny, grid=[3, 3], grid_points=5)

@@ -765,6 +765,14 @@ fn the_lookahead_settings_are_checked() {
             other => panic!("{horizon} {hysteresis} {points}: {:?}", other.map(|_| ())),
         }
     }
+    assert_eq!("lookahead".parse::<Backup>(), Ok(Backup::Lookahead));
+    assert_eq!(Backup::Lookahead.as_str(), "lookahead");
+    assert!("look".parse::<Backup>().unwrap_err().contains("lookahead"));
+}
+
+#[test]
+fn a_zero_or_overlong_deadline_is_refused() {
+    let b = Bundle::open(common::fixture("analytic")).unwrap();
     // a zero deadline (every step would miss it) and one beyond a day are refused
     for deadline in [
         Duration::ZERO,
@@ -784,9 +792,6 @@ fn the_lookahead_settings_are_checked() {
         ..MonitorConfig::default()
     };
     assert!(Monitor::from_bundle(&common::runtime(), &b, cfg).is_ok());
-    assert_eq!("lookahead".parse::<Backup>(), Ok(Backup::Lookahead));
-    assert_eq!(Backup::Lookahead.as_str(), "lookahead");
-    assert!("look".parse::<Backup>().unwrap_err().contains("lookahead"));
 }
 
 #[test]

@@ -103,6 +103,13 @@ fn typed(class: for<'py> fn(Python<'py>) -> PyResult<&'py Py<PyType>>, msg: Stri
     })
 }
 
+/// A `seed=` argument as the u64 the engine takes: a negative or too large
+/// one is an `InputError` naming it (not an `OverflowError`).
+pub(crate) fn seed_arg(seed: i128) -> PyResult<u64> {
+    u64::try_from(seed)
+        .map_err(|_| input_error(format!("seed must be in 0..={}, got {seed}", u64::MAX)))
+}
+
 /// An `lcbc.InputError` (an `LcbcError` and a `ValueError`) carrying `msg`.
 pub(crate) fn input_error(msg: impl Into<String>) -> PyErr {
     typed(py_input, msg.into())

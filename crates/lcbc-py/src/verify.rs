@@ -188,7 +188,7 @@ fn verify<'py>(
     env: &str,
     bundle: Option<PathBuf>,
     grid: Option<&Bound<'py, PyAny>>,
-    seed: u64,
+    seed: i128,
     prev_action: f64,
     batch: i64,
     threads: Option<i64>,
@@ -254,7 +254,7 @@ fn verify<'py>(
         env: env_id(env)?,
         bundle,
         grid,
-        seed,
+        seed: crate::error::seed_arg(seed)?,
         prev_action,
         batch: count(batch, "batch")?,
         threads: match threads {
