@@ -116,7 +116,38 @@ pub(crate) fn onnxruntime_hint(py: Python<'_>) -> Vec<PathBuf> {
     find().ok().flatten().into_iter().collect()
 }
 
-/// The run-time safety monitor of one bundle (see lcbc-core's `Monitor`).
+/// The run-time safety monitor of one bundle: it checks each action against
+/// the bundle's barrier certificate and replaces the ones it cannot certify
+/// (lcbc-core's `Monitor`; ARCHITECTURE.md, "The certificate").
+///
+/// Per control step: `d = mon.step(frame, proprio, nominal)` (a uint8
+/// S×S×3 frame, the proprio vector, your controller's action; None = the
+/// bundle's policy) and apply `d["action"]`. `d` also holds `reason`
+/// (`nominal_ok`, `nominal_unsafe` = the nearest passing candidate,
+/// `backup_lookahead` / `backup_policy` / `backup_candidate`, or a fallback
+/// reason such as `invalid_input` with `fallback` True), `kind`,
+/// `overridden`, `b_now`, `b_next`, `delta`, `verdict`, `warming_up` (fewer
+/// than H observations), `residual`, `residual_alarm`, `step` and `detail`.
+/// `step` and `filter` never raise for bad values; `observe`, `check`,
+/// `predict` and the batch methods raise `InputError`.
+///
+/// `Monitor(bundle, *, ...)` loads and checks a bundle (a folder, or the name
+/// of a shipped bundle: `lcbc.bundles()`; a path that exists wins); sessions
+/// are built once here. `epsilon`: the margin of the robust check (None = the
+/// bundle's). `backup`: what to apply when no candidate passes: "lookahead"
+/// (default; each of a grid of `lookahead_points` maneuvers per action dim
+/// (default 5) held for `lookahead_horizon` world-model steps (default 6),
+/// the one with the lowest highest B applied, the previous maneuver kept
+/// unless another is lower by more than `lookahead_hysteresis` (default
+/// 0.05); the three are refused with any other backup; inside the certified
+/// set, outside it only to finish a manoeuvre begun inside, for at most
+/// `lookahead_horizon` steps, else π's action), "least_violating" (inside the
+/// certified set the lowest predicted B(next) among π's action and the
+/// candidates, outside it π's) or "policy" (π's action). `grid_points`: the
+/// candidates per action dim (21); `deadline_ms`: a step's budget, the
+/// fallback action when missed; `warm_up`: "pad" or "fallback". `provider`:
+/// "cpu" (default) or "cuda" (needs onnxruntime-gpu; a RuntimeLoadError
+/// otherwise, never a silent fallback). Bad settings raise `ConfigError`.
 ///
 /// One monitor may be called from several Python threads: calls are
 /// serialised (each waits, with the GIL released, for the one before it), so
@@ -153,21 +184,7 @@ impl Monitor {
 
 #[pymethods]
 impl Monitor {
-    /// Load and check a bundle (a folder, or the name of a shipped bundle:
-    /// `lcbc.bundles()`; a path that exists wins); sessions are built once
-    /// here. `epsilon`: the margin of the robust check (None = the bundle's).
-    /// `backup`: what to apply when no candidate passes: "lookahead" (default;
-    /// each of a grid of `lookahead_points` maneuvers per action dim (default
-    /// 5) held for `lookahead_horizon` world-model steps (default 6), the one
-    /// with the lowest highest B applied, the previous maneuver kept unless
-    /// another is lower by more than `lookahead_hysteresis` (default 0.05);
-    /// the three are refused with any other backup; inside the
-    /// certified set, outside it only to finish a manoeuvre begun inside, for at
-    /// most `lookahead_horizon` steps, else π's action), "least_violating"
-    /// (inside the certified set the lowest predicted B(next) among π's action
-    /// and the candidates, outside it π's) or "policy" (π's action).
-    /// `provider`: "cpu" (default) or "cuda" (needs onnxruntime-gpu; a
-    /// RuntimeLoadError otherwise, never a silent fallback).
+    /// Load and check a bundle (the settings: the class docstring).
     #[new]
     #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=None, lookahead_hysteresis=None, lookahead_points=None))]
     #[allow(clippy::too_many_arguments)]
