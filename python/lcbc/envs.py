@@ -352,7 +352,7 @@ class SafetyFilter(gym.Wrapper[Any, Action, Any, Action]):
     keeps running). ``info`` gains the decision:
 
     * ``b_now``, ``b_next``: B at this observation and predicted for the applied action,
-    * ``reason`` (``nominal_ok``, ``nominal_unsafe``, ``backup_policy``, ``backup_candidate``, or a fallback's),
+    * ``reason`` (``nominal_ok``, ``nominal_unsafe``, ``backup_lookahead``, ``backup_policy``, ``backup_candidate``, or a fallback's),
     * ``overridden``: whether the applied action differs from ``action`` (clipped to the box),
     * ``residual`` (B now minus the B predicted at the previous step) and ``residual_alarm``,
     * ``action``: the action applied (float32, the action space's shape).

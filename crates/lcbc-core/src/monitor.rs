@@ -87,7 +87,7 @@ pub enum Backup {
 }
 
 impl Backup {
-    /// Its name in records and options: `least_violating` or `policy`.
+    /// Its name in records and options: `least_violating`, `policy` or `lookahead`.
     pub fn as_str(self) -> &'static str {
         match self {
             Backup::LeastViolating => "least_violating",
@@ -282,7 +282,8 @@ pub enum DecisionKind {
     Kept,
     /// The nominal was replaced by the nearest candidate that passes.
     Overridden,
-    /// No candidate passes; the bundle's policy π was applied.
+    /// No candidate passes; the backup was applied ([`Backup`]: the
+    /// lookahead's manoeuvre, π's action or the least-violating candidate).
     Backup,
     /// The fallback action.
     Fallback,
