@@ -163,7 +163,11 @@ fn dir_subject(env_var: &bool) -> &'static str {
 #[non_exhaustive]
 pub enum BundleError {
     /// The bundle folder does not exist or is not a folder.
-    #[error("bundle folder `{path}` does not exist or is not a folder")]
+    #[error(
+        "bundle folder `{path}` does not exist or is not a folder (lcbc-core opens folders; a \
+         shipped bundle's name such as `pendulum` is resolved by lcbc-eval's \
+         `bundles::Search::locate`, as the CLI and Python do)"
+    )]
     NotAFolder {
         /// The path given.
         path: PathBuf,

@@ -48,10 +48,11 @@ fn replace_model(name: &str, file: &str, variant: &str) -> std::path::PathBuf {
 
 #[test]
 fn c01_not_a_folder() {
-    assert!(matches!(
-        open_err(Path::new("/nonexistent/bundle")),
-        BundleError::NotAFolder { .. }
-    ));
+    let e = open_err(Path::new("/nonexistent/bundle"));
+    assert!(matches!(e, BundleError::NotAFolder { .. }));
+    // a Rust user who passes a shipped bundle's name learns where names are resolved
+    let msg = e.to_string();
+    assert!(msg.contains("bundles::Search::locate"), "{msg}");
 }
 
 #[test]
