@@ -215,29 +215,23 @@ impl Monitor {
         let intra_threads = count(intra_threads, "intra_threads")?;
         let residual_alarm_steps = count(residual_alarm_steps, "residual_alarm_steps")?;
         let backup: Backup = backup.parse().map_err(ConfigError::new_err)?;
-        let set = [
-            ("lookahead_horizon", lookahead_horizon.is_some()),
-            ("lookahead_hysteresis", lookahead_hysteresis.is_some()),
-            ("lookahead_points", lookahead_points.is_some()),
-        ];
-        if backup != Backup::Lookahead {
-            if let Some((name, _)) = set.iter().find(|(_, s)| *s) {
-                return Err(ConfigError::new_err(format!(
-                    "{name} sets the lookahead backup's rollouts; backup is {:?}, which has none",
-                    backup.as_str()
-                )));
-            }
+        // the settings given, the others at their defaults (as `lcbc.simulate` fills them)
+        let lookahead = lcbc_eval::simulate::lookahead_settings(
+            lookahead_horizon
+                .map(|v| count(v, "lookahead_horizon"))
+                .transpose()?,
+            lookahead_hysteresis.map(|h| h as f32),
+            lookahead_points
+                .map(|v| count(v, "lookahead_points"))
+                .transpose()?,
+        );
+        if lookahead.is_some() && backup != Backup::Lookahead {
+            return Err(ConfigError::new_err(format!(
+                "lookahead_horizon, lookahead_hysteresis and lookahead_points set the lookahead \
+                 backup's rollouts; backup is {:?}, which has none",
+                backup.as_str()
+            )));
         }
-        let d = lcbc_core::Lookahead::default();
-        let lookahead_horizon = match lookahead_horizon {
-            Some(v) => count(v, "lookahead_horizon")?,
-            None => d.horizon,
-        };
-        let lookahead_points = match lookahead_points {
-            Some(v) => count(v, "lookahead_points")?,
-            None => d.points,
-        };
-        let lookahead_hysteresis = lookahead_hysteresis.map_or(d.hysteresis, |h| h as f32);
         let provider: lcbc_core::Provider = provider.parse().map_err(ConfigError::new_err)?;
         let warm_up = match warm_up {
             "pad" => WarmUp::Pad,
@@ -278,11 +272,7 @@ impl Monitor {
             backup,
             // checked in Rust (1..=1000 steps; finite, >= 0; a grid of at most
             // MAX_LOOKAHEAD_MANEUVERS points)
-            lookahead: lcbc_core::Lookahead {
-                horizon: lookahead_horizon,
-                hysteresis: lookahead_hysteresis,
-                points: lookahead_points,
-            },
+            lookahead: lookahead.unwrap_or_default(),
             deadline,
             // checked in Rust (finite, >= 0); a value beyond f32 becomes Inf and is refused
             epsilon: epsilon.map(|e| e as f32),
