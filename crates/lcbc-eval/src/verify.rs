@@ -899,7 +899,7 @@ fn candidates_block(cells: &Cells, inside: &[usize]) -> Candidates {
             backup_policy_true_violations: pi_bad,
             backup_least_violating_true_violations: least_bad,
             backup_least_violating_takes_a_candidate: least_cand,
-            definition: "certified cells where no candidate passes the robust model check (the monitor applies its backup there: pi's action, or by default the lowest B_model(next) among pi's action and the candidates)".into(),
+            definition: "certified cells where no candidate passes the robust model check (the monitor applies its backup there: by default the lookahead's manoeuvre, else pi's action or the lowest B_model(next) among pi's action and the candidates; verify judges the one-step backups)".into(),
         },
         world_model_error: CandidateError {
             pairs: signed.len(),
