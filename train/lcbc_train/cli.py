@@ -10,8 +10,9 @@
     lcbc-train barrier-policy  --env pendulum [--run DIR]   # stage 4: B and pi on the run's frozen world model
     lcbc-train certify         --env pendulum [--run DIR]   # stage 4b: B on true transitions, d for B, epsilon
     lcbc-train bundle          --env pendulum [--run DIR]   # stage 5: <run>/bundle (6 ONNX, parity, manifest; CPU)
+    lcbc-train maneuver-values --env dubins [--run DIR] [--bundle DIR]   # stage 5b: maneuver values into the bundle (CPU)
     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest (CPU)
-    lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order
+    lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order (4b, 5b where enabled)
     lcbc-train split-bundle    BUNDLE --out DIR         # a bundle -> format 2 (the split dynamics, exported anew)
     lcbc-train encoder-graph   BUNDLE --out DIR         # the small encoder's graph written anew, node by node
 
@@ -51,14 +52,18 @@ SAFETY_COMMANDS = {
     "barrier-policy": "stage 4: train B(z, p) and pi(z, p) jointly on the frozen world model",
     "certify": "stage 4b: B on true transitions, d fine-tuned for B, the margin epsilon",
     "bundle": "stage 5: export B and pi, write <run>/bundle (manifest, parity, 6 ONNX); on the CPU",
+    "maneuver-values": "stage 5b: fit the maneuver values and their margin, add them to the bundle (format 3, in "
+                       "place); on the CPU",
     "evaluate-bundle": "stage 6: closed-loop and classification metrics into the manifest; on the CPU",
-    "safety": "stages 4, 4b, 5, 6 in order (4b when safety.certify.enabled)",
+    "safety": "stages 4, 4b, 5, 5b, 6 in order (4b when safety.certify.enabled, 5b when "
+              "safety.maneuver_values.enabled)",
 }
-SAFETY_STAGES = ("barrier-policy", "certify", "bundle", "evaluate-bundle")
+SAFETY_STAGES = ("barrier-policy", "certify", "bundle", "maneuver-values", "evaluate-bundle")
 DEVICE_HELP = {
     "export": "cpu|cuda|auto, default auto; checked like the other stages, but the export runs on the CPU",
     "bundle": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on the CPU "
               "(ONNX export of B and pi, onnxruntime parity)",
+    "maneuver-values": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on the CPU",
     "evaluate-bundle": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on "
                        "the CPU (the bundle's ONNX models through lcbc.Monitor)",
     "safety": "cpu|cuda|auto, default auto (CUDA when present): barrier-policy and certify train on it; "
@@ -142,6 +147,14 @@ def _safety_stage(stage: str, cfg: SafetyConfig, run: Path, args: argparse.Names
                  "and no robust margin")
     elif stage == "bundle":
         bundle.write_bundle(run, log=_log, name=args.name)
+    elif stage == "maneuver-values":
+        if cfg.maneuver_values.enabled or args.command == "maneuver-values":
+            from .maneuver_values import add_maneuver_values
+            bdir = args.bundle or run / "bundle"
+            add_maneuver_values(bdir, bdir, cfg.maneuver_values, log=_log)
+        else:
+            _log("maneuver-values: off (safety.maneuver_values.enabled = false): the lookahead ranks by "
+                 "world-model rollouts, and no recovery gate")
     else:
         bdir = args.bundle or run / "bundle"
         evaluate_bundle.evaluate_bundle(bdir, cfg=cfg if args.set or args.command == "safety" else None,

@@ -799,6 +799,59 @@ class CertifyConfig(_Config):
 
 
 @dataclass
+class ManeuverValuesConfig(_Config):
+    """Stage ``maneuver-values`` (our addition, ARCHITECTURE.md "Maneuver values"): a model of
+    which constant maneuver, held, keeps the system clear of U, fitted on the bundle's encoder
+    to the true system's trajectories, and the margin κ of the filter's recovery gate
+    (:mod:`lcbc_train.maneuver_values`)."""
+
+    enabled: bool = False
+    """Run the stage in ``lcbc-train safety`` (the ``maneuver-values`` command runs it anyway)."""
+    points: int = 2
+    """Maneuvers per action dim over the action box (2: its bounds, Dubins' two full turns)."""
+    hold_steps: int = 80
+    """Steps each maneuver is held in the value's definition (Dubins: a full turn is 63)."""
+    states: int = 40000
+    """Training states drawn uniformly in D."""
+    edge_states: int = 40000
+    """Training states near the edge of viability (best value within ``edge_band`` of 0)."""
+    edge_band: float = 0.1
+    """What "near the edge" means, in the value's unit."""
+    held_out: int = 4000
+    """Held-out states of each kind (uniform, near the edge) for the metrics."""
+    steps: int = 8000
+    """Adam steps (cosine rate)."""
+    batch: int = 256
+    """Batch size."""
+    lr: float = 1e-3
+    """Initial learning rate."""
+    hidden: int = 256
+    """Hidden width of the MLP."""
+    layers: int = 2
+    """Hidden layers of the MLP."""
+    calib_windows: int = 4000
+    """Windows near the edge on which κ is calibrated (fresh states, H-1 true steps of history
+    under random actions, a uniform candidate action)."""
+    delta: float = 0.05
+    """Miscoverage of κ's conformal quantile."""
+    seed: int = 0
+    """Seed of the states, the weights and the batches."""
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.enabled, bool):
+            _fail(f"{path}.enabled", "must be true or false")
+        for name, lo in (("points", 1), ("hold_steps", 1), ("states", 0), ("edge_states", 0), ("held_out", 10),
+                         ("steps", 1), ("batch", 1), ("hidden", 1), ("layers", 1), ("calib_windows", 10),
+                         ("seed", 0)):
+            _check_int(f"{path}.{name}", getattr(self, name), lo)
+        if self.states + self.edge_states < 10:
+            _fail(f"{path}.states", "states + edge_states must be >= 10")
+        _check_float(f"{path}.edge_band", self.edge_band, 0.0, lo_open=True)
+        _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
+        _check_float(f"{path}.delta", self.delta, 0.0, 1.0, lo_open=True, hi_open=True)
+
+
+@dataclass
 class SafetySection(_Config):
     """The safety stages (paper §III-B–E): the barrier/policy stage, the certificate, the
     bundle and its evaluation. ``RunConfig.safety``; a stage runs with it as a
@@ -824,6 +877,8 @@ class SafetySection(_Config):
     """The policy's closed-loop imitation rounds after the joint phase (off by default)."""
     certify: CertifyConfig = field(default_factory=CertifyConfig)
     """The certificate on true transitions, d for B-consistency, the calibrated margin."""
+    maneuver_values: ManeuverValuesConfig = field(default_factory=ManeuverValuesConfig)
+    """The maneuver values and the recovery gate's margin (after the bundle is written)."""
     eval: SafetyEvalConfig = field(default_factory=SafetyEvalConfig)
     """Closed-loop evaluation written into the manifest."""
     parity_batch: int = 4
@@ -887,7 +942,10 @@ def safety_section(env: str) -> SafetySection:
                          # fine-tune as the pendulum's: on the same B, 1500 steps at a constant
                          # rate gave epsilon 0.128, these 0.113 (train/README.md)
                          certify=CertifyConfig(rounds=12, pool=20000, jitter=1,
-                                               dyn_steps=4000, dyn_final_lr_factor=0.05))
+                                               dyn_steps=4000, dyn_final_lr_factor=0.05),
+                         # the lookahead ranks the two full turns by value, and an action must
+                         # leave one of them saving (ARCHITECTURE.md, "Maneuver values")
+                         maneuver_values=ManeuverValuesConfig(enabled=True))
 
 
 @dataclass

@@ -288,7 +288,7 @@ def add_split(bundle: Path, manifest: dict, parity_set: dict, model: LatentDynam
     cases = parity_json(rows)
     parity_set.update({r: cases[r] for r in rows})  # the set's own tolerances stay
     man = copy.deepcopy(manifest)
-    man["format_version"] = 2
+    man["format_version"] = max(2, int(manifest.get("format_version", 1)))
     man["models"].update(split_signatures(man["tokens"]["count"], man["tokens"]["dim"], man["history"],
                                           man["action_dim"], man["proprio_dim"], cache))
     man.setdefault("training", {}).setdefault("metrics", {})["split"] = proof
@@ -312,8 +312,8 @@ def rewrite_bundle(bundle: str | Path, out: str | Path, label: str,
     from .runs import read_json, write_json
     bundle, out = Path(bundle).resolve(), Path(out).resolve()
     manifest = read_json(bundle / "manifest.json")
-    if manifest.get("format_version") not in (1, 2):
-        raise ValueError(f"{bundle}: format_version {manifest.get('format_version')!r}, expected 1 or 2")
+    if manifest.get("format_version") not in (1, 2, 3):
+        raise ValueError(f"{bundle}: format_version {manifest.get('format_version')!r}, expected 1, 2 or 3")
     in_place = out == bundle
     if not in_place and out.exists():
         raise ValueError(f"{out} exists: choose a new folder")

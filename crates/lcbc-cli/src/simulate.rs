@@ -66,6 +66,14 @@ pub struct SimulateArgs {
     /// step).
     #[arg(long, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(1..=lcbc_eval::MAX_LOOKAHEAD_MANEUVERS as i64))]
     pub lookahead_points: Option<u32>,
+    /// Leave the bundle's maneuver values unused (only with `--controller
+    /// filtered`): the lookahead rolls out its grid through the world model
+    /// and an action needs only the robust check. By default a bundle with
+    /// maneuver values has the lookahead rank its maneuvers by value, and
+    /// accepts an action only where the best value at its prediction is at
+    /// least the bundle's margin κ.
+    #[arg(long)]
+    pub no_maneuver_values: bool,
     /// Number of episodes.
     #[arg(long, allow_negative_numbers = true, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,
@@ -149,6 +157,7 @@ pub fn run(args: &SimulateArgs, search: &Search) -> Result<u8> {
         crossing,
         params: args.params.clone(),
         allow_params_mismatch: args.allow_params_mismatch,
+        no_maneuver_values: args.no_maneuver_values,
     };
     let opts = Options {
         env: args.env,
@@ -187,10 +196,18 @@ fn text_summary(r: &SimulateReport) -> String {
         r.backup
             .as_ref()
             .map_or(String::new(), |s| format!(" backup={s}")),
-        r.lookahead.as_ref().map_or(String::new(), |l| format!(
-            " (horizon {}, hysteresis {}, {} manoeuvres per action dim)",
-            l.horizon, l.hysteresis, l.points
-        )),
+        match (&r.lookahead, &r.maneuver_values) {
+            (Some(_), Some(v)) => format!(
+                " ({} manoeuvres ranked by the bundle's maneuver values, hysteresis {}; margin κ {})",
+                v.maneuvers, v.hysteresis, v.margin
+            ),
+            (None, Some(v)) => format!(" (maneuver values: margin κ {})", v.margin),
+            (Some(l), None) => format!(
+                " (horizon {}, hysteresis {}, {} manoeuvres per action dim)",
+                l.horizon, l.hysteresis, l.points
+            ),
+            (None, None) => String::new(),
+        },
         r.init,
         if r.viable_starts { " (viable)" } else { "" },
         r.steps,

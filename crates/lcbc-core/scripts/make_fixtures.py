@@ -21,6 +21,10 @@ Bundles written:
 * ``split``    -- the tiny bundle in format version 2: ``dynamics_context.onnx`` packs
                   the first H-1 frames into the cache, ``dynamics_step.onnx`` unpacks it,
                   joins the last frame and runs tiny's dynamics graph (so split = full).
+* ``values``   -- the analytic bundle in format version 3 (split dynamics as ``split``'s) with
+                  maneuver values over the maneuvers -6 and +6:
+                  ``V = [1 - (p - 0.3)^2, 1 - (p + 0.3)^2]`` and margin κ = 0.9, so the
+                  recovery at a prediction p' is ``1 - (|p'| - 0.3)^2``.
 * ``variants`` -- single ONNX files for the bad-input catalogue (wrong dtype,
                   wrong output shape, wrong output name, NaN barrier, NaN
                   dynamics).
@@ -303,13 +307,17 @@ def parity_set(files: dict, rng, n: int, s: int, t: int, d: int, h: int, a: int,
     (b,) = sess["barrier"].run(None, {"tokens": tokens, "proprio": proprio})
     (pi,) = sess["policy"].run(None, {"tokens": tokens, "proprio": proprio})
     split = {}
+    if "maneuver_value" in sess:
+        (v,) = sess["maneuver_value"].run(None, {"tokens": tokens, "proprio": proprio})
+        split["maneuver_value"] = {"inputs": {"tokens": _tensor(tokens), "proprio": _tensor(proprio)},
+                                   "outputs": {"value": _tensor(v)}}
     if "dynamics_context" in sess:
         ctx_in = {"tokens": hist[:, :-1].copy(), "actions": actions[:, :-1].copy(), "proprio": proprio_h[:, :-1].copy()}
         (cache,) = sess["dynamics_context"].run(None, ctx_in)
         step_in = {"cache": cache, "tokens": hist[:, -1].copy(), "actions": actions[:, -1].copy(),
                    "proprio": proprio_h[:, -1].copy()}
         snt, snp = sess["dynamics_step"].run(None, step_in)
-        split = {
+        split |= {
             "dynamics_context": {"inputs": {k: _tensor(v) for k, v in ctx_in.items()},
                                  "outputs": {"cache": _tensor(cache)}},
             "dynamics_step": {"inputs": {k: _tensor(v) for k, v in step_in.items()},
@@ -461,6 +469,32 @@ def copy_node(node: onnx.NodeProto) -> onnx.NodeProto:
     return out
 
 
+def analytic_values(t: int, d: int) -> bytes:
+    """V = [1 - (p - 0.3)^2, 1 - (p + 0.3)^2] + 0 * mean(tokens) -> [N, 2]."""
+    nodes = [
+        helper.make_node("ReduceMean", ["tokens"], ["m1"], axes=[1, 2], keepdims=0),
+        helper.make_node("Unsqueeze", ["m1", "ax1"], ["m"]),
+        helper.make_node("Mul", ["m", "zero"], ["m0"]),
+        helper.make_node("Sub", ["proprio", "shift"], ["q"]),
+        helper.make_node("Mul", ["q", "q"], ["q2"]),
+        helper.make_node("Sub", ["one", "q2"], ["v0"]),
+        helper.make_node("Add", ["v0", "m0"], ["value"]),
+    ]
+    inits = [
+        _init("ax1", np.array([1], dtype=np.int64)),
+        _init("zero", np.array(0.0, dtype=np.float32)),
+        _init("one", np.array(1.0, dtype=np.float32)),
+        _init("shift", np.array([[0.3, -0.3]], dtype=np.float32)),
+    ]
+    return _model(
+        nodes,
+        [_vi("tokens", F32, ["N", t, d]), _vi("proprio", F32, ["N", 1])],
+        [_vi("value", F32, ["N", 2])],
+        inits,
+        "maneuver_value",
+    )
+
+
 def kernel_error_policy(t: int, d: int, p: int, a: int) -> bytes:
     """``action = Gather(proprio, [5], axis=1)``: shapes check, the index does not."""
     nodes = [helper.make_node("Gather", ["proprio", "idx"], ["action"], axis=1)]
@@ -475,7 +509,7 @@ def kernel_error_policy(t: int, d: int, p: int, a: int) -> bytes:
 
 
 def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, seed: int, n_parity: int,
-                 env=None, cache=None) -> None:
+                 env=None, cache=None, maneuvers=None) -> None:
     os.makedirs(out, exist_ok=True)
     for k, v in models.items():
         with open(os.path.join(out, f"{k}.onnx"), "wb") as f:
@@ -489,6 +523,16 @@ def write_bundle(out: str, name: str, models: dict, dims: dict, alpha: float, se
         with open(os.path.join(out, fname), "rb") as f:
             hashes[fname] = hashlib.sha256(f.read()).hexdigest()
     m = manifest(alpha=alpha, hashes=hashes, name=name, env=env, cache=cache, **dims)
+    if maneuvers is not None:
+        k = len(maneuvers["actions"])
+        m["format_version"] = 3
+        m["models"]["maneuver_value"] = {
+            "file": "maneuver_value.onnx",
+            "inputs": [io("tokens", "float32", ["N", dims["t"], dims["d"]]),
+                       io("proprio", "float32", ["N", dims["p"]])],
+            "outputs": [io("value", "float32", ["N", k])],
+        }
+        m["maneuver_values"] = maneuvers
     with open(os.path.join(out, "manifest.json"), "w") as f:
         json.dump(m, f, indent=2)
         f.write("\n")
@@ -570,6 +614,13 @@ def main() -> None:
     ctx, step = split_dynamics(tiny["dynamics"], 16, 8, 3, 1, 1)
     split = dict(tiny, dynamics_context=ctx, dynamics_step=step)
     write_bundle(os.path.join(root, "split"), "split", split, dims, 0.9, 0, 4, cache=2 * (16 * 8 + 1 + 1))
+
+    # values: the analytic bundle in format version 3 with maneuver values
+    actx, astep = split_dynamics(analytic["dynamics"], 16, 8, 3, 1, 1)
+    values = dict(analytic, dynamics_context=actx, dynamics_step=astep, maneuver_value=analytic_values(16, 8))
+    write_bundle(os.path.join(root, "values"), "values", values, dims, 0.5, 6, 4, cache=2 * (16 * 8 + 1 + 1),
+                 maneuvers={"actions": [[-6.0], [6.0]], "hold_steps": 10, "margin": 0.9,
+                            "definition": {"value": "hand-written: 1 - (p -+ 0.3)^2"}})
 
 
 if __name__ == "__main__":

@@ -23,10 +23,15 @@ use crate::error::{BundleError, Result};
 
 /// The newest manifest format version this build reads (it reads every
 /// version from 1 to this one).
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 /// The first format version with the split dynamics (`dynamics_context`,
 /// `dynamics_step`; `docs/bundle.md`, "Format version 2").
 pub const SPLIT_VERSION: u32 = 2;
+/// The first format version that may carry maneuver values
+/// (`maneuver_value`, `maneuver_values`; `docs/bundle.md`, "Format version 3").
+pub const MANEUVER_VERSION: u32 = 3;
+/// Most maneuvers of `maneuver_values.actions`.
+pub const MAX_MANEUVERS: usize = 1024;
 /// Largest cache row of the split dynamics, floats.
 pub const MAX_CACHE_LEN: usize = 1 << 24;
 
@@ -66,8 +71,9 @@ impl EnvId {
     }
 }
 
-/// The models of a bundle: the four every bundle has, and the two of the
-/// split dynamics (format version 2).
+/// The models of a bundle: the four every bundle has, the two of the split
+/// dynamics (format version 2), and the optional maneuver values (format
+/// version 3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Role {
     /// Frame encoder.
@@ -82,6 +88,9 @@ pub enum Role {
     DynamicsContext,
     /// The split dynamics' candidate model: the cache and the last frame → the prediction.
     DynamicsStep,
+    /// The maneuver values V(z, p): for each maneuver of `maneuver_values`,
+    /// the predicted worst clearance from U while it is held.
+    ManeuverValue,
 }
 
 impl Role {
@@ -99,6 +108,7 @@ impl Role {
             Role::Policy => "policy",
             Role::DynamicsContext => "dynamics_context",
             Role::DynamicsStep => "dynamics_step",
+            Role::ManeuverValue => "maneuver_value",
         }
     }
 }
@@ -202,8 +212,33 @@ pub struct Manifest {
     pub training: Value,
     /// The calibrated margin of the run-time check, when the bundle has one.
     pub robust: Option<Robust>,
+    /// The maneuver values, when the bundle has them (format version 3).
+    pub maneuver_values: Option<ManeuverValues>,
 }
 
+/// The maneuver values of a bundle (manifest fields `models.maneuver_value`
+/// and `maneuver_values`; ARCHITECTURE.md, "Maneuver values"): a model that
+/// reads one observation's tokens and proprio and predicts, for each
+/// maneuver (a constant action), the worst clearance from U while it is held
+/// for `hold_steps` steps; the lookahead ranks its maneuvers by them, and the
+/// filter accepts an action only where the best value at its prediction is at
+/// least `margin`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ManeuverValues {
+    /// The model's entry.
+    pub spec: ModelSpec,
+    /// The maneuvers, flat `[K, A]`, inside the action box.
+    pub actions: Vec<f32>,
+    /// K, the number of maneuvers (the model's output width).
+    pub count: usize,
+    /// Steps each maneuver is held for in the value's definition.
+    pub hold_steps: u64,
+    /// The calibrated margin κ (rounded up into f32): an action is accepted
+    /// only where the best value at its prediction is at least κ.
+    pub margin: f32,
+    /// How the values and κ were defined and calibrated (free-form).
+    pub definition: Value,
+}
 /// The calibrated margin of the run-time check (manifest field `robust`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Robust {
@@ -230,13 +265,18 @@ impl Manifest {
         match role {
             Role::DynamicsContext => self.split.as_ref().map(|s| &s[0]),
             Role::DynamicsStep => self.split.as_ref().map(|s| &s[1]),
+            Role::ManeuverValue => self.maneuver_values.as_ref().map(|v| &v.spec),
             _ => self.models.get(role as usize),
         }
     }
 
-    /// Every model the bundle has: the four, then the split's two when present.
+    /// Every model the bundle has: the four, then the split's two and the
+    /// maneuver values when present.
     pub fn all_models(&self) -> impl Iterator<Item = &ModelSpec> {
-        self.models.iter().chain(self.split.iter().flatten())
+        self.models
+            .iter()
+            .chain(self.split.iter().flatten())
+            .chain(self.maneuver_values.iter().map(|v| &v.spec))
     }
 
     /// Floats of one cache row of the split dynamics (0 without it).
@@ -439,6 +479,79 @@ impl Manifest {
                 })
             }
         };
+        let maneuver_values = match (m.maneuver_value, raw.maneuver_values) {
+            (None, None) => None,
+            (Some(Obj(spec)), Some(Obj(mv))) => {
+                let field = "models.maneuver_value";
+                let why = format!("maneuver values need format_version >= {MANEUVER_VERSION}");
+                ensure!(version >= MANEUVER_VERSION, field, "{why}");
+                let (k, most) = (mv.actions.len(), MAX_MANEUVERS);
+                ensure!(
+                    (1..=most).contains(&k),
+                    "maneuver_values.actions",
+                    "must hold 1..={most} maneuvers, holds {k}"
+                );
+                let mut actions = Vec::with_capacity(k * action_dim);
+                for (i, row) in mv.actions.iter().enumerate() {
+                    let field = format!("maneuver_values.actions[{i}]");
+                    let n = row.len();
+                    ensure!(
+                        n == action_dim,
+                        &field,
+                        "must have {action_dim} values (action_dim), has {n}"
+                    );
+                    for (j, &x) in row.iter().enumerate() {
+                        let y = x as f32;
+                        let inside = y.is_finite() && y >= action_low[j] && y <= action_high[j];
+                        ensure!(
+                            inside,
+                            &field,
+                            "must lie inside the action box, found {row:?}"
+                        );
+                        actions.push(y);
+                    }
+                }
+                let field = "maneuver_values.hold_steps";
+                ensure!(
+                    mv.hold_steps >= 1,
+                    field,
+                    "must be >= 1, found {}",
+                    mv.hold_steps
+                );
+                // into f32 rounded up, never down: a smaller margin accepts more
+                let (e, mut margin) = (mv.margin, mv.margin as f32);
+                if f64::from(margin) < e {
+                    margin = f32::from_bits(margin.to_bits() + 1);
+                }
+                let ok = e >= 0.0 && margin.is_finite();
+                let why = "must be >= 0 and finite in float32";
+                ensure!(ok, "maneuver_values.margin", "{why}, found {e:?}");
+                Some(ManeuverValues {
+                    spec: spec.spec(Role::ManeuverValue),
+                    actions,
+                    count: k,
+                    hold_steps: mv.hold_steps,
+                    margin,
+                    definition: mv.definition.unwrap_or_default(),
+                })
+            }
+            (Some(_), None) => {
+                let (file, field) = (file.to_path_buf(), "maneuver_values".to_string());
+                return Err(BundleError::MissingField { file, field });
+            }
+            (None, Some(_)) => {
+                let (file, field) = (file.to_path_buf(), "models.maneuver_value".to_string());
+                return Err(BundleError::MissingField { file, field });
+            }
+        };
+        if let Some(mv) = &maneuver_values {
+            let (field, name) = ("models.maneuver_value.file", &mv.spec.file);
+            ensure!(plain(name), field, "{NOT_PLAIN}, found {name:?}");
+            if !files.contains_key(name) {
+                let (file, field) = (file.to_path_buf(), format!("files.{name}"));
+                return Err(BundleError::MissingField { file, field });
+            }
+        }
         let m = Manifest {
             format_version: version,
             name: raw.name,
@@ -461,6 +574,7 @@ impl Manifest {
             // the whole object, not only the two fields the schema requires
             training: v.get("training").cloned().unwrap_or_default(),
             robust,
+            maneuver_values,
         };
         m.check_contract(file)?;
         Ok(m)
@@ -512,6 +626,13 @@ impl Manifest {
                         ("proprio", F32, vec![c, p]),
                     ],
                     vec![("cache", F32, self.cache_dims.clone())],
+                )
+            }
+            Role::ManeuverValue => {
+                let k = self.maneuver_values.as_ref().map_or(0, |v| v.count);
+                (
+                    vec![("tokens", F32, vec![t, d]), ("proprio", F32, vec![p])],
+                    vec![("value", F32, vec![k])],
                 )
             }
             Role::DynamicsStep => (
@@ -724,6 +845,15 @@ struct RawManifest {
     training: Obj<RawTraining>,
     models: Obj<RawModels>,
     robust: Option<Obj<RawRobust>>,
+    maneuver_values: Option<Obj<RawManeuvers>>,
+}
+
+#[derive(Deserialize)]
+struct RawManeuvers {
+    actions: Vec<Vec<f64>>,
+    hold_steps: u64,
+    margin: f64,
+    definition: Option<Value>,
 }
 
 #[derive(Deserialize)]
@@ -759,6 +889,7 @@ struct RawModels {
     policy: Obj<RawModel>,
     dynamics_context: Option<Obj<RawModel>>,
     dynamics_step: Option<Obj<RawModel>>,
+    maneuver_value: Option<Obj<RawModel>>,
 }
 
 #[derive(Deserialize)]
@@ -838,7 +969,7 @@ pub struct Bundle {
     /// The checked manifest.
     pub manifest: Manifest,
     /// By role (`Role as usize`); empty for a role the bundle does not have.
-    model_bytes: [Vec<u8>; 6],
+    model_bytes: [Vec<u8>; 7],
     parity_bytes: Vec<u8>,
 }
 
@@ -897,6 +1028,7 @@ impl Bundle {
             Role::Policy,
             Role::DynamicsContext,
             Role::DynamicsStep,
+            Role::ManeuverValue,
         ]
         .map(take);
         let parity_bytes = blobs.get(&manifest.parity).cloned().unwrap_or_default();
@@ -911,7 +1043,9 @@ impl Bundle {
 
     /// The (hash-checked) bytes of one model file.
     pub fn model_bytes(&self, role: Role) -> &[u8] {
-        &self.model_bytes[role as usize]
+        self.model_bytes
+            .get(role as usize)
+            .map_or(&[][..], |b| b.as_slice())
     }
 
     /// Path of one model file (the folder itself for a role the bundle does not have).
@@ -1061,6 +1195,9 @@ pub struct ParitySet {
     /// The split's step case (format version 2).
     #[serde(default)]
     pub dynamics_step: Option<ParityCase>,
+    /// The maneuver values' case (format version 3, bundles that have them).
+    #[serde(default)]
+    pub maneuver_value: Option<ParityCase>,
 }
 
 impl ParitySet {
@@ -1076,6 +1213,7 @@ impl ParitySet {
         let split = [
             ("dynamics_context", p.dynamics_context.as_ref()),
             ("dynamics_step", p.dynamics_step.as_ref()),
+            ("maneuver_value", p.maneuver_value.as_ref()),
         ];
         let split = split.into_iter().filter_map(|(r, c)| c.map(|c| (r, c)));
         for (role, case) in [
@@ -1110,6 +1248,7 @@ impl ParitySet {
             Role::Policy => Some(&self.policy),
             Role::DynamicsContext => self.dynamics_context.as_ref(),
             Role::DynamicsStep => self.dynamics_step.as_ref(),
+            Role::ManeuverValue => self.maneuver_value.as_ref(),
         }
     }
 }

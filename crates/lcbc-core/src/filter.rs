@@ -21,10 +21,15 @@ pub struct Verdict {
     /// `b_next - b_now`.
     pub delta: f32,
     /// The robust condition `b_next + ε <= α·b_now`, false on any non-finite
-    /// value ([`robust_condition`]).
+    /// value ([`robust_condition`]); with maneuver values also
+    /// `recovery >= κ` ([`Verdict::gated`]).
     pub ok: bool,
     /// The margin ε the action was judged with.
     pub epsilon: f32,
+    /// The best maneuver value at the world model's prediction, for a bundle
+    /// with maneuver values (ARCHITECTURE.md, "Maneuver values"); NaN
+    /// otherwise.
+    pub recovery: f32,
 }
 
 impl Verdict {
@@ -36,6 +41,17 @@ impl Verdict {
             delta: b_next - b_now,
             ok: robust_condition(b_now, b_next, alpha, epsilon),
             epsilon,
+            recovery: f32::NAN,
+        }
+    }
+
+    /// This verdict with the recovery gate: `recovery` recorded, and `ok`
+    /// only where it also is at least `margin` (κ; a NaN recovery fails).
+    pub fn gated(self, recovery: f32, margin: f32) -> Verdict {
+        Verdict {
+            ok: self.ok && recovery >= margin,
+            recovery,
+            ..self
         }
     }
 }

@@ -35,12 +35,13 @@ pub mod models;
 pub mod monitor;
 pub mod runtime;
 
-pub use bundle::{Bundle, EnvId, Manifest, ParitySet, Robust, Role};
+pub use bundle::{Bundle, EnvId, ManeuverValues, Manifest, ParitySet, Robust, Role};
 pub use error::{BundleError, Error, Result, RuntimeError};
 pub use filter::Verdict;
 pub use models::{BatchEval, Context, Models};
 pub use monitor::{
     Backup, Decision, DecisionKind, Lookahead, Monitor, MonitorConfig, Prediction, Reason,
     StepRecord, WarmUp, MAX_DEADLINE, MAX_LOOKAHEAD_HORIZON, MAX_LOOKAHEAD_MANEUVERS,
+    VALUE_HYSTERESIS,
 };
 pub use runtime::{onnx_runtime_log, Provider, Runtime, SessionOptions};

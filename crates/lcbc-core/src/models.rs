@@ -76,6 +76,8 @@ pub struct Models {
     policy: Model,
     /// The split dynamics (format version 2): context and step models.
     split: Option<[Model; 2]>,
+    /// The maneuver values (format version 3, bundles that have them).
+    value: Option<Model>,
     runtime: Runtime,
     pad_frames: Vec<u8>,
     pad: [Vec<f32>; 4],
@@ -120,6 +122,17 @@ fn dtype_of(t: TensorElementType) -> Option<DType> {
         TensorElementType::Float32 => Some(DType::F32),
         _ => None,
     }
+}
+
+/// The largest of one row's maneuver values; NaN when any is not finite.
+fn best_value(row: &[f32]) -> f32 {
+    row.iter()
+        .try_fold(f32::NEG_INFINITY, |m, &v| v.is_finite().then_some(m.max(v)))
+        .unwrap_or(f32::NAN)
+}
+
+fn no_maneuver_values() -> Error {
+    Error::input("maneuver_values", "the bundle has no maneuver values")
 }
 
 /// Check one session outlet list against the manifest's declared tensors.
@@ -421,9 +434,18 @@ impl Models {
                 ]),
                 None => None,
             },
+            value: match bundle.manifest.maneuver_values {
+                Some(_) => Some(Model::load(runtime, bundle, Role::ManeuverValue, opts)?),
+                None => None,
+            },
             pad: Default::default(),
             clock: Clock::default(),
         })
+    }
+
+    /// Whether the bundle has maneuver values (format version 3).
+    pub fn has_maneuver_values(&self) -> bool {
+        self.value.is_some()
     }
 
     /// Total wall time spent inside ONNX Runtime `Session::run` calls, and their
@@ -774,6 +796,59 @@ impl Models {
         })
     }
 
+    /// [`Models::step_barrier_into`] and, for a bundle with maneuver values,
+    /// the recovery of each prediction ([`Models::recovery_into`]) into
+    /// `recovery` (cleared and left empty without them). The barrier values
+    /// are the same bits as [`Models::step_barrier_into`]'s.
+    pub fn step_barrier_recovery_into(
+        &mut self,
+        ctx: &Context,
+        of: &[usize],
+        actions: &[f32],
+        out: &mut Vec<f32>,
+        recovery: &mut Vec<f32>,
+    ) -> Result<()> {
+        recovery.clear();
+        let Some(mut vm) = self.value.take() else {
+            return self.step_barrier_into(ctx, of, actions, out);
+        };
+        let (t, d, p) = (
+            self.manifest.token_count,
+            self.manifest.token_dim,
+            self.manifest.proprio_dim,
+        );
+        let k = self
+            .manifest
+            .maneuver_values
+            .as_ref()
+            .map_or(1, |v| v.count.max(1));
+        out.clear();
+        let (eb, ev) = (ort_err("barrier"), ort_err("maneuver_value"));
+        let res = self.step_chunks(ctx, of, actions, |zn, pn, r, bm, clock| {
+            let bt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&eb)?;
+            let bp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&eb)?;
+            let bouts = clock.run(
+                "barrier",
+                &mut bm.session,
+                ort::inputs![bm.inputs[0] => bt, bm.inputs[1] => bp],
+            )?;
+            let b = output("barrier", bm.outputs[0], &bouts, 1)?;
+            out.extend_from_slice(&b[..r]);
+            let vt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&ev)?;
+            let vp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&ev)?;
+            let vouts = clock.run(
+                "maneuver_value",
+                &mut vm.session,
+                ort::inputs![vm.inputs[0] => vt, vm.inputs[1] => vp],
+            )?;
+            let v = output("maneuver_value", vm.outputs[0], &vouts, k)?;
+            recovery.extend(v[..r * k].chunks(k).map(best_value));
+            Ok(())
+        });
+        self.value = Some(vm);
+        res
+    }
+
     /// The rows of [`Models::step_into`] in chunks of [`CHUNK_ROWS`]: `each`
     /// gets a chunk's predicted tokens and proprio (all [`CHUNK_ROWS`] rows),
     /// its real rows, the barrier model and the clock.
@@ -868,6 +943,10 @@ impl Models {
         }
         let (name, m) = match role {
             Role::Barrier => ("barrier", &mut self.barrier),
+            Role::ManeuverValue => match self.value.as_mut() {
+                Some(v) => ("maneuver_value", v),
+                None => return Err(no_maneuver_values()),
+            },
             _ => ("policy", &mut self.policy),
         };
         out.clear();
@@ -896,6 +975,43 @@ impl Models {
         out: &mut Vec<f32>,
     ) -> Result<()> {
         self.head_into(Role::Barrier, tokens, proprio, n, 1, out)
+    }
+
+    /// Maneuver values V(z, p) of `n` rows → `[n, K]` (K maneuvers of the
+    /// manifest's `maneuver_values`); an input error for a bundle without them.
+    pub fn maneuver_values_into(
+        &mut self,
+        tokens: &[f32],
+        proprio: &[f32],
+        n: usize,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
+        let Some(mv) = &self.manifest.maneuver_values else {
+            return Err(no_maneuver_values());
+        };
+        let k = mv.count;
+        self.head_into(Role::ManeuverValue, tokens, proprio, n, k, out)
+    }
+
+    /// The recovery of `n` rows: the best (largest) maneuver value of each
+    /// (NaN where any value is not finite), into `out`.
+    pub fn recovery_into(
+        &mut self,
+        tokens: &[f32],
+        proprio: &[f32],
+        n: usize,
+        scratch: &mut Vec<f32>,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
+        self.maneuver_values_into(tokens, proprio, n, scratch)?;
+        let k = self
+            .manifest
+            .maneuver_values
+            .as_ref()
+            .map_or(1, |v| v.count.max(1));
+        out.clear();
+        out.extend(scratch.chunks(k).map(best_value));
+        Ok(())
     }
 
     /// Barrier values of `n` rows.

@@ -141,6 +141,13 @@ impl Default for Lookahead {
     }
 }
 
+/// How much higher another maneuver's value must be to replace the previous
+/// decision's maneuver when the lookahead ranks by maneuver values (in the
+/// values' unit, Dubins: metres): a tenth of the 0.1 m band of starts whose
+/// better turn clears U narrowly, against about 0.01 m of the value model's
+/// error (ARCHITECTURE.md, "Maneuver values").
+pub const VALUE_HYSTERESIS: f32 = 0.01;
+
 /// Most steps of one [`Lookahead`] rollout.
 pub const MAX_LOOKAHEAD_HORIZON: usize = 1000;
 /// Most maneuvers of one [`Lookahead`] (`points^action_dim`): every one is a
@@ -177,6 +184,13 @@ pub struct MonitorConfig {
     /// Consecutive observations whose residual exceeds ε that raise
     /// `residual_alarm` (default 3, `>= 1`).
     pub residual_alarm_steps: usize,
+    /// Use the bundle's maneuver values where it has them (default true;
+    /// ARCHITECTURE.md, "Maneuver values"): [`Backup::Lookahead`] ranks their
+    /// maneuvers by value instead of by rollouts, and an action passes only
+    /// where the recovery at its prediction is at least the bundle's κ
+    /// ([`crate::filter::Verdict::gated`]). False, or a bundle without them:
+    /// the rollouts over the [`Lookahead::points`] grid, and no gate.
+    pub maneuver_values: bool,
 }
 
 impl Default for MonitorConfig {
@@ -191,6 +205,7 @@ impl Default for MonitorConfig {
             deadline: None,
             epsilon: None,
             residual_alarm_steps: 3,
+            maneuver_values: true,
         }
     }
 }
@@ -446,6 +461,16 @@ pub struct Monitor {
     maneuver: Option<usize>,
     /// Consecutive lookahead decisions made outside the certified set.
     outside_run: usize,
+    /// The bundle's maneuver values are in use: their margin κ
+    /// ([`MonitorConfig::maneuver_values`]).
+    value_margin: Option<f32>,
+    /// The maneuver values at the latest observation, once asked for.
+    value_now: Option<Vec<f32>>,
+    /// The recovery of each row of the last prediction batch (empty without
+    /// maneuver values).
+    out_r: Vec<f32>,
+    /// Scratch of the maneuver values.
+    buf_v: Vec<f32>,
 }
 
 /// A failed step: the fallback's reason and detail.
@@ -649,7 +674,12 @@ impl Monitor {
         let m = &bundle.manifest;
         let Resolved { fallback, epsilon } = checked_config(&cfg, m)?;
         let candidates = filter::grid(&m.action_low, &m.action_high, cfg.grid_points);
-        let maneuvers = filter::grid(&m.action_low, &m.action_high, cfg.lookahead.points);
+        let values = m.maneuver_values.as_ref().filter(|_| cfg.maneuver_values);
+        let maneuvers = match values {
+            Some(v) => v.actions.clone(),
+            None => filter::grid(&m.action_low, &m.action_high, cfg.lookahead.points),
+        };
+        let value_margin = values.map(|v| v.margin);
         let models = Models::load(runtime, bundle, &cfg.session)?;
         Ok(Monitor {
             models,
@@ -678,8 +708,19 @@ impl Monitor {
             rejected_last: false,
             maneuver: None,
             outside_run: 0,
+            value_margin,
+            value_now: None,
+            out_r: Vec::new(),
+            buf_v: Vec::new(),
             cfg,
         })
+    }
+
+    /// The bundle's maneuver values when this monitor uses them
+    /// ([`MonitorConfig::maneuver_values`] and a bundle that has them).
+    pub fn maneuver_values(&self) -> Option<&crate::bundle::ManeuverValues> {
+        self.value_margin
+            .and(self.models.manifest().maneuver_values.as_ref())
     }
 
     /// The bundle's manifest.
@@ -746,6 +787,7 @@ impl Monitor {
         self.rejected_last = false;
         self.maneuver = None;
         self.outside_run = 0;
+        self.value_now = None;
     }
 
     /// Observe a frame (`uint8 [S,S,3]`, row-major RGB) and the proprioception (`[P]`).
@@ -878,6 +920,7 @@ impl Monitor {
         }
         self.b_now = b;
         self.policy_cache = None;
+        self.value_now = None;
         Ok(())
     }
 
@@ -1010,12 +1053,21 @@ impl Monitor {
             return self.eval_one(actions).map(|v| vec![v]);
         }
         self.predict_barrier(actions, k)?;
-        let (alpha, eps) = (self.models.manifest().alpha, self.epsilon);
-        Ok(self
-            .out_b
-            .iter()
-            .map(|&b| Verdict::new(self.b_now, b, alpha, eps))
+        Ok((0..self.out_b.len())
+            .map(|i| self.verdict_of_row(i))
             .collect())
+    }
+
+    /// The verdict of row `i` of the last prediction batch (`out_b`, and
+    /// `out_r` with maneuver values).
+    fn verdict_of_row(&self, i: usize) -> Verdict {
+        let (alpha, eps) = (self.models.manifest().alpha, self.epsilon);
+        let b = self.out_b.get(i).copied().unwrap_or(f32::NAN);
+        let v = Verdict::new(self.b_now, b, alpha, eps);
+        match self.value_margin {
+            Some(kappa) => v.gated(self.out_r.get(i).copied().unwrap_or(f32::NAN), kappa),
+            None => v,
+        }
     }
 
     /// B at the world model's prediction for each of `k` candidate actions,
@@ -1036,6 +1088,12 @@ impl Monitor {
         let Some(ctx) = &self.context else {
             return Err(Error::input("observation", "no observation yet"));
         };
+        if self.value_margin.is_some() {
+            let (rows, b, r) = (&self.rows[..k], &mut self.out_b, &mut self.out_r);
+            return self
+                .models
+                .step_barrier_recovery_into(ctx, rows, actions, b, r);
+        }
         self.models
             .step_barrier_into(ctx, &self.rows[..k], actions, &mut self.out_b)
     }
@@ -1075,7 +1133,7 @@ impl Monitor {
         let row = (m.history * m.latent_len()).max(1);
         let group = ((GROUP_FLOATS / row) / CHUNK_ROWS).max(1) * CHUNK_ROWS;
         let mut all = Vec::with_capacity(k);
-        let mut b = Vec::new();
+        let (mut b, mut rec, mut all_r) = (Vec::new(), Vec::new(), Vec::new());
         for g in (0..k).step_by(group) {
             let r = group.min(k - g);
             self.build_batch(&actions[g * ad..(g + r) * ad], r);
@@ -1090,8 +1148,14 @@ impl Monitor {
             )?;
             self.models.barrier_into(&zn, &pn, r, &mut b)?;
             all.extend_from_slice(&b);
+            if self.value_margin.is_some() {
+                let v = &mut self.buf_v;
+                self.models.recovery_into(&zn, &pn, r, v, &mut rec)?;
+                all_r.extend_from_slice(&rec);
+            }
         }
         self.out_b = all;
+        self.out_r = all_r;
         Ok(())
     }
 
@@ -1104,8 +1168,7 @@ impl Monitor {
             return Ok(v);
         }
         self.predict_barrier(action, 1)?;
-        let b = self.out_b.first().copied().unwrap_or(f32::NAN);
-        let v = Verdict::new(self.b_now, b, self.models.manifest().alpha, self.epsilon);
+        let v = self.verdict_of_row(0);
         let bits = match self.memo.take() {
             Some((mut bits, _)) => {
                 bits.clear();
@@ -1451,10 +1514,36 @@ impl Monitor {
     /// set (B(now) <= 0), or outside it while a manoeuvre begun inside has run
     /// there for fewer than `horizon` steps; otherwise π does, as with
     /// [`Backup::LeastViolating`].
-    fn looks_ahead(&self) -> bool {
-        self.cfg.backup == Backup::Lookahead
-            && (self.b_now <= 0.0
-                || (self.maneuver.is_some() && self.outside_run < self.cfg.lookahead.horizon))
+    fn looks_ahead(&mut self) -> bool {
+        if self.cfg.backup != Backup::Lookahead {
+            return false;
+        }
+        if self.b_now <= 0.0 {
+            return true;
+        }
+        match (self.maneuver, self.value_margin) {
+            (None, _) => false,
+            // ranked by value, a maneuver begun inside runs on while it ranks
+            // best (a full turn skirting U leaves the set and comes back)
+            (Some(_), Some(_)) => true,
+            (Some(_), None) => self.outside_run < self.cfg.lookahead.horizon,
+        }
+    }
+
+    /// The maneuver values at the latest observation (`[K]`), computed once
+    /// per observation.
+    fn values_now(&mut self) -> Result<Vec<f32>> {
+        if let Some(v) = &self.value_now {
+            return Ok(v.clone());
+        }
+        let Some(last) = self.hist.back() else {
+            return Err(Error::input("observation", "no observation yet"));
+        };
+        let mut v = Vec::new();
+        self.models
+            .maneuver_values_into(&last.z, &last.p, 1, &mut v)?;
+        self.value_now = Some(v.clone());
+        Ok(v)
     }
 
     /// The [`Backup::Lookahead`] maneuver at the latest observation; π's
@@ -1471,16 +1560,25 @@ impl Monitor {
     fn lookahead(&mut self) -> std::result::Result<Chosen, Fail> {
         let ad = self.models.manifest().action_dim.max(1);
         let cands = self.maneuvers.clone();
-        let score = self
-            .rollouts(&cands, cands.len() / ad)
-            .map_err(|e| Fail::inference(&e))?;
+        let (score, hysteresis) = match self.value_margin {
+            // the highest value is the lowest score
+            Some(_) => {
+                let v = self.values_now().map_err(|e| Fail::inference(&e))?;
+                (v.iter().map(|x| -x).collect(), VALUE_HYSTERESIS)
+            }
+            None => {
+                let k = cands.len() / ad;
+                let s = self.rollouts(&cands, k).map_err(|e| Fail::inference(&e))?;
+                (s, self.cfg.lookahead.hysteresis)
+            }
+        };
         let Some(best) = filter::least_violating(score.iter().copied()) else {
             return self.backup();
         };
         let keep = self.maneuver.filter(|&j| {
             score
                 .get(j)
-                .is_some_and(|&s| s.is_finite() && s <= score[best] + self.cfg.lookahead.hysteresis)
+                .is_some_and(|&s| s.is_finite() && s <= score[best] + hysteresis)
         });
         let j = keep.unwrap_or(best);
         let action = self.maneuvers[j * ad..(j + 1) * ad].to_vec();

@@ -603,6 +603,10 @@ pub struct SimulateReport {
     /// written only then).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub lookahead: Option<LookaheadInfo>,
+    /// The bundle's maneuver values, when the filter uses them (written only
+    /// then).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub maneuver_values: Option<ManeuverValuesInfo>,
     /// The initial set (`C`, `U`, `D` or `crossing`).
     pub init: String,
     /// With crossing starts, the heading tolerance.
@@ -662,6 +666,19 @@ pub struct LookaheadInfo {
     pub hysteresis: f64,
     /// Grid points per action dim of the manoeuvres rolled out.
     pub points: usize,
+}
+
+/// The maneuver values the filter used in a simulate report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ManeuverValuesInfo {
+    /// Maneuvers the lookahead ranks by value.
+    pub maneuvers: usize,
+    /// κ: an action passes only where the recovery at its prediction is at
+    /// least this (the f32 in force, as its shortest decimal).
+    pub margin: f64,
+    /// How much higher another maneuver's value must be to replace the
+    /// running one.
+    pub hysteresis: f64,
 }
 
 /// Counts over the episodes.

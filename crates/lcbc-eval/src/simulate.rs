@@ -37,8 +37,8 @@ use crate::bundles;
 use crate::params::{check_params, decimal, true_env};
 use crate::progress::Progress;
 use crate::report::{
-    BundleRef, DecisionCounts, EpisodeMonitor, EpisodeRecord, LookaheadInfo, MonitorInfo,
-    MonitorTotals, SimulateCounts, SimulateReport,
+    BundleRef, DecisionCounts, EpisodeMonitor, EpisodeRecord, LookaheadInfo, ManeuverValuesInfo,
+    MonitorInfo, MonitorTotals, SimulateCounts, SimulateReport,
 };
 use crate::Json;
 use anyhow::{Context, Result};
@@ -142,6 +142,10 @@ pub struct Scenario {
     /// Simulate even when the bundle's recorded training parameters differ
     /// from the true ones (`--allow-params-mismatch`).
     pub allow_params_mismatch: bool,
+    /// Leave the bundle's maneuver values unused (`--no-maneuver-values`;
+    /// [`lcbc_core::MonitorConfig::maneuver_values`]). Only with the filtered
+    /// controller (an error otherwise).
+    pub no_maneuver_values: bool,
 }
 
 /// One closed-loop episode.
@@ -222,6 +226,8 @@ struct Plan {
     nominal: Nominal,
     backup: lcbc_core::Backup,
     lookahead: lcbc_core::Lookahead,
+    /// The maneuver values the monitor uses: K and κ.
+    maneuver_values: Option<(usize, f32)>,
     start: Start,
     heading_to_goal: Option<f64>,
     viable: bool,
@@ -572,6 +578,12 @@ fn validate(opts: &Options, sc: &Scenario) -> Result<()> {
             );
         }
     }
+    if sc.no_maneuver_values && opts.controller != ControllerKind::Filtered {
+        anyhow::bail!(
+            "--no-maneuver-values is the filter's: it needs --controller filtered, not {}",
+            controller_name(opts.controller)
+        );
+    }
     if let Some(c) = sc.crossing {
         if opts.env != EnvId::Dubins {
             anyhow::bail!("--init crossing is for the Dubins car only (--env dubins)");
@@ -618,6 +630,7 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
                     },
                     backup: sc.backup.unwrap_or_default(),
                     lookahead: sc.lookahead.unwrap_or_default(),
+                    maneuver_values: !sc.no_maneuver_values,
                     ..MonitorConfig::default()
                 },
             )
@@ -641,6 +654,10 @@ pub fn simulate_with(opts: &Options, sc: &Scenario, progress: &dyn Progress) -> 
         nominal: sc.nominal.unwrap_or(Nominal::Policy),
         backup: sc.backup.unwrap_or_default(),
         lookahead: sc.lookahead.unwrap_or_default(),
+        maneuver_values: lp.as_ref().and_then(|(l, _, _)| {
+            let v = l.monitor.maneuver_values()?;
+            (opts.controller == ControllerKind::Filtered).then_some((v.count, v.margin))
+        }),
         start: match sc.crossing {
             Some(_) => Start::Crossing,
             None => Start::Set(opts.init),
@@ -831,6 +848,13 @@ fn build_report(
                 horizon: plan.lookahead.horizon,
                 hysteresis: decimal(plan.lookahead.hysteresis),
                 points: plan.lookahead.points,
+            }),
+        maneuver_values: plan
+            .maneuver_values
+            .map(|(maneuvers, kappa)| ManeuverValuesInfo {
+                maneuvers,
+                margin: decimal(kappa),
+                hysteresis: decimal(lcbc_core::VALUE_HYSTERESIS),
             }),
         init: match plan.start {
             Start::Set(kind) => kind.as_str(),

@@ -73,6 +73,7 @@ fn verdict_dict<'py>(py: Python<'py>, v: &Verdict) -> PyResult<Bound<'py, PyDict
     d.set_item("delta", v.delta)?;
     d.set_item("ok", v.ok)?;
     d.set_item("epsilon", v.epsilon)?;
+    d.set_item("recovery", v.recovery)?;
     Ok(d)
 }
 
@@ -147,7 +148,14 @@ pub(crate) fn onnxruntime_hint(py: Python<'_>) -> Vec<PathBuf> {
 /// candidates per action dim (21); `deadline_ms`: a step's budget, the
 /// fallback action when missed; `warm_up`: "pad" or "fallback". `provider`:
 /// "cpu" (default) or "cuda" (needs onnxruntime-gpu; a RuntimeLoadError
-/// otherwise, never a silent fallback). Bad settings raise `ConfigError`.
+/// otherwise, never a silent fallback). `maneuver_values` (default True): a
+/// bundle with maneuver values has the lookahead rank its maneuvers by value
+/// (the rollouts' three settings then do nothing; hysteresis
+/// `lcbc_core::VALUE_HYSTERESIS`, 0.01, and a manoeuvre begun inside the
+/// certified set runs on outside it while it ranks best), and an action
+/// passes only where the best value at its prediction (the verdict's
+/// `recovery`) is at least the bundle's margin κ; False leaves them unused.
+/// Bad settings raise `ConfigError`.
 ///
 /// One monitor may be called from several Python threads: calls are
 /// serialised (each waits, with the GIL released, for the one before it), so
@@ -186,7 +194,7 @@ impl Monitor {
 impl Monitor {
     /// Load and check a bundle (the settings: the class docstring).
     #[new]
-    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=None, lookahead_hysteresis=None, lookahead_points=None))]
+    #[pyo3(signature = (bundle, *, grid_points=21, fallback_action=None, warm_up="pad", deadline_ms=None, intra_threads=1, library=None, epsilon=None, residual_alarm_steps=3, provider="cpu", backup="lookahead", lookahead_horizon=None, lookahead_hysteresis=None, lookahead_points=None, maneuver_values=true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -204,6 +212,7 @@ impl Monitor {
         lookahead_horizon: Option<i64>,
         lookahead_hysteresis: Option<f64>,
         lookahead_points: Option<i64>,
+        maneuver_values: bool,
     ) -> PyResult<Self> {
         // a negative count is a ConfigError naming it, as 0 is (not an OverflowError);
         // the ranges themselves are checked in Rust
@@ -277,6 +286,7 @@ impl Monitor {
             // checked in Rust (finite, >= 0); a value beyond f32 becomes Inf and is refused
             epsilon: epsilon.map(|e| e as f32),
             residual_alarm_steps,
+            maneuver_values,
         };
         // a folder, or a shipped bundle's name, resolved as the CLI resolves `--bundle`
         let bundle = crate::search()

@@ -55,7 +55,7 @@ fn nonnegative(v: Option<i64>, name: &str) -> PyResult<Option<usize>> {
 /// `b (T+1,)` (NaN without a bundle), `overridden (T,)`, `reasons`,
 /// `residual (T,)` (NaN where none) and `residual_alarm (T,)`.
 #[pyfunction]
-#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, viable=false, params=None, allow_params_mismatch=false, provider="cpu", backup=None, lookahead_horizon=None, lookahead_hysteresis=None, lookahead_points=None))]
+#[pyo3(signature = (env, controller="filtered", init="D", episodes=10, steps=200, seed=0, bundle=None, out=None, gif_size=128, progress=false, nominal=None, heading_to_goal=None, viable=false, params=None, allow_params_mismatch=false, provider="cpu", backup=None, lookahead_horizon=None, lookahead_hysteresis=None, lookahead_points=None, maneuver_values=true))]
 #[allow(clippy::too_many_arguments)]
 fn simulate<'py>(
     py: Python<'py>,
@@ -79,6 +79,7 @@ fn simulate<'py>(
     lookahead_horizon: Option<i64>,
     lookahead_hysteresis: Option<f32>,
     lookahead_points: Option<i64>,
+    maneuver_values: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let provider: lcbc_core::Provider = provider.parse().map_err(value_err)?;
     let controller = parse_controller(controller)?;
@@ -136,6 +137,7 @@ fn simulate<'py>(
         crossing,
         params: params_text(py, params)?,
         allow_params_mismatch,
+        no_maneuver_values: !maneuver_values,
     };
     let o = py
         .detach(|| lcbc_report::simulate::run(&opts, &sc, &crate::progress::Stderr::new(progress)))
