@@ -47,7 +47,8 @@ pub struct SimulateArgs {
     /// under the world model, held constant for 6 steps, has the lowest
     /// highest B (`--lookahead-*` set these), inside the certified set and to
     /// finish a manoeuvre begun
-    /// there; elsewhere π's action), least-violating (inside the certified set the lowest
+    /// there; elsewhere π's action; a bundle with maneuver values ranks its
+    /// maneuvers by value instead, see --no-maneuver-values), least-violating (inside the certified set the lowest
     /// predicted B(next) among π's action and the candidates, outside it π's)
     /// or policy (π's action).
     #[arg(long, value_parser = parse_backup)]

@@ -27,9 +27,9 @@ pub struct Verdict {
     /// The margin ε the action was judged with.
     pub epsilon: f32,
     /// The best maneuver value at the world model's prediction, for a bundle
-    /// with maneuver values (ARCHITECTURE.md, "Maneuver values"); NaN
-    /// otherwise.
-    pub recovery: f32,
+    /// with maneuver values in use (ARCHITECTURE.md, "Maneuver values"; NaN
+    /// where a value is not finite); `None` otherwise.
+    pub recovery: Option<f32>,
 }
 
 impl Verdict {
@@ -41,7 +41,7 @@ impl Verdict {
             delta: b_next - b_now,
             ok: robust_condition(b_now, b_next, alpha, epsilon),
             epsilon,
-            recovery: f32::NAN,
+            recovery: None,
         }
     }
 
@@ -50,7 +50,7 @@ impl Verdict {
     pub fn gated(self, recovery: f32, margin: f32) -> Verdict {
         Verdict {
             ok: self.ok && recovery >= margin,
-            recovery,
+            recovery: Some(recovery),
             ..self
         }
     }

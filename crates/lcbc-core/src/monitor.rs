@@ -1366,7 +1366,7 @@ impl Monitor {
             if self.looks_ahead() {
                 return self.lookahead();
             }
-            return self.backup();
+            return self.policy_or_lookahead();
         }
         // after a refusal the nominal rides in the candidate batch, which it will
         // probably need (one run fewer when it fails again, the same verdicts
@@ -1394,6 +1394,9 @@ impl Monitor {
         self.deadline("before the backup policy")?;
         if self.looks_ahead() {
             return self.lookahead();
+        }
+        if self.cfg.backup == Backup::Lookahead {
+            return self.policy_or_lookahead();
         }
         let pi = self.backup();
         match (self.cfg.backup, least, pi) {
@@ -1508,6 +1511,26 @@ impl Monitor {
             reason: Reason::BackupPolicy,
             maneuver: None,
         })
+    }
+
+    /// π's action ([`Monitor::backup`]) where the lookahead does not decide;
+    /// with maneuver values in use and [`Backup::Lookahead`], the lookahead's
+    /// maneuver instead where π's prediction leaves no saving maneuver
+    /// (its recovery below κ): outside the certified set a start near the edge
+    /// of viability is lost to π's first step otherwise (ARCHITECTURE.md,
+    /// "Maneuver values").
+    fn policy_or_lookahead(&mut self) -> std::result::Result<Chosen, Fail> {
+        let pi = self.backup()?;
+        let kappa = match (self.cfg.backup, self.value_margin) {
+            (Backup::Lookahead, Some(k)) => k,
+            _ => return Ok(pi),
+        };
+        // a NaN recovery saves nothing
+        if pi.verdict.recovery.is_some_and(|r| r >= kappa) {
+            Ok(pi)
+        } else {
+            self.lookahead()
+        }
     }
 
     /// Whether [`Backup::Lookahead`] decides this step: inside the certified

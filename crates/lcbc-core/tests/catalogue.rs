@@ -209,10 +209,10 @@ fn c13_missing_manifest_fields() {
 #[test]
 fn c14_unsupported_version() {
     let d = common::scratch("tiny");
-    common::edit_manifest(&d, |v| v["format_version"] = json!(3));
+    common::edit_manifest(&d, |v| v["format_version"] = json!(4));
     assert!(matches!(
         open_err(&d),
-        BundleError::UnsupportedVersion { found: 3, .. }
+        BundleError::UnsupportedVersion { found: 4, .. }
     ));
     common::edit_manifest(&d, |v| v["format_version"] = json!(0));
     assert!(matches!(

@@ -89,7 +89,7 @@ fn an_action_whose_prediction_leaves_no_saving_maneuver_is_refused() {
     at(&mut m, 0.2);
     let v = m.check(&[5.0]).unwrap();
     assert!((v.b_next + 0.51).abs() < 1e-5, "{v:?}");
-    assert!((v.recovery - recovery(0.7)).abs() < 1e-5, "{v:?}");
+    assert!((v.recovery.unwrap() - recovery(0.7)).abs() < 1e-5, "{v:?}");
     assert!(!v.ok, "the gate refuses it: {v:?}");
     // the nearest candidate passing both: 4.8, 4.2 fail the gate, 5.4 and 6 the
     // robust check; 3.6 (p' = 0.56) passes
@@ -98,20 +98,20 @@ fn an_action_whose_prediction_leaves_no_saving_maneuver_is_refused() {
     assert_eq!(d.action, vec![3.6]);
     let dv = d.verdict.unwrap();
     assert!(
-        dv.ok && (dv.recovery - recovery(0.56)).abs() < 1e-5,
+        dv.ok && (dv.recovery.unwrap() - recovery(0.56)).abs() < 1e-5,
         "{dv:?}"
     );
     // the same verdict bits in a batch
     let many = m.check_many(&[5.0, 3.6], 2).unwrap();
-    assert_eq!(many[0].recovery.to_bits(), v.recovery.to_bits());
-    assert_eq!(many[1].recovery.to_bits(), dv.recovery.to_bits());
+    assert_eq!(many[0], v);
+    assert_eq!(many[1], dv);
 
     // without the values: the robust check alone keeps the nominal
     let mut m = monitor(&dir, off());
     at(&mut m, 0.2);
     let d = m.filter(&[5.0]);
     assert_eq!((d.reason, d.action.clone()), (Reason::NominalOk, vec![5.0]));
-    assert!(d.verdict.unwrap().recovery.is_nan());
+    assert_eq!(d.verdict.unwrap().recovery, None);
 }
 
 #[test]
@@ -119,7 +119,7 @@ fn a_padded_history_is_gated_as_well() {
     let mut m = monitor(&common::fixture("values"), MonitorConfig::default());
     m.observe(&common::frame(16, 1), &[0.2]).unwrap();
     let v = m.check(&[5.0]).unwrap();
-    assert!(!v.ok && (v.recovery - recovery(0.7)).abs() < 1e-5, "{v:?}");
+    assert!(!v.ok && (v.recovery.unwrap() - recovery(0.7)).abs() < 1e-5, "{v:?}");
     assert!(m.check(&[3.6]).unwrap().ok);
 }
 
@@ -227,4 +227,29 @@ fn a_bad_maneuver_values_entry_is_refused_by_field() {
         "models.maneuver_value.outputs[0].shape",
         "{e}"
     );
+}
+
+#[test]
+fn outside_the_set_pis_action_must_leave_a_saving_maneuver() {
+    // p = 1.5: B = 1.25 > 0, no maneuver running. π(1.5) = -3.81 gives p' = 1.119,
+    // recovery 1 - 0.819² = 0.33 < κ: the lookahead's best maneuver (-6) instead
+    let pi = 12.0 / (1.0 + 1.5f32.exp()) - 6.0;
+    // ε = 10: no candidate passes either way
+    let cfg = |values| MonitorConfig {
+        epsilon: Some(10.0),
+        maneuver_values: values,
+        ..MonitorConfig::default()
+    };
+    let mut m = monitor(&common::fixture("values"), cfg(true));
+    at(&mut m, 1.5);
+    let d = m.filter(&[6.0]);
+    assert_eq!((d.reason, d.action.clone()), (Reason::BackupLookahead, vec![-6.0]));
+    let v = m.check(&[pi]).unwrap();
+    assert!((v.recovery.unwrap() - recovery(1.5 + 0.1 * pi)).abs() < 1e-4, "{v:?}");
+    // without the values, π
+    let mut m = monitor(&common::fixture("values"), cfg(false));
+    at(&mut m, 1.5);
+    let d = m.filter(&[6.0]);
+    assert_eq!(d.reason, Reason::BackupPolicy);
+    assert!((d.action[0] - pi).abs() < 1e-5);
 }
