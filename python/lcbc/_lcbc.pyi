@@ -144,6 +144,7 @@ class Verdict(_TypedDict):
     delta: float
     ok: bool
     epsilon: float
+    recovery: float | None
 
 class Decision(_TypedDict):
     step: int
@@ -191,6 +192,15 @@ class Monitor:
     policy's action included), inference errors and missed deadlines give the
     fallback action with a reason. ``filter`` and ``step`` never raise for bad values.
 
+    A bundle with maneuver values (format 3; ``maneuver_values=True``, the default)
+    changes two things: every check also needs the verdict's ``recovery`` (the best
+    maneuver value at the world model's prediction) to be at least the bundle's
+    ``maneuver_values.margin``, and the lookahead ranks the bundle's maneuvers by
+    their values at the latest observation (the ``lookahead_*`` settings then do
+    nothing), a maneuver begun inside the certified set running on outside it while
+    it ranks best. ``maneuver_values=False``, or a bundle without them: ``recovery``
+    is None and the lookahead rolls out its grid.
+
     A decision's ``residual`` is B at this observation minus the B(next) predicted
     for the action the previous decision applied (positive: the world model was
     optimistic; NaN when there is none); ``residual_alarm`` is raised while it has
@@ -220,6 +230,7 @@ class Monitor:
         lookahead_horizon: int | None = None,
         lookahead_hysteresis: float | None = None,
         lookahead_points: int | None = None,
+        maneuver_values: bool = True,
     ) -> None: ...
     @property
     def manifest(self) -> dict[str, _Any]: ...
@@ -338,6 +349,7 @@ def simulate(
     lookahead_horizon: int | None = None,
     lookahead_hysteresis: float | None = None,
     lookahead_points: int | None = None,
+    maneuver_values: bool = True,
 ) -> dict[str, _Any]:
     """Closed-loop episodes, as ``lcbc simulate``: the summary (``summary.json``)
     plus ``trajectories``, per episode ``states`` ``(T+1, dim)``, ``actions``
@@ -355,7 +367,9 @@ def simulate(
     (``--lookahead-horizon``, ``--lookahead-hysteresis``, ``--lookahead-points``;
     with the lookahead backup only, else a ``ValueError``) its rollouts'
     settings, as ``Monitor``'s (default 6, 0.05 and 5;
-    the report's ``lookahead`` records them). ``init="crossing"`` (Dubins): starts in C whose
+    the report's ``lookahead`` records them). ``maneuver_values=False``
+    (``--no-maneuver-values``; filtered only) leaves a bundle's maneuver values unused
+    (``Monitor``'s keyword); the report's ``maneuver_values`` records them when used. ``init="crossing"`` (Dubins): starts in C whose
     straight segment to the goal crosses the obstacle; ``heading_to_goal`` (radians)
     keeps their headings within that much of the direction to the goal, and
     ``viable`` keeps only starts from which some control stays out of U (the

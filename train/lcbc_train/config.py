@@ -813,20 +813,22 @@ class ManeuverValuesConfig(_Config):
     """Steps each maneuver is held in the value's definition (Dubins: a full turn is 63)."""
     states: int = 40000
     """Training states drawn uniformly in D."""
-    edge_states: int = 40000
+    edge_states: int = 80000
     """Training states near the edge of viability (best value within ``edge_band`` of 0)."""
     edge_band: float = 0.1
     """What "near the edge" means, in the value's unit."""
     held_out: int = 4000
     """Held-out states of each kind (uniform, near the edge) for the metrics."""
-    steps: int = 8000
+    steps: int = 16000
     """Adam steps (cosine rate)."""
     batch: int = 256
     """Batch size."""
     lr: float = 1e-3
     """Initial learning rate."""
-    hidden: int = 256
-    """Hidden width of the MLP."""
+    hidden: int = 512
+    """Hidden width of the MLP. On the shipped Dubins bundle 512 wide with 80 000 edge states
+    and 16 000 steps gave a held-out RMSE of 0.009 m and κ 0.020 (256, 40 000 and 8000: 0.013 m,
+    κ 0.027; train/README.md, "Maneuver values")."""
     layers: int = 2
     """Hidden layers of the MLP."""
     calib_windows: int = 4000

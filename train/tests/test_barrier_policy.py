@@ -44,7 +44,11 @@ SAFE_TINY = ["--set", "safety.data.reference_episodes=6", "--set", "safety.data.
              "--set", "safety.certify.dyn_band=1.0", "--set", "safety.certify.check_states=256",
              "--set", "safety.certify.readout_states=64", "--set", "safety.certify.readout_steps=3",
              "--set", "safety.certify.head_init_steps=3", "--set", "safety.certify.head_steps=3",
-             "--set", "safety.certify.policy_states=32", "--set", "safety.certify.policy_steps=3"]
+             "--set", "safety.certify.policy_states=32", "--set", "safety.certify.policy_steps=3",
+             "--set", "safety.maneuver_values.states=200", "--set", "safety.maneuver_values.edge_states=200",
+             "--set", "safety.maneuver_values.held_out=50", "--set", "safety.maneuver_values.steps=20",
+             "--set", "safety.maneuver_values.hidden=16", "--set", "safety.maneuver_values.calib_windows=50",
+             "--set", "safety.maneuver_values.hold_steps=20", "--set", "safety.maneuver_values.edge_band=0.5"]
 
 
 @pytest.fixture(scope="module", params=["pendulum", "dubins"])
@@ -220,11 +224,18 @@ def test_manifest_hashes_and_contract(bundle):
     env, run = bundle
     b = run / "bundle"
     man = json.loads((b / "manifest.json").read_text())
-    assert man["format_version"] == 2 and man["env"]["id"] == env
+    # the Dubins preset adds the maneuver values (stage 5b, format 3); the pendulum's does not
+    values = env == "dubins"
+    assert man["format_version"] == (3 if values else 2) and man["env"]["id"] == env
     assert man["env"]["params"] == {k: (list(v) if isinstance(v, tuple) else v)
                                     for k, v in lcbc.env_info(env)["params"].items()}
     assert set(man["files"]) == {"encoder.onnx", "dynamics.onnx", "barrier.onnx", "policy.onnx", "parity.json",
-                                 "dynamics_context.onnx", "dynamics_step.onnx"}
+                                 "dynamics_context.onnx", "dynamics_step.onnx",
+                                 *(["maneuver_value.onnx"] if values else [])}
+    assert ("maneuver_values" in man) == values
+    if values:
+        assert man["maneuver_values"]["actions"] == [[-2.0], [2.0]] and man["maneuver_values"]["hold_steps"] == 20
+        assert man["training"]["metrics"]["maneuver_values"]["calibration"]["windows"] == 50
     proof = man["training"]["metrics"]["split"]
     assert proof["rows"] > 256 and max(proof[k] for k in proof if k.startswith("max_abs_")) <= 1e-5
     for name, digest in man["files"].items():

@@ -89,7 +89,7 @@ def test_the_stage_adds_values_that_the_monitor_uses(tmp_path: Path):
     off = lcbc.Monitor(b, maneuver_values=False)
     off.observe(lcbc.render("pendulum", s, mon.manifest["frame_size"])[0],
                 np.asarray(lcbc.proprio("pendulum", s), np.float32).reshape(-1))
-    assert np.isnan(off.check(np.zeros(1, np.float32))["recovery"])
+    assert off.check(np.zeros(1, np.float32))["recovery"] is None
     # a second run replaces the values (the bundle stays whole)
     assert cli.main(argv) == 0
     lcbc.Monitor(b)

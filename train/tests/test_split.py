@@ -206,7 +206,7 @@ def test_split_bundle_reproduces_the_shipped_split(tmp_path: Path):
         assert (tmp_path / "v3" / f).read_bytes() == (src / f).read_bytes(), f
     # an existing output folder is refused, and so is another format
     assert cli.main(["split-bundle", str(v1), "--out", str(tmp_path / "v2")]) == 1
-    man["format_version"] = 3
+    man["format_version"] = 4
     (v1 / "manifest.json").write_text(json.dumps(man))
     rehash(v1)
     assert cli.main(["split-bundle", str(v1), "--out", str(tmp_path / "v4")]) == 1

@@ -82,6 +82,13 @@ pub enum Backup {
     /// shipped Dubins bundle the least-violating backup flips from a right
     /// turn to π's left turn as B crosses 0 and runs into the obstacle
     /// (ARCHITECTURE.md, "The lookahead backup"). The default.
+    ///
+    /// With the bundle's maneuver values in use
+    /// ([`MonitorConfig::maneuver_values`]) it ranks the bundle's maneuvers by
+    /// their values instead (no rollouts; hysteresis [`VALUE_HYSTERESIS`]),
+    /// finishes a maneuver outside the set while it ranks best, and decides
+    /// outside the set in π's place unless the best value now and π's
+    /// recovery are both at least κ (ARCHITECTURE.md, "Maneuver values").
     #[default]
     Lookahead,
 }
@@ -1515,18 +1522,21 @@ impl Monitor {
 
     /// π's action ([`Monitor::backup`]) where the lookahead does not decide;
     /// with maneuver values in use and [`Backup::Lookahead`], the lookahead's
-    /// maneuver instead where π's prediction leaves no saving maneuver
-    /// (its recovery below κ): outside the certified set a start near the edge
-    /// of viability is lost to π's first step otherwise (ARCHITECTURE.md,
-    /// "Maneuver values").
+    /// maneuver instead unless both the best value at the latest observation
+    /// and π's recovery are at least κ: outside the certified set a start near
+    /// the edge of viability is lost to π's first step otherwise
+    /// (ARCHITECTURE.md, "Maneuver values").
     fn policy_or_lookahead(&mut self) -> std::result::Result<Chosen, Fail> {
         let pi = self.backup()?;
         let kappa = match (self.cfg.backup, self.value_margin) {
             (Backup::Lookahead, Some(k)) => k,
             _ => return Ok(pi),
         };
-        // a NaN recovery saves nothing
-        if pi.verdict.recovery.is_some_and(|r| r >= kappa) {
+        // π only where the state itself is not near the edge and π's step keeps
+        // it so (a NaN value saves nothing)
+        let now = self.values_now().map_err(|e| Fail::inference(&e))?;
+        let best_now = now.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        if best_now >= kappa && pi.verdict.recovery.is_some_and(|r| r >= kappa) {
             Ok(pi)
         } else {
             self.lookahead()
@@ -1570,9 +1580,10 @@ impl Monitor {
     }
 
     /// The [`Backup::Lookahead`] maneuver at the latest observation; π's
-    /// action ([`Monitor::backup`]) when no rollout is finite.
+    /// action ([`Monitor::backup`]) when no score is finite.
     ///
-    /// Row `i` of one batch is the history with maneuver `i` (of the
+    /// With maneuver values in use a maneuver's score is minus its value at
+    /// the latest observation ([`Monitor::values_now`]). Otherwise row `i` of one batch is the history with maneuver `i` (of the
     /// [`Lookahead::points`] grid) in its last action slot (padded as
     /// [`Monitor::check`] pads it); each step runs the world model on every
     /// row ([`Models::dynamics_into`], the path of every check), takes B of

@@ -119,7 +119,10 @@ fn a_padded_history_is_gated_as_well() {
     let mut m = monitor(&common::fixture("values"), MonitorConfig::default());
     m.observe(&common::frame(16, 1), &[0.2]).unwrap();
     let v = m.check(&[5.0]).unwrap();
-    assert!(!v.ok && (v.recovery.unwrap() - recovery(0.7)).abs() < 1e-5, "{v:?}");
+    assert!(
+        !v.ok && (v.recovery.unwrap() - recovery(0.7)).abs() < 1e-5,
+        "{v:?}"
+    );
     assert!(m.check(&[3.6]).unwrap().ok);
 }
 
@@ -243,9 +246,15 @@ fn outside_the_set_pis_action_must_leave_a_saving_maneuver() {
     let mut m = monitor(&common::fixture("values"), cfg(true));
     at(&mut m, 1.5);
     let d = m.filter(&[6.0]);
-    assert_eq!((d.reason, d.action.clone()), (Reason::BackupLookahead, vec![-6.0]));
+    assert_eq!(
+        (d.reason, d.action.clone()),
+        (Reason::BackupLookahead, vec![-6.0])
+    );
     let v = m.check(&[pi]).unwrap();
-    assert!((v.recovery.unwrap() - recovery(1.5 + 0.1 * pi)).abs() < 1e-4, "{v:?}");
+    assert!(
+        (v.recovery.unwrap() - recovery(1.5 + 0.1 * pi)).abs() < 1e-4,
+        "{v:?}"
+    );
     // without the values, π
     let mut m = monitor(&common::fixture("values"), cfg(false));
     at(&mut m, 1.5);
