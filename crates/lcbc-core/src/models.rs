@@ -775,31 +775,14 @@ impl Models {
         actions: &[f32],
         out: &mut Vec<f32>,
     ) -> Result<()> {
-        let (t, d, p) = (
-            self.manifest.token_count,
-            self.manifest.token_dim,
-            self.manifest.proprio_dim,
-        );
-        out.clear();
-        let eb = ort_err("barrier");
-        self.step_chunks(ctx, of, actions, |zn, pn, r, bm, clock| {
-            let bt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&eb)?;
-            let bp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&eb)?;
-            let bouts = clock.run(
-                "barrier",
-                &mut bm.session,
-                ort::inputs![bm.inputs[0] => bt, bm.inputs[1] => bp],
-            )?;
-            let b = output("barrier", bm.outputs[0], &bouts, 1)?;
-            out.extend_from_slice(&b[..r]);
-            Ok(())
-        })
+        self.step_heads(ctx, of, actions, out, None)
     }
 
     /// [`Models::step_barrier_into`] and, for a bundle with maneuver values,
     /// the recovery of each prediction ([`Models::recovery_into`]) into
-    /// `recovery` (cleared and left empty without them). The barrier values
-    /// are the same bits as [`Models::step_barrier_into`]'s.
+    /// `recovery` (cleared and left empty without them), the values model
+    /// run on the same chunk. The barrier values are the same bits as
+    /// [`Models::step_barrier_into`]'s.
     pub fn step_barrier_recovery_into(
         &mut self,
         ctx: &Context,
@@ -809,9 +792,19 @@ impl Models {
         recovery: &mut Vec<f32>,
     ) -> Result<()> {
         recovery.clear();
-        let Some(mut vm) = self.value.take() else {
-            return self.step_barrier_into(ctx, of, actions, out);
-        };
+        self.step_heads(ctx, of, actions, out, Some(recovery))
+    }
+
+    /// The heads on each chunk's prediction: B into `out`, and with
+    /// `recovery` and a values model the recovery of each row.
+    fn step_heads(
+        &mut self,
+        ctx: &Context,
+        of: &[usize],
+        actions: &[f32],
+        out: &mut Vec<f32>,
+        mut recovery: Option<&mut Vec<f32>>,
+    ) -> Result<()> {
         let (t, d, p) = (
             self.manifest.token_count,
             self.manifest.token_dim,
@@ -822,6 +815,8 @@ impl Models {
             .maneuver_values
             .as_ref()
             .map_or(1, |v| v.count.max(1));
+        // taken out for the chunks' closure, put back below
+        let mut vm = recovery.as_ref().and_then(|_| self.value.take());
         out.clear();
         let (eb, ev) = (ort_err("barrier"), ort_err("maneuver_value"));
         let res = self.step_chunks(ctx, of, actions, |zn, pn, r, bm, clock| {
@@ -834,6 +829,9 @@ impl Models {
             )?;
             let b = output("barrier", bm.outputs[0], &bouts, 1)?;
             out.extend_from_slice(&b[..r]);
+            let (Some(vm), Some(rec)) = (vm.as_mut(), recovery.as_deref_mut()) else {
+                return Ok(());
+            };
             let vt = TensorRef::from_array_view(([CHUNK_ROWS, t, d], zn)).map_err(&ev)?;
             let vp = TensorRef::from_array_view(([CHUNK_ROWS, p], pn)).map_err(&ev)?;
             let vouts = clock.run(
@@ -842,10 +840,12 @@ impl Models {
                 ort::inputs![vm.inputs[0] => vt, vm.inputs[1] => vp],
             )?;
             let v = output("maneuver_value", vm.outputs[0], &vouts, k)?;
-            recovery.extend(v[..r * k].chunks(k).map(best_value));
+            rec.extend(v[..r * k].chunks(k).map(best_value));
             Ok(())
         });
-        self.value = Some(vm);
+        if vm.is_some() {
+            self.value = vm;
+        }
         res
     }
 

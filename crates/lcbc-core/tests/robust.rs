@@ -8,7 +8,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use lcbc_core::{Backup, Bundle, DecisionKind, Error, Monitor, MonitorConfig, Reason};
 use serde_json::json;
@@ -24,21 +24,6 @@ fn robust_bundle(eps: f64) -> PathBuf {
     dir
 }
 
-fn monitor_at(dir: &Path, cfg: MonitorConfig) -> Monitor {
-    let b = Bundle::open(dir).unwrap();
-    Monitor::from_bundle(&common::runtime(), &b, cfg).unwrap()
-}
-
-/// Three observations at proprio `p` (history full), the last one uncommitted.
-fn at(m: &mut Monitor, p: f32) {
-    let f = common::frame(16, 1);
-    for _ in 0..2 {
-        m.observe(&f, &[p]).unwrap();
-        m.commit(&[0.0]).unwrap();
-    }
-    m.observe(&f, &[p]).unwrap();
-}
-
 fn pi(p: f32) -> f32 {
     12.0 / (1.0 + p.exp()) - 6.0
 }
@@ -49,10 +34,10 @@ fn pi(p: f32) -> f32 {
 #[test]
 fn manifest_epsilon_small_keeps_the_nominal() {
     let dir = robust_bundle(0.2);
-    let mut m = monitor_at(&dir, MonitorConfig::default());
+    let mut m = common::monitor_at(&dir, MonitorConfig::default());
     assert_eq!(m.epsilon(), 0.2);
     assert_eq!(m.manifest().epsilon(), 0.2);
-    at(&mut m, 0.5);
+    common::at(&mut m, 0.5);
     let d = m.filter(&[1.0]);
     assert_eq!(d.reason, Reason::NominalOk);
     assert_eq!(d.kind, DecisionKind::Kept);
@@ -68,8 +53,8 @@ fn manifest_epsilon_overrides_with_the_nearest_robust_candidate() {
     // ε = 0.3: the nominal fails (−0.34 > −0.375); a passes iff
     // (0.5 + 0.1a)² <= 0.325, i.e. a <= 0.7009: grid 0.6 passes, 1.2 does not
     let dir = robust_bundle(0.3);
-    let mut m = monitor_at(&dir, MonitorConfig::default());
-    at(&mut m, 0.5);
+    let mut m = common::monitor_at(&dir, MonitorConfig::default());
+    common::at(&mut m, 0.5);
     assert!(!m.check(&[1.0]).unwrap().ok, "check uses ε");
     let d = m.filter(&[1.0]);
     assert_eq!(d.reason, Reason::NominalUnsafe);
@@ -79,8 +64,8 @@ fn manifest_epsilon_overrides_with_the_nearest_robust_candidate() {
     let v = d.verdict.unwrap();
     assert!(v.ok && v.epsilon == 0.3);
     // without ε the same nominal is kept
-    let mut plain = monitor_at(&common::fixture("analytic"), MonitorConfig::default());
-    at(&mut plain, 0.5);
+    let mut plain = common::monitor_at(&common::fixture("analytic"), MonitorConfig::default());
+    common::at(&mut plain, 0.5);
     assert_eq!(plain.epsilon(), 0.0);
     assert_eq!(plain.filter(&[1.0]).reason, Reason::NominalOk);
 }
@@ -94,8 +79,8 @@ fn manifest_epsilon_large_falls_back_to_the_policy() {
         backup: Backup::Policy,
         ..MonitorConfig::default()
     };
-    let mut m = monitor_at(&dir, policy());
-    at(&mut m, 0.5);
+    let mut m = common::monitor_at(&dir, policy());
+    common::at(&mut m, 0.5);
     let cands = m.candidates().to_vec();
     let vs = m.check_many(&cands, cands.len()).unwrap();
     // the manifest's 0.7 read into f32 rounded up (never below the calibrated margin)
@@ -112,22 +97,22 @@ fn manifest_epsilon_large_falls_back_to_the_policy() {
     assert!(!v.ok, "applied although its robust check fails");
     assert_eq!(v.epsilon, m.epsilon());
     // π as the nominal: the backup is the nominal itself, not an override
-    let mut m = monitor_at(&dir, policy());
-    at(&mut m, 0.5);
+    let mut m = common::monitor_at(&dir, policy());
+    common::at(&mut m, 0.5);
     let a = m.policy_action().unwrap();
     let d = m.filter(&a);
     assert_eq!(d.reason, Reason::BackupPolicy);
     assert!(!d.overridden);
     // the least-violating backup: the candidate a = −4.8 (B(next) −0.9996) is below
     // π's (p' = 0.353, B(next) −0.875) and is applied, its failing verdict recorded
-    let mut m = monitor_at(
+    let mut m = common::monitor_at(
         &dir,
         MonitorConfig {
             backup: Backup::LeastViolating,
             ..MonitorConfig::default()
         },
     );
-    at(&mut m, 0.5);
+    common::at(&mut m, 0.5);
     let d = m.filter(&a);
     assert_eq!(
         (d.reason, d.kind),
@@ -149,16 +134,16 @@ fn configured_epsilon_overrides_the_manifest() {
         epsilon: Some(0.0),
         ..Default::default()
     };
-    let mut m = monitor_at(&dir, cfg);
+    let mut m = common::monitor_at(&dir, cfg);
     assert_eq!(m.epsilon(), 0.0);
-    at(&mut m, 0.5);
+    common::at(&mut m, 0.5);
     assert_eq!(m.filter(&[1.0]).reason, Reason::NominalOk);
     let cfg = MonitorConfig {
         epsilon: Some(0.3),
         ..Default::default()
     };
-    let mut m = monitor_at(&common::fixture("analytic"), cfg);
-    at(&mut m, 0.5);
+    let mut m = common::monitor_at(&common::fixture("analytic"), cfg);
+    common::at(&mut m, 0.5);
     let d = m.filter(&[1.0]);
     assert_eq!(d.reason, Reason::NominalUnsafe);
     assert!((d.action[0] - 0.6).abs() < 1e-5);
@@ -213,16 +198,16 @@ fn epsilon_zero_is_the_plain_condition() {
         epsilon: Some(0.0),
         ..Default::default()
     };
-    let mut a = monitor_at(&common::fixture("analytic"), MonitorConfig::default());
-    let mut b = monitor_at(&robust_bundle(0.0), MonitorConfig::default());
-    let mut c = monitor_at(&robust_bundle(0.5), zero);
+    let mut a = common::monitor_at(&common::fixture("analytic"), MonitorConfig::default());
+    let mut b = common::monitor_at(&robust_bundle(0.0), MonitorConfig::default());
+    let mut c = common::monitor_at(&robust_bundle(0.5), zero);
     let alpha = a.manifest().alpha;
     for (i, p) in [-2.0f32, -0.9, -0.3, 0.0, 0.5, 0.95, 1.5]
         .into_iter()
         .enumerate()
     {
         for m in [&mut a, &mut b, &mut c] {
-            at(m, p);
+            common::at(m, p);
         }
         let cands = a.candidates().to_vec();
         let va = a.check_many(&cands, cands.len()).unwrap();
@@ -255,8 +240,8 @@ fn policy_that_returns_nan_gives_the_fallback() {
         backup: Backup::LeastViolating,
         ..Default::default()
     };
-    let mut m = monitor_at(&dir, cfg);
-    at(&mut m, 0.5);
+    let mut m = common::monitor_at(&dir, cfg);
+    common::at(&mut m, 0.5);
     assert!(m.policy_action().unwrap()[0].is_nan());
     let d = m.filter(&[1.0]);
     assert_eq!(d.reason, Reason::NonFiniteOutput, "{}", d.detail);
@@ -276,12 +261,12 @@ fn residual_and_alarm_on_a_hand_built_sequence() {
         residual_alarm_steps: 2,
         ..Default::default()
     };
-    let mut m = monitor_at(&common::fixture("analytic"), cfg);
+    let mut m = common::monitor_at(&common::fixture("analytic"), cfg);
     let f = common::frame(16, 3);
     let obs = |m: &mut Monitor, p: f32| m.observe(&f, &[p]).unwrap();
     let close = |a: f32, b: f32| (a - b).abs() < 1e-5;
 
-    at(&mut m, 0.5); // a full history (the filter applies pi while it is padded)
+    common::at(&mut m, 0.5); // a full history (the filter applies pi while it is padded)
     let d = m.filter(&[1.0]); // kept; predicts p' = 0.6, B = -0.64
     assert_eq!(d.reason, Reason::NominalOk);
     assert!(
@@ -361,9 +346,9 @@ fn an_alarm_after_one_step_with_residual_alarm_steps_1() {
         residual_alarm_steps: 1,
         ..Default::default()
     };
-    let mut m = monitor_at(&robust_bundle(0.1), cfg);
+    let mut m = common::monitor_at(&robust_bundle(0.1), cfg);
     let f = common::frame(16, 3);
-    at(&mut m, 0.5);
+    common::at(&mut m, 0.5);
     m.filter(&[0.0]); // predicts B = -0.75
     m.observe(&f, &[0.6]).unwrap(); // 0.11 > 0.1
     let d = m.filter(&[0.0]);

@@ -7,25 +7,8 @@
 
 mod common;
 
-use std::path::Path;
-
-use lcbc_core::{Bundle, BundleError, Monitor, MonitorConfig, Reason, Role};
+use lcbc_core::{Bundle, BundleError, MonitorConfig, Reason, Role};
 use serde_json::json;
-
-fn monitor(dir: &Path, cfg: MonitorConfig) -> Monitor {
-    let b = Bundle::open(dir).unwrap();
-    Monitor::from_bundle(&common::runtime(), &b, cfg).unwrap()
-}
-
-/// Three observations at proprio `p` (history full), the last one uncommitted.
-fn at(m: &mut Monitor, p: f32) {
-    let f = common::frame(16, 1);
-    for _ in 0..2 {
-        m.observe(&f, &[p]).unwrap();
-        m.commit(&[0.0]).unwrap();
-    }
-    m.observe(&f, &[p]).unwrap();
-}
 
 fn recovery(p_next: f32) -> f32 {
     1.0 - (p_next.abs() - 0.3).powi(2)
@@ -48,9 +31,9 @@ fn the_manifest_carries_the_maneuvers_and_the_margin() {
     assert_eq!(b.manifest.format_version, 3);
     assert!(b.manifest.model(Role::ManeuverValue).is_some());
     assert!(b.parity().unwrap().case(Role::ManeuverValue).is_some());
-    let m = monitor(&common::fixture("values"), MonitorConfig::default());
+    let m = common::monitor_at(&common::fixture("values"), MonitorConfig::default());
     assert_eq!(m.maneuver_values().map(|v| v.count), Some(2));
-    assert!(monitor(&common::fixture("values"), off())
+    assert!(common::monitor_at(&common::fixture("values"), off())
         .maneuver_values()
         .is_none());
 }
@@ -85,8 +68,8 @@ fn the_values_model_matches_its_parity_case() {
 #[test]
 fn an_action_whose_prediction_leaves_no_saving_maneuver_is_refused() {
     let dir = common::fixture("values");
-    let mut m = monitor(&dir, MonitorConfig::default());
-    at(&mut m, 0.2);
+    let mut m = common::monitor_at(&dir, MonitorConfig::default());
+    common::at(&mut m, 0.2);
     let v = m.check(&[5.0]).unwrap();
     assert!((v.b_next + 0.51).abs() < 1e-5, "{v:?}");
     assert!((v.recovery.unwrap() - recovery(0.7)).abs() < 1e-5, "{v:?}");
@@ -107,8 +90,8 @@ fn an_action_whose_prediction_leaves_no_saving_maneuver_is_refused() {
     assert_eq!(many[1], dv);
 
     // without the values: the robust check alone keeps the nominal
-    let mut m = monitor(&dir, off());
-    at(&mut m, 0.2);
+    let mut m = common::monitor_at(&dir, off());
+    common::at(&mut m, 0.2);
     let d = m.filter(&[5.0]);
     assert_eq!((d.reason, d.action.clone()), (Reason::NominalOk, vec![5.0]));
     assert_eq!(d.verdict.unwrap().recovery, None);
@@ -116,7 +99,7 @@ fn an_action_whose_prediction_leaves_no_saving_maneuver_is_refused() {
 
 #[test]
 fn a_padded_history_is_gated_as_well() {
-    let mut m = monitor(&common::fixture("values"), MonitorConfig::default());
+    let mut m = common::monitor_at(&common::fixture("values"), MonitorConfig::default());
     m.observe(&common::frame(16, 1), &[0.2]).unwrap();
     let v = m.check(&[5.0]).unwrap();
     assert!(
@@ -135,16 +118,16 @@ fn the_lookahead_ranks_the_maneuvers_by_value() {
         ..MonitorConfig::default()
     };
     for (p, want) in [(0.5f32, -6.0f32), (-0.5, 6.0)] {
-        let mut m = monitor(&common::fixture("values"), cfg(true));
-        at(&mut m, p);
+        let mut m = common::monitor_at(&common::fixture("values"), cfg(true));
+        common::at(&mut m, p);
         let d = m.filter(&[0.0]);
         assert_eq!(d.reason, Reason::BackupLookahead, "p = {p}");
         assert_eq!(d.action, vec![want], "p = {p}");
     }
     // the rollouts instead (5 maneuvers -6, -3, 0, 3, 6 held 6 steps): holding 0
     // keeps B at -0.75, every other rollout rises higher
-    let mut m = monitor(&common::fixture("values"), cfg(false));
-    at(&mut m, 0.5);
+    let mut m = common::monitor_at(&common::fixture("values"), cfg(false));
+    common::at(&mut m, 0.5);
     let d = m.filter(&[0.0]);
     assert_eq!(
         (d.reason, d.action.clone()),
@@ -156,7 +139,7 @@ fn the_lookahead_ranks_the_maneuvers_by_value() {
 fn a_maneuver_ranked_by_value_runs_on_outside_the_set() {
     let f = common::frame(16, 1);
     let run = |values: bool| {
-        let mut m = monitor(
+        let mut m = common::monitor_at(
             &common::fixture("values"),
             MonitorConfig {
                 epsilon: Some(10.0),
@@ -164,7 +147,7 @@ fn a_maneuver_ranked_by_value_runs_on_outside_the_set() {
                 ..MonitorConfig::default()
             },
         );
-        at(&mut m, 0.5);
+        common::at(&mut m, 0.5);
         let d = m.filter(&[0.0]);
         assert_eq!(d.reason, Reason::BackupLookahead);
         // B(1.5) = 1.25 > 0: outside the certified set, ten steps
@@ -243,8 +226,8 @@ fn outside_the_set_pis_action_must_leave_a_saving_maneuver() {
         maneuver_values: values,
         ..MonitorConfig::default()
     };
-    let mut m = monitor(&common::fixture("values"), cfg(true));
-    at(&mut m, 1.5);
+    let mut m = common::monitor_at(&common::fixture("values"), cfg(true));
+    common::at(&mut m, 1.5);
     let d = m.filter(&[6.0]);
     assert_eq!(
         (d.reason, d.action.clone()),
@@ -256,8 +239,8 @@ fn outside_the_set_pis_action_must_leave_a_saving_maneuver() {
         "{v:?}"
     );
     // without the values, π
-    let mut m = monitor(&common::fixture("values"), cfg(false));
-    at(&mut m, 1.5);
+    let mut m = common::monitor_at(&common::fixture("values"), cfg(false));
+    common::at(&mut m, 1.5);
     let d = m.filter(&[6.0]);
     assert_eq!(d.reason, Reason::BackupPolicy);
     assert!((d.action[0] - pi).abs() < 1e-5);

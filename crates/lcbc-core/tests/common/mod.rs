@@ -83,3 +83,19 @@ pub fn frame(s: usize, seed: u64) -> Vec<u8> {
         })
         .collect()
 }
+
+/// A monitor of the bundle in `dir` with `cfg`.
+pub fn monitor_at(dir: &Path, cfg: lcbc_core::MonitorConfig) -> lcbc_core::Monitor {
+    let b = lcbc_core::Bundle::open(dir).unwrap();
+    lcbc_core::Monitor::from_bundle(&runtime(), &b, cfg).unwrap()
+}
+
+/// Three observations at proprio `p` (history full), the last one uncommitted.
+pub fn at(m: &mut lcbc_core::Monitor, p: f32) {
+    let f = frame(16, 1);
+    for _ in 0..2 {
+        m.observe(&f, &[p]).unwrap();
+        m.commit(&[0.0]).unwrap();
+    }
+    m.observe(&f, &[p]).unwrap();
+}
