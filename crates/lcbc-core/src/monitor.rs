@@ -1547,7 +1547,7 @@ impl Monitor {
     /// set (B(now) <= 0), or outside it while a manoeuvre begun inside has run
     /// there for fewer than `horizon` steps; otherwise π does, as with
     /// [`Backup::LeastViolating`].
-    fn looks_ahead(&mut self) -> bool {
+    fn looks_ahead(&self) -> bool {
         if self.cfg.backup != Backup::Lookahead {
             return false;
         }
