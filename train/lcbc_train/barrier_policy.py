@@ -50,7 +50,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -569,24 +569,24 @@ class _Plateau:
         return self.stale >= self.patience
 
 
-def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts: np.ndarray,
-                   steps: int) -> dict:
-    """Closed loop of ``policy`` in the true simulator: each step the states are rendered by
-    lcbc and encoded, pi acts on the tokens and proprio only. Episodes freeze at the goal.
+def policy_rollout(cfg: SafetyConfig, encode: Callable[[np.ndarray], Latents], policy: nn.Module,
+                   starts: np.ndarray, steps: int) -> dict:
+    """Closed loop of ``policy`` in the true simulator: each step ``encode`` renders and encodes
+    the states (:func:`encoder_of`: a torch encoder; the refit stage: the bundle's ONNX one),
+    pi acts on the tokens and proprio only. Episodes freeze at the goal.
     Returns the tokens, proprio and states each episode visits in D before it enters U or
-    reaches the goal (``tokens``, ``proprio`` on the encoder's device, ``states``) and per
-    episode ``entered_u``, ``reached_goal``. ``policy`` is on the encoder's device."""
-    env, size = cfg.env, enc.frame_size
-    dev = module_device(enc)
+    reaches the goal (``tokens``, ``proprio`` on the tokens' device, ``states``) and per
+    episode ``entered_u``, ``reached_goal``. ``policy`` is on the tokens' device."""
+    env = cfg.env
     x = np.asarray(starts, dtype=np.float64).copy()
     entered = np.asarray(lcbc.contains(env, "U", x), dtype=bool).copy()
     done = at_goal(env, x)
     zs, ps, ss = [], [], []
     with torch.no_grad():
         for _ in range(steps):
-            tok, prop = _encode_samples(env, x, enc, size)
+            tok, prop = encode(x)
             live = ~done & ~entered & np.asarray(lcbc.contains(env, "D", x), dtype=bool)
-            keep = torch.from_numpy(live).to(dev)
+            keep = torch.from_numpy(live).to(tok.device)
             zs.append(tok[keep]); ps.append(prop[keep]); ss.append(x[live])
             a = policy(tok, prop).cpu().numpy().astype(np.float64)
             nx = lcbc.step(env, x, a[:, 0] if a.shape[1] == 1 else a)
@@ -595,6 +595,11 @@ def policy_rollout(cfg: SafetyConfig, enc: nn.Module, policy: nn.Module, starts:
             done |= at_goal(env, x)
     return {"tokens": torch.cat(zs), "proprio": torch.cat(ps), "states": np.concatenate(ss),
             "entered_u": entered, "reached_goal": done}
+
+
+def encoder_of(env: str, enc: nn.Module) -> Callable[[np.ndarray], Latents]:
+    """States -> their frames rendered by lcbc and encoded by ``enc`` (on its device)."""
+    return lambda states: _encode_samples(env, states, enc, enc.frame_size)
 
 
 def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Barrier, policy: Policy,
@@ -617,7 +622,8 @@ def dagger_phase(cfg: SafetyConfig, enc: nn.Module, dyn: nn.Module, barrier: Bar
         for g in opt.param_groups:
             g["lr"] = lr
         policy.eval()
-        roll = policy_rollout(cfg, enc, policy, closed_loop_starts(cfg.env, dc.episodes, dc.seed + r), dc.steps)
+        roll = policy_rollout(cfg, encoder_of(cfg.env, enc), policy,
+                              closed_loop_starts(cfg.env, dc.episodes, dc.seed + r), dc.steps)
         policy.train()
         pool = _cat([pool, Targets(roll["tokens"], roll["proprio"], _reference_targets(cfg, roll["states"], dev))])
         for _ in range(dc.train_steps):

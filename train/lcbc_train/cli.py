@@ -11,8 +11,9 @@
     lcbc-train certify         --env pendulum [--run DIR]   # stage 4b: B on true transitions, d for B, epsilon
     lcbc-train bundle          --env pendulum [--run DIR]   # stage 5: <run>/bundle (6 ONNX, parity, manifest; CPU)
     lcbc-train maneuver-values --env dubins [--run DIR] [--bundle DIR]   # stage 5b: maneuver values into the bundle (CPU)
+    lcbc-train refit-policy    --env dubins [--run DIR] [--bundle DIR]   # stage 5c: pi fitted anew to the shield (CPU)
     lcbc-train evaluate-bundle --env pendulum [--run DIR] [--bundle DIR]   # stage 6: metrics -> manifest (CPU)
-    lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order (4b, 5b where enabled)
+    lcbc-train safety          --env pendulum [--run DIR]   # stages 4-6 in order (4b, 5b, 5c where enabled)
     lcbc-train split-bundle    BUNDLE --out DIR         # a bundle -> format 2 (the split dynamics, exported anew)
     lcbc-train encoder-graph   BUNDLE --out DIR         # the small encoder's graph written anew, node by node
 
@@ -54,16 +55,19 @@ SAFETY_COMMANDS = {
     "bundle": "stage 5: export B and pi, write <run>/bundle (manifest, parity, 6 ONNX); on the CPU",
     "maneuver-values": "stage 5b: fit the maneuver values and their margin, add them to the bundle (format 3, in "
                        "place); on the CPU",
+    "refit-policy": "stage 5c: fit pi anew to the true-state shield on states near the edge and on its closed "
+                    "loop, replace the bundle's pi (in place); on the CPU",
     "evaluate-bundle": "stage 6: closed-loop and classification metrics into the manifest; on the CPU",
-    "safety": "stages 4, 4b, 5, 5b, 6 in order (4b when safety.certify.enabled, 5b when "
-              "safety.maneuver_values.enabled)",
+    "safety": "stages 4, 4b, 5, 5b, 5c, 6 in order (4b when safety.certify.enabled, 5b when "
+              "safety.maneuver_values.enabled, 5c when safety.refit_policy.enabled)",
 }
-SAFETY_STAGES = ("barrier-policy", "certify", "bundle", "maneuver-values", "evaluate-bundle")
+SAFETY_STAGES = ("barrier-policy", "certify", "bundle", "maneuver-values", "refit-policy", "evaluate-bundle")
 DEVICE_HELP = {
     "export": "cpu|cuda|auto, default auto; checked like the other stages, but the export runs on the CPU",
     "bundle": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on the CPU "
               "(ONNX export of B and pi, onnxruntime parity)",
     "maneuver-values": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on the CPU",
+    "refit-policy": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on the CPU",
     "evaluate-bundle": "cpu|cuda|auto, default auto; checked like the other stages, but this stage runs on "
                        "the CPU (the bundle's ONNX models through lcbc.Monitor)",
     "safety": "cpu|cuda|auto, default auto (CUDA when present): barrier-policy and certify train on it; "
@@ -106,7 +110,8 @@ def parser() -> argparse.ArgumentParser:
                        help="run directory (default runs/<env>-<config>)" + (", holding the world model" if safety
                                                                               else ""))
         if safety:
-            p.add_argument("--bundle", type=Path, default=None, help="bundle to evaluate (default <run>/bundle)")
+            p.add_argument("--bundle", type=Path, default=None,
+                           help="the bundle the stage reads or changes (default <run>/bundle)")
         p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                        help="override a config field (the safety stages' own under safety.)")
         p.add_argument("--threads", type=int, default=None, help="torch CPU threads (0 = torch default)")
@@ -155,6 +160,13 @@ def _safety_stage(stage: str, cfg: SafetyConfig, run: Path, args: argparse.Names
         else:
             _log("maneuver-values: off (safety.maneuver_values.enabled = false): the lookahead ranks by "
                  "world-model rollouts, and no recovery gate")
+    elif stage == "refit-policy":
+        if cfg.refit_policy.enabled or args.command == "refit-policy":
+            from .refit_policy import refit_policy
+            bdir = args.bundle or run / "bundle"
+            refit_policy(bdir, bdir, cfg, log=_log)
+        else:
+            _log("refit-policy: off (safety.refit_policy.enabled = false): the bundle keeps the barrier stage's pi")
     else:
         bdir = args.bundle or run / "bundle"
         evaluate_bundle.evaluate_bundle(bdir, cfg=cfg if args.set or args.command == "safety" else None,

@@ -854,6 +854,73 @@ class ManeuverValuesConfig(_Config):
 
 
 @dataclass
+class PolicyRefitConfig(_Config):
+    """Stage ``refit-policy`` (our addition, ARCHITECTURE.md "The refitted policy"): pi fitted
+    anew, on the bundle's encoder, to the true-state shielded reference (``safety.loss``'s
+    shield) on states near the edge of viability and on its own closed loop
+    (:mod:`lcbc_train.refit_policy`)."""
+
+    enabled: bool = False
+    """Run the stage in ``lcbc-train safety`` (the ``refit-policy`` command runs it anyway)."""
+    hidden: int = 512
+    """Hidden width of the new pi (a tanh MLP, as the barrier stage's)."""
+    layers: int = 2
+    """Hidden layers of the new pi."""
+    states: int = 40000
+    """Training states drawn uniformly in D."""
+    edge_states: int = 80000
+    """Training states near the edge of viability: the better of the action box's two
+    bounds, held ``edge_hold_steps`` steps, clears U by less than ``edge_band``."""
+    edge_band: float = 0.1
+    """What "near the edge" means (the maneuver values' unit)."""
+    edge_hold_steps: int = 80
+    """Steps the bounds are held in the edge's definition."""
+    steps: int = 6000
+    """Adam steps on the states (cosine rate from ``lr``)."""
+    rounds: int = 3
+    """DAgger rounds: pi's closed loop visits states, the shield labels them, pi trains again."""
+    round_episodes: int = 400
+    """Episodes of each round (Dubins: half crossing starts with uniform headings, half
+    crossing starts heading at the goal within ``heading_tol``; the pendulum: starts in D)."""
+    round_steps: int = 120
+    """Steps of each round's episodes."""
+    round_train_steps: int = 3000
+    """Adam steps after each round (cosine rate from ``round_lr``), on all states so far."""
+    heading_tol: float = 0.2
+    """Dubins: the heading spread of half of each round's starts, radians."""
+    output: str = "bins"
+    """``bins``: pi classifies over ``bins`` action levels and acts on the most likely
+    (:class:`lcbc_train.refit_policy.BinnedPolicy`, cross-entropy to the target's nearest level;
+    1-D action boxes); ``regression``: the barrier stage's sigmoid head and L_pi's squared error."""
+    bins: int = 21
+    """Action levels of a binned pi, evenly spaced over the box, both bounds included."""
+    batch: int = 512
+    """Batch size."""
+    lr: float = 1e-3
+    """Initial learning rate of the first fit."""
+    round_lr: float = 3e-4
+    """Initial learning rate of each round's fit."""
+    seed: int = 0
+    """Seed of the states, the starts, the weights and the batches."""
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.enabled, bool):
+            _fail(f"{path}.enabled", "must be true or false")
+        for name, lo in (("hidden", 1), ("layers", 1), ("states", 0), ("edge_states", 0), ("edge_hold_steps", 1),
+                         ("steps", 1), ("rounds", 0), ("round_episodes", 1), ("round_steps", 1),
+                         ("round_train_steps", 1), ("batch", 1), ("seed", 0)):
+            _check_int(f"{path}.{name}", getattr(self, name), lo)
+        if self.states + self.edge_states < 10:
+            _fail(f"{path}.states", "states + edge_states must be >= 10")
+        _check_float(f"{path}.edge_band", self.edge_band, 0.0, lo_open=True)
+        _check_float(f"{path}.heading_tol", self.heading_tol, 0.0, math.pi)
+        _check_float(f"{path}.lr", self.lr, 0.0, lo_open=True)
+        _check_float(f"{path}.round_lr", self.round_lr, 0.0, lo_open=True)
+        _check_choice(f"{path}.output", self.output, ("bins", "regression"))
+        _check_int(f"{path}.bins", self.bins, 2)
+
+
+@dataclass
 class SafetySection(_Config):
     """The safety stages (paper §III-B–E): the barrier/policy stage, the certificate, the
     bundle and its evaluation. ``RunConfig.safety``; a stage runs with it as a
@@ -881,6 +948,8 @@ class SafetySection(_Config):
     """The certificate on true transitions, d for B-consistency, the calibrated margin."""
     maneuver_values: ManeuverValuesConfig = field(default_factory=ManeuverValuesConfig)
     """The maneuver values and the recovery gate's margin (after the bundle is written)."""
+    refit_policy: PolicyRefitConfig = field(default_factory=PolicyRefitConfig)
+    """pi fitted anew to the true-state shield (after the bundle is written)."""
     eval: SafetyEvalConfig = field(default_factory=SafetyEvalConfig)
     """Closed-loop evaluation written into the manifest."""
     parity_batch: int = 4
@@ -947,7 +1016,11 @@ def safety_section(env: str) -> SafetySection:
                                                dyn_steps=4000, dyn_final_lr_factor=0.05),
                          # the lookahead ranks the two full turns by value, and an action must
                          # leave one of them saving (ARCHITECTURE.md, "Maneuver values")
-                         maneuver_values=ManeuverValuesConfig(enabled=True))
+                         maneuver_values=ManeuverValuesConfig(enabled=True),
+                         # pi imitates the shield on the edge's states: the barrier stage's pi
+                         # entered U from 15 of 150 viable crossing starts heading at the goal
+                         # (ARCHITECTURE.md, "The refitted policy")
+                         refit_policy=PolicyRefitConfig(enabled=True))
 
 
 @dataclass

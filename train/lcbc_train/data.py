@@ -55,6 +55,20 @@ def dubins_starts(n: int, seed: int) -> np.ndarray:
     return np.concatenate(out)[:n]
 
 
+def dubins_heading_starts(n: int, seed: int, tol: float) -> np.ndarray:
+    """``n`` states of C whose straight segment to the goal crosses the obstacle disc, heading
+    at the goal within ``tol`` radians (uniform): :func:`dubins_starts` turned, kept in C."""
+    goal = np.asarray(lcbc.env_info("dubins")["params"]["goal"], dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    out, k = [], 0
+    while sum(len(o) for o in out) < n:
+        s = dubins_starts(2 * n, seed + 7919 * k)
+        s[:, 2] = np.arctan2(goal[1] - s[:, 1], goal[0] - s[:, 0]) + rng.uniform(-tol, tol, len(s))
+        out.append(s[np.asarray(lcbc.contains("dubins", "C", s), dtype=bool)])
+        k += 1
+    return np.concatenate(out)[:n]
+
+
 def at_goal(env: str, states: np.ndarray) -> np.ndarray:
     """Whether each state ``[N, dim]`` is at the env's goal (Dubins; the pendulum has
     none): the simulator's own test."""

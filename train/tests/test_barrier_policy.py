@@ -48,7 +48,12 @@ SAFE_TINY = ["--set", "safety.data.reference_episodes=6", "--set", "safety.data.
              "--set", "safety.maneuver_values.states=200", "--set", "safety.maneuver_values.edge_states=200",
              "--set", "safety.maneuver_values.held_out=50", "--set", "safety.maneuver_values.steps=20",
              "--set", "safety.maneuver_values.hidden=16", "--set", "safety.maneuver_values.calib_windows=50",
-             "--set", "safety.maneuver_values.hold_steps=20", "--set", "safety.maneuver_values.edge_band=0.5"]
+             "--set", "safety.maneuver_values.hold_steps=20", "--set", "safety.maneuver_values.edge_band=0.5",
+             "--set", "safety.refit_policy.states=200", "--set", "safety.refit_policy.edge_states=100",
+             "--set", "safety.refit_policy.edge_band=0.5", "--set", "safety.refit_policy.edge_hold_steps=20",
+             "--set", "safety.refit_policy.steps=20", "--set", "safety.refit_policy.rounds=1",
+             "--set", "safety.refit_policy.round_episodes=4", "--set", "safety.refit_policy.round_steps=5",
+             "--set", "safety.refit_policy.round_train_steps=5", "--set", "safety.refit_policy.hidden=16"]
 
 
 @pytest.fixture(scope="module", params=["pendulum", "dubins"])
@@ -236,6 +241,11 @@ def test_manifest_hashes_and_contract(bundle):
     if values:
         assert man["maneuver_values"]["actions"] == [[-2.0], [2.0]] and man["maneuver_values"]["hold_steps"] == 20
         assert man["training"]["metrics"]["maneuver_values"]["calibration"]["windows"] == 50
+    # ... and refits pi to the shield (stage 5c), a classifier over 21 levels
+    assert ("refit_policy" in man["training"]["metrics"]) == values
+    if values:
+        rp = man["training"]["metrics"]["refit_policy"]
+        assert rp["states"] == 300 and [r["round"] for r in rp["rounds"]] == [1] and rp["config"]["output"] == "bins"
     proof = man["training"]["metrics"]["split"]
     assert proof["rows"] > 256 and max(proof[k] for k in proof if k.startswith("max_abs_")) <= 1e-5
     for name, digest in man["files"].items():
@@ -389,14 +399,14 @@ def test_shielded_reference_replaces_the_reference_where_it_runs_into_u():
 
 
 def test_policy_rollout_keeps_only_states_it_acts_in(bundle):
-    from lcbc_train.barrier_policy import load_safety, policy_rollout
+    from lcbc_train.barrier_policy import encoder_of, load_safety, policy_rollout
     from lcbc_train.pretrain_encoder import load_encoder
     env, run = bundle
     b, p, cfg = load_safety(run)
     enc = load_encoder(run)
     starts = lcbc.sample(env, "D", 4, seed=5)
     u = lcbc.sample(env, "U", 1, seed=5)
-    roll = policy_rollout(cfg, enc, p, np.concatenate([starts, u]), 6)
+    roll = policy_rollout(cfg, encoder_of(env, enc), p, np.concatenate([starts, u]), 6)
     assert roll["entered_u"][-1]  # started in U: entered at once, nothing collected from it
     n = len(roll["states"])
     assert roll["tokens"].shape == (n, enc.num_tokens, enc.dim) and roll["proprio"].shape[0] == n

@@ -28,7 +28,7 @@ def test_every_subcommand_is_covered():
     # every registered subcommand (a new one must take --device too), except split-bundle and
     # encoder-graph: bundle tools with no configuration that only export and check ONNX on the CPU
     sub = next(a for a in cli.parser()._actions if a.dest == "command")
-    assert set(sub.choices) - {"split-bundle", "encoder-graph"} == set(COMMANDS) and len(COMMANDS) == 12
+    assert set(sub.choices) - {"split-bundle", "encoder-graph"} == set(COMMANDS) and len(COMMANDS) == 13
     for tool in ("split-bundle", "encoder-graph"):
         with pytest.raises(SystemExit):
             cli.parser().parse_args([tool, "b", "--out", "o", "--device", "cuda"])
