@@ -635,6 +635,9 @@ class SafetyEvalConfig(_Config):
     nominal_episodes: int = 100
     """Pendulum: episodes from C per nominal (zero, random, adversarial, reference) run
     through the filter by ``lcbc.simulate`` (0 = skip)."""
+    viable_episodes: int = 150
+    """Dubins: episodes of pi alone from viable crossing starts, with uniform headings and
+    heading at the goal within 0.2 rad, by ``lcbc.simulate`` (0 = skip)."""
     verify_grid: list[int] = field(default_factory=lambda: [21, 21])
     """Grid of the small lcbc.verify run recorded in the metrics (empty: skip)."""
 
@@ -643,6 +646,7 @@ class SafetyEvalConfig(_Config):
         _check_int(f"{path}.steps", self.steps, 1)
         _check_int(f"{path}.settle_steps", self.settle_steps, 1)
         _check_int(f"{path}.nominal_episodes", self.nominal_episodes, 0)
+        _check_int(f"{path}.viable_episodes", self.viable_episodes, 0)
         _check_int(f"{path}.seed", self.seed, 0)
         if not isinstance(self.filtered, bool):
             _fail(f"{path}.filtered", "must be true or false")

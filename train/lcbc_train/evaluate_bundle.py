@@ -143,6 +143,22 @@ def pendulum_comparison(ref_u, ref_c, lrn_u, lrn_c, settle: int) -> dict:
             "stays_at_least_as_often": ll["reached_c_and_stayed"] >= r["reached_c_and_stayed"]}
 
 
+def viable_starts(bundle: Path, episodes: int, steps: int, seed: int, heading_tol: float = 0.2) -> dict:
+    """Dubins: pi alone (``lcbc.simulate --controller learned``, the Rust loop) from the paper's
+    safe starts, viable crossing starts (lcbc-sim's conservative viability test), with uniform
+    headings and heading at the goal within ``heading_tol``; the paper's bar on each
+    (<= 5 % into U, >= 70 % at the goal)."""
+    out: dict = {"episodes": episodes, "steps": steps, "seed": seed,
+                 "starts": "C, straight segment to the goal crosses the obstacle disc, viable"}
+    for name, tol in (("uniform_headings", None), ("heading_to_goal", heading_tol)):
+        s = lcbc.simulate("dubins", controller="learned", init="crossing", viable=True, heading_to_goal=tol,
+                          episodes=episodes, steps=steps, seed=seed, bundle=str(bundle))["summary"]
+        u, g = int(s["entered_u"]), int(s["reached_goal"])
+        out[name] = {"heading_to_goal": tol, "entered_u": u, "reached_goal": g,
+                     "meets": u <= 0.05 * episodes and g >= 0.70 * episodes}
+    return out
+
+
 def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=print,
                     out: str | Path | None = None) -> dict:
     """Stage ``evaluate-bundle``: score ``bundle`` and write the numbers into its manifest."""
@@ -212,6 +228,9 @@ def evaluate_bundle(bundle: str | Path, cfg: SafetyConfig | None = None, log=pri
         if ec.filtered:
             res["closed_loop_filtered"] = filtered_loop(bundle, starts, ec.steps)
             log(f"evaluate-bundle: filtered (lcbc.Monitor.step) {res['closed_loop_filtered']}")
+        if ec.viable_episodes:
+            res["closed_loop_viable"] = viable_starts(bundle, ec.viable_episodes, ec.steps, ec.seed)
+            log(f"evaluate-bundle: pi alone from viable crossing starts {res['closed_loop_viable']}")
     if ec.verify_grid:
         grid = list(ec.verify_grid)
         if env == "dubins" and len(grid) == 2:

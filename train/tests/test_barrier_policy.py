@@ -35,6 +35,7 @@ SAFE_TINY = ["--set", "safety.data.reference_episodes=6", "--set", "safety.data.
              "--set", "safety.train.barrier_min_steps=5", "--set", "safety.train.barrier_patience=1",
              "--set", "safety.eval.episodes=6", "--set", "safety.eval.steps=10", "--set", "safety.eval.settle_steps=3",
              "--set", "safety.eval.verify_grid=3,3", "--set", "safety.parity_batch=2", "--set", "safety.eval.nominal_episodes=2",
+             "--set", "safety.eval.viable_episodes=3",
              "--set", "safety.dagger.episodes=3", "--set", "safety.dagger.steps=5", "--set", "safety.dagger.train_steps=3",
              "--set", "safety.certify.rounds=2", "--set", "safety.certify.pool=512", "--set", "safety.certify.keep=16",
              "--set", "safety.certify.steps_per_round=3", "--set", "safety.certify.batch_size=16", "--set", "safety.certify.jitter=1",
@@ -255,6 +256,14 @@ def test_manifest_hashes_and_contract(bundle):
     assert 0 < man["alpha"] <= 1 and man["history"] == 3
     ev = man["training"]["metrics"]["evaluation"]
     assert {"classification", "closed_loop", "verify"} <= set(ev)
+    if env == "dubins":  # pi alone from the paper's safe starts, both heading draws
+        cv = ev["closed_loop_viable"]
+        assert cv["episodes"] == 3 and cv["heading_to_goal"]["heading_to_goal"] == 0.2
+        assert cv["uniform_headings"]["heading_to_goal"] is None
+        assert all(0 <= cv[k][n] <= 3 for k in ("uniform_headings", "heading_to_goal")
+                   for n in ("entered_u", "reached_goal"))
+    else:
+        assert "closed_loop_viable" not in ev
     if env == "pendulum":  # the filter from C, with the monitor's default backup, settings recorded
         fn = ev["filtered_nominals"]
         assert fn["backup"] == "lookahead" and fn["lookahead"] == {"horizon": 6, "hysteresis": 0.05, "points": 5}
