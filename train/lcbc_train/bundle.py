@@ -30,7 +30,7 @@ import lcbc
 
 from .barrier_policy import load_safety
 from .data import encode_frames, env_dims
-from .export import DYNAMICS_IO, export_onnx, parity, parity_json
+from .export import DYNAMICS_IO, export_onnx, parity_batch_and_row, parity_json
 from .runs import Timer, read_json, write_json
 
 FORMAT_VERSION = 1
@@ -125,9 +125,8 @@ def write_bundle(run: str | Path, log=print, name: str | None = None) -> Path:
     for role, module, io in (("barrier", barrier, BARRIER_IO), ("policy", policy, POLICY_IO)):
         path = out / f"{role}.onnx"
         export_onnx(module, tuple(torch.from_numpy(v[:2]) for v in feeds.values()), path, io, 18, "torchscript")
-        worst, outs = parity(module, path, feeds, io[1], cfg.atol)
-        worst1, _ = parity(module, path, {k: v[:1] for k, v in feeds.items()}, io[1], cfg.atol)
-        results[role] = {"max_abs": max(worst, worst1), "inputs": feeds, "outputs": outs}
+        worst, outs = parity_batch_and_row(module, path, feeds, io[1], cfg.atol)
+        results[role] = {"max_abs": worst, "inputs": feeds, "outputs": outs}
     par = parity_json(results)
     par = {**{k: wm_parity[k] for k in ("format_version", "atol", "rtol", "encoder", "dynamics")},
            "barrier": par["barrier"], "policy": par["policy"]}

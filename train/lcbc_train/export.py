@@ -101,6 +101,16 @@ def parity(module: torch.nn.Module, path: Path, feeds: dict[str, np.ndarray], ou
     return worst, outs
 
 
+def parity_batch_and_row(module: torch.nn.Module, path: Path, feeds: dict[str, np.ndarray], out_names: list[str],
+                         atol: float) -> tuple[float, dict[str, np.ndarray]]:
+    """:func:`parity` on the whole batch of ``feeds`` and on its first row alone (a batch of
+    one takes other kernels in onnxruntime); the larger max abs difference and the batch's
+    torch outputs."""
+    worst, outs = parity(module, path, feeds, out_names, atol)
+    worst1, _ = parity(module, path, {k: v[:1] for k, v in feeds.items()}, out_names, atol)
+    return max(worst, worst1), outs
+
+
 def _tensor(x: np.ndarray) -> dict:
     return {"dtype": str(x.dtype), "shape": list(x.shape), "data": x.reshape(-1).tolist()}
 

@@ -232,16 +232,23 @@ def _calibrate(mon, net: ValueNet, env: str, cfg: ManeuverValuesConfig, actions:
             "true_recoverable_share": float((true > 0).mean())}
 
 
+def require_default_params(manifest: dict, stage: str, user: str) -> None:
+    """A ``ValueError`` unless the bundle's env.params are lcbc's defaults, which ``user`` (a
+    stage's true-system rollouts) runs on."""
+    import lcbc
+    defaults = json.loads(json.dumps(lcbc.env_info(manifest["env"]["id"])["params"]))  # tuples as lists
+    if manifest["env"]["params"] != defaults:
+        raise ValueError(f"{stage}: the bundle's env.params {manifest['env']['params']} are not lcbc's "
+                         f"defaults {defaults}, which {user} use")
+
+
 def fit_maneuver_values(bundle: Path, manifest: dict, cfg: ManeuverValuesConfig, log=print
                         ) -> tuple[ValueNet, np.ndarray, dict]:
     """Fit V to ``bundle``'s encoder and calibrate κ; returns the model, the maneuvers and
     the metrics (``training.metrics.maneuver_values``)."""
     import lcbc
     env = manifest["env"]["id"]
-    defaults = json.loads(json.dumps(lcbc.env_info(env)["params"]))  # tuples as lists, as in the manifest
-    if manifest["env"]["params"] != defaults:
-        raise ValueError(f"maneuver values: the bundle's env.params {manifest['env']['params']} are not lcbc's "
-                         f"defaults {defaults}, which the values' true trajectories use")
+    require_default_params(manifest, "maneuver values", "the values' true trajectories")
     if manifest["history"] < 1:
         raise ValueError("maneuver values: the bundle's history must be >= 1")
     t0 = time.perf_counter()
@@ -267,7 +274,7 @@ def fit_maneuver_values(bundle: Path, manifest: dict, cfg: ManeuverValuesConfig,
 def add_maneuver_values(bundle: str | Path, out: str | Path, cfg: ManeuverValuesConfig, log=print) -> dict:
     """Stage ``maneuver-values``: ``bundle`` with maneuver values, in ``out`` (a new folder or
     ``bundle`` itself; :func:`split.rewrite_bundle`). Returns the new manifest."""
-    from .export import export_onnx, parity
+    from .export import export_onnx, parity_batch_and_row
     from .split import _export_config, rewrite_bundle
 
     def change(work: Path, manifest: dict, par: dict) -> tuple[dict, tuple[str, ...]]:
@@ -282,8 +289,7 @@ def add_maneuver_values(bundle: str | Path, out: str | Path, cfg: ManeuverValues
         export_onnx(net, (torch.from_numpy(ptok), torch.from_numpy(ppro)), work / FILE, IO, opset, exporter)
         feeds = {"tokens": ptok, "proprio": ppro}
         atol = float(par.get("atol", 1e-5))
-        worst, outs = parity(net, work / FILE, feeds, IO[1], atol)
-        worst1, _ = parity(net, work / FILE, {k: v[:1] for k, v in feeds.items()}, IO[1], atol)
+        worst, outs = parity_batch_and_row(net, work / FILE, feeds, IO[1], atol)
         from .export import _tensor
         par["maneuver_value"] = {"inputs": {k: _tensor(v) for k, v in feeds.items()},
                                  "outputs": {k: _tensor(v) for k, v in outs.items()}}
@@ -304,7 +310,7 @@ def add_maneuver_values(bundle: str | Path, out: str | Path, cfg: ManeuverValues
                                      f"delta {cfg.delta}, {cal['windows']} windows near the edge (best value within "
                                      f"{cfg.edge_band} of 0), H-1 random true steps of history, uniform candidate "
                                      f"actions"}}
-        metrics["parity_max_abs"] = max(worst, worst1)
+        metrics["parity_max_abs"] = worst
         man.setdefault("training", {}).setdefault("metrics", {})["maneuver_values"] = metrics
         return man, (FILE,)
 

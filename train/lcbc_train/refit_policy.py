@@ -24,7 +24,6 @@ earlier pi (ARCHITECTURE.md, "The refitted policy", says what that means).
 from __future__ import annotations
 
 import copy
-import json
 import time
 from pathlib import Path
 
@@ -37,7 +36,7 @@ from .bundle import POLICY_IO
 from .config import MLPConfig, SafetyConfig
 from .data import closed_loop_starts, dubins_heading_starts, dubins_starts, env_dims
 from .losses import policy_loss
-from .maneuver_values import _draw, _encode, maneuver_actions
+from .maneuver_values import _draw, _encode, maneuver_actions, require_default_params
 
 FILE = "policy.onnx"
 
@@ -117,10 +116,7 @@ def fit_policy(bundle: Path, manifest: dict, cfg: SafetyConfig, log=print) -> tu
     rc, env = cfg.refit_policy, manifest["env"]["id"]
     if env != cfg.env:
         raise ValueError(f"refit-policy: the bundle's env is {env!r}, the config's {cfg.env!r}")
-    defaults = json.loads(json.dumps(lcbc.env_info(env)["params"]))
-    if manifest["env"]["params"] != defaults:
-        raise ValueError(f"refit-policy: the bundle's env.params {manifest['env']['params']} are not lcbc's "
-                         f"defaults {defaults}, which the shield's true trajectories use")
+    require_default_params(manifest, "refit-policy", "the shield's true trajectories")
     t0 = time.perf_counter()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -168,7 +164,7 @@ def fit_policy(bundle: Path, manifest: dict, cfg: SafetyConfig, log=print) -> tu
 def refit_policy(bundle: str | Path, out: str | Path, cfg: SafetyConfig, log=print) -> dict:
     """Stage ``refit-policy``: ``bundle`` with the new pi, in ``out`` (a new folder or ``bundle``
     itself; :func:`split.rewrite_bundle`, so a failed fit changes nothing). Returns the new manifest."""
-    from .export import _tensor, export_onnx, parity
+    from .export import _tensor, export_onnx, parity_batch_and_row
     from .split import _export_config, rewrite_bundle
 
     def change(work: Path, manifest: dict, par: dict) -> tuple[dict, tuple[str, ...]]:
@@ -178,10 +174,9 @@ def refit_policy(bundle: str | Path, out: str | Path, cfg: SafetyConfig, log=pri
             par["policy"]["inputs"][k]["shape"]) for k in POLICY_IO[0]}
         export_onnx(policy, tuple(torch.from_numpy(v) for v in feeds.values()), work / FILE, POLICY_IO, opset, exporter)
         atol = float(par.get("atol", 1e-5))
-        worst, outs = parity(policy, work / FILE, feeds, POLICY_IO[1], atol)
-        worst1, _ = parity(policy, work / FILE, {k: v[:1] for k, v in feeds.items()}, POLICY_IO[1], atol)
+        worst, outs = parity_batch_and_row(policy, work / FILE, feeds, POLICY_IO[1], atol)
         par["policy"]["outputs"] = {k: _tensor(v) for k, v in outs.items()}
-        metrics["parity_max_abs"] = max(worst, worst1)
+        metrics["parity_max_abs"] = worst
         man = copy.deepcopy(manifest)
         man.setdefault("training", {}).setdefault("metrics", {})["refit_policy"] = metrics
         return man, (FILE,)

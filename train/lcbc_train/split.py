@@ -38,7 +38,7 @@ from onnx import numpy_helper
 from .config import DynamicsConfig, EncoderConfig
 from .dynamics import DynamicsContext, DynamicsStep, LatentDynamics
 from .encoder import SmallViT, build_encoder
-from .export import DYNAMICS_IO, ENCODER_IO, ParityError, export_onnx, parity, session
+from .export import DYNAMICS_IO, ENCODER_IO, ParityError, export_onnx, parity, parity_batch_and_row, session
 from .graphs import context_graph, encoder_from_graph, encoder_graph, step_graph
 
 CONTEXT_IO = (["tokens", "actions", "proprio"], ["cache"])
@@ -102,9 +102,8 @@ def export_split(model: LatentDynamics, out: Path, feeds: dict[str, np.ndarray],
     def one(role: str, graph, module: torch.nn.Module, io: tuple[list[str], list[str]], ins: dict) -> dict:
         path = out / f"{role}.onnx"
         onnx.save(graph(model, opset), str(path))
-        worst, outs = parity(module, path, ins, io[1], atol)
-        worst1, _ = parity(module, path, {k: v[:1] for k, v in ins.items()}, io[1], atol)
-        return {"max_abs": max(worst, worst1), "inputs": ins, "outputs": outs}
+        worst, outs = parity_batch_and_row(module, path, ins, io[1], atol)
+        return {"max_abs": worst, "inputs": ins, "outputs": outs}
 
     results["dynamics_context"] = one("dynamics_context", context_graph, DynamicsContext(model), CONTEXT_IO, ctx)
     cache = np.ascontiguousarray(results["dynamics_context"]["outputs"]["cache"])
@@ -406,8 +405,7 @@ def encoder_bundle(bundle: str | Path, out: str | Path, frames: int = ENCODER_PR
         nodes_before = len(onnx.load(str(work / "encoder.onnx")).graph.node)
         proto = encoder_graph(enc, opset)
         onnx.save(proto, str(work / "encoder.onnx"))
-        worst, _ = parity(enc, work / "encoder.onnx", {"frames": fr}, ENCODER_IO[1], atol)
-        worst1, _ = parity(enc, work / "encoder.onnx", {"frames": fr[:1]}, ENCODER_IO[1], atol)
+        worst, _ = parity_batch_and_row(enc, work / "encoder.onnx", {"frames": fr}, ENCODER_IO[1], atol)
         stored = np.asarray(par["encoder"]["outputs"]["tokens"]["data"], dtype=np.float32)
         (got,) = session(work / "encoder.onnx").run(ENCODER_IO[1], {"frames": fr})
         stored_err = float(np.abs(got.reshape(-1) - stored).max())
@@ -420,7 +418,7 @@ def encoder_bundle(bundle: str | Path, out: str | Path, frames: int = ENCODER_PR
                  "nodes_before": nodes_before, "nodes": len(proto.graph.node),
                  "max_abs_tokens": float(np.abs(after - before).max()), "max_abs_barrier": float(np.abs(ba - bb).max()),
                  "torch_max_abs_barrier": {"before": float(np.abs(bb - bt).max()), "after": float(np.abs(ba - bt).max())},
-                 "parity_max_abs": max(worst, worst1), "stored_parity_max_abs": stored_err, "lifted_max_abs": lifted}
+                 "parity_max_abs": worst, "stored_parity_max_abs": stored_err, "lifted_max_abs": lifted}
         for key, tol in (("max_abs_tokens", SPLIT_ATOL), ("max_abs_barrier", ENCODER_B_ATOL)):
             if not np.isfinite(proof[key]) or proof[key] > tol:
                 raise ParityError(f"encoder graph vs the bundle's: {key} {proof[key]:.3g} > {tol:g} on {frames} frames")
